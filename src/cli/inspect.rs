@@ -1,0 +1,71 @@
+//! `rinspipe inspect LOG|DIR`
+
+use std::path::PathBuf;
+
+use rinspipe::inspect;
+
+use super::{Failure, EXIT_OK};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// An MCAP log or an ingested dataset directory.
+    path: PathBuf,
+    /// Output format on stdout.
+    #[arg(long, value_parser = ["text", "json"], default_value = "text")]
+    format: String,
+}
+
+pub fn run(a: Args) -> Result<i32, Failure> {
+    if a.path.is_dir() {
+        let v = inspect::inspect_dataset(&a.path)?;
+        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        return Ok(EXIT_OK);
+    }
+    let s = inspect::inspect_log(&a.path)?;
+    if a.format == "json" {
+        println!("{}", serde_json::to_string_pretty(&s).unwrap_or_default());
+        return Ok(EXIT_OK);
+    }
+    println!("file:        {} ({} bytes)", s.path, s.bytes);
+    println!("profile:     {}", s.profile.as_deref().unwrap_or("-"));
+    println!("library:     {}", s.library.as_deref().unwrap_or("-"));
+    println!(
+        "summary:     {}",
+        if s.has_summary {
+            "present"
+        } else {
+            "absent (linear scan)"
+        }
+    );
+    let comp: Vec<String> = s
+        .compression
+        .iter()
+        .map(|(k, n)| format!("{}: {n}", if k.is_empty() { "none" } else { k }))
+        .collect();
+    println!("chunks:      {} ({})", s.chunks, comp.join(", "));
+    println!("channels:");
+    for c in &s.channels {
+        let span = match (c.first_t_ns, c.last_t_ns) {
+            (Some(a), Some(b)) => format!("{:.3}..{:.3} s", a as f64 * 1e-9, b as f64 * 1e-9),
+            _ => "-".into(),
+        };
+        let rate = match (c.min_rate_hz, c.max_rate_hz, c.mean_rate_hz) {
+            (Some(lo), Some(hi), Some(m)) => format!("{m:.3} Hz ({lo:.3}..{hi:.3})"),
+            _ => "-".into(),
+        };
+        println!(
+            "  {:<22} {:>10} msgs  {:<36} {rate}  gaps {} ({} missing)  out-of-order {}  undecodable {}  [{}]",
+            c.topic, c.messages, span, c.sequence_gaps, c.missing_samples, c.out_of_order, c.undecodable, c.schema
+        );
+    }
+    for (name, md) in &s.metadata {
+        println!("metadata {name}: {} entries", md.len());
+    }
+    for d in &s.damaged {
+        println!(
+            "damaged: bytes {}..{} {}: {}",
+            d.start, d.end, d.kind, d.detail
+        );
+    }
+    Ok(EXIT_OK)
+}

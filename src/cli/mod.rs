@@ -1,0 +1,124 @@
+//! Command line: one module per verb, progress and logging setup, and the one place where
+//! outcomes become exit codes.
+
+mod ingest;
+mod inspect;
+mod progress;
+
+use clap::{Parser, Subcommand};
+
+/// Exit codes, documented in `--help` and in every run summary.
+pub const EXIT_OK: i32 = 0;
+pub const EXIT_FAILURE: i32 = 1;
+pub const EXIT_USAGE: i32 = 2;
+pub const EXIT_DATA_LOSS: i32 = 3;
+
+const AFTER_HELP: &str = "Exit codes:\n  0  success\n  1  failure (I/O, unreadable input, internal error)\n  2  usage or configuration error\n  3  finished, but records were rejected or unreadable (details on stderr and in the run summary)";
+
+#[derive(Parser)]
+#[command(name = "rinspipe", version, about = "Dual rotating-INS log pipeline: MCAP ingest to Parquet, strapdown replay and joint fusion, error reports", after_help = AFTER_HELP)]
+pub struct Cli {
+    /// More log output (-v debug, -vv trace).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Only errors on stderr.
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    /// Log line format on stderr.
+    #[arg(long, value_parser = ["text", "json"], default_value = "text", global = true)]
+    log_format: String,
+    /// Hide progress bars.
+    #[arg(long, global = true)]
+    no_progress: bool,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Read logs (MCAP, PSINS .imu, KF-GINS text) into Parquet tables, accounting for every record.
+    #[command(after_help = AFTER_HELP)]
+    Ingest(ingest::Args),
+    /// Summarise a log or an ingested dataset (channels, counts, rates, time span, gaps).
+    #[command(after_help = AFTER_HELP)]
+    Inspect(inspect::Args),
+}
+
+/// A failure with its exit code.
+pub struct Failure {
+    pub code: i32,
+    pub err: anyhow::Error,
+}
+
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        let err = e.into();
+        let code = match err.downcast_ref::<rinspipe::ingest::IngestError>() {
+            Some(rinspipe::ingest::IngestError::Usage(_)) => EXIT_USAGE,
+            _ => EXIT_FAILURE,
+        };
+        Failure { code, err }
+    }
+}
+
+pub fn usage(msg: impl Into<String>) -> Failure {
+    Failure {
+        code: EXIT_USAGE,
+        err: anyhow::anyhow!(msg.into()),
+    }
+}
+
+pub struct Common {
+    pub progress: bool,
+}
+
+pub fn main() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { EXIT_USAGE } else { EXIT_OK };
+            let _ = e.print();
+            return code;
+        }
+    };
+    init_logging(&cli);
+    let common = Common {
+        progress: !cli.no_progress && !cli.quiet && std::env::var_os("NO_PROGRESS").is_none(),
+    };
+    let r = match cli.cmd {
+        Cmd::Ingest(a) => ingest::run(a, &common),
+        Cmd::Inspect(a) => inspect::run(a),
+    };
+    match r {
+        Ok(code) => code,
+        Err(f) => {
+            eprintln!("rinspipe: error: {:#}", f.err);
+            f.code
+        }
+    }
+}
+
+fn init_logging(cli: &Cli) {
+    use tracing_subscriber::EnvFilter;
+    let level = if cli.quiet {
+        "error"
+    } else {
+        match cli.verbose {
+            0 => "info",
+            1 => "debug",
+            _ => "trace",
+        }
+    };
+    let filter = EnvFilter::try_from_env("RINSPIPE_LOG").unwrap_or_else(|_| EnvFilter::new(level));
+    let no_color = std::env::var_os("NO_COLOR").is_some()
+        || !std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let b = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false);
+    if cli.log_format == "json" {
+        b.json().init();
+    } else {
+        b.with_ansi(!no_color).init();
+    }
+}

@@ -1,0 +1,56 @@
+//! Progress: an indicatif bar on an attended terminal, a log line every few seconds otherwise.
+
+use std::io::IsTerminal;
+use std::time::{Duration, Instant};
+
+use indicatif::{ProgressBar, ProgressStyle};
+
+pub struct Progress {
+    bar: Option<ProgressBar>,
+    last_log: Instant,
+    every: Duration,
+}
+
+impl Progress {
+    pub fn new(enabled: bool, what: &str) -> Self {
+        let bar = (enabled && std::io::stderr().is_terminal()).then(|| {
+            let b = ProgressBar::new(0);
+            b.set_style(
+                ProgressStyle::with_template(
+                    "{prefix} [{bar:40}] {bytes}/{total_bytes} {bytes_per_sec} {msg} ETA {eta}",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            b.set_prefix(what.to_string());
+            b
+        });
+        Self {
+            bar,
+            last_log: Instant::now(),
+            every: Duration::from_secs(5),
+        }
+    }
+
+    pub fn update(&mut self, done: u64, total: u64, rows: u64) {
+        if let Some(b) = &self.bar {
+            b.set_length(total);
+            b.set_position(done);
+            b.set_message(format!("{rows} rows"));
+        } else if self.last_log.elapsed() >= self.every {
+            self.last_log = Instant::now();
+            let pct = if total > 0 {
+                100.0 * done as f64 / total as f64
+            } else {
+                0.0
+            };
+            tracing::info!("progress: {done}/{total} bytes ({pct:.1} %), {rows} rows");
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}

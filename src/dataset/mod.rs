@@ -1,0 +1,272 @@
+//! Parquet tables: writing on a background thread (so decode and encode overlap on two cores),
+//! atomic files, provenance metadata; reading back for later stages.
+//!
+//! Defaults follow ../shared/docs/conventions.md: ZSTD (level [`ZSTD_LEVEL`]) set explicitly,
+//! row groups of [`ROW_GROUP_ROWS`], page statistics, `sorting_columns` declared, one `rinspipe`
+//! key-value entry holding versioned JSON provenance and no wall-clock time, so identical inputs
+//! give byte-identical files.
+
+pub mod atomic;
+
+use std::fs::File;
+use std::io::{BufWriter, Read};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, SyncSender};
+use std::thread::JoinHandle;
+
+use arrow_array::RecordBatch;
+use arrow_schema::SchemaRef;
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::{KeyValue, SortingColumn};
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use crate::schema::tables::TableDef;
+use atomic::AtomicFile;
+
+/// Rows per row group: within the 256k–1M range readers handle well.
+pub const ROW_GROUP_ROWS: usize = 1 << 20;
+/// ZSTD level: 3 measured 3.7–4.0 M rows/s at ~38 % smaller files than level 1 (stack.md §5).
+pub const ZSTD_LEVEL: i32 = 3;
+/// Key of the provenance entry in the Parquet key-value metadata.
+pub const PROVENANCE_KEY: &str = "rinspipe";
+/// Batches in flight between the decoder and a table's writer thread.
+const CHANNEL_DEPTH: usize = 4;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: parquet: {source}")]
+    Parquet {
+        path: String,
+        source: parquet::errors::ParquetError,
+    },
+    #[error("{path}: writer thread ended unexpectedly")]
+    WriterGone { path: String },
+}
+
+/// A written table file.
+#[derive(Debug, Clone, Serialize)]
+pub struct TableOutput {
+    pub table: String,
+    pub path: String,
+    pub rows: u64,
+    pub bytes: u64,
+    pub sha256: String,
+}
+
+pub fn writer_properties(def: &TableDef) -> WriterProperties {
+    let sorting: Vec<SortingColumn> = def
+        .sorted_by
+        .iter()
+        .filter_map(|c| def.column_index(c))
+        .map(|i| SortingColumn {
+            column_idx: i as i32,
+            descending: false,
+            nulls_first: false,
+        })
+        .collect();
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(
+            ZstdLevel::try_new(ZSTD_LEVEL).unwrap_or_default(),
+        ))
+        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+        .set_statistics_enabled(EnabledStatistics::Page)
+        .set_sorting_columns(if sorting.is_empty() {
+            None
+        } else {
+            Some(sorting)
+        })
+        .set_created_by(concat!("rinspipe ", env!("CARGO_PKG_VERSION")).to_string())
+        .build()
+}
+
+enum Msg {
+    Batch(RecordBatch),
+    Finish(String),
+}
+
+/// A table being written by its own thread. Dropping it without `finish` removes the
+/// temporary file, so no partial file ever appears under the final name.
+pub struct TableWriter {
+    tx: Option<SyncSender<Msg>>,
+    handle: Option<JoinHandle<Result<TableOutput, DatasetError>>>,
+    path: PathBuf,
+    schema: SchemaRef,
+}
+
+impl TableWriter {
+    pub fn create(path: &Path, def: &TableDef, table: &str) -> Result<Self, DatasetError> {
+        let schema = def.arrow_schema();
+        let file = AtomicFile::create(path).map_err(|source| DatasetError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let props = writer_properties(def);
+        let (tx, rx) = sync_channel::<Msg>(CHANNEL_DEPTH);
+        let p = path.to_path_buf();
+        let sch = schema.clone();
+        let table = table.to_string();
+        let handle = std::thread::Builder::new()
+            .name(format!("write-{table}"))
+            .spawn(move || -> Result<TableOutput, DatasetError> {
+                let ps = p.display().to_string();
+                let pq = |source| DatasetError::Parquet {
+                    path: ps.clone(),
+                    source,
+                };
+                let mut file = file;
+                let mut w = ArrowWriter::try_new(
+                    BufWriter::with_capacity(1 << 20, file.file_mut()),
+                    sch,
+                    Some(props),
+                )
+                .map_err(pq)?;
+                let mut rows = 0u64;
+                let mut provenance = None;
+                for m in rx {
+                    match m {
+                        Msg::Batch(b) => {
+                            rows += b.num_rows() as u64;
+                            w.write(&b).map_err(pq)?;
+                        }
+                        Msg::Finish(json) => {
+                            provenance = Some(json);
+                            break;
+                        }
+                    }
+                }
+                // Channel closed without Finish: the producer failed; the temp file is dropped.
+                let Some(json) = provenance else {
+                    return Err(DatasetError::WriterGone { path: ps });
+                };
+                w.append_key_value_metadata(KeyValue::new(PROVENANCE_KEY.to_string(), json));
+                let inner = w.into_inner().map_err(pq)?;
+                inner.into_inner().map_err(|e| DatasetError::Io {
+                    path: ps.clone(),
+                    source: e.into_error(),
+                })?;
+                let io = |source| DatasetError::Io {
+                    path: ps.clone(),
+                    source,
+                };
+                file.commit().map_err(io)?;
+                let (bytes, sha256) = file_sha256(&p).map_err(io)?;
+                Ok(TableOutput {
+                    table,
+                    path: ps.clone(),
+                    rows,
+                    bytes,
+                    sha256,
+                })
+            })
+            .map_err(|source| DatasetError::Io {
+                path: path.display().to_string(),
+                source,
+            })?;
+        Ok(Self {
+            tx: Some(tx),
+            handle: Some(handle),
+            path: path.to_path_buf(),
+            schema,
+        })
+    }
+
+    pub fn schema(&self) -> &SchemaRef {
+        &self.schema
+    }
+
+    pub fn write(&mut self, batch: RecordBatch) -> Result<(), DatasetError> {
+        let gone = || DatasetError::WriterGone {
+            path: self.path.display().to_string(),
+        };
+        let tx = self.tx.as_ref().ok_or_else(gone)?;
+        if tx.send(Msg::Batch(batch)).is_err() {
+            // The thread stopped: surface its error.
+            return Err(self.join_err());
+        }
+        Ok(())
+    }
+
+    fn join_err(&mut self) -> DatasetError {
+        self.tx = None;
+        match self.handle.take().map(|h| h.join()) {
+            Some(Ok(Err(e))) => e,
+            _ => DatasetError::WriterGone {
+                path: self.path.display().to_string(),
+            },
+        }
+    }
+
+    /// Writes the footer with `provenance_json`, commits the file under its final name.
+    pub fn finish(mut self, provenance_json: String) -> Result<TableOutput, DatasetError> {
+        let gone = DatasetError::WriterGone {
+            path: self.path.display().to_string(),
+        };
+        let tx = self.tx.take().ok_or(gone)?;
+        let _ = tx.send(Msg::Finish(provenance_json));
+        drop(tx);
+        match self.handle.take().map(|h| h.join()) {
+            Some(Ok(r)) => r,
+            _ => Err(DatasetError::WriterGone {
+                path: self.path.display().to_string(),
+            }),
+        }
+    }
+}
+
+impl Drop for TableWriter {
+    fn drop(&mut self) {
+        // Closing the channel without Finish makes the thread discard its temporary file.
+        self.tx = None;
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// Size and sha256 (hex) of a file.
+pub fn file_sha256(path: &Path) -> std::io::Result<(u64, String)> {
+    let mut f = File::open(path)?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut n = 0u64;
+    loop {
+        let k = f.read(&mut buf)?;
+        if k == 0 {
+            break;
+        }
+        n += k as u64;
+        h.update(&buf[..k]);
+    }
+    Ok((n, hex(&h.finalize())))
+}
+
+pub fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+/// Reads the `rinspipe` provenance JSON of a Parquet file.
+pub fn read_provenance(path: &Path) -> Result<Option<serde_json::Value>, DatasetError> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let ps = path.display().to_string();
+    let f = File::open(path).map_err(|source| DatasetError::Io {
+        path: ps.clone(),
+        source,
+    })?;
+    let r = SerializedFileReader::new(f).map_err(|source| DatasetError::Parquet {
+        path: ps.clone(),
+        source,
+    })?;
+    let kv = r.metadata().file_metadata().key_value_metadata();
+    Ok(kv
+        .and_then(|kv| kv.iter().find(|e| e.key == PROVENANCE_KEY))
+        .and_then(|e| e.value.as_deref())
+        .and_then(|v| serde_json::from_str(v).ok()))
+}

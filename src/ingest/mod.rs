@@ -1,0 +1,1252 @@
+//! `ingest`: logs (MCAP, PSINS `.imu`, KF-GINS text) → Parquet tables, with an exact account of
+//! every record and the QC findings. Library side; the verb in `cli::ingest` is a thin wrapper.
+
+pub mod streams;
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::Read;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+
+use arrow_array::{ArrayRef, Int64Array, RecordBatch, StringArray};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::dataset::{self, DatasetError, TableOutput, TableWriter};
+use crate::log::mcap_read::{self, ChannelInfo, McapReadError, RawMessage, Visitor};
+use crate::log::text::{self, PsinsHeader, TextError, TextEvent};
+use crate::log::{Stream, System};
+use crate::qc::accounting::{ChannelAccount, FileAccount};
+use crate::qc::clock::{self, ClockOffsetEstimator, ClockSummary};
+use crate::qc::values::{ImuLimits, TurntableLimits};
+use crate::qc::{flags, EventLog, QcEvent};
+use crate::schema::messages::{
+    self, CdrMessage, DecodeError, ImuIncrement, NavState, TurntableAngle,
+};
+use crate::schema::tables::{TableDef, QC_EVENTS_TABLE, REJECTED_TABLE, TABLE_SCHEMA_VERSION};
+use crate::time::TimeScale;
+use streams::{Ctx, Row, Setup, StreamReport, StreamState};
+
+/// Rows a stream may be displaced by and still be put in order (per stream). Memory is about
+/// 2 × this × 90 bytes per stream (≈ 12 MB at the default); at 200 Hz it covers 5.5 minutes.
+pub const DEFAULT_REORDER_WINDOW: usize = 1 << 16;
+/// Missing samples that split a stream into separate segments in the summary.
+pub const DEFAULT_SEGMENT_GAP_SAMPLES: u64 = 1;
+/// Version of the `ingest.json` layout.
+pub const INGEST_REPORT_VERSION: u32 = 1;
+
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    #[error(transparent)]
+    Mcap(#[from] McapReadError),
+    #[error(transparent)]
+    Text(#[from] TextError),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Usage(String),
+}
+
+/// Input formats ingest reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InputFormat {
+    Mcap,
+    Psins,
+    KfGins,
+}
+
+impl InputFormat {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "mcap" => Some(Self::Mcap),
+            "psins" => Some(Self::Psins),
+            "kf-gins" | "kfgins" => Some(Self::KfGins),
+            _ => None,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mcap => "mcap",
+            Self::Psins => "psins",
+            Self::KfGins => "kf-gins",
+        }
+    }
+}
+
+/// Ingest settings: the `[ingest]` section of the config, overridden by flags.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IngestOptions {
+    /// Rows per stream that may arrive out of order and still be put in place.
+    pub reorder_window: usize,
+    /// Only these topics (others are filtered, intentionally). Empty: all.
+    pub topics: Vec<String>,
+    /// Keep rows with sensor time ≥ this (ns); earlier ones are filtered.
+    pub start_ns: Option<i64>,
+    /// Keep rows with sensor time < this (ns).
+    pub end_ns: Option<i64>,
+    /// Channels that are not ours are filtered instead of rejected.
+    pub skip_unknown_channels: bool,
+    /// Override the log's declared time scale.
+    pub time_scale: Option<String>,
+    /// Format of every input (detected per file when absent).
+    pub format: Option<InputFormat>,
+    /// System that text inputs (single IMU) belong to: "a" or "b".
+    pub text_system: String,
+    /// Latitude (deg) and height (m) for the static gravity check, overriding the log's.
+    pub gravity_lat_deg: Option<f64>,
+    pub gravity_height_m: Option<f64>,
+    pub segment_gap_samples: u64,
+    pub imu: ImuLimits,
+    pub turntable: TurntableLimits,
+    pub clock_window_s: f64,
+    pub clock_every_nth_window: u64,
+    pub clock_max_lag_s: f64,
+}
+
+impl Default for IngestOptions {
+    fn default() -> Self {
+        Self {
+            reorder_window: DEFAULT_REORDER_WINDOW,
+            topics: Vec::new(),
+            start_ns: None,
+            end_ns: None,
+            skip_unknown_channels: false,
+            time_scale: None,
+            format: None,
+            text_system: "a".into(),
+            gravity_lat_deg: None,
+            gravity_height_m: None,
+            segment_gap_samples: DEFAULT_SEGMENT_GAP_SAMPLES,
+            imu: ImuLimits::default(),
+            turntable: TurntableLimits::default(),
+            clock_window_s: clock::DEFAULT_WINDOW_S,
+            clock_every_nth_window: clock::DEFAULT_EVERY_NTH_WINDOW,
+            clock_max_lag_s: clock::DEFAULT_MAX_LAG_S,
+        }
+    }
+}
+
+/// A rejected record (a row of `rejected.parquet`).
+#[derive(Debug, Clone, Serialize)]
+pub struct Rejected {
+    pub source: String,
+    pub byte_offset: u64,
+    pub offset_in_chunk: Option<u64>,
+    pub channel: Option<String>,
+    pub log_time_ns: Option<i64>,
+    pub sequence: Option<i64>,
+    pub reason: String,
+    pub detail: String,
+}
+
+/// Everything `ingest.json` says.
+#[derive(Debug, Serialize)]
+pub struct IngestReport {
+    pub ingest_report_version: u32,
+    pub producer: String,
+    pub table_schema_version: u32,
+    pub exit_code: i32,
+    pub exit_reason: String,
+    /// Each unintended loss, in words; empty when nothing was lost.
+    pub losses: Vec<String>,
+    pub time_scale: String,
+    pub inputs: Vec<FileAccount>,
+    pub streams: Vec<StreamReport>,
+    pub clock_offset_b_vs_a: Option<ClockSummary>,
+    pub log_metadata: BTreeMap<String, String>,
+    pub metadata_conflicts: Vec<String>,
+    pub psins_header: Option<PsinsHeader>,
+    pub qc_event_totals: Vec<QcTotal>,
+    pub rejected_total: u64,
+    pub outputs: Vec<TableOutput>,
+    pub config: serde_json::Value,
+    pub config_sha256: String,
+    pub timings: Timings,
+}
+
+#[derive(Debug, Serialize)]
+pub struct QcTotal {
+    pub stream: String,
+    pub kind: String,
+    pub events: u64,
+    pub samples: i64,
+    pub listed: u64,
+}
+
+#[derive(Debug, Serialize, Default)]
+pub struct Timings {
+    pub wall_s: f64,
+    pub messages: u64,
+    pub messages_per_s: f64,
+}
+
+/// Progress callback: (bytes done, bytes total, rows so far).
+pub type Progress<'a> = &'a mut dyn FnMut(u64, u64, u64);
+
+/// The six stream states.
+struct States {
+    imu: [StreamState<ImuIncrement>; 2],
+    tt: [StreamState<TurntableAngle>; 2],
+    reference: StreamState<NavState>,
+    truth: StreamState<NavState>,
+    /// Streams that appeared in any input (they get a table even with 0 rows).
+    present: std::collections::BTreeSet<Stream>,
+}
+
+struct Ingest<'o> {
+    opts: &'o IngestOptions,
+    out_dir: PathBuf,
+    st: States,
+    events: EventLog,
+    clock: ClockOffsetEstimator,
+    time_scale: TimeScale,
+    time_scale_fixed: bool,
+    rejected: Vec<Rejected>,
+    rejected_writer: Option<TableWriter>,
+    rejected_total: u64,
+    log_metadata: BTreeMap<String, String>,
+    metadata_conflicts: Vec<String>,
+    psins: Option<PsinsHeader>,
+    gravity_at: Result<(f64, f64, String), String>,
+    rows: u64,
+}
+
+fn sys_idx(s: System) -> usize {
+    match s {
+        System::A => 0,
+        System::B => 1,
+    }
+}
+
+impl<'o> Ingest<'o> {
+    fn setup(&self) -> Setup<'o> {
+        Setup {
+            imu: &self.opts.imu,
+            turntable: &self.opts.turntable,
+            gravity_at: self.gravity_at.clone(),
+            segment_gap_samples: self.opts.segment_gap_samples,
+        }
+    }
+
+    /// Applies what the log metadata declares (first declaration wins; conflicts are reported).
+    fn absorb_metadata(&mut self, source: &str, map: &BTreeMap<String, String>) {
+        for (k, v) in map {
+            match self.log_metadata.get(k) {
+                Some(old) if old != v => self.metadata_conflicts.push(format!(
+                    "{source}: {k} = {v:?}, earlier input said {old:?} (kept)"
+                )),
+                Some(_) => {}
+                None => {
+                    self.log_metadata.insert(k.clone(), v.clone());
+                }
+            }
+        }
+        if !self.time_scale_fixed {
+            if let Some(ts) = self
+                .log_metadata
+                .get("time_scale")
+                .and_then(|s| TimeScale::parse(s))
+            {
+                self.time_scale = ts;
+            }
+        }
+        for s in System::ALL {
+            let rate = |k: String| {
+                self.log_metadata
+                    .get(&k)
+                    .and_then(|v| v.parse::<f64>().ok())
+                    .filter(|r| *r > 0.0)
+            };
+            if let Some(hz) = rate(format!("imu_rate_hz.{}", s.letter())) {
+                self.st.imu[sys_idx(s)].declared_dt_ns = Some((1e9 / hz).round() as i64);
+            }
+            if let Some(hz) = rate(format!("turntable_rate_hz.{}", s.letter())) {
+                self.st.tt[sys_idx(s)].declared_dt_ns = Some((1e9 / hz).round() as i64);
+            }
+        }
+        if let Some(hz) = self
+            .log_metadata
+            .get("reference_rate_hz")
+            .and_then(|v| v.parse::<f64>().ok())
+            .filter(|r| *r > 0.0)
+        {
+            self.st.reference.declared_dt_ns = Some((1e9 / hz).round() as i64);
+        }
+        if self.gravity_at.is_err() && self.opts.gravity_lat_deg.is_none() {
+            let lat = self
+                .log_metadata
+                .get("origin_lat_deg")
+                .and_then(|v| v.parse::<f64>().ok());
+            let h = self
+                .log_metadata
+                .get("origin_height_m")
+                .and_then(|v| v.parse::<f64>().ok())
+                .unwrap_or(0.0);
+            if let Some(lat) = lat.filter(|l| l.abs() <= 90.0) {
+                self.gravity_at = Ok((
+                    lat,
+                    h,
+                    "log metadata origin_lat_deg / origin_height_m".into(),
+                ));
+            }
+        }
+    }
+
+    fn reject(&mut self, r: Rejected) -> Result<(), IngestError> {
+        self.rejected_total += 1;
+        self.rejected.push(r);
+        if self.rejected.len() >= streams::BATCH_ROWS {
+            self.flush_rejected()?;
+        }
+        Ok(())
+    }
+
+    fn flush_rejected(&mut self) -> Result<(), IngestError> {
+        if self.rejected_writer.is_none() {
+            self.rejected_writer = Some(TableWriter::create(
+                &self.out_dir.join("rejected.parquet"),
+                &REJECTED_TABLE,
+                "rejected",
+            )?);
+        }
+        let rows = std::mem::take(&mut self.rejected);
+        let b = rejected_batch(&rows);
+        if let Some(w) = self.rejected_writer.as_mut() {
+            w.write(b)?;
+        }
+        Ok(())
+    }
+
+    /// Routes a decoded row to its stream; returns `Err(reason, detail)` when it is late.
+    fn push_row(
+        &mut self,
+        s: Stream,
+        m: AnyMsg,
+        log_time_ns: Option<i64>,
+        fl: u32,
+    ) -> Result<Option<String>, IngestError> {
+        let setup = self.setup();
+        let mut ctx = Ctx {
+            events: &mut self.events,
+            clock: &mut self.clock,
+            time_scale: self.time_scale,
+        };
+        let od = &self.out_dir;
+        let late = match (s, m) {
+            (Stream::Imu(sy), AnyMsg::Imu(m)) => self.st.imu[sys_idx(sy)].push(
+                Row {
+                    m,
+                    log_time_ns,
+                    flags: fl,
+                },
+                od,
+                &setup,
+                &mut ctx,
+            )?,
+            (Stream::Turntable(sy), AnyMsg::Turntable(m)) => self.st.tt[sys_idx(sy)].push(
+                Row {
+                    m,
+                    log_time_ns,
+                    flags: fl,
+                },
+                od,
+                &setup,
+                &mut ctx,
+            )?,
+            (Stream::Reference, AnyMsg::Nav(m)) => self.st.reference.push(
+                Row {
+                    m,
+                    log_time_ns,
+                    flags: fl,
+                },
+                od,
+                &setup,
+                &mut ctx,
+            )?,
+            (Stream::Truth, AnyMsg::Nav(m)) => self.st.truth.push(
+                Row {
+                    m,
+                    log_time_ns,
+                    flags: fl,
+                },
+                od,
+                &setup,
+                &mut ctx,
+            )?,
+            _ => unreachable!("stream and message kind are matched by the decoder"),
+        };
+        self.rows += 1;
+        Ok(late.err().map(|l| {
+            format!(
+                "sensor time {} ns arrived after {} ns was already written (more than {} rows out of order); raise reorder_window",
+                m.t_ns(),
+                l.last_written_t_ns,
+                self.opts.reorder_window
+            )
+        }))
+    }
+
+    fn in_time_range(&self, t: i64) -> bool {
+        self.opts.start_ns.is_none_or(|s| t >= s) && self.opts.end_ns.is_none_or(|e| t < e)
+    }
+}
+
+#[derive(Clone, Copy)]
+enum AnyMsg {
+    Imu(ImuIncrement),
+    Turntable(TurntableAngle),
+    Nav(NavState),
+}
+
+impl AnyMsg {
+    fn t_ns(&self) -> i64 {
+        match self {
+            AnyMsg::Imu(m) => m.t_ns,
+            AnyMsg::Turntable(m) => m.t_ns,
+            AnyMsg::Nav(m) => m.t_ns,
+        }
+    }
+    fn decode(s: Stream, data: &[u8]) -> Result<AnyMsg, DecodeError> {
+        Ok(match s {
+            Stream::Imu(_) => AnyMsg::Imu(ImuIncrement::decode(data)?),
+            Stream::Turntable(_) => AnyMsg::Turntable(TurntableAngle::decode(data)?),
+            Stream::Reference | Stream::Truth => AnyMsg::Nav(NavState::decode(data)?),
+        })
+    }
+}
+
+fn decode_reason(e: &DecodeError) -> &'static str {
+    match e {
+        DecodeError::Short { .. } => "short_message",
+        DecodeError::Long { .. } => "long_message",
+        DecodeError::Encapsulation(_) => "bad_encapsulation",
+        DecodeError::Sequence(_) => "bad_sequence",
+    }
+}
+
+/// How one channel is handled, decided once when it is declared.
+#[derive(Clone)]
+enum Route {
+    Stream(Stream),
+    Filter(&'static str),
+    Reject(&'static str, String),
+}
+
+struct McapVisitor<'a, 'o> {
+    ing: &'a mut Ingest<'o>,
+    acct: &'a mut FileAccount,
+    routes: BTreeMap<u16, Route>,
+    id_topic: BTreeMap<u16, String>,
+    progress: &'a mut dyn FnMut(u64, u64, u64),
+    bytes_before: u64,
+    bytes_total: u64,
+    error: Option<IngestError>,
+}
+
+impl McapVisitor<'_, '_> {
+    fn route(&self, ch: &ChannelInfo) -> Route {
+        let opts = self.ing.opts;
+        if !opts.topics.is_empty() && !opts.topics.iter().any(|t| t == &ch.topic) {
+            return Route::Filter("topic_not_selected");
+        }
+        let Some(s) = Stream::from_topic(&ch.topic) else {
+            return if opts.skip_unknown_channels {
+                Route::Filter("unknown_channel_skipped")
+            } else {
+                Route::Reject("unknown_channel", format!("topic {:?} (schema {:?}) is not a rinspipe channel; pass --skip-unknown-channels to filter it", ch.topic, ch.schema_name))
+            };
+        };
+        let k = s.kind();
+        if ch.schema_name != k.schema_name || ch.schema_encoding != messages::SCHEMA_ENCODING {
+            return Route::Reject(
+                "unknown_schema",
+                format!(
+                    "topic {} has schema {:?} ({:?}), expected {:?} ({:?})",
+                    ch.topic,
+                    ch.schema_name,
+                    ch.schema_encoding,
+                    k.schema_name,
+                    messages::SCHEMA_ENCODING
+                ),
+            );
+        }
+        if ch.message_encoding != messages::MESSAGE_ENCODING {
+            return Route::Reject(
+                "unknown_encoding",
+                format!(
+                    "topic {} has message encoding {:?}, expected {:?}",
+                    ch.topic,
+                    ch.message_encoding,
+                    messages::MESSAGE_ENCODING
+                ),
+            );
+        }
+        Route::Stream(s)
+    }
+
+    fn account(&mut self, ch: Option<&ChannelInfo>, id: u16) -> &mut ChannelAccount {
+        let topic = ch
+            .map(|c| c.topic.clone())
+            .unwrap_or_else(|| format!("<undeclared channel id {id}>"));
+        let e = self.acct.channels.entry(topic.clone()).or_default();
+        if e.topic.is_empty() {
+            e.topic = topic;
+            if let Some(c) = ch {
+                e.schema_name = c.schema_name.clone();
+                e.schema_encoding = c.schema_encoding.clone();
+                e.message_encoding = c.message_encoding.clone();
+            }
+        }
+        e
+    }
+
+    fn handle(&mut self, ch: Option<&ChannelInfo>, msg: RawMessage<'_>) -> Result<(), IngestError> {
+        let route = match ch {
+            Some(c) => self
+                .routes
+                .get(&c.id)
+                .cloned()
+                .unwrap_or_else(|| self.route(c)),
+            None => Route::Reject(
+                "unknown_channel",
+                format!(
+                    "message names channel id {} that the file never declares",
+                    msg.channel_id
+                ),
+            ),
+        };
+        let route_table = match &route {
+            Route::Stream(s) => Some(s.table_name()),
+            _ => None,
+        };
+        let source = self.acct.path.clone();
+        let topic = ch.map(|c| c.topic.clone());
+        let log_time = i64::try_from(msg.log_time).ok();
+        let rej = |reason: &str, detail: String| Rejected {
+            source: source.clone(),
+            byte_offset: msg.loc.byte_offset,
+            offset_in_chunk: msg.loc.offset_in_chunk,
+            channel: topic.clone(),
+            log_time_ns: log_time,
+            sequence: Some(msg.sequence as i64),
+            reason: reason.to_string(),
+            detail,
+        };
+        enum Outcome {
+            Filtered(&'static str),
+            Decoded,
+            Rejected(&'static str, String),
+        }
+        let outcome = match route {
+            Route::Filter(why) => Outcome::Filtered(why),
+            Route::Reject(why, detail) => Outcome::Rejected(why, detail),
+            Route::Stream(s) => match AnyMsg::decode(s, msg.data) {
+                Err(e) => Outcome::Rejected(decode_reason(&e), format!("{}: {e}", s.topic())),
+                Ok(m) if !self.ing.in_time_range(m.t_ns()) => {
+                    Outcome::Filtered("outside_time_range")
+                }
+                Ok(m) => {
+                    self.ing.st.present.insert(s);
+                    let fl = if msg.loc.unverified {
+                        flags::UNVERIFIED
+                    } else {
+                        0
+                    };
+                    match self.ing.push_row(s, m, log_time, fl)? {
+                        None => Outcome::Decoded,
+                        Some(detail) => Outcome::Rejected("late_beyond_reorder_window", detail),
+                    }
+                }
+            },
+        };
+        let table = route_table.map(str::to_string);
+        let a = self.account(ch, msg.channel_id);
+        a.seen += 1;
+        if msg.loc.unverified {
+            a.recovered_unverified += 1;
+        }
+        if table.is_some() {
+            a.table = table;
+        }
+        match outcome {
+            Outcome::Filtered(why) => *a.filtered.entry(why.into()).or_default() += 1,
+            Outcome::Decoded => a.decoded += 1,
+            Outcome::Rejected(why, detail) => {
+                *a.rejected.entry(why.into()).or_default() += 1;
+                let r = rej(why, detail);
+                self.ing.reject(r)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Visitor for McapVisitor<'_, '_> {
+    fn channel(&mut self, ch: &ChannelInfo) {
+        let r = self.route(ch);
+        if let Route::Stream(s) = r {
+            self.ing.st.present.insert(s);
+        }
+        self.routes.insert(ch.id, r);
+        self.id_topic.insert(ch.id, ch.topic.clone());
+        self.account(Some(ch), ch.id);
+    }
+    fn metadata(&mut self, name: &str, map: &BTreeMap<String, String>) {
+        if name == messages::LOG_METADATA_NAME {
+            let src = self.acct.path.clone();
+            self.ing.absorb_metadata(&src, map);
+        } else {
+            for (k, v) in map {
+                self.ing
+                    .log_metadata
+                    .entry(format!("{name}.{k}"))
+                    .or_insert_with(|| v.clone());
+            }
+        }
+    }
+    fn message(&mut self, ch: Option<&ChannelInfo>, msg: RawMessage<'_>) -> ControlFlow<()> {
+        match self.handle(ch, msg) {
+            Ok(()) => ControlFlow::Continue(()),
+            Err(e) => {
+                self.error = Some(e);
+                ControlFlow::Break(())
+            }
+        }
+    }
+    fn progress(&mut self, bytes: u64) {
+        (self.progress)(self.bytes_before + bytes, self.bytes_total, self.ing.rows);
+    }
+}
+
+/// Detects the format of an input from its first bytes.
+pub fn detect_format(path: &Path) -> Result<InputFormat, IngestError> {
+    let p = path.display().to_string();
+    let mut f = File::open(path).map_err(|source| IngestError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    let mut head = [0u8; 8];
+    let n = f.read(&mut head).map_err(|source| IngestError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    if n == 0 {
+        return Err(McapReadError::Empty { path: p }.into());
+    }
+    if &head[..n] == &mcap_read::MAGIC[..n] || head[0] == 0x89 {
+        return Ok(InputFormat::Mcap);
+    }
+    let name = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if head[0] == b'%' || name.eq_ignore_ascii_case("imu") {
+        return Ok(InputFormat::Psins);
+    }
+    let text = head[..n]
+        .iter()
+        .all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace());
+    if text {
+        return Ok(InputFormat::KfGins);
+    }
+    Err(McapReadError::NotMcap {
+        path: p,
+        found: head[..n].to_vec(),
+    }
+    .into())
+}
+
+/// Time of the first message, to put several files of one trial in order.
+fn first_log_time(path: &Path) -> Option<u64> {
+    struct First(Option<u64>);
+    impl Visitor for First {
+        fn message(&mut self, _c: Option<&ChannelInfo>, m: RawMessage<'_>) -> ControlFlow<()> {
+            self.0 = Some(m.log_time);
+            ControlFlow::Break(())
+        }
+    }
+    let mut v = First(None);
+    mcap_read::scan(path, &mut v).ok()?;
+    v.0
+}
+
+fn sha256_file(path: &Path) -> std::io::Result<String> {
+    dataset::file_sha256(path).map(|(_, h)| h)
+}
+
+/// Runs ingest of `inputs` into `out_dir`.
+pub fn run(
+    inputs: &[PathBuf],
+    out_dir: &Path,
+    opts: &IngestOptions,
+    progress: Progress<'_>,
+) -> Result<IngestReport, IngestError> {
+    let started = std::time::Instant::now();
+    if inputs.is_empty() {
+        return Err(IngestError::Usage("no input logs given".into()));
+    }
+    let text_system = System::parse(&opts.text_system).ok_or_else(|| {
+        IngestError::Usage(format!(
+            "text_system must be \"a\" or \"b\", not {:?}",
+            opts.text_system
+        ))
+    })?;
+    let forced_ts = match &opts.time_scale {
+        Some(s) => Some(TimeScale::parse(s).ok_or_else(|| {
+            IngestError::Usage(format!(
+                "time_scale {s:?}: expected utc, gps, tai, relative or unknown"
+            ))
+        })?),
+        None => None,
+    };
+    // Every input is checked before anything is written: an unreadable input is a failure.
+    let mut files: Vec<(PathBuf, InputFormat, u64)> = Vec::new();
+    for p in inputs {
+        let fmt = match opts.format {
+            Some(f) => f,
+            None => detect_format(p)?,
+        };
+        let size = std::fs::metadata(p)
+            .map_err(|source| IngestError::Io {
+                path: p.display().to_string(),
+                source,
+            })?
+            .len();
+        if size == 0 {
+            return Err(McapReadError::Empty {
+                path: p.display().to_string(),
+            }
+            .into());
+        }
+        if let Ok(canon_out) = out_dir.canonicalize() {
+            if p.canonicalize()
+                .ok()
+                .and_then(|c| c.parent().map(|d| d == canon_out))
+                .unwrap_or(false)
+            {
+                return Err(IngestError::Usage(format!(
+                    "input {} lies in the output directory {}",
+                    p.display(),
+                    out_dir.display()
+                )));
+            }
+        }
+        files.push((p.clone(), fmt, size));
+    }
+    // Several logs of one trial: in order of their first message.
+    files.sort_by_key(|(p, f, _)| {
+        (
+            if *f == InputFormat::Mcap {
+                first_log_time(p)
+            } else {
+                None
+            },
+            p.clone(),
+        )
+    });
+    std::fs::create_dir_all(out_dir).map_err(|source| IngestError::Io {
+        path: out_dir.display().to_string(),
+        source,
+    })?;
+    let bytes_total: u64 = files.iter().map(|f| f.2).sum();
+
+    // Inputs are hashed on a second thread while the first decodes.
+    let to_hash: Vec<PathBuf> = files.iter().map(|f| f.0.clone()).collect();
+    let hasher = std::thread::spawn(move || {
+        to_hash
+            .iter()
+            .map(|p| sha256_file(p).map_err(|e| (p.clone(), e)))
+            .collect::<Vec<_>>()
+    });
+
+    let w = opts.reorder_window;
+    let mut ing = Ingest {
+        opts,
+        out_dir: out_dir.to_path_buf(),
+        st: States {
+            imu: [
+                StreamState::new(Stream::Imu(System::A), w),
+                StreamState::new(Stream::Imu(System::B), w),
+            ],
+            tt: [
+                StreamState::new(Stream::Turntable(System::A), w),
+                StreamState::new(Stream::Turntable(System::B), w),
+            ],
+            reference: StreamState::new(Stream::Reference, w),
+            truth: StreamState::new(Stream::Truth, w),
+            present: Default::default(),
+        },
+        events: EventLog::default(),
+        clock: ClockOffsetEstimator::new(
+            opts.clock_window_s,
+            opts.clock_every_nth_window,
+            opts.clock_max_lag_s,
+        ),
+        time_scale: forced_ts.unwrap_or(TimeScale::Unknown),
+        time_scale_fixed: forced_ts.is_some(),
+        rejected: Vec::new(),
+        rejected_writer: None,
+        rejected_total: 0,
+        log_metadata: BTreeMap::new(),
+        metadata_conflicts: Vec::new(),
+        psins: None,
+        gravity_at: match opts.gravity_lat_deg {
+            Some(lat) => Ok((
+                lat,
+                opts.gravity_height_m.unwrap_or(0.0),
+                "configuration (gravity_lat_deg)".into(),
+            )),
+            None => Err(
+                "skipped: no latitude (set gravity_lat_deg or log metadata origin_lat_deg)".into(),
+            ),
+        },
+        rows: 0,
+    };
+
+    let mut accounts = Vec::new();
+    let mut bytes_before = 0u64;
+    for (path, fmt, size) in &files {
+        let mut acct = FileAccount {
+            path: path.display().to_string(),
+            format: fmt.name().into(),
+            bytes: *size,
+            ..Default::default()
+        };
+        match fmt {
+            InputFormat::Mcap => {
+                let mut v = McapVisitor {
+                    ing: &mut ing,
+                    acct: &mut acct,
+                    routes: BTreeMap::new(),
+                    id_topic: BTreeMap::new(),
+                    progress: &mut *progress,
+                    bytes_before,
+                    bytes_total,
+                    error: None,
+                };
+                let scan = mcap_read::scan(path, &mut v)?;
+                if let Some(e) = v.error.take() {
+                    return Err(e);
+                }
+                let id_topic = std::mem::take(&mut v.id_topic);
+                drop(v);
+                settle_mcap(&mut acct, scan, &id_topic);
+            }
+            InputFormat::Psins | InputFormat::KfGins => {
+                ingest_text(&mut ing, &mut acct, path, *fmt, text_system)?;
+                (progress)(bytes_before + size, bytes_total, ing.rows);
+            }
+        }
+        bytes_before += size;
+        accounts.push(acct);
+    }
+
+    // Drain, close checks, write the small tables.
+    let setup = ing.setup();
+    let mut reports = Vec::new();
+    let mut writers: Vec<(Stream, TableWriter)> = Vec::new();
+    {
+        let mut ctx = Ctx {
+            events: &mut ing.events,
+            clock: &mut ing.clock,
+            time_scale: ing.time_scale,
+        };
+        let od = ing.out_dir.clone();
+        macro_rules! fin {
+            ($s:expr) => {{
+                let st = $s;
+                if ing.st.present.contains(&st.stream) {
+                    reports.push(st.finish(&od, &setup, &mut ctx)?);
+                    writers.push((st.stream, st.take_writer(&od)?));
+                }
+            }};
+        }
+        for i in 0..2 {
+            fin!(&mut ing.st.imu[i]);
+        }
+        for i in 0..2 {
+            fin!(&mut ing.st.tt[i]);
+        }
+        fin!(&mut ing.st.reference);
+        fin!(&mut ing.st.truth);
+    }
+    ing.clock.finish();
+    let clock_summary = (ing.st.present.contains(&Stream::Imu(System::A))
+        && ing.st.present.contains(&Stream::Imu(System::B)))
+    .then(|| ing.clock.summary.clone());
+    if let Some(c) = &clock_summary {
+        if let Some(med) = c.median_offset_b_minus_a_ns {
+            let mut e = crate::qc::event(
+                "log",
+                "clock_offset",
+                0,
+                0,
+                c.estimates as i64,
+                format!(
+                    "clock of B minus A: median {:.1} µs over {} windows (MAD {:.1} µs)",
+                    med as f64 * 1e-3,
+                    c.estimates,
+                    c.mad_ns.unwrap_or(0) as f64 * 1e-3
+                ),
+            );
+            e.t_ns = c.listed.first().map(|x| x.window_start_ns);
+            e.t_end_ns = c.listed.last().map(|x| x.window_start_ns);
+            e.value = Some(med as f64 * 1e-9);
+            e.value_unit = Some("s");
+            ing.events.push(e);
+        }
+    }
+
+    let hashes = hasher
+        .join()
+        .map_err(|_| IngestError::Usage("input hashing thread panicked".into()))?;
+    for (acct, h) in accounts.iter_mut().zip(hashes) {
+        match h {
+            Ok(h) => acct.sha256 = h,
+            Err((p, source)) => {
+                return Err(IngestError::Io {
+                    path: p.display().to_string(),
+                    source,
+                })
+            }
+        }
+    }
+    for a in &mut accounts {
+        a.settle();
+    }
+    let mut losses: Vec<String> = accounts.iter().flat_map(|a| a.losses.clone()).collect();
+    if ing.rejected_total > 0 && losses.is_empty() {
+        losses.push(format!("{} records rejected", ing.rejected_total));
+    }
+
+    let config = serde_json::to_value(opts).unwrap_or_default();
+    let config_text = serde_json::to_string(&config).unwrap_or_default();
+    let config_sha256 = dataset::hex(&Sha256::digest(config_text.as_bytes()));
+    let inputs_json: Vec<serde_json::Value> = accounts.iter().map(|a| serde_json::json!({"path": a.path, "bytes": a.bytes, "sha256": a.sha256, "format": a.format})).collect();
+    let base = serde_json::json!({
+        "schema_version": TABLE_SCHEMA_VERSION,
+        "producer": "rinspipe",
+        "producer_version": env!("CARGO_PKG_VERSION"),
+        "stage": "ingest",
+        "time_scale": ing.time_scale.name(),
+        "frames": {
+            "imu": "IMU frame p: x right, y forward, z up (turntable axis)",
+            "navigation": "ENU (east, north, up)",
+            "turntable_angle": "angle of the IMU frame about body z, counter-clockwise seen from above",
+            "heading": "clockwise from true north"
+        },
+        "qc_flag_legend": flags::LEGEND.iter().map(|(b, n, m)| serde_json::json!({"bit": b, "name": n, "meaning": m})).collect::<Vec<_>>(),
+        "inputs": inputs_json,
+        "config": {"sha256": config_sha256, "json": config_text},
+        "log_metadata": ing.log_metadata,
+    });
+    let provenance = |table: &str, def: &TableDef, extra: serde_json::Value| -> String {
+        let mut v = base.clone();
+        v["table"] = table.into();
+        v["units"] = def
+            .columns
+            .iter()
+            .filter(|c| !c.unit.is_empty())
+            .map(|c| (c.name.to_string(), serde_json::Value::from(c.unit)))
+            .collect::<serde_json::Map<_, _>>()
+            .into();
+        v["qc"] = extra;
+        serde_json::to_string(&v).unwrap_or_default()
+    };
+
+    let mut outputs = Vec::new();
+    for ((stream, w), rep) in writers.into_iter().zip(&reports) {
+        let mut extra = serde_json::to_value(rep).unwrap_or_default();
+        extra["system"] = stream.system().map(|s| s.letter()).into();
+        extra["topic"] = stream.topic().into();
+        outputs.push(w.finish(provenance(stream.table_name(), &stream.table(), extra))?);
+    }
+    // QC events.
+    let ev_writer = TableWriter::create(
+        &ing.out_dir.join("qc_events.parquet"),
+        &QC_EVENTS_TABLE,
+        "qc_events",
+    )?;
+    let mut ev_writer = ev_writer;
+    for chunk in ing.events.events.chunks(streams::BATCH_ROWS) {
+        ev_writer.write(events_batch(chunk))?;
+    }
+    let totals: Vec<QcTotal> = ing
+        .events
+        .totals
+        .iter()
+        .map(|((s, k), (n, c))| QcTotal {
+            stream: s.clone(),
+            kind: k.to_string(),
+            events: *n,
+            samples: *c,
+            listed: (*n).min(crate::qc::MAX_EVENTS_PER_KIND),
+        })
+        .collect();
+    outputs.push(ev_writer.finish(provenance(
+        "qc_events",
+        &QC_EVENTS_TABLE,
+        serde_json::to_value(&totals).unwrap_or_default(),
+    ))?);
+    // Rejected records (always written, so scripts can rely on the file).
+    if !ing.rejected.is_empty() || ing.rejected_writer.is_none() {
+        ing.flush_rejected()?;
+    }
+    if let Some(w) = ing.rejected_writer.take() {
+        outputs.push(w.finish(provenance(
+            "rejected",
+            &REJECTED_TABLE,
+            serde_json::json!({"rows": ing.rejected_total}),
+        ))?);
+    }
+
+    let wall = started.elapsed().as_secs_f64();
+    let messages: u64 = accounts
+        .iter()
+        .flat_map(|a| a.channels.values())
+        .map(|c| c.seen)
+        .sum();
+    let exit_code = if losses.is_empty() { 0 } else { 3 };
+    let exit_reason = if losses.is_empty() {
+        "all records accounted for; nothing lost".to_string()
+    } else {
+        format!(
+            "finished, but {} unintended loss(es): see `losses`",
+            losses.len()
+        )
+    };
+    let report = IngestReport {
+        ingest_report_version: INGEST_REPORT_VERSION,
+        producer: format!("rinspipe {}", env!("CARGO_PKG_VERSION")),
+        table_schema_version: TABLE_SCHEMA_VERSION,
+        exit_code,
+        exit_reason,
+        losses,
+        time_scale: ing.time_scale.name().into(),
+        inputs: accounts,
+        streams: reports,
+        clock_offset_b_vs_a: clock_summary,
+        log_metadata: ing.log_metadata.clone(),
+        metadata_conflicts: ing.metadata_conflicts.clone(),
+        psins_header: ing.psins.clone(),
+        qc_event_totals: totals,
+        rejected_total: ing.rejected_total,
+        outputs,
+        config,
+        config_sha256,
+        timings: Timings {
+            wall_s: wall,
+            messages,
+            messages_per_s: if wall > 0.0 {
+                messages as f64 / wall
+            } else {
+                0.0
+            },
+        },
+    };
+    // The run summary is written last.
+    let json = serde_json::to_vec_pretty(&report).unwrap_or_default();
+    dataset::atomic::write_atomic(&ing.out_dir.join("ingest.json"), &json).map_err(|source| {
+        IngestError::Io {
+            path: out_dir.join("ingest.json").display().to_string(),
+            source,
+        }
+    })?;
+    Ok(report)
+}
+
+/// Folds the scan's findings into the file account.
+fn settle_mcap(
+    acct: &mut FileAccount,
+    scan: mcap_read::FileScan,
+    id_topic: &BTreeMap<u16, String>,
+) {
+    let topic = |id: u16| {
+        id_topic
+            .get(&id)
+            .cloned()
+            .unwrap_or_else(|| format!("<undeclared channel id {id}>"))
+    };
+    for d in &scan.damaged {
+        for (id, n) in &d.messages_lost {
+            acct.channels
+                .entry(topic(*id))
+                .or_insert_with(|| ChannelAccount {
+                    topic: topic(*id),
+                    ..Default::default()
+                })
+                .lost_in_damaged_ranges += n;
+        }
+    }
+    if let Some(counts) = &scan.summary_message_counts {
+        for (id, n) in counts {
+            acct.channels
+                .entry(topic(*id))
+                .or_insert_with(|| ChannelAccount {
+                    topic: topic(*id),
+                    ..Default::default()
+                })
+                .summary_count = Some(*n);
+        }
+    }
+    acct.damaged_ranges = scan.damaged.clone();
+    acct.scan = Some(scan);
+}
+
+fn ingest_text(
+    ing: &mut Ingest<'_>,
+    acct: &mut FileAccount,
+    path: &Path,
+    fmt: InputFormat,
+    sys: System,
+) -> Result<(), IngestError> {
+    let stream = Stream::Imu(sys);
+    ing.st.present.insert(stream);
+    let topic = format!("{} ({} text)", stream.topic(), fmt.name());
+    let source = acct.path.clone();
+    let mut ch = ChannelAccount {
+        topic: topic.clone(),
+        table: Some(stream.table_name().into()),
+        message_encoding: fmt.name().into(),
+        ..Default::default()
+    };
+    let mut err: Option<IngestError> = None;
+    let mut on = |e: TextEvent, ing: &mut Ingest<'_>| {
+        if err.is_some() {
+            return;
+        }
+        ch.seen += 1;
+        match e {
+            TextEvent::Sample(m) if !ing.in_time_range(m.t_ns) => {
+                *ch.filtered.entry("outside_time_range".into()).or_default() += 1;
+            }
+            TextEvent::Sample(m) => match ing.push_row(stream, AnyMsg::Imu(m), None, 0) {
+                Ok(None) => ch.decoded += 1,
+                Ok(Some(detail)) => {
+                    *ch.rejected
+                        .entry("late_beyond_reorder_window".into())
+                        .or_default() += 1;
+                    let r = Rejected {
+                        source: source.clone(),
+                        byte_offset: 0,
+                        offset_in_chunk: None,
+                        channel: Some(topic.clone()),
+                        log_time_ns: None,
+                        sequence: Some(m.seq as i64),
+                        reason: "late_beyond_reorder_window".into(),
+                        detail,
+                    };
+                    if let Err(e) = ing.reject(r) {
+                        err = Some(e);
+                    }
+                }
+                Err(e) => err = Some(e),
+            },
+            TextEvent::Reject(r) => {
+                *ch.rejected.entry(r.reason.into()).or_default() += 1;
+                let rj = Rejected {
+                    source: source.clone(),
+                    byte_offset: r.byte_offset,
+                    offset_in_chunk: None,
+                    channel: Some(topic.clone()),
+                    log_time_ns: None,
+                    sequence: Some(r.line as i64),
+                    reason: r.reason.into(),
+                    detail: format!("line {}: {}", r.line, r.detail),
+                };
+                if let Err(e) = ing.reject(rj) {
+                    err = Some(e);
+                }
+            }
+        }
+    };
+    match fmt {
+        InputFormat::Psins => {
+            // The header must be known before the first sample: read it first, then stream.
+            let hdr = text::read_psins(path, |_| {})?;
+            let idx = sys_idx(sys);
+            ing.st.imu[idx].declared_dt_ns = Some(hdr.ts_ns);
+            if !ing.time_scale_fixed {
+                ing.time_scale = TimeScale::Relative;
+            }
+            if ing.opts.gravity_lat_deg.is_none() {
+                ing.gravity_at = Ok((hdr.lat0_deg, hdr.h0_m, "PSINS header lat0 / h0".into()));
+            }
+            let mut md = BTreeMap::new();
+            md.insert("time_scale".to_string(), "relative".to_string());
+            md.insert(
+                format!("imu_rate_hz.{}", sys.letter()),
+                format!("{}", 1000.0 / hdr.ts_ms),
+            );
+            md.insert("origin_lat_deg".into(), hdr.lat0_deg.to_string());
+            md.insert("origin_lon_deg".into(), hdr.lon0_deg.to_string());
+            md.insert("origin_height_m".into(), hdr.h0_m.to_string());
+            md.insert("systems".into(), sys.letter().into());
+            ing.absorb_metadata(&source, &md);
+            ing.psins = Some(hdr);
+            text::read_psins(path, |e| on(e, ing))?;
+        }
+        _ => {
+            text::read_kfgins(path, |e| on(e, ing))?;
+        }
+    }
+    if let Some(e) = err {
+        return Err(e);
+    }
+    acct.channels.insert(topic, ch);
+    Ok(())
+}
+
+fn events_batch(ev: &[QcEvent]) -> RecordBatch {
+    use arrow_array::Float64Array;
+    use std::sync::Arc;
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(
+            ev.iter().map(|e| e.stream.as_str()),
+        )),
+        Arc::new(StringArray::from_iter_values(ev.iter().map(|e| e.kind))),
+        Arc::new(Int64Array::from_iter(ev.iter().map(|e| e.t_ns))),
+        Arc::new(Int64Array::from_iter(ev.iter().map(|e| e.t_end_ns))),
+        Arc::new(Int64Array::from_iter_values(ev.iter().map(|e| e.count))),
+        Arc::new(Float64Array::from_iter(ev.iter().map(|e| e.value))),
+        Arc::new(StringArray::from_iter(ev.iter().map(|e| e.value_unit))),
+        Arc::new(StringArray::from_iter_values(
+            ev.iter().map(|e| e.detail.as_str()),
+        )),
+    ];
+    RecordBatch::try_new(QC_EVENTS_TABLE.arrow_schema(), cols)
+        .expect("qc_events columns match their schema")
+}
+
+fn rejected_batch(r: &[Rejected]) -> RecordBatch {
+    use std::sync::Arc;
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(
+            r.iter().map(|x| x.source.as_str()),
+        )),
+        Arc::new(Int64Array::from_iter_values(
+            r.iter().map(|x| x.byte_offset as i64),
+        )),
+        Arc::new(Int64Array::from_iter(
+            r.iter().map(|x| x.offset_in_chunk.map(|o| o as i64)),
+        )),
+        Arc::new(StringArray::from_iter(
+            r.iter().map(|x| x.channel.as_deref()),
+        )),
+        Arc::new(Int64Array::from_iter(r.iter().map(|x| x.log_time_ns))),
+        Arc::new(Int64Array::from_iter(r.iter().map(|x| x.sequence))),
+        Arc::new(StringArray::from_iter_values(
+            r.iter().map(|x| x.reason.as_str()),
+        )),
+        Arc::new(StringArray::from_iter_values(
+            r.iter().map(|x| x.detail.as_str()),
+        )),
+    ];
+    RecordBatch::try_new(REJECTED_TABLE.arrow_schema(), cols)
+        .expect("rejected columns match their schema")
+}

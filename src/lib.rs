@@ -1,0 +1,15 @@
+//! rinspipe: a pipeline for recorded logs of two rotating inertial navigation systems (RINS).
+//!
+//! Data flow: `log` (sources: MCAP framing, text formats) → `schema` (message layouts, tables)
+//! → `ingest` (accounting, QC via `qc`, Parquet via `dataset`) → later stages (replay, report).
+//! The numerical core (`nav`, `qc` detectors) does no I/O.
+
+pub mod dataset;
+pub mod ingest;
+pub mod inspect;
+pub mod log;
+pub mod nav;
+pub mod qc;
+pub mod schema;
+pub mod sim;
+pub mod time;

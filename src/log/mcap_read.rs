@@ -1,0 +1,843 @@
+//! MCAP framing that survives damaged files and says where every byte went.
+//!
+//! The `mcap` crate's readers stop at the first damaged record and do not tell the byte offset
+//! of a message, so this module frames the file itself (the format is a flat sequence of
+//! `opcode u8, length u64, body` records, chunks holding the same inside) and uses
+//! `mcap::parse_record` for the record bodies. Every length is checked against the file size
+//! before anything is allocated. When the summary section is readable, its chunk index lets the
+//! scan resynchronise past a record whose length is corrupt (indexed reading); without it the
+//! scan is purely linear and stops at the first unframeable record, reporting the tail.
+//!
+//! Outcome of a scan: every message handed to the [`Visitor`] with its location, plus a
+//! [`FileScan`] holding the byte ranges that could not be framed and the time they cover.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::ops::ControlFlow;
+use std::path::Path;
+
+use mcap::records::{self, Record};
+use serde::Serialize;
+
+/// `\x89MCAP0\r\n`
+pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+const OP_HEADER: u8 = 0x01;
+const OP_FOOTER: u8 = 0x02;
+const OP_SCHEMA: u8 = 0x03;
+const OP_CHANNEL: u8 = 0x04;
+const OP_MESSAGE: u8 = 0x05;
+const OP_CHUNK: u8 = 0x06;
+const OP_MESSAGE_INDEX: u8 = 0x07;
+const OP_CHUNK_INDEX: u8 = 0x08;
+const OP_STATISTICS: u8 = 0x0B;
+const OP_METADATA: u8 = 0x0C;
+const OP_DATA_END: u8 = 0x0F;
+/// Message record header: channel u16, sequence u32, log_time u64, publish_time u64.
+const MESSAGE_HEADER_LEN: usize = 22;
+/// A chunk may not claim to decompress to more than this many times its compressed size
+/// (zstd's best case on constant data is ~ 1:10000; our messages compress ~1:2). Guards the
+/// allocation against a hostile `uncompressed_size`.
+const MAX_CHUNK_EXPANSION: u64 = 1 << 12;
+/// Largest chunk we decompress in memory.
+const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 32;
+
+/// Errors that end the scan of a file before any message can be read from it.
+#[derive(Debug, thiserror::Error)]
+pub enum McapReadError {
+    #[error("{path}: cannot read: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: empty file (0 bytes)")]
+    Empty { path: String },
+    #[error("{path}: not an MCAP file: byte 0 holds {found:02x?}, expected the MCAP magic 89 4d 43 41 50 30 0d 0a")]
+    NotMcap { path: String, found: Vec<u8> },
+}
+
+/// Where a message came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Location {
+    /// Offset of the top-level record (the chunk, for messages inside one).
+    pub byte_offset: u64,
+    /// Offset of the message record inside the decompressed chunk.
+    pub offset_in_chunk: Option<u64>,
+    /// Recovered from a chunk whose CRC could not be checked (truncated / unclosed).
+    pub unverified: bool,
+}
+
+/// A channel as declared in the log, with its schema resolved.
+#[derive(Debug, Clone, Serialize)]
+pub struct ChannelInfo {
+    pub id: u16,
+    pub topic: String,
+    pub message_encoding: String,
+    pub schema_name: String,
+    pub schema_encoding: String,
+    #[serde(skip)]
+    pub schema_data: Vec<u8>,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// A message as framed.
+#[derive(Debug)]
+pub struct RawMessage<'a> {
+    pub channel_id: u16,
+    pub sequence: u32,
+    pub log_time: u64,
+    pub publish_time: u64,
+    pub data: &'a [u8],
+    pub loc: Location,
+}
+
+/// What the scan reports to its user, in file order.
+pub trait Visitor {
+    fn channel(&mut self, _ch: &ChannelInfo) {}
+    fn metadata(&mut self, _name: &str, _map: &BTreeMap<String, String>) {}
+    /// `channel` is `None` when the message names a channel id that was never declared.
+    fn message(&mut self, channel: Option<&ChannelInfo>, msg: RawMessage<'_>) -> ControlFlow<()>;
+    /// Bytes of the file consumed so far.
+    fn progress(&mut self, _bytes: u64) {}
+}
+
+/// A byte range that could not be framed or decoded at record level.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct DamagedRange {
+    pub start: u64,
+    pub end: u64,
+    /// `truncated_record`, `truncated_chunk`, `unclosed_chunk`, `bad_chunk_crc`,
+    /// `chunk_decompression`, `unsupported_compression`, `bad_record_length`, `bad_record`.
+    pub kind: String,
+    pub detail: String,
+    /// Log-time range the range covers, when known (from the chunk header or neighbours).
+    pub log_time_start: Option<u64>,
+    pub log_time_end: Option<u64>,
+    /// Messages known to be lost in the range, per channel id (from message indexes / chunk).
+    pub messages_lost: BTreeMap<u16, u64>,
+    /// Messages recovered from the range anyway (flagged unverified).
+    pub messages_recovered: u64,
+}
+
+/// Everything the scan learnt about one file.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct FileScan {
+    pub file_size: u64,
+    pub profile: Option<String>,
+    pub library: Option<String>,
+    pub has_summary: bool,
+    /// Why the summary was not used, when the file has a footer but no usable summary.
+    pub summary_problem: Option<String>,
+    pub data_end_seen: bool,
+    pub chunks: u64,
+    /// Chunk count per compression ("" = none).
+    pub compression: BTreeMap<String, u64>,
+    /// Messages framed per channel id.
+    pub messages_framed: BTreeMap<u16, u64>,
+    /// Message counts per channel id from the summary's statistics record.
+    pub summary_message_counts: Option<BTreeMap<u16, u64>>,
+    pub damaged: Vec<DamagedRange>,
+    /// Bytes consumed by the scan (equals file size on a complete scan).
+    pub bytes_scanned: u64,
+    /// Scan stopped early at the visitor's request.
+    pub stopped_early: bool,
+}
+
+struct Summary {
+    chunk_starts: Vec<u64>,
+    counts: Option<BTreeMap<u16, u64>>,
+    data_end: u64,
+}
+
+/// Sequential reader with an exact position.
+struct Src {
+    r: BufReader<File>,
+    pos: u64,
+    size: u64,
+}
+
+impl Src {
+    fn read_exact(&mut self, buf: &mut [u8]) -> std::io::Result<()> {
+        self.r.read_exact(buf)?;
+        self.pos += buf.len() as u64;
+        Ok(())
+    }
+    fn seek(&mut self, pos: u64) -> std::io::Result<()> {
+        if pos != self.pos {
+            let delta = pos as i64 - self.pos as i64;
+            self.r.seek_relative(delta)?;
+            self.pos = pos;
+        }
+        Ok(())
+    }
+    fn read_vec(&mut self, buf: &mut Vec<u8>, n: u64) -> std::io::Result<()> {
+        buf.clear();
+        buf.resize(n as usize, 0);
+        self.read_exact(buf)
+    }
+}
+
+fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
+    let size = src.size;
+    if size < 8 + 9 + 20 + 8 + 8 {
+        return Ok(None);
+    }
+    let mut tail = [0u8; 37];
+    let tail_start = size - 37;
+    src.seek(tail_start).map_err(|e| e.to_string())?;
+    src.read_exact(&mut tail).map_err(|e| e.to_string())?;
+    if &tail[29..37] != MAGIC {
+        return Ok(None); // no footer: truncated or still being written
+    }
+    if tail[0] != OP_FOOTER || u64::from_le_bytes(tail[1..9].try_into().unwrap_or_default()) != 20 {
+        return Err(format!(
+            "end magic present but no footer record at byte {tail_start}"
+        ));
+    }
+    let summary_start = u64::from_le_bytes(tail[9..17].try_into().unwrap_or_default());
+    if summary_start == 0 {
+        return Ok(Some(Summary {
+            chunk_starts: vec![],
+            counts: None,
+            data_end: tail_start,
+        }));
+    }
+    if summary_start < 8 || summary_start > tail_start {
+        return Err(format!("footer at byte {tail_start} points its summary to byte {summary_start}, outside the file"));
+    }
+    let mut buf = Vec::new();
+    src.seek(summary_start).map_err(|e| e.to_string())?;
+    src.read_vec(&mut buf, tail_start - summary_start)
+        .map_err(|e| e.to_string())?;
+    let mut chunk_starts = Vec::new();
+    let mut counts = None;
+    let mut at = 0usize;
+    while at < buf.len() {
+        let (op, len) = match record_head(&buf[at..]) {
+            Some(h) => h,
+            None => {
+                return Err(format!(
+                    "summary record at byte {} is cut off",
+                    summary_start + at as u64
+                ))
+            }
+        };
+        let body_start = at + 9;
+        let body_end = body_start
+            .checked_add(len as usize)
+            .filter(|e| *e <= buf.len() && len <= buf.len() as u64);
+        let Some(body_end) = body_end else {
+            return Err(format!(
+                "summary record at byte {} has length {len} beyond the summary",
+                summary_start + at as u64
+            ));
+        };
+        let body = &buf[body_start..body_end];
+        match op {
+            OP_CHUNK_INDEX => match mcap::parse_record(op, body) {
+                Ok(Record::ChunkIndex(ci)) => chunk_starts.push(ci.chunk_start_offset),
+                _ => {
+                    return Err(format!(
+                        "bad chunk index at byte {}",
+                        summary_start + at as u64
+                    ))
+                }
+            },
+            OP_STATISTICS => match mcap::parse_record(op, body) {
+                Ok(Record::Statistics(s)) => counts = Some(s.channel_message_counts),
+                _ => {
+                    return Err(format!(
+                        "bad statistics record at byte {}",
+                        summary_start + at as u64
+                    ))
+                }
+            },
+            _ => {}
+        }
+        at = body_end;
+    }
+    chunk_starts.sort_unstable();
+    Ok(Some(Summary {
+        chunk_starts,
+        counts,
+        data_end: summary_start,
+    }))
+}
+
+fn record_head(b: &[u8]) -> Option<(u8, u64)> {
+    if b.len() < 9 {
+        return None;
+    }
+    Some((b[0], u64::from_le_bytes(b[1..9].try_into().ok()?)))
+}
+
+fn opcode_name(op: u8) -> &'static str {
+    match op {
+        OP_HEADER => "header",
+        OP_FOOTER => "footer",
+        OP_SCHEMA => "schema",
+        OP_CHANNEL => "channel",
+        OP_MESSAGE => "message",
+        OP_CHUNK => "chunk",
+        OP_MESSAGE_INDEX => "message index",
+        OP_CHUNK_INDEX => "chunk index",
+        0x09 => "attachment",
+        0x0A => "attachment index",
+        OP_STATISTICS => "statistics",
+        OP_METADATA => "metadata",
+        0x0D => "metadata index",
+        0x0E => "summary offset",
+        OP_DATA_END => "data end",
+        _ => "unknown",
+    }
+}
+
+/// Schemas and channels seen so far.
+#[derive(Default)]
+struct Registry {
+    schemas: BTreeMap<u16, (String, String, Vec<u8>)>,
+    channels: BTreeMap<u16, ChannelInfo>,
+}
+
+/// Scans one MCAP file and hands every message to `v`.
+pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError> {
+    let p = path.display().to_string();
+    let io = |source| McapReadError::Io {
+        path: p.clone(),
+        source,
+    };
+    let file = File::open(path).map_err(io)?;
+    let size = file.metadata().map_err(io)?.len();
+    if size == 0 {
+        return Err(McapReadError::Empty { path: p });
+    }
+    let mut src = Src {
+        r: BufReader::with_capacity(1 << 20, file),
+        pos: 0,
+        size,
+    };
+    let mut magic = vec![0u8; size.min(8) as usize];
+    src.read_exact(&mut magic).map_err(io)?;
+    if magic.as_slice() != MAGIC {
+        return Err(McapReadError::NotMcap {
+            path: p,
+            found: magic,
+        });
+    }
+    let mut out = FileScan {
+        file_size: size,
+        ..Default::default()
+    };
+    let summary = match read_summary(&mut src) {
+        Ok(s) => s,
+        Err(problem) => {
+            out.summary_problem = Some(problem);
+            None
+        }
+    };
+    out.has_summary = summary.is_some();
+    out.summary_message_counts = summary.as_ref().and_then(|s| s.counts.clone());
+    let data_end = summary.as_ref().map(|s| s.data_end).unwrap_or(size);
+    src.seek(8).map_err(io)?;
+
+    let mut reg = Registry::default();
+    let mut buf: Vec<u8> = Vec::new();
+    let mut chunk_buf: Vec<u8> = Vec::new();
+    let mut zstd_dec = zstd::bulk::Decompressor::new().map_err(io)?;
+    // Index into out.damaged of a chunk whose messages were lost; message index records that
+    // follow it count those messages.
+    let mut lost_chunk: Option<usize> = None;
+    let mut last_log_time: Option<u64> = None;
+
+    'records: while src.pos < data_end {
+        let off = src.pos;
+        v.progress(off);
+        if data_end - off < 9 {
+            out.damaged.push(DamagedRange {
+                start: off,
+                end: size,
+                kind: "truncated_record".into(),
+                detail: format!(
+                    "{} bytes left at byte {off}, too few for a record header",
+                    data_end - off
+                ),
+                log_time_start: last_log_time,
+                log_time_end: None,
+                messages_lost: BTreeMap::new(),
+                messages_recovered: 0,
+            });
+            break;
+        }
+        let mut head = [0u8; 9];
+        src.read_exact(&mut head).map_err(io)?;
+        let op = head[0];
+        let len = u64::from_le_bytes(head[1..9].try_into().unwrap_or_default());
+        let avail = data_end - off - 9;
+        if len > avail {
+            // The record claims more bytes than the file has: truncated tail, unclosed chunk,
+            // or a corrupt length. Resynchronise at the next indexed chunk when we can.
+            let next_chunk = summary
+                .as_ref()
+                .and_then(|s| s.chunk_starts.iter().copied().find(|&c| c > off));
+            if let Some(next) = next_chunk {
+                out.damaged.push(DamagedRange {
+                    start: off,
+                    end: next,
+                    kind: "bad_record_length".into(),
+                    detail: format!(
+                        "{} record at byte {off} claims {len} bytes, only {avail} remain; resumed at the next indexed chunk (byte {next})",
+                        opcode_name(op)
+                    ),
+                    log_time_start: last_log_time,
+                    log_time_end: None,
+                    messages_lost: BTreeMap::new(),
+                    messages_recovered: 0,
+                });
+                src.seek(next).map_err(io)?;
+                continue;
+            }
+            if op == OP_CHUNK {
+                src.read_vec(&mut buf, avail).map_err(io)?;
+                let unclosed = len == u64::MAX;
+                let d = recover_partial_chunk(
+                    off,
+                    &buf,
+                    unclosed,
+                    &mut chunk_buf,
+                    &mut reg,
+                    &mut out,
+                    v,
+                    &mut last_log_time,
+                );
+                out.damaged.push(d);
+            } else {
+                out.damaged.push(DamagedRange {
+                    start: off,
+                    end: size,
+                    kind: "truncated_record".into(),
+                    detail: format!("{} record at byte {off} claims {len} bytes, only {avail} remain (file truncated)", opcode_name(op)),
+                    log_time_start: last_log_time,
+                    log_time_end: None,
+                    messages_lost: BTreeMap::new(),
+                    messages_recovered: 0,
+                });
+            }
+            src.pos = size;
+            break;
+        }
+        let end = off + 9 + len;
+        match op {
+            OP_CHUNK => {
+                out.chunks += 1;
+                src.read_vec(&mut buf, len).map_err(io)?;
+                lost_chunk = None;
+                match read_chunk(off, &buf, &mut zstd_dec, &mut chunk_buf) {
+                    Ok(hdr) => {
+                        *out.compression.entry(hdr.compression.clone()).or_default() += 1;
+                        let flow = walk_records(
+                            off,
+                            &chunk_buf,
+                            true,
+                            false,
+                            &mut reg,
+                            &mut out,
+                            v,
+                            &mut last_log_time,
+                        );
+                        if flow.is_break() {
+                            out.stopped_early = true;
+                            break 'records;
+                        }
+                    }
+                    Err(mut d) => {
+                        d.end = end;
+                        if let Some(hdr) = parse_chunk_header(&buf) {
+                            *out.compression.entry(hdr.compression.clone()).or_default() += 1;
+                        }
+                        lost_chunk = Some(out.damaged.len());
+                        out.damaged.push(d);
+                    }
+                }
+            }
+            OP_MESSAGE_INDEX => {
+                src.read_vec(&mut buf, len).map_err(io)?;
+                if let Some(i) = lost_chunk {
+                    if let Ok(Record::MessageIndex(mi)) = mcap::parse_record(op, &buf) {
+                        *out.damaged[i]
+                            .messages_lost
+                            .entry(mi.channel_id)
+                            .or_default() += mi.records.len() as u64;
+                    }
+                }
+            }
+            OP_DATA_END => {
+                out.data_end_seen = true;
+                src.seek(end).map_err(io)?;
+                break;
+            }
+            OP_FOOTER => {
+                src.seek(end).map_err(io)?;
+                break;
+            }
+            OP_HEADER | OP_SCHEMA | OP_CHANNEL | OP_MESSAGE | OP_METADATA => {
+                src.read_vec(&mut buf, len).map_err(io)?;
+                // Re-frame the single record so top-level and in-chunk records share one path.
+                let mut framed = Vec::with_capacity(9 + buf.len());
+                framed.extend_from_slice(&head);
+                framed.extend_from_slice(&buf);
+                if walk_records(
+                    off,
+                    &framed,
+                    false,
+                    false,
+                    &mut reg,
+                    &mut out,
+                    v,
+                    &mut last_log_time,
+                )
+                .is_break()
+                {
+                    out.stopped_early = true;
+                    break 'records;
+                }
+            }
+            _ => {
+                // Attachments, indexes and unknown opcodes carry no messages.
+                src.seek(end).map_err(io)?;
+            }
+        }
+        if src.pos != end {
+            src.seek(end).map_err(io)?;
+        }
+    }
+    out.bytes_scanned = if out.stopped_early { src.pos } else { size };
+    v.progress(out.bytes_scanned);
+    Ok(out)
+}
+
+struct ChunkHead {
+    message_start_time: u64,
+    message_end_time: u64,
+    uncompressed_size: u64,
+    uncompressed_crc: u32,
+    compression: String,
+    /// Offset of the compressed records inside the chunk body.
+    records_at: usize,
+    records_len: u64,
+}
+
+fn parse_chunk_header(body: &[u8]) -> Option<ChunkHead> {
+    let u64_at = |o: usize| {
+        body.get(o..o + 8)
+            .and_then(|s| s.try_into().ok())
+            .map(u64::from_le_bytes)
+    };
+    let message_start_time = u64_at(0)?;
+    let message_end_time = u64_at(8)?;
+    let uncompressed_size = u64_at(16)?;
+    let uncompressed_crc = u32::from_le_bytes(body.get(24..28)?.try_into().ok()?);
+    let clen = u32::from_le_bytes(body.get(28..32)?.try_into().ok()?) as usize;
+    let compression =
+        String::from_utf8_lossy(body.get(32..32usize.checked_add(clen)?)?).into_owned();
+    let records_len = u64_at(32 + clen)?;
+    Some(ChunkHead {
+        message_start_time,
+        message_end_time,
+        uncompressed_size,
+        uncompressed_crc,
+        compression,
+        records_at: 32 + clen + 8,
+        records_len,
+    })
+}
+
+fn damaged(off: u64, kind: &str, detail: String, hdr: Option<&ChunkHead>) -> DamagedRange {
+    DamagedRange {
+        start: off,
+        end: off,
+        kind: kind.into(),
+        detail,
+        log_time_start: hdr.map(|h| h.message_start_time),
+        log_time_end: hdr.map(|h| h.message_end_time),
+        messages_lost: BTreeMap::new(),
+        messages_recovered: 0,
+    }
+}
+
+/// Decompresses a complete chunk into `out` and checks its CRC.
+fn read_chunk(
+    off: u64,
+    body: &[u8],
+    zstd_dec: &mut zstd::bulk::Decompressor<'_>,
+    out: &mut Vec<u8>,
+) -> Result<ChunkHead, DamagedRange> {
+    let hdr = parse_chunk_header(body).ok_or_else(|| {
+        damaged(
+            off,
+            "bad_record",
+            format!("chunk at byte {off}: header is cut off or malformed"),
+            None,
+        )
+    })?;
+    let avail = (body.len() - hdr.records_at.min(body.len())) as u64;
+    if hdr.records_len > avail {
+        return Err(damaged(
+            off,
+            "bad_record",
+            format!(
+                "chunk at byte {off}: records length {} exceeds the chunk ({avail} bytes)",
+                hdr.records_len
+            ),
+            Some(&hdr),
+        ));
+    }
+    let compressed = &body[hdr.records_at..hdr.records_at + hdr.records_len as usize];
+    let limit = (hdr.records_len.saturating_mul(MAX_CHUNK_EXPANSION))
+        .max(1 << 20)
+        .min(MAX_CHUNK_UNCOMPRESSED);
+    if hdr.uncompressed_size > limit {
+        return Err(damaged(
+            off,
+            "bad_record",
+            format!(
+                "chunk at byte {off}: claims {} uncompressed bytes from {} compressed",
+                hdr.uncompressed_size, hdr.records_len
+            ),
+            Some(&hdr),
+        ));
+    }
+    out.clear();
+    match hdr.compression.as_str() {
+        "" => out.extend_from_slice(compressed),
+        "zstd" => {
+            out.reserve(hdr.uncompressed_size as usize);
+            if let Err(e) = zstd_dec.decompress_to_buffer(compressed, out) {
+                return Err(damaged(
+                    off,
+                    "chunk_decompression",
+                    format!("chunk at byte {off}: zstd: {e}"),
+                    Some(&hdr),
+                ));
+            }
+        }
+        "lz4" => {
+            out.reserve(hdr.uncompressed_size as usize);
+            let res = lz4::Decoder::new(compressed).and_then(|d| {
+                d.take(hdr.uncompressed_size.saturating_add(1))
+                    .read_to_end(out)
+            });
+            if let Err(e) = res {
+                return Err(damaged(
+                    off,
+                    "chunk_decompression",
+                    format!("chunk at byte {off}: lz4: {e}"),
+                    Some(&hdr),
+                ));
+            }
+        }
+        other => {
+            return Err(damaged(
+                off,
+                "unsupported_compression",
+                format!(
+                    "chunk at byte {off}: compression {other:?} is not supported (zstd, lz4, none)"
+                ),
+                Some(&hdr),
+            ))
+        }
+    }
+    if out.len() as u64 != hdr.uncompressed_size {
+        return Err(damaged(
+            off,
+            "chunk_decompression",
+            format!(
+                "chunk at byte {off}: decompressed to {} bytes, header says {}",
+                out.len(),
+                hdr.uncompressed_size
+            ),
+            Some(&hdr),
+        ));
+    }
+    if hdr.uncompressed_crc != 0 {
+        let crc = crc32fast::hash(out);
+        if crc != hdr.uncompressed_crc {
+            return Err(damaged(
+                off,
+                "bad_chunk_crc",
+                format!("chunk at byte {off}: CRC {crc:08x} of the decompressed records, header says {:08x}", hdr.uncompressed_crc),
+                Some(&hdr),
+            ));
+        }
+    }
+    Ok(hdr)
+}
+
+/// Recovers what can be read from a chunk cut off by the end of the file.
+#[allow(clippy::too_many_arguments)]
+fn recover_partial_chunk(
+    off: u64,
+    body: &[u8],
+    unclosed: bool,
+    scratch: &mut Vec<u8>,
+    reg: &mut Registry,
+    out: &mut FileScan,
+    v: &mut dyn Visitor,
+    last_log_time: &mut Option<u64>,
+) -> DamagedRange {
+    let kind = if unclosed {
+        "unclosed_chunk"
+    } else {
+        "truncated_chunk"
+    };
+    let what = if unclosed {
+        "was never closed (record length u64::MAX)"
+    } else {
+        "is cut off by the end of the file"
+    };
+    let end = off + 9 + body.len() as u64;
+    let Some(hdr) = parse_chunk_header(body) else {
+        let mut d = damaged(
+            off,
+            kind,
+            format!("chunk at byte {off} {what}; its header is incomplete, nothing recovered"),
+            None,
+        );
+        d.end = end;
+        d.log_time_start = *last_log_time;
+        return d;
+    };
+    *out.compression.entry(hdr.compression.clone()).or_default() += 1;
+    out.chunks += 1;
+    let compressed = &body[hdr.records_at.min(body.len())..];
+    let compressed = &compressed[..compressed.len().min(hdr.records_len as usize)];
+    scratch.clear();
+    let cap = (compressed.len() as u64)
+        .saturating_mul(MAX_CHUNK_EXPANSION)
+        .min(MAX_CHUNK_UNCOMPRESSED);
+    // Streaming decoders give every byte they can before the cut; the error at the cut is expected.
+    let _ = match hdr.compression.as_str() {
+        "" => {
+            scratch.extend_from_slice(compressed);
+            Ok(0)
+        }
+        "zstd" => zstd::stream::read::Decoder::new(compressed)
+            .and_then(|d| d.take(cap).read_to_end(scratch)),
+        "lz4" => lz4::Decoder::new(compressed).and_then(|d| d.take(cap).read_to_end(scratch)),
+        _ => Ok(0),
+    };
+    let before: u64 = out.messages_framed.values().sum();
+    let _ = walk_records(off, scratch, true, true, reg, out, v, last_log_time);
+    let recovered = out.messages_framed.values().sum::<u64>() - before;
+    let mut d = damaged(
+        off,
+        kind,
+        format!(
+            "chunk at byte {off} {what}; {recovered} messages recovered from {} of {} decompressed bytes (CRC not checkable, rows flagged unverified)",
+            scratch.len(),
+            hdr.uncompressed_size
+        ),
+        Some(&hdr),
+    );
+    d.end = end;
+    d.log_time_start = (*last_log_time).or(Some(hdr.message_start_time));
+    d.messages_recovered = recovered;
+    d
+}
+
+/// Walks the records of a chunk (or one re-framed top-level record).
+#[allow(clippy::too_many_arguments)]
+fn walk_records(
+    off: u64,
+    data: &[u8],
+    in_chunk: bool,
+    unverified: bool,
+    reg: &mut Registry,
+    out: &mut FileScan,
+    v: &mut dyn Visitor,
+    last_log_time: &mut Option<u64>,
+) -> ControlFlow<()> {
+    let mut at = 0usize;
+    while at < data.len() {
+        let Some((op, len)) = record_head(&data[at..]) else {
+            break;
+        };
+        let body_start = at + 9;
+        let Some(body_end) = body_start
+            .checked_add(len as usize)
+            .filter(|e| *e <= data.len() && len <= data.len() as u64)
+        else {
+            break; // cut off: only possible in recovered chunks (complete ones passed their CRC)
+        };
+        let body = &data[body_start..body_end];
+        match op {
+            OP_MESSAGE if body.len() >= MESSAGE_HEADER_LEN => {
+                let channel_id = u16::from_le_bytes([body[0], body[1]]);
+                let sequence = u32::from_le_bytes(body[2..6].try_into().unwrap_or_default());
+                let log_time = u64::from_le_bytes(body[6..14].try_into().unwrap_or_default());
+                let publish_time = u64::from_le_bytes(body[14..22].try_into().unwrap_or_default());
+                *out.messages_framed.entry(channel_id).or_default() += 1;
+                *last_log_time = Some(log_time);
+                let loc = Location {
+                    byte_offset: off,
+                    offset_in_chunk: if in_chunk { Some(at as u64) } else { None },
+                    unverified,
+                };
+                let msg = RawMessage {
+                    channel_id,
+                    sequence,
+                    log_time,
+                    publish_time,
+                    data: &body[MESSAGE_HEADER_LEN..],
+                    loc,
+                };
+                v.message(reg.channels.get(&channel_id), msg)?;
+            }
+            OP_SCHEMA => {
+                if let Ok(Record::Schema { header, data }) = mcap::parse_record(op, body) {
+                    reg.schemas
+                        .insert(header.id, (header.name, header.encoding, data.into_owned()));
+                }
+            }
+            OP_CHANNEL => {
+                if let Ok(Record::Channel(c)) = mcap::parse_record(op, body) {
+                    let ch = channel_info(&reg.schemas, c);
+                    v.channel(&ch);
+                    reg.channels.insert(ch.id, ch);
+                }
+            }
+            OP_METADATA => {
+                if let Ok(Record::Metadata(m)) = mcap::parse_record(op, body) {
+                    v.metadata(&m.name, &m.metadata);
+                }
+            }
+            OP_HEADER => {
+                if let Ok(Record::Header(h)) = mcap::parse_record(op, body) {
+                    out.profile = Some(h.profile);
+                    out.library = Some(h.library);
+                }
+            }
+            _ => {}
+        }
+        at = body_end;
+    }
+    ControlFlow::Continue(())
+}
+
+fn channel_info(
+    schemas: &BTreeMap<u16, (String, String, Vec<u8>)>,
+    c: records::Channel,
+) -> ChannelInfo {
+    let (schema_name, schema_encoding, schema_data) = schemas
+        .get(&c.schema_id)
+        .map(|(n, e, d)| (n.clone(), e.clone(), d.clone()))
+        .unwrap_or_else(|| (String::new(), String::new(), Vec::new()));
+    ChannelInfo {
+        id: c.id,
+        topic: c.topic,
+        message_encoding: c.message_encoding,
+        schema_name,
+        schema_encoding,
+        schema_data,
+        metadata: c.metadata,
+    }
+}

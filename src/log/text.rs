@@ -1,0 +1,381 @@
+//! Text IMU formats read into the same tables as MCAP logs:
+//! - PSINS compact SIMU format (`.imu`): comment lines `%`, three header rows, then integer
+//!   counts `gx gy gz ax ay az` per sample, body frame right-forward-up.
+//! - KF-GINS IMU text: `t dθx dθy dθz dvx dvy dvz` (s, rad, m/s), body frame forward-right-down,
+//!   converted here to right-forward-up.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::schema::messages::ImuIncrement;
+
+/// Radians per arcsecond: π / (180·3600).
+pub const RAD_PER_ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TextError {
+    #[error("{path}: cannot read: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}:{line} (byte {offset}): {what}")]
+    Header {
+        path: String,
+        line: u64,
+        offset: u64,
+        what: String,
+    },
+    #[error("{path}: empty file")]
+    Empty { path: String },
+}
+
+/// A data line that could not be used.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TextReject {
+    pub line: u64,
+    pub byte_offset: u64,
+    pub reason: &'static str,
+    pub detail: String,
+}
+
+/// What a text reader hands its caller, in file order.
+pub enum TextEvent {
+    Sample(ImuIncrement),
+    Reject(TextReject),
+}
+
+/// The PSINS header rows.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct PsinsHeader {
+    /// pitch, roll, yaw (deg; PSINS yaw is counter-clockwise from north) — "maybe inaccurate".
+    pub att0_deg: [f64; 3],
+    /// VE, VN, VU (m/s).
+    pub vel0_enu_mps: [f64; 3],
+    pub lat0_deg: f64,
+    pub lon0_deg: f64,
+    pub h0_m: f64,
+    pub t0_s: f64,
+    pub ts_ms: f64,
+    pub g_mps2: f64,
+    /// Gyro scale factors, arcsec per count.
+    pub gyro_arcsec_per_count: [f64; 3],
+    /// Accelerometer scale factors, µg·s per count.
+    pub accel_ugs_per_count: [f64; 3],
+    /// The same as rad and m/s per count, as applied.
+    pub rad_per_count: [f64; 3],
+    pub mps_per_count: [f64; 3],
+    pub t0_ns: i64,
+    pub ts_ns: i64,
+    pub comments: Vec<String>,
+}
+
+fn parse_floats(s: &str) -> Option<Vec<f64>> {
+    s.split_whitespace()
+        .map(|t| t.parse::<f64>().ok())
+        .collect()
+}
+
+/// Reads a PSINS `.imu` file; sample k (1-based) is stamped t0 + k·ts and covers (t_{k-1}, t_k].
+pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHeader, TextError> {
+    let p = path.display().to_string();
+    let io = |source| TextError::Io {
+        path: p.clone(),
+        source,
+    };
+    let mut r = BufReader::with_capacity(1 << 16, File::open(path).map_err(io)?);
+    let mut line = String::new();
+    let mut offset = 0u64;
+    let mut lineno = 0u64;
+    let mut comments = Vec::new();
+    let mut header: Vec<Vec<f64>> = Vec::new();
+    let mut hdr: Option<PsinsHeader> = None;
+    let mut k: i64 = 0;
+    loop {
+        line.clear();
+        let n = r.read_line(&mut line).map_err(io)?;
+        if n == 0 {
+            break;
+        }
+        lineno += 1;
+        let at = offset;
+        offset += n as u64;
+        let t = line.trim();
+        if t.is_empty() {
+            continue;
+        }
+        if let Some(c) = t.strip_prefix('%') {
+            if hdr.is_none() {
+                comments.push(c.trim().to_string());
+                continue;
+            }
+        }
+        let Some(h) = hdr.as_ref() else {
+            let v = parse_floats(t)
+                .filter(|v| v.len() == 6)
+                .ok_or_else(|| TextError::Header {
+                    path: p.clone(),
+                    line: lineno,
+                    offset: at,
+                    what: format!(
+                        "PSINS header row {} must hold 6 numbers, found {t:?}",
+                        header.len() + 1
+                    ),
+                })?;
+            header.push(v);
+            if header.len() == 3 {
+                hdr = Some(psins_header(
+                    &p,
+                    lineno,
+                    at,
+                    &header,
+                    std::mem::take(&mut comments),
+                )?);
+            }
+            continue;
+        };
+        let mut counts = [0i64; 6];
+        let mut bad = None;
+        let mut cols = 0;
+        for (i, tok) in t.split_whitespace().enumerate() {
+            cols += 1;
+            if i < 6 {
+                match tok.parse::<i64>() {
+                    Ok(c) if c.unsigned_abs() < (1u64 << 53) => counts[i] = c,
+                    _ => bad = Some(format!("column {} is {tok:?}, not an integer count", i + 1)),
+                }
+            }
+        }
+        if bad.is_none() && cols != 6 {
+            bad = Some(format!("{cols} columns, expected 6 (gx gy gz ax ay az)"));
+        }
+        k += 1;
+        if let Some(detail) = bad {
+            on(TextEvent::Reject(TextReject {
+                line: lineno,
+                byte_offset: at,
+                reason: "parse_error",
+                detail,
+            }));
+            continue;
+        }
+        let c = counts.map(|c| c as f64);
+        on(TextEvent::Sample(ImuIncrement {
+            t_ns: h.t0_ns + k * h.ts_ns,
+            seq: k as u64,
+            dtheta_rad: [
+                c[0] * h.rad_per_count[0],
+                c[1] * h.rad_per_count[1],
+                c[2] * h.rad_per_count[2],
+            ],
+            dv_mps: [
+                c[3] * h.mps_per_count[0],
+                c[4] * h.mps_per_count[1],
+                c[5] * h.mps_per_count[2],
+            ],
+            status: 0,
+        }));
+    }
+    hdr.ok_or_else(|| {
+        if offset == 0 {
+            TextError::Empty { path: p.clone() }
+        } else {
+            TextError::Header {
+                path: p.clone(),
+                line: lineno,
+                offset,
+                what: "file ends before the 3 PSINS header rows".into(),
+            }
+        }
+    })
+}
+
+fn psins_header(
+    p: &str,
+    line: u64,
+    offset: u64,
+    h: &[Vec<f64>],
+    comments: Vec<String>,
+) -> Result<PsinsHeader, TextError> {
+    let bad = |what: String| TextError::Header {
+        path: p.to_string(),
+        line,
+        offset,
+        what,
+    };
+    let (r1, r2, r3) = (&h[0], &h[1], &h[2]);
+    let ts_ms = r2[4];
+    if !(ts_ms.is_finite() && ts_ms > 0.0) {
+        return Err(bad(format!("sampling interval {ts_ms} ms is not positive")));
+    }
+    let g = r2[5];
+    let t0_ns = (r2[3] * 1e9).round();
+    let ts_ns = (ts_ms * 1e6).round();
+    if (ts_ns - ts_ms * 1e6).abs() > 1e-3 {
+        return Err(bad(format!(
+            "sampling interval {ts_ms} ms is not a whole number of ns"
+        )));
+    }
+    let gf = [r3[0], r3[1], r3[2]];
+    let af = [r3[3], r3[4], r3[5]];
+    Ok(PsinsHeader {
+        att0_deg: [r1[0], r1[1], r1[2]],
+        vel0_enu_mps: [r1[3], r1[4], r1[5]],
+        lat0_deg: r2[0],
+        lon0_deg: r2[1],
+        h0_m: r2[2],
+        t0_s: r2[3],
+        ts_ms,
+        g_mps2: g,
+        gyro_arcsec_per_count: gf,
+        accel_ugs_per_count: af,
+        rad_per_count: gf.map(|x| x * RAD_PER_ARCSEC),
+        // µg·s per count × g: PSINS scales accelerometer counts by its header g.
+        mps_per_count: af.map(|x| x * 1e-6 * g),
+        t0_ns: t0_ns as i64,
+        ts_ns: ts_ns as i64,
+        comments,
+    })
+}
+
+/// Parses a decimal number of seconds into integer nanoseconds without going through f64.
+pub fn parse_seconds_ns(s: &str) -> Option<i64> {
+    let (neg, s) = match s.strip_prefix('-') {
+        Some(r) => (true, r),
+        None => (false, s.strip_prefix('+').unwrap_or(s)),
+    };
+    let (int, frac) = s.split_once('.').unwrap_or((s, ""));
+    if int.is_empty() && frac.is_empty() {
+        return None;
+    }
+    if !int.bytes().all(|b| b.is_ascii_digit())
+        || !frac.bytes().all(|b| b.is_ascii_digit())
+        || frac.len() > 9
+    {
+        return None;
+    }
+    let i: i64 = if int.is_empty() { 0 } else { int.parse().ok()? };
+    let mut f: i64 = if frac.is_empty() {
+        0
+    } else {
+        frac.parse().ok()?
+    };
+    for _ in frac.len()..9 {
+        f *= 10;
+    }
+    let ns = i.checked_mul(1_000_000_000)?.checked_add(f)?;
+    Some(if neg { -ns } else { ns })
+}
+
+/// Reads KF-GINS IMU text (`t dθx dθy dθz dvx dvy dvz`, FRD) into RFU increments.
+/// Returns the number of data lines.
+pub fn read_kfgins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<u64, TextError> {
+    let p = path.display().to_string();
+    let io = |source| TextError::Io {
+        path: p.clone(),
+        source,
+    };
+    let mut r = BufReader::with_capacity(1 << 16, File::open(path).map_err(io)?);
+    let mut line = String::new();
+    let (mut offset, mut lineno, mut k) = (0u64, 0u64, 0u64);
+    loop {
+        line.clear();
+        let n = r.read_line(&mut line).map_err(io)?;
+        if n == 0 {
+            break;
+        }
+        lineno += 1;
+        let at = offset;
+        offset += n as u64;
+        let t = line.trim();
+        if t.is_empty() || t.starts_with('#') || t.starts_with('%') {
+            continue;
+        }
+        k += 1;
+        let toks: Vec<&str> = t
+            .split(|c: char| c.is_whitespace() || c == ',')
+            .filter(|s| !s.is_empty())
+            .collect();
+        let reject = |detail: String| {
+            TextEvent::Reject(TextReject {
+                line: lineno,
+                byte_offset: at,
+                reason: "parse_error",
+                detail,
+            })
+        };
+        if toks.len() != 7 {
+            on(reject(format!(
+                "{} columns, expected 7 (t dθx dθy dθz dvx dvy dvz)",
+                toks.len()
+            )));
+            continue;
+        }
+        let Some(t_ns) = parse_seconds_ns(toks[0]) else {
+            on(reject(format!(
+                "time {:?} is not a decimal number of seconds (≤ 9 decimals)",
+                toks[0]
+            )));
+            continue;
+        };
+        let vals: Option<Vec<f64>> = toks[1..].iter().map(|s| s.parse::<f64>().ok()).collect();
+        let Some(v) = vals else {
+            on(reject("a value is not a number".into()));
+            continue;
+        };
+        // FRD → RFU: x_rfu = y_frd, y_rfu = x_frd, z_rfu = −z_frd.
+        on(TextEvent::Sample(ImuIncrement {
+            t_ns,
+            seq: k,
+            dtheta_rad: [v[1], v[0], -v[2]],
+            dv_mps: [v[4], v[3], -v[5]],
+            status: 0,
+        }));
+    }
+    if offset == 0 {
+        return Err(TextError::Empty { path: p });
+    }
+    Ok(k)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    #[test]
+    fn seconds_parse_exactly() {
+        assert_eq!(parse_seconds_ns("1000.010"), Some(1_000_010_000_000));
+        assert_eq!(parse_seconds_ns("0.000000001"), Some(1));
+        assert_eq!(parse_seconds_ns("-1.5"), Some(-1_500_000_000));
+        assert_eq!(parse_seconds_ns("12"), Some(12_000_000_000));
+        assert_eq!(parse_seconds_ns("1.0000000001"), None);
+        assert_eq!(parse_seconds_ns("1e3"), None);
+        assert_eq!(parse_seconds_ns(""), None);
+    }
+
+    #[test]
+    fn kfgins_frd_becomes_rfu_and_bad_lines_are_rejected() {
+        let mut f = tempfile::NamedTempFile::new().unwrap();
+        writeln!(f, "# t dtheta dv").unwrap();
+        writeln!(f, "1000.01 1e-5 2e-5 3e-5 0.1 0.2 -0.098").unwrap();
+        writeln!(f, "1000.02 1e-5 2e-5").unwrap();
+        f.flush().unwrap();
+        let mut ev = Vec::new();
+        read_kfgins(f.path(), |e| ev.push(e)).unwrap();
+        assert_eq!(ev.len(), 2);
+        let TextEvent::Sample(s) = &ev[0] else {
+            panic!()
+        };
+        assert_eq!(s.t_ns, 1_000_010_000_000);
+        assert_eq!(s.dtheta_rad, [2e-5, 1e-5, -3e-5]);
+        assert_eq!(s.dv_mps, [0.2, 0.1, 0.098]);
+        let TextEvent::Reject(r) = &ev[1] else {
+            panic!()
+        };
+        assert_eq!((r.line, r.byte_offset, r.reason), (3, 52, "parse_error"));
+    }
+}

@@ -1,0 +1,4 @@
+//! Message layouts of the logs and schemas of the output tables, in one place.
+
+pub mod messages;
+pub mod tables;

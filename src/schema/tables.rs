@@ -1,0 +1,430 @@
+//! Output table schemas, in one place. `schemas/tables.json` is the committed machine-readable
+//! copy; integration tests check every written Parquet file against it.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use arrow_schema::{DataType, Field, Schema, TimeUnit};
+use serde::Serialize;
+
+/// Version of the table layouts (bumped on any column change).
+pub const TABLE_SCHEMA_VERSION: u32 = 1;
+
+/// Column types used in our tables (a small, reader-friendly subset of Arrow).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ColType {
+    Int64,
+    UInt32,
+    Float64,
+    Utf8,
+    /// TIMESTAMP(MICROS, UTC): Spark and DuckDB mishandle nanosecond UTC timestamps.
+    TimestampUsUtc,
+}
+
+impl ColType {
+    pub fn arrow(self) -> DataType {
+        match self {
+            ColType::Int64 => DataType::Int64,
+            ColType::UInt32 => DataType::UInt32,
+            ColType::Float64 => DataType::Float64,
+            ColType::Utf8 => DataType::Utf8,
+            ColType::TimestampUsUtc => {
+                DataType::Timestamp(TimeUnit::Microsecond, Some("UTC".into()))
+            }
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Column {
+    pub name: &'static str,
+    #[serde(rename = "type")]
+    pub ty: ColType,
+    pub nullable: bool,
+    pub unit: &'static str,
+    pub frame: &'static str,
+    pub description: &'static str,
+}
+
+const fn col(
+    name: &'static str,
+    ty: ColType,
+    nullable: bool,
+    unit: &'static str,
+    frame: &'static str,
+    description: &'static str,
+) -> Column {
+    Column {
+        name,
+        ty,
+        nullable,
+        unit,
+        frame,
+        description,
+    }
+}
+
+use ColType::*;
+
+const T_NS: Column = col(
+    "t_ns",
+    Int64,
+    false,
+    "ns",
+    "",
+    "sensor time, ns since the epoch of the time scale in the `rinspipe` metadata (time_scale)",
+);
+const TIME_UTC: Column = col("time_utc", TimestampUsUtc, true, "us", "", "t_ns converted to UTC with the leap-second table; null when the time scale has no absolute epoch");
+const LOG_TIME: Column = col(
+    "log_time_ns",
+    Int64,
+    true,
+    "ns",
+    "",
+    "MCAP log (receive) time; null for text inputs",
+);
+const SEQ: Column = col("seq", Int64, false, "", "", "sample counter as logged");
+const QC_FLAGS: Column = col(
+    "qc_flags",
+    UInt32,
+    false,
+    "",
+    "",
+    "QC bitmask; legend in the `rinspipe` metadata (qc_flag_legend) and schemas/tables.md",
+);
+
+pub const IMU_COLUMNS: &[Column] = &[
+    T_NS,
+    TIME_UTC,
+    LOG_TIME,
+    SEQ,
+    col(
+        "dtheta_x_rad",
+        Float64,
+        false,
+        "rad",
+        "imu_rfu",
+        "angle increment over (t_prev, t_ns], IMU x (right)",
+    ),
+    col(
+        "dtheta_y_rad",
+        Float64,
+        false,
+        "rad",
+        "imu_rfu",
+        "angle increment, IMU y (forward)",
+    ),
+    col(
+        "dtheta_z_rad",
+        Float64,
+        false,
+        "rad",
+        "imu_rfu",
+        "angle increment, IMU z (up, turntable axis)",
+    ),
+    col(
+        "dv_x_mps",
+        Float64,
+        false,
+        "m/s",
+        "imu_rfu",
+        "velocity increment over (t_prev, t_ns], IMU x (right)",
+    ),
+    col(
+        "dv_y_mps",
+        Float64,
+        false,
+        "m/s",
+        "imu_rfu",
+        "velocity increment, IMU y (forward)",
+    ),
+    col(
+        "dv_z_mps",
+        Float64,
+        false,
+        "m/s",
+        "imu_rfu",
+        "velocity increment, IMU z (up)",
+    ),
+    col(
+        "status",
+        UInt32,
+        false,
+        "",
+        "",
+        "IMU status bits as logged (bit0 invalid, bit1 gyro saturated, bit2 accel saturated)",
+    ),
+    QC_FLAGS,
+];
+
+pub const TURNTABLE_COLUMNS: &[Column] = &[
+    T_NS,
+    TIME_UTC,
+    LOG_TIME,
+    SEQ,
+    col("turntable_angle_rad", Float64, false, "rad", "body_from_imu_z", "encoder angle of the IMU about body z, continuous"),
+    col("turntable_rate_radps", Float64, true, "rad/s", "body_from_imu_z", "measured turntable rate; null when not logged"),
+    col("commanded_angle_rad", Float64, true, "rad", "body_from_imu_z", "commanded stop position; null when not logged"),
+    col("status", UInt32, false, "", "", "turntable status bits as logged (bit0 moving, bit1 stopped, bit2 rate valid, bit3 commanded valid)"),
+    QC_FLAGS,
+];
+
+pub const NAV_STATE_COLUMNS: &[Column] = &[
+    T_NS,
+    TIME_UTC,
+    LOG_TIME,
+    SEQ,
+    col(
+        "lat_deg",
+        Float64,
+        false,
+        "deg",
+        "wgs84",
+        "geodetic latitude",
+    ),
+    col("lon_deg", Float64, false, "deg", "wgs84", "longitude"),
+    col(
+        "height_m",
+        Float64,
+        false,
+        "m",
+        "wgs84",
+        "ellipsoidal height",
+    ),
+    col(
+        "v_east_mps",
+        Float64,
+        true,
+        "m/s",
+        "enu",
+        "velocity east; null when not logged",
+    ),
+    col(
+        "v_north_mps",
+        Float64,
+        true,
+        "m/s",
+        "enu",
+        "velocity north; null when not logged",
+    ),
+    col(
+        "v_up_mps",
+        Float64,
+        true,
+        "m/s",
+        "enu",
+        "velocity up; null when not logged",
+    ),
+    col(
+        "roll_deg",
+        Float64,
+        true,
+        "deg",
+        "ship_body_rfu",
+        "roll, right wing down positive; null when not logged",
+    ),
+    col(
+        "pitch_deg",
+        Float64,
+        true,
+        "deg",
+        "ship_body_rfu",
+        "pitch, nose up positive; null when not logged",
+    ),
+    col(
+        "heading_deg",
+        Float64,
+        true,
+        "deg",
+        "ship_body_rfu",
+        "heading clockwise from true north; null when not logged",
+    ),
+    col(
+        "horizontal_std_m",
+        Float64,
+        true,
+        "m",
+        "",
+        "1-sigma horizontal uncertainty; null when not logged",
+    ),
+    col(
+        "vertical_std_m",
+        Float64,
+        true,
+        "m",
+        "",
+        "1-sigma vertical uncertainty; null when not logged",
+    ),
+    col(
+        "quality",
+        UInt32,
+        false,
+        "",
+        "",
+        "fix quality code as logged (see NavState.msg)",
+    ),
+    col("status", UInt32, false, "", "", "validity bits as logged"),
+    QC_FLAGS,
+];
+
+pub const QC_EVENT_COLUMNS: &[Column] = &[
+    col("stream", Utf8, false, "", "", "table the event belongs to (imu_a, turntable_b, ...) or `log`"),
+    col("kind", Utf8, false, "", "", "event kind (sequence_gap, time_gap, time_jump, duplicate, reordered, non_finite, saturation, stuck, gravity_mismatch, turntable_jump, turntable_rate_limit, clock_offset, late_record)"),
+    col("t_ns", Int64, true, "ns", "", "time of the first affected sample"),
+    col("t_end_ns", Int64, true, "ns", "", "time of the last affected sample"),
+    col("count", Int64, false, "", "", "samples affected (for gaps: samples missing)"),
+    col("value", Float64, true, "", "", "kind-specific figure; its unit is in `value_unit`"),
+    col("value_unit", Utf8, true, "", "", "unit of `value`"),
+    col("detail", Utf8, false, "", "", "human-readable detail"),
+];
+
+pub const REJECTED_COLUMNS: &[Column] = &[
+    col("source", Utf8, false, "", "", "input file path as given"),
+    col("byte_offset", Int64, false, "bytes", "", "offset of the record in the file (for messages inside a chunk: offset of the chunk record)"),
+    col("offset_in_chunk", Int64, true, "bytes", "", "offset of the message record inside the decompressed chunk; null outside chunks"),
+    col("channel", Utf8, true, "", "", "topic, when known"),
+    col("log_time_ns", Int64, true, "ns", "", "MCAP log time of the record, when known"),
+    col("sequence", Int64, true, "", "", "MCAP message sequence, when known"),
+    col("reason", Utf8, false, "", "", "reason code (short_message, long_message, bad_encapsulation, bad_sequence, unknown_channel, unknown_schema, unknown_encoding, late_beyond_reorder_window, parse_error)"),
+    col("detail", Utf8, false, "", "", "human-readable detail"),
+];
+
+/// A table: its canonical file stem and its columns.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct TableDef {
+    pub name: &'static str,
+    pub description: &'static str,
+    /// Columns the rows are sorted by (ascending).
+    pub sorted_by: &'static [&'static str],
+    pub columns: &'static [Column],
+}
+
+pub const IMU_TABLE: TableDef = TableDef {
+    name: "imu_{system}",
+    description: "IMU increments of one system, one row per sample, sorted by sensor time",
+    sorted_by: &["t_ns"],
+    columns: IMU_COLUMNS,
+};
+pub const TURNTABLE_TABLE: TableDef = TableDef {
+    name: "turntable_{system}",
+    description: "turntable encoder samples of one system",
+    sorted_by: &["t_ns"],
+    columns: TURNTABLE_COLUMNS,
+};
+pub const REFERENCE_TABLE: TableDef = TableDef {
+    name: "reference",
+    description: "reference positions (GNSS at sea, survey), /reference/position",
+    sorted_by: &["t_ns"],
+    columns: NAV_STATE_COLUMNS,
+};
+pub const TRUTH_TABLE: TableDef = TableDef {
+    name: "truth",
+    description: "simulated truth of the ship reference point, /truth/nav",
+    sorted_by: &["t_ns"],
+    columns: NAV_STATE_COLUMNS,
+};
+pub const QC_EVENTS_TABLE: TableDef = TableDef {
+    name: "qc_events",
+    description: "QC events found by ingest, in the order found per stream",
+    sorted_by: &[],
+    columns: QC_EVENT_COLUMNS,
+};
+pub const REJECTED_TABLE: TableDef = TableDef {
+    name: "rejected",
+    description: "records that could not be decoded or placed, with where and why",
+    sorted_by: &[],
+    columns: REJECTED_COLUMNS,
+};
+
+pub const ALL_TABLES: &[TableDef] = &[
+    IMU_TABLE,
+    TURNTABLE_TABLE,
+    REFERENCE_TABLE,
+    TRUTH_TABLE,
+    QC_EVENTS_TABLE,
+    REJECTED_TABLE,
+];
+
+impl TableDef {
+    /// Arrow schema with units, frames and descriptions in field metadata.
+    pub fn arrow_schema(&self) -> Arc<Schema> {
+        let fields: Vec<Field> = self
+            .columns
+            .iter()
+            .map(|c| {
+                let mut md = HashMap::new();
+                if !c.unit.is_empty() {
+                    md.insert("unit".to_string(), c.unit.to_string());
+                }
+                if !c.frame.is_empty() {
+                    md.insert("frame".to_string(), c.frame.to_string());
+                }
+                md.insert("description".to_string(), c.description.to_string());
+                Field::new(c.name, c.ty.arrow(), c.nullable).with_metadata(md)
+            })
+            .collect();
+        Arc::new(Schema::new(fields))
+    }
+
+    pub fn column_index(&self, name: &str) -> Option<usize> {
+        self.columns.iter().position(|c| c.name == name)
+    }
+}
+
+/// The machine-readable description of every table (the content of `schemas/tables.json`).
+pub fn tables_json() -> serde_json::Value {
+    serde_json::json!({
+        "table_schema_version": TABLE_SCHEMA_VERSION,
+        "qc_flags": crate::qc::flags::LEGEND.iter().map(|(bit, name, what)| serde_json::json!({"bit": bit, "name": name, "meaning": what})).collect::<Vec<_>>(),
+        "tables": ALL_TABLES,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn committed_tables_json_is_current() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/schemas/tables.json");
+        let want = serde_json::to_string_pretty(&tables_json()).unwrap() + "\n";
+        if std::env::var_os("RINSPIPE_UPDATE_SCHEMAS").is_some() {
+            std::fs::write(path, &want).unwrap();
+        }
+        let got = std::fs::read_to_string(path).unwrap_or_default();
+        assert!(
+            got == want,
+            "schemas/tables.json differs from the table definitions in src/schema/tables.rs; \
+             review the change and rerun with RINSPIPE_UPDATE_SCHEMAS=1"
+        );
+    }
+
+    #[test]
+    fn column_names_are_unique_and_unit_suffixed() {
+        for t in ALL_TABLES {
+            let mut names: Vec<_> = t.columns.iter().map(|c| c.name).collect();
+            names.sort();
+            names.dedup();
+            assert_eq!(names.len(), t.columns.len(), "{}", t.name);
+            for c in t.columns {
+                if matches!(c.unit, "rad" | "m/s" | "deg" | "m" | "ns" | "rad/s") {
+                    let suffix = match c.unit {
+                        "rad" => "_rad",
+                        "m/s" => "_mps",
+                        "deg" => "_deg",
+                        "m" => "_m",
+                        "ns" => "_ns",
+                        _ => "_radps",
+                    };
+                    assert!(
+                        c.name.ends_with(suffix),
+                        "{} in {} lacks {suffix}",
+                        c.name,
+                        t.name
+                    );
+                }
+            }
+        }
+    }
+}
