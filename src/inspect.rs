@@ -62,9 +62,7 @@ fn sensor_time(topic: &str, data: &[u8]) -> Option<(i64, u64)> {
     Some(match Stream::from_topic(topic)? {
         Stream::Imu(_) => ImuIncrement::decode(data).map(|m| (m.t_ns, m.seq)).ok()?,
         Stream::Turntable(_) => TurntableAngle::decode(data).map(|m| (m.t_ns, m.seq)).ok()?,
-        Stream::Reference | Stream::Truth => {
-            NavState::decode(data).map(|m| (m.t_ns, m.seq)).ok()?
-        }
+        Stream::Reference | Stream::Truth => NavState::decode(data).map(|m| (m.t_ns, m.seq)).ok()?,
     })
 }
 
@@ -149,28 +147,14 @@ pub fn inspect_log(path: &Path) -> Result<LogSummary, IngestError> {
 /// Summarises an ingested dataset directory from its `ingest.json` and Parquet footers.
 pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
     use parquet::file::reader::{FileReader, SerializedFileReader};
-    let io = |source| IngestError::Io {
-        path: dir.display().to_string(),
-        source,
-    };
+    let io = |source| IngestError::Io { path: dir.display().to_string(), source };
     let mut tables = Vec::new();
-    let mut entries: Vec<_> = std::fs::read_dir(dir)
-        .map_err(io)?
-        .filter_map(|e| e.ok())
-        .map(|e| e.path())
-        .collect();
+    let mut entries: Vec<_> = std::fs::read_dir(dir).map_err(io)?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
     entries.sort();
-    for p in entries
-        .iter()
-        .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
-    {
-        let f = std::fs::File::open(p).map_err(|source| IngestError::Io {
-            path: p.display().to_string(),
-            source,
-        })?;
-        let r = SerializedFileReader::new(f).map_err(|e| {
-            IngestError::Usage(format!("{}: not a readable Parquet file: {e}", p.display()))
-        })?;
+    for p in entries.iter().filter(|p| p.extension().is_some_and(|e| e == "parquet")) {
+        let f = std::fs::File::open(p).map_err(|source| IngestError::Io { path: p.display().to_string(), source })?;
+        let r = SerializedFileReader::new(f)
+            .map_err(|e| IngestError::Usage(format!("{}: not a readable Parquet file: {e}", p.display())))?;
         let md = r.metadata();
         tables.push(serde_json::json!({
             "file": p.file_name().map(|n| n.to_string_lossy().to_string()),
@@ -180,13 +164,9 @@ pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
             "bytes": std::fs::metadata(p).map(|m| m.len()).unwrap_or(0),
         }));
     }
-    let report = std::fs::read(dir.join("ingest.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
-    let streams = report
-        .as_ref()
-        .and_then(|r| r.get("streams").cloned())
-        .unwrap_or_default();
+    let report =
+        std::fs::read(dir.join("ingest.json")).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
+    let streams = report.as_ref().and_then(|r| r.get("streams").cloned()).unwrap_or_default();
     let summary: Vec<serde_json::Value> = streams
         .as_array()
         .map(|a| {

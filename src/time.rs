@@ -93,12 +93,7 @@ const LEAP_TABLE: &[(i64, i64)] = &[
 /// argument's scale and UTC only matters within seconds of a leap second).
 pub fn tai_minus_utc_s(t_ns: i64) -> i64 {
     let s = t_ns.div_euclid(1_000_000_000);
-    LEAP_TABLE
-        .iter()
-        .rev()
-        .find(|(from, _)| s >= *from)
-        .map(|(_, d)| *d)
-        .unwrap_or(10)
+    LEAP_TABLE.iter().rev().find(|(from, _)| s >= *from).map(|(_, d)| *d).unwrap_or(10)
 }
 
 #[cfg(test)]
@@ -107,20 +102,11 @@ mod tests {
     #[test]
     fn gps_is_18_s_ahead_of_utc_since_2017() {
         let t = 1_700_000_000_000_000_000i64; // 2023-11-14
-        assert_eq!(
-            TimeScale::Gps.to_utc_us(t),
-            Some((t - 18_000_000_000) / 1000)
-        );
-        assert_eq!(
-            TimeScale::Tai.to_utc_us(t),
-            Some((t - 37_000_000_000) / 1000)
-        );
+        assert_eq!(TimeScale::Gps.to_utc_us(t), Some((t - 18_000_000_000) / 1000));
+        assert_eq!(TimeScale::Tai.to_utc_us(t), Some((t - 37_000_000_000) / 1000));
         assert_eq!(TimeScale::Utc.to_utc_us(t), Some(t / 1000));
         assert_eq!(TimeScale::Relative.to_utc_us(t), None);
         // GPS epoch 1980-01-06: GPS − UTC was 0 s.
-        assert_eq!(
-            TimeScale::Gps.to_utc_us(315_964_800_000_000_000),
-            Some(315_964_800_000_000)
-        );
+        assert_eq!(TimeScale::Gps.to_utc_us(315_964_800_000_000_000), Some(315_964_800_000_000));
     }
 }

@@ -66,10 +66,8 @@ struct ConfigFile {
 pub fn options(a: &Args) -> Result<IngestOptions, Failure> {
     let mut o = match &a.config {
         Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("reading config {}", p.display()))?;
-            let cfg: ConfigFile =
-                toml::from_str(&text).map_err(|e| usage(format!("config {}: {e}", p.display())))?;
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
+            let cfg: ConfigFile = toml::from_str(&text).map_err(|e| usage(format!("config {}: {e}", p.display())))?;
             cfg.ingest.unwrap_or_default()
         }
         None => IngestOptions::default(),
@@ -119,40 +117,24 @@ pub fn run(a: Args, common: &Common) -> Result<i32, Failure> {
         }
     }
     let mut prog = Progress::new(common.progress, "ingest");
-    let report = ingest::run(&a.inputs, &a.out, &opts, &mut |d, t, r| {
-        prog.update(d, t, r)
-    })?;
+    let report = ingest::run(&a.inputs, &a.out, &opts, &mut |d, t, r| prog.update(d, t, r))?;
     prog.finish();
     if a.format_out == "json" {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&report).unwrap_or_default()
-        );
+        println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
     }
     print_summary(&report);
-    Ok(if report.losses.is_empty() {
-        EXIT_OK
-    } else {
-        EXIT_DATA_LOSS
-    })
+    Ok(if report.losses.is_empty() { EXIT_OK } else { EXIT_DATA_LOSS })
 }
 
 fn secs(ns: Option<i64>) -> String {
-    ns.map(|t| format!("{:.3}", t as f64 * 1e-9))
-        .unwrap_or_else(|| "-".into())
+    ns.map(|t| format!("{:.3}", t as f64 * 1e-9)).unwrap_or_else(|| "-".into())
 }
 
 /// A human summary on stderr, in the spirit of `mcap info`.
 fn print_summary(r: &IngestReport) {
     eprintln!("inputs:");
     for i in &r.inputs {
-        eprintln!(
-            "  {} ({}, {} bytes, sha256 {})",
-            i.path,
-            i.format,
-            i.bytes,
-            &i.sha256[..i.sha256.len().min(16)]
-        );
+        eprintln!("  {} ({}, {} bytes, sha256 {})", i.path, i.format, i.bytes, &i.sha256[..i.sha256.len().min(16)]);
         for (topic, c) in &i.channels {
             eprintln!(
                 "    {topic:<32} seen {:>10}  decoded {:>10}  rejected {:>6}  filtered {:>6}{}",
@@ -160,25 +142,21 @@ fn print_summary(r: &IngestReport) {
                 c.decoded,
                 c.rejected_total(),
                 c.filtered_total(),
-                c.summary_count
-                    .map(|n| format!("  (summary: {n})"))
-                    .unwrap_or_default()
+                c.summary_count.map(|n| format!("  (summary: {n})")).unwrap_or_default()
             );
         }
         for d in &i.damaged_ranges {
-            eprintln!(
-                "    damaged bytes {}..{} {}: {}",
-                d.start, d.end, d.kind, d.detail
-            );
+            let span = match (d.log_time_start, d.log_time_end) {
+                (Some(a), Some(b)) => format!(" [log time {:.6}..{:.6} s]", a as f64 * 1e-9, b as f64 * 1e-9),
+                (Some(a), None) => format!(" [log time from {:.6} s]", a as f64 * 1e-9),
+                _ => String::new(),
+            };
+            eprintln!("    damaged bytes {}..{} {}{span}: {}", d.start, d.end, d.kind, d.detail);
         }
     }
     eprintln!("tables (time scale {}):", r.time_scale);
     for s in &r.streams {
-        let flags: Vec<String> = s
-            .flag_counts
-            .iter()
-            .map(|(k, v)| format!("{k} {v}"))
-            .collect();
+        let flags: Vec<String> = s.flag_counts.iter().map(|(k, v)| format!("{k} {v}")).collect();
         eprintln!(
             "  {:<12} {:>10} rows  t {}..{} s  dt {:.6} s  missing {}  {}",
             s.table,
@@ -187,11 +165,7 @@ fn print_summary(r: &IngestReport) {
             secs(s.series.last_t_ns),
             s.nominal_dt_ns as f64 * 1e-9,
             s.series.missing_samples,
-            if flags.is_empty() {
-                "no flags".to_string()
-            } else {
-                flags.join(", ")
-            }
+            if flags.is_empty() { "no flags".to_string() } else { flags.join(", ") }
         );
     }
     if let Some(c) = &r.clock_offset_b_vs_a {

@@ -29,19 +29,9 @@ pub fn run(a: Args) -> Result<i32, Failure> {
     println!("file:        {} ({} bytes)", s.path, s.bytes);
     println!("profile:     {}", s.profile.as_deref().unwrap_or("-"));
     println!("library:     {}", s.library.as_deref().unwrap_or("-"));
-    println!(
-        "summary:     {}",
-        if s.has_summary {
-            "present"
-        } else {
-            "absent (linear scan)"
-        }
-    );
-    let comp: Vec<String> = s
-        .compression
-        .iter()
-        .map(|(k, n)| format!("{}: {n}", if k.is_empty() { "none" } else { k }))
-        .collect();
+    println!("summary:     {}", if s.has_summary { "present" } else { "absent (linear scan)" });
+    let comp: Vec<String> =
+        s.compression.iter().map(|(k, n)| format!("{}: {n}", if k.is_empty() { "none" } else { k })).collect();
     println!("chunks:      {} ({})", s.chunks, comp.join(", "));
     println!("channels:");
     for c in &s.channels {
@@ -62,10 +52,7 @@ pub fn run(a: Args) -> Result<i32, Failure> {
         println!("metadata {name}: {} entries", md.len());
     }
     for d in &s.damaged {
-        println!(
-            "damaged: bytes {}..{} {}: {}",
-            d.start, d.end, d.kind, d.detail
-        );
+        println!("damaged: bytes {}..{} {}: {}", d.start, d.end, d.kind, d.detail);
     }
     Ok(EXIT_OK)
 }

@@ -62,10 +62,7 @@ impl<E: Into<anyhow::Error>> From<E> for Failure {
 }
 
 pub fn usage(msg: impl Into<String>) -> Failure {
-    Failure {
-        code: EXIT_USAGE,
-        err: anyhow::anyhow!(msg.into()),
-    }
+    Failure { code: EXIT_USAGE, err: anyhow::anyhow!(msg.into()) }
 }
 
 pub struct Common {
@@ -82,9 +79,7 @@ pub fn main() -> i32 {
         }
     };
     init_logging(&cli);
-    let common = Common {
-        progress: !cli.no_progress && !cli.quiet && std::env::var_os("NO_PROGRESS").is_none(),
-    };
+    let common = Common { progress: !cli.no_progress && !cli.quiet && std::env::var_os("NO_PROGRESS").is_none() };
     let r = match cli.cmd {
         Cmd::Ingest(a) => ingest::run(a, &common),
         Cmd::Inspect(a) => inspect::run(a),
@@ -110,12 +105,8 @@ fn init_logging(cli: &Cli) {
         }
     };
     let filter = EnvFilter::try_from_env("RINSPIPE_LOG").unwrap_or_else(|_| EnvFilter::new(level));
-    let no_color = std::env::var_os("NO_COLOR").is_some()
-        || !std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let b = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false);
+    let no_color = std::env::var_os("NO_COLOR").is_some() || !std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let b = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false);
     if cli.log_format == "json" {
         b.json().init();
     } else {

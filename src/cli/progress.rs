@@ -25,11 +25,7 @@ impl Progress {
             b.set_prefix(what.to_string());
             b
         });
-        Self {
-            bar,
-            last_log: Instant::now(),
-            every: Duration::from_secs(5),
-        }
+        Self { bar, last_log: Instant::now(), every: Duration::from_secs(5) }
     }
 
     pub fn update(&mut self, done: u64, total: u64, rows: u64) {
@@ -39,11 +35,7 @@ impl Progress {
             b.set_message(format!("{rows} rows"));
         } else if self.last_log.elapsed() >= self.every {
             self.last_log = Instant::now();
-            let pct = if total > 0 {
-                100.0 * done as f64 / total as f64
-            } else {
-                0.0
-            };
+            let pct = if total > 0 { 100.0 * done as f64 / total as f64 } else { 0.0 };
             tracing::info!("progress: {done}/{total} bytes ({pct:.1} %), {rows} rows");
         }
     }

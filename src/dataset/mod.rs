@@ -15,8 +15,9 @@ use std::sync::mpsc::{sync_channel, SyncSender};
 use std::thread::JoinHandle;
 
 use arrow_array::RecordBatch;
-use arrow_schema::SchemaRef;
-use parquet::arrow::ArrowWriter;
+use arrow_schema::{Schema, SchemaRef};
+use parquet::arrow::arrow_writer::ArrowWriterOptions;
+use parquet::arrow::{encode_arrow_schema, ArrowWriter, ARROW_SCHEMA_META_KEY};
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::{KeyValue, SortingColumn};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
@@ -38,15 +39,9 @@ const CHANNEL_DEPTH: usize = 4;
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     #[error("{path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    Io { path: String, source: std::io::Error },
     #[error("{path}: parquet: {source}")]
-    Parquet {
-        path: String,
-        source: parquet::errors::ParquetError,
-    },
+    Parquet { path: String, source: parquet::errors::ParquetError },
     #[error("{path}: writer thread ended unexpectedly")]
     WriterGone { path: String },
 }
@@ -66,23 +61,13 @@ pub fn writer_properties(def: &TableDef) -> WriterProperties {
         .sorted_by
         .iter()
         .filter_map(|c| def.column_index(c))
-        .map(|i| SortingColumn {
-            column_idx: i as i32,
-            descending: false,
-            nulls_first: false,
-        })
+        .map(|i| SortingColumn { column_idx: i as i32, descending: false, nulls_first: false })
         .collect();
     WriterProperties::builder()
-        .set_compression(Compression::ZSTD(
-            ZstdLevel::try_new(ZSTD_LEVEL).unwrap_or_default(),
-        ))
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(ZSTD_LEVEL).unwrap_or_default()))
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
         .set_statistics_enabled(EnabledStatistics::Page)
-        .set_sorting_columns(if sorting.is_empty() {
-            None
-        } else {
-            Some(sorting)
-        })
+        .set_sorting_columns(if sorting.is_empty() { None } else { Some(sorting) })
         .set_created_by(concat!("rinspipe ", env!("CARGO_PKG_VERSION")).to_string())
         .build()
 }
@@ -104,10 +89,8 @@ pub struct TableWriter {
 impl TableWriter {
     pub fn create(path: &Path, def: &TableDef, table: &str) -> Result<Self, DatasetError> {
         let schema = def.arrow_schema();
-        let file = AtomicFile::create(path).map_err(|source| DatasetError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let file =
+            AtomicFile::create(path).map_err(|source| DatasetError::Io { path: path.display().to_string(), source })?;
         let props = writer_properties(def);
         let (tx, rx) = sync_channel::<Msg>(CHANNEL_DEPTH);
         let p = path.to_path_buf();
@@ -117,17 +100,13 @@ impl TableWriter {
             .name(format!("write-{table}"))
             .spawn(move || -> Result<TableOutput, DatasetError> {
                 let ps = p.display().to_string();
-                let pq = |source| DatasetError::Parquet {
-                    path: ps.clone(),
-                    source,
-                };
+                let pq = |source| DatasetError::Parquet { path: ps.clone(), source };
                 let mut file = file;
-                let mut w = ArrowWriter::try_new(
-                    BufWriter::with_capacity(1 << 20, file.file_mut()),
-                    sch,
-                    Some(props),
-                )
-                .map_err(pq)?;
+                // The Arrow schema (field units/frames, and the provenance as schema metadata, which
+                // is what pyarrow and polars show) is embedded at the end, once provenance is known.
+                let opts = ArrowWriterOptions::new().with_properties(props).with_skip_arrow_metadata(true);
+                let sink = BufWriter::with_capacity(1 << 20, file.file_mut());
+                let mut w = ArrowWriter::try_new_with_options(sink, sch.clone(), opts).map_err(pq)?;
                 let mut rows = 0u64;
                 let mut provenance = None;
                 for m in rx {
@@ -146,36 +125,23 @@ impl TableWriter {
                 let Some(json) = provenance else {
                     return Err(DatasetError::WriterGone { path: ps });
                 };
+                let mut md = sch.metadata().clone();
+                md.insert(PROVENANCE_KEY.to_string(), json.clone());
+                let with_md = Schema::new_with_metadata(sch.fields().clone(), md);
                 w.append_key_value_metadata(KeyValue::new(PROVENANCE_KEY.to_string(), json));
+                w.append_key_value_metadata(KeyValue::new(
+                    ARROW_SCHEMA_META_KEY.to_string(),
+                    encode_arrow_schema(&with_md),
+                ));
                 let inner = w.into_inner().map_err(pq)?;
-                inner.into_inner().map_err(|e| DatasetError::Io {
-                    path: ps.clone(),
-                    source: e.into_error(),
-                })?;
-                let io = |source| DatasetError::Io {
-                    path: ps.clone(),
-                    source,
-                };
+                inner.into_inner().map_err(|e| DatasetError::Io { path: ps.clone(), source: e.into_error() })?;
+                let io = |source| DatasetError::Io { path: ps.clone(), source };
                 file.commit().map_err(io)?;
                 let (bytes, sha256) = file_sha256(&p).map_err(io)?;
-                Ok(TableOutput {
-                    table,
-                    path: ps.clone(),
-                    rows,
-                    bytes,
-                    sha256,
-                })
+                Ok(TableOutput { table, path: ps.clone(), rows, bytes, sha256 })
             })
-            .map_err(|source| DatasetError::Io {
-                path: path.display().to_string(),
-                source,
-            })?;
-        Ok(Self {
-            tx: Some(tx),
-            handle: Some(handle),
-            path: path.to_path_buf(),
-            schema,
-        })
+            .map_err(|source| DatasetError::Io { path: path.display().to_string(), source })?;
+        Ok(Self { tx: Some(tx), handle: Some(handle), path: path.to_path_buf(), schema })
     }
 
     pub fn schema(&self) -> &SchemaRef {
@@ -183,9 +149,7 @@ impl TableWriter {
     }
 
     pub fn write(&mut self, batch: RecordBatch) -> Result<(), DatasetError> {
-        let gone = || DatasetError::WriterGone {
-            path: self.path.display().to_string(),
-        };
+        let gone = || DatasetError::WriterGone { path: self.path.display().to_string() };
         let tx = self.tx.as_ref().ok_or_else(gone)?;
         if tx.send(Msg::Batch(batch)).is_err() {
             // The thread stopped: surface its error.
@@ -198,25 +162,19 @@ impl TableWriter {
         self.tx = None;
         match self.handle.take().map(|h| h.join()) {
             Some(Ok(Err(e))) => e,
-            _ => DatasetError::WriterGone {
-                path: self.path.display().to_string(),
-            },
+            _ => DatasetError::WriterGone { path: self.path.display().to_string() },
         }
     }
 
     /// Writes the footer with `provenance_json`, commits the file under its final name.
     pub fn finish(mut self, provenance_json: String) -> Result<TableOutput, DatasetError> {
-        let gone = DatasetError::WriterGone {
-            path: self.path.display().to_string(),
-        };
+        let gone = DatasetError::WriterGone { path: self.path.display().to_string() };
         let tx = self.tx.take().ok_or(gone)?;
         let _ = tx.send(Msg::Finish(provenance_json));
         drop(tx);
         match self.handle.take().map(|h| h.join()) {
             Some(Ok(r)) => r,
-            _ => Err(DatasetError::WriterGone {
-                path: self.path.display().to_string(),
-            }),
+            _ => Err(DatasetError::WriterGone { path: self.path.display().to_string() }),
         }
     }
 }
@@ -256,14 +214,8 @@ pub fn hex(b: &[u8]) -> String {
 pub fn read_provenance(path: &Path) -> Result<Option<serde_json::Value>, DatasetError> {
     use parquet::file::reader::{FileReader, SerializedFileReader};
     let ps = path.display().to_string();
-    let f = File::open(path).map_err(|source| DatasetError::Io {
-        path: ps.clone(),
-        source,
-    })?;
-    let r = SerializedFileReader::new(f).map_err(|source| DatasetError::Parquet {
-        path: ps.clone(),
-        source,
-    })?;
+    let f = File::open(path).map_err(|source| DatasetError::Io { path: ps.clone(), source })?;
+    let r = SerializedFileReader::new(f).map_err(|source| DatasetError::Parquet { path: ps.clone(), source })?;
     let kv = r.metadata().file_metadata().key_value_metadata();
     Ok(kv
         .and_then(|kv| kv.iter().find(|e| e.key == PROVENANCE_KEY))

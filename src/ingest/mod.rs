@@ -21,9 +21,7 @@ use crate::qc::accounting::{ChannelAccount, FileAccount};
 use crate::qc::clock::{self, ClockOffsetEstimator, ClockSummary};
 use crate::qc::values::{ImuLimits, TurntableLimits};
 use crate::qc::{flags, EventLog, QcEvent};
-use crate::schema::messages::{
-    self, CdrMessage, DecodeError, ImuIncrement, NavState, TurntableAngle,
-};
+use crate::schema::messages::{self, CdrMessage, DecodeError, ImuIncrement, NavState, TurntableAngle};
 use crate::schema::tables::{TableDef, QC_EVENTS_TABLE, REJECTED_TABLE, TABLE_SCHEMA_VERSION};
 use crate::time::TimeScale;
 use streams::{Ctx, Row, Setup, StreamReport, StreamState};
@@ -45,10 +43,7 @@ pub enum IngestError {
     #[error(transparent)]
     Dataset(#[from] DatasetError),
     #[error("{path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    Io { path: String, source: std::io::Error },
     #[error("{0}")]
     Usage(String),
 }
@@ -240,9 +235,9 @@ impl<'o> Ingest<'o> {
     fn absorb_metadata(&mut self, source: &str, map: &BTreeMap<String, String>) {
         for (k, v) in map {
             match self.log_metadata.get(k) {
-                Some(old) if old != v => self.metadata_conflicts.push(format!(
-                    "{source}: {k} = {v:?}, earlier input said {old:?} (kept)"
-                )),
+                Some(old) if old != v => {
+                    self.metadata_conflicts.push(format!("{source}: {k} = {v:?}, earlier input said {old:?} (kept)"))
+                }
                 Some(_) => {}
                 None => {
                     self.log_metadata.insert(k.clone(), v.clone());
@@ -250,21 +245,12 @@ impl<'o> Ingest<'o> {
             }
         }
         if !self.time_scale_fixed {
-            if let Some(ts) = self
-                .log_metadata
-                .get("time_scale")
-                .and_then(|s| TimeScale::parse(s))
-            {
+            if let Some(ts) = self.log_metadata.get("time_scale").and_then(|s| TimeScale::parse(s)) {
                 self.time_scale = ts;
             }
         }
         for s in System::ALL {
-            let rate = |k: String| {
-                self.log_metadata
-                    .get(&k)
-                    .and_then(|v| v.parse::<f64>().ok())
-                    .filter(|r| *r > 0.0)
-            };
+            let rate = |k: String| self.log_metadata.get(&k).and_then(|v| v.parse::<f64>().ok()).filter(|r| *r > 0.0);
             if let Some(hz) = rate(format!("imu_rate_hz.{}", s.letter())) {
                 self.st.imu[sys_idx(s)].declared_dt_ns = Some((1e9 / hz).round() as i64);
             }
@@ -272,30 +258,16 @@ impl<'o> Ingest<'o> {
                 self.st.tt[sys_idx(s)].declared_dt_ns = Some((1e9 / hz).round() as i64);
             }
         }
-        if let Some(hz) = self
-            .log_metadata
-            .get("reference_rate_hz")
-            .and_then(|v| v.parse::<f64>().ok())
-            .filter(|r| *r > 0.0)
+        if let Some(hz) =
+            self.log_metadata.get("reference_rate_hz").and_then(|v| v.parse::<f64>().ok()).filter(|r| *r > 0.0)
         {
             self.st.reference.declared_dt_ns = Some((1e9 / hz).round() as i64);
         }
         if self.gravity_at.is_err() && self.opts.gravity_lat_deg.is_none() {
-            let lat = self
-                .log_metadata
-                .get("origin_lat_deg")
-                .and_then(|v| v.parse::<f64>().ok());
-            let h = self
-                .log_metadata
-                .get("origin_height_m")
-                .and_then(|v| v.parse::<f64>().ok())
-                .unwrap_or(0.0);
+            let lat = self.log_metadata.get("origin_lat_deg").and_then(|v| v.parse::<f64>().ok());
+            let h = self.log_metadata.get("origin_height_m").and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
             if let Some(lat) = lat.filter(|l| l.abs() <= 90.0) {
-                self.gravity_at = Ok((
-                    lat,
-                    h,
-                    "log metadata origin_lat_deg / origin_height_m".into(),
-                ));
+                self.gravity_at = Ok((lat, h, "log metadata origin_lat_deg / origin_height_m".into()));
             }
         }
     }
@@ -311,11 +283,8 @@ impl<'o> Ingest<'o> {
 
     fn flush_rejected(&mut self) -> Result<(), IngestError> {
         if self.rejected_writer.is_none() {
-            self.rejected_writer = Some(TableWriter::create(
-                &self.out_dir.join("rejected.parquet"),
-                &REJECTED_TABLE,
-                "rejected",
-            )?);
+            self.rejected_writer =
+                Some(TableWriter::create(&self.out_dir.join("rejected.parquet"), &REJECTED_TABLE, "rejected")?);
         }
         let rows = std::mem::take(&mut self.rejected);
         let b = rejected_batch(&rows);
@@ -334,53 +303,21 @@ impl<'o> Ingest<'o> {
         fl: u32,
     ) -> Result<Option<String>, IngestError> {
         let setup = self.setup();
-        let mut ctx = Ctx {
-            events: &mut self.events,
-            clock: &mut self.clock,
-            time_scale: self.time_scale,
-        };
+        let mut ctx = Ctx { events: &mut self.events, clock: &mut self.clock, time_scale: self.time_scale };
         let od = &self.out_dir;
         let late = match (s, m) {
-            (Stream::Imu(sy), AnyMsg::Imu(m)) => self.st.imu[sys_idx(sy)].push(
-                Row {
-                    m,
-                    log_time_ns,
-                    flags: fl,
-                },
-                od,
-                &setup,
-                &mut ctx,
-            )?,
-            (Stream::Turntable(sy), AnyMsg::Turntable(m)) => self.st.tt[sys_idx(sy)].push(
-                Row {
-                    m,
-                    log_time_ns,
-                    flags: fl,
-                },
-                od,
-                &setup,
-                &mut ctx,
-            )?,
-            (Stream::Reference, AnyMsg::Nav(m)) => self.st.reference.push(
-                Row {
-                    m,
-                    log_time_ns,
-                    flags: fl,
-                },
-                od,
-                &setup,
-                &mut ctx,
-            )?,
-            (Stream::Truth, AnyMsg::Nav(m)) => self.st.truth.push(
-                Row {
-                    m,
-                    log_time_ns,
-                    flags: fl,
-                },
-                od,
-                &setup,
-                &mut ctx,
-            )?,
+            (Stream::Imu(sy), AnyMsg::Imu(m)) => {
+                self.st.imu[sys_idx(sy)].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
+            }
+            (Stream::Turntable(sy), AnyMsg::Turntable(m)) => {
+                self.st.tt[sys_idx(sy)].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
+            }
+            (Stream::Reference, AnyMsg::Nav(m)) => {
+                self.st.reference.push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
+            }
+            (Stream::Truth, AnyMsg::Nav(m)) => {
+                self.st.truth.push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
+            }
             _ => unreachable!("stream and message kind are matched by the decoder"),
         };
         self.rows += 1;
@@ -461,7 +398,13 @@ impl McapVisitor<'_, '_> {
             return if opts.skip_unknown_channels {
                 Route::Filter("unknown_channel_skipped")
             } else {
-                Route::Reject("unknown_channel", format!("topic {:?} (schema {:?}) is not a rinspipe channel; pass --skip-unknown-channels to filter it", ch.topic, ch.schema_name))
+                Route::Reject(
+                    "unknown_channel",
+                    format!(
+                        "topic {:?} (schema {:?}) is not a rinspipe channel; pass --skip-unknown-channels to filter it",
+                        ch.topic, ch.schema_name
+                    ),
+                )
             };
         };
         let k = s.kind();
@@ -493,9 +436,7 @@ impl McapVisitor<'_, '_> {
     }
 
     fn account(&mut self, ch: Option<&ChannelInfo>, id: u16) -> &mut ChannelAccount {
-        let topic = ch
-            .map(|c| c.topic.clone())
-            .unwrap_or_else(|| format!("<undeclared channel id {id}>"));
+        let topic = ch.map(|c| c.topic.clone()).unwrap_or_else(|| format!("<undeclared channel id {id}>"));
         let e = self.acct.channels.entry(topic.clone()).or_default();
         if e.topic.is_empty() {
             e.topic = topic;
@@ -510,17 +451,10 @@ impl McapVisitor<'_, '_> {
 
     fn handle(&mut self, ch: Option<&ChannelInfo>, msg: RawMessage<'_>) -> Result<(), IngestError> {
         let route = match ch {
-            Some(c) => self
-                .routes
-                .get(&c.id)
-                .cloned()
-                .unwrap_or_else(|| self.route(c)),
+            Some(c) => self.routes.get(&c.id).cloned().unwrap_or_else(|| self.route(c)),
             None => Route::Reject(
                 "unknown_channel",
-                format!(
-                    "message names channel id {} that the file never declares",
-                    msg.channel_id
-                ),
+                format!("message names channel id {} that the file never declares", msg.channel_id),
             ),
         };
         let route_table = match &route {
@@ -550,16 +484,10 @@ impl McapVisitor<'_, '_> {
             Route::Reject(why, detail) => Outcome::Rejected(why, detail),
             Route::Stream(s) => match AnyMsg::decode(s, msg.data) {
                 Err(e) => Outcome::Rejected(decode_reason(&e), format!("{}: {e}", s.topic())),
-                Ok(m) if !self.ing.in_time_range(m.t_ns()) => {
-                    Outcome::Filtered("outside_time_range")
-                }
+                Ok(m) if !self.ing.in_time_range(m.t_ns()) => Outcome::Filtered("outside_time_range"),
                 Ok(m) => {
                     self.ing.st.present.insert(s);
-                    let fl = if msg.loc.unverified {
-                        flags::UNVERIFIED
-                    } else {
-                        0
-                    };
+                    let fl = if msg.loc.unverified { flags::UNVERIFIED } else { 0 };
                     match self.ing.push_row(s, m, log_time, fl)? {
                         None => Outcome::Decoded,
                         Some(detail) => Outcome::Rejected("late_beyond_reorder_window", detail),
@@ -605,10 +533,7 @@ impl Visitor for McapVisitor<'_, '_> {
             self.ing.absorb_metadata(&src, map);
         } else {
             for (k, v) in map {
-                self.ing
-                    .log_metadata
-                    .entry(format!("{name}.{k}"))
-                    .or_insert_with(|| v.clone());
+                self.ing.log_metadata.entry(format!("{name}.{k}")).or_insert_with(|| v.clone());
             }
         }
     }
@@ -629,36 +554,25 @@ impl Visitor for McapVisitor<'_, '_> {
 /// Detects the format of an input from its first bytes.
 pub fn detect_format(path: &Path) -> Result<InputFormat, IngestError> {
     let p = path.display().to_string();
-    let mut f = File::open(path).map_err(|source| IngestError::Io {
-        path: p.clone(),
-        source,
-    })?;
+    let mut f = File::open(path).map_err(|source| IngestError::Io { path: p.clone(), source })?;
     let mut head = [0u8; 8];
-    let n = f.read(&mut head).map_err(|source| IngestError::Io {
-        path: p.clone(),
-        source,
-    })?;
+    let n = f.read(&mut head).map_err(|source| IngestError::Io { path: p.clone(), source })?;
     if n == 0 {
         return Err(McapReadError::Empty { path: p }.into());
     }
-    if &head[..n] == &mcap_read::MAGIC[..n] || head[0] == 0x89 {
+    let name = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    // A `.mcap` name or the magic's first byte: it is meant to be MCAP (the scan says if it is not).
+    if head[..n] == mcap_read::MAGIC[..n] || head[0] == 0x89 || name.eq_ignore_ascii_case("mcap") {
         return Ok(InputFormat::Mcap);
     }
-    let name = path.extension().and_then(|e| e.to_str()).unwrap_or("");
     if head[0] == b'%' || name.eq_ignore_ascii_case("imu") {
         return Ok(InputFormat::Psins);
     }
-    let text = head[..n]
-        .iter()
-        .all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace());
+    let text = head[..n].iter().all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace());
     if text {
         return Ok(InputFormat::KfGins);
     }
-    Err(McapReadError::NotMcap {
-        path: p,
-        found: head[..n].to_vec(),
-    }
-    .into())
+    Err(McapReadError::NotMcap { path: p, found: head[..n].to_vec() }.into())
 }
 
 /// Time of the first message, to put several files of one trial in order.
@@ -690,17 +604,11 @@ pub fn run(
     if inputs.is_empty() {
         return Err(IngestError::Usage("no input logs given".into()));
     }
-    let text_system = System::parse(&opts.text_system).ok_or_else(|| {
-        IngestError::Usage(format!(
-            "text_system must be \"a\" or \"b\", not {:?}",
-            opts.text_system
-        ))
-    })?;
+    let text_system = System::parse(&opts.text_system)
+        .ok_or_else(|| IngestError::Usage(format!("text_system must be \"a\" or \"b\", not {:?}", opts.text_system)))?;
     let forced_ts = match &opts.time_scale {
         Some(s) => Some(TimeScale::parse(s).ok_or_else(|| {
-            IngestError::Usage(format!(
-                "time_scale {s:?}: expected utc, gps, tai, relative or unknown"
-            ))
+            IngestError::Usage(format!("time_scale {s:?}: expected utc, gps, tai, relative or unknown"))
         })?),
         None => None,
     };
@@ -711,24 +619,13 @@ pub fn run(
             Some(f) => f,
             None => detect_format(p)?,
         };
-        let size = std::fs::metadata(p)
-            .map_err(|source| IngestError::Io {
-                path: p.display().to_string(),
-                source,
-            })?
-            .len();
+        let size =
+            std::fs::metadata(p).map_err(|source| IngestError::Io { path: p.display().to_string(), source })?.len();
         if size == 0 {
-            return Err(McapReadError::Empty {
-                path: p.display().to_string(),
-            }
-            .into());
+            return Err(McapReadError::Empty { path: p.display().to_string() }.into());
         }
         if let Ok(canon_out) = out_dir.canonicalize() {
-            if p.canonicalize()
-                .ok()
-                .and_then(|c| c.parent().map(|d| d == canon_out))
-                .unwrap_or(false)
-            {
+            if p.canonicalize().ok().and_then(|c| c.parent().map(|d| d == canon_out)).unwrap_or(false) {
                 return Err(IngestError::Usage(format!(
                     "input {} lies in the output directory {}",
                     p.display(),
@@ -739,29 +636,15 @@ pub fn run(
         files.push((p.clone(), fmt, size));
     }
     // Several logs of one trial: in order of their first message.
-    files.sort_by_key(|(p, f, _)| {
-        (
-            if *f == InputFormat::Mcap {
-                first_log_time(p)
-            } else {
-                None
-            },
-            p.clone(),
-        )
-    });
-    std::fs::create_dir_all(out_dir).map_err(|source| IngestError::Io {
-        path: out_dir.display().to_string(),
-        source,
-    })?;
+    files.sort_by_key(|(p, f, _)| (if *f == InputFormat::Mcap { first_log_time(p) } else { None }, p.clone()));
+    std::fs::create_dir_all(out_dir)
+        .map_err(|source| IngestError::Io { path: out_dir.display().to_string(), source })?;
     let bytes_total: u64 = files.iter().map(|f| f.2).sum();
 
     // Inputs are hashed on a second thread while the first decodes.
     let to_hash: Vec<PathBuf> = files.iter().map(|f| f.0.clone()).collect();
     let hasher = std::thread::spawn(move || {
-        to_hash
-            .iter()
-            .map(|p| sha256_file(p).map_err(|e| (p.clone(), e)))
-            .collect::<Vec<_>>()
+        to_hash.iter().map(|p| sha256_file(p).map_err(|e| (p.clone(), e))).collect::<Vec<_>>()
     });
 
     let w = opts.reorder_window;
@@ -769,24 +652,14 @@ pub fn run(
         opts,
         out_dir: out_dir.to_path_buf(),
         st: States {
-            imu: [
-                StreamState::new(Stream::Imu(System::A), w),
-                StreamState::new(Stream::Imu(System::B), w),
-            ],
-            tt: [
-                StreamState::new(Stream::Turntable(System::A), w),
-                StreamState::new(Stream::Turntable(System::B), w),
-            ],
+            imu: [StreamState::new(Stream::Imu(System::A), w), StreamState::new(Stream::Imu(System::B), w)],
+            tt: [StreamState::new(Stream::Turntable(System::A), w), StreamState::new(Stream::Turntable(System::B), w)],
             reference: StreamState::new(Stream::Reference, w),
             truth: StreamState::new(Stream::Truth, w),
             present: Default::default(),
         },
         events: EventLog::default(),
-        clock: ClockOffsetEstimator::new(
-            opts.clock_window_s,
-            opts.clock_every_nth_window,
-            opts.clock_max_lag_s,
-        ),
+        clock: ClockOffsetEstimator::new(opts.clock_window_s, opts.clock_every_nth_window, opts.clock_max_lag_s),
         time_scale: forced_ts.unwrap_or(TimeScale::Unknown),
         time_scale_fixed: forced_ts.is_some(),
         rejected: Vec::new(),
@@ -796,14 +669,8 @@ pub fn run(
         metadata_conflicts: Vec::new(),
         psins: None,
         gravity_at: match opts.gravity_lat_deg {
-            Some(lat) => Ok((
-                lat,
-                opts.gravity_height_m.unwrap_or(0.0),
-                "configuration (gravity_lat_deg)".into(),
-            )),
-            None => Err(
-                "skipped: no latitude (set gravity_lat_deg or log metadata origin_lat_deg)".into(),
-            ),
+            Some(lat) => Ok((lat, opts.gravity_height_m.unwrap_or(0.0), "configuration (gravity_lat_deg)".into())),
+            None => Err("skipped: no latitude (set gravity_lat_deg or log metadata origin_lat_deg)".into()),
         },
         rows: 0,
     };
@@ -851,11 +718,7 @@ pub fn run(
     let mut reports = Vec::new();
     let mut writers: Vec<(Stream, TableWriter)> = Vec::new();
     {
-        let mut ctx = Ctx {
-            events: &mut ing.events,
-            clock: &mut ing.clock,
-            time_scale: ing.time_scale,
-        };
+        let mut ctx = Ctx { events: &mut ing.events, clock: &mut ing.clock, time_scale: ing.time_scale };
         let od = ing.out_dir.clone();
         macro_rules! fin {
             ($s:expr) => {{
@@ -902,18 +765,11 @@ pub fn run(
         }
     }
 
-    let hashes = hasher
-        .join()
-        .map_err(|_| IngestError::Usage("input hashing thread panicked".into()))?;
+    let hashes = hasher.join().map_err(|_| IngestError::Usage("input hashing thread panicked".into()))?;
     for (acct, h) in accounts.iter_mut().zip(hashes) {
         match h {
             Ok(h) => acct.sha256 = h,
-            Err((p, source)) => {
-                return Err(IngestError::Io {
-                    path: p.display().to_string(),
-                    source,
-                })
-            }
+            Err((p, source)) => return Err(IngestError::Io { path: p.display().to_string(), source }),
         }
     }
     for a in &mut accounts {
@@ -927,7 +783,10 @@ pub fn run(
     let config = serde_json::to_value(opts).unwrap_or_default();
     let config_text = serde_json::to_string(&config).unwrap_or_default();
     let config_sha256 = dataset::hex(&Sha256::digest(config_text.as_bytes()));
-    let inputs_json: Vec<serde_json::Value> = accounts.iter().map(|a| serde_json::json!({"path": a.path, "bytes": a.bytes, "sha256": a.sha256, "format": a.format})).collect();
+    let inputs_json: Vec<serde_json::Value> = accounts
+        .iter()
+        .map(|a| serde_json::json!({"path": a.path, "bytes": a.bytes, "sha256": a.sha256, "format": a.format}))
+        .collect();
     let base = serde_json::json!({
         "schema_version": TABLE_SCHEMA_VERSION,
         "producer": "rinspipe",
@@ -967,11 +826,7 @@ pub fn run(
         outputs.push(w.finish(provenance(stream.table_name(), &stream.table(), extra))?);
     }
     // QC events.
-    let ev_writer = TableWriter::create(
-        &ing.out_dir.join("qc_events.parquet"),
-        &QC_EVENTS_TABLE,
-        "qc_events",
-    )?;
+    let ev_writer = TableWriter::create(&ing.out_dir.join("qc_events.parquet"), &QC_EVENTS_TABLE, "qc_events")?;
     let mut ev_writer = ev_writer;
     for chunk in ing.events.events.chunks(streams::BATCH_ROWS) {
         ev_writer.write(events_batch(chunk))?;
@@ -1006,19 +861,12 @@ pub fn run(
     }
 
     let wall = started.elapsed().as_secs_f64();
-    let messages: u64 = accounts
-        .iter()
-        .flat_map(|a| a.channels.values())
-        .map(|c| c.seen)
-        .sum();
+    let messages: u64 = accounts.iter().flat_map(|a| a.channels.values()).map(|c| c.seen).sum();
     let exit_code = if losses.is_empty() { 0 } else { 3 };
     let exit_reason = if losses.is_empty() {
         "all records accounted for; nothing lost".to_string()
     } else {
-        format!(
-            "finished, but {} unintended loss(es): see `losses`",
-            losses.len()
-        )
+        format!("finished, but {} unintended loss(es): see `losses`", losses.len())
     };
     let report = IngestReport {
         ingest_report_version: INGEST_REPORT_VERSION,
@@ -1042,44 +890,24 @@ pub fn run(
         timings: Timings {
             wall_s: wall,
             messages,
-            messages_per_s: if wall > 0.0 {
-                messages as f64 / wall
-            } else {
-                0.0
-            },
+            messages_per_s: if wall > 0.0 { messages as f64 / wall } else { 0.0 },
         },
     };
     // The run summary is written last.
     let json = serde_json::to_vec_pretty(&report).unwrap_or_default();
-    dataset::atomic::write_atomic(&ing.out_dir.join("ingest.json"), &json).map_err(|source| {
-        IngestError::Io {
-            path: out_dir.join("ingest.json").display().to_string(),
-            source,
-        }
-    })?;
+    dataset::atomic::write_atomic(&ing.out_dir.join("ingest.json"), &json)
+        .map_err(|source| IngestError::Io { path: out_dir.join("ingest.json").display().to_string(), source })?;
     Ok(report)
 }
 
 /// Folds the scan's findings into the file account.
-fn settle_mcap(
-    acct: &mut FileAccount,
-    scan: mcap_read::FileScan,
-    id_topic: &BTreeMap<u16, String>,
-) {
-    let topic = |id: u16| {
-        id_topic
-            .get(&id)
-            .cloned()
-            .unwrap_or_else(|| format!("<undeclared channel id {id}>"))
-    };
+fn settle_mcap(acct: &mut FileAccount, scan: mcap_read::FileScan, id_topic: &BTreeMap<u16, String>) {
+    let topic = |id: u16| id_topic.get(&id).cloned().unwrap_or_else(|| format!("<undeclared channel id {id}>"));
     for d in &scan.damaged {
         for (id, n) in &d.messages_lost {
             acct.channels
                 .entry(topic(*id))
-                .or_insert_with(|| ChannelAccount {
-                    topic: topic(*id),
-                    ..Default::default()
-                })
+                .or_insert_with(|| ChannelAccount { topic: topic(*id), ..Default::default() })
                 .lost_in_damaged_ranges += n;
         }
     }
@@ -1087,10 +915,7 @@ fn settle_mcap(
         for (id, n) in counts {
             acct.channels
                 .entry(topic(*id))
-                .or_insert_with(|| ChannelAccount {
-                    topic: topic(*id),
-                    ..Default::default()
-                })
+                .or_insert_with(|| ChannelAccount { topic: topic(*id), ..Default::default() })
                 .summary_count = Some(*n);
         }
     }
@@ -1128,9 +953,7 @@ fn ingest_text(
             TextEvent::Sample(m) => match ing.push_row(stream, AnyMsg::Imu(m), None, 0) {
                 Ok(None) => ch.decoded += 1,
                 Ok(Some(detail)) => {
-                    *ch.rejected
-                        .entry("late_beyond_reorder_window".into())
-                        .or_default() += 1;
+                    *ch.rejected.entry("late_beyond_reorder_window".into()).or_default() += 1;
                     let r = Rejected {
                         source: source.clone(),
                         byte_offset: 0,
@@ -1179,10 +1002,7 @@ fn ingest_text(
             }
             let mut md = BTreeMap::new();
             md.insert("time_scale".to_string(), "relative".to_string());
-            md.insert(
-                format!("imu_rate_hz.{}", sys.letter()),
-                format!("{}", 1000.0 / hdr.ts_ms),
-            );
+            md.insert(format!("imu_rate_hz.{}", sys.letter()), format!("{}", 1000.0 / hdr.ts_ms));
             md.insert("origin_lat_deg".into(), hdr.lat0_deg.to_string());
             md.insert("origin_lon_deg".into(), hdr.lon0_deg.to_string());
             md.insert("origin_height_m".into(), hdr.h0_m.to_string());
@@ -1206,47 +1026,29 @@ fn events_batch(ev: &[QcEvent]) -> RecordBatch {
     use arrow_array::Float64Array;
     use std::sync::Arc;
     let cols: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(
-            ev.iter().map(|e| e.stream.as_str()),
-        )),
+        Arc::new(StringArray::from_iter_values(ev.iter().map(|e| e.stream.as_str()))),
         Arc::new(StringArray::from_iter_values(ev.iter().map(|e| e.kind))),
         Arc::new(Int64Array::from_iter(ev.iter().map(|e| e.t_ns))),
         Arc::new(Int64Array::from_iter(ev.iter().map(|e| e.t_end_ns))),
         Arc::new(Int64Array::from_iter_values(ev.iter().map(|e| e.count))),
         Arc::new(Float64Array::from_iter(ev.iter().map(|e| e.value))),
         Arc::new(StringArray::from_iter(ev.iter().map(|e| e.value_unit))),
-        Arc::new(StringArray::from_iter_values(
-            ev.iter().map(|e| e.detail.as_str()),
-        )),
+        Arc::new(StringArray::from_iter_values(ev.iter().map(|e| e.detail.as_str()))),
     ];
-    RecordBatch::try_new(QC_EVENTS_TABLE.arrow_schema(), cols)
-        .expect("qc_events columns match their schema")
+    RecordBatch::try_new(QC_EVENTS_TABLE.arrow_schema(), cols).expect("qc_events columns match their schema")
 }
 
 fn rejected_batch(r: &[Rejected]) -> RecordBatch {
     use std::sync::Arc;
     let cols: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(
-            r.iter().map(|x| x.source.as_str()),
-        )),
-        Arc::new(Int64Array::from_iter_values(
-            r.iter().map(|x| x.byte_offset as i64),
-        )),
-        Arc::new(Int64Array::from_iter(
-            r.iter().map(|x| x.offset_in_chunk.map(|o| o as i64)),
-        )),
-        Arc::new(StringArray::from_iter(
-            r.iter().map(|x| x.channel.as_deref()),
-        )),
+        Arc::new(StringArray::from_iter_values(r.iter().map(|x| x.source.as_str()))),
+        Arc::new(Int64Array::from_iter_values(r.iter().map(|x| x.byte_offset as i64))),
+        Arc::new(Int64Array::from_iter(r.iter().map(|x| x.offset_in_chunk.map(|o| o as i64)))),
+        Arc::new(StringArray::from_iter(r.iter().map(|x| x.channel.as_deref()))),
         Arc::new(Int64Array::from_iter(r.iter().map(|x| x.log_time_ns))),
         Arc::new(Int64Array::from_iter(r.iter().map(|x| x.sequence))),
-        Arc::new(StringArray::from_iter_values(
-            r.iter().map(|x| x.reason.as_str()),
-        )),
-        Arc::new(StringArray::from_iter_values(
-            r.iter().map(|x| x.detail.as_str()),
-        )),
+        Arc::new(StringArray::from_iter_values(r.iter().map(|x| x.reason.as_str()))),
+        Arc::new(StringArray::from_iter_values(r.iter().map(|x| x.detail.as_str()))),
     ];
-    RecordBatch::try_new(REJECTED_TABLE.arrow_schema(), cols)
-        .expect("rejected columns match their schema")
+    RecordBatch::try_new(REJECTED_TABLE.arrow_schema(), cols).expect("rejected columns match their schema")
 }

@@ -3,18 +3,14 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow_array::{
-    ArrayRef, Float64Array, Int64Array, RecordBatch, TimestampMicrosecondArray, UInt32Array,
-};
+use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, TimestampMicrosecondArray, UInt32Array};
 use arrow_schema::SchemaRef;
 use serde::Serialize;
 
 use crate::dataset::{DatasetError, TableWriter};
 use crate::log::Stream;
 use crate::qc::series::{median_dt_ns, DtHistogram, SeriesCounts, SeriesQc};
-use crate::qc::values::{
-    check_nav, ImuChecks, ImuLimits, NavCounts, TurntableChecks, TurntableLimits,
-};
+use crate::qc::values::{check_nav, ImuChecks, ImuLimits, NavCounts, TurntableChecks, TurntableLimits};
 use crate::qc::{clock::ClockOffsetEstimator, event, flags, EventLog};
 use crate::schema::messages::{ImuIncrement, NavState, TurntableAngle};
 use crate::time::TimeScale;
@@ -71,12 +67,7 @@ fn f64s(v: Vec<f64>) -> ArrayRef {
 fn opt_f64s(v: Vec<Option<f64>>) -> ArrayRef {
     Arc::new(Float64Array::from(v))
 }
-fn common(
-    t: Vec<i64>,
-    utc: Vec<Option<i64>>,
-    log: Vec<Option<i64>>,
-    seq: Vec<i64>,
-) -> Vec<ArrayRef> {
+fn common(t: Vec<i64>, utc: Vec<Option<i64>>, log: Vec<Option<i64>>, seq: Vec<i64>) -> Vec<ArrayRef> {
     vec![
         Arc::new(Int64Array::from(t)),
         Arc::new(TimestampMicrosecondArray::from(utc).with_timezone("UTC")),
@@ -100,15 +91,7 @@ pub struct Common {
 }
 
 impl Common {
-    fn push(
-        &mut self,
-        t: i64,
-        utc: Option<i64>,
-        log: Option<i64>,
-        seq: u64,
-        status: u32,
-        flags: u32,
-    ) {
+    fn push(&mut self, t: i64, utc: Option<i64>, log: Option<i64>, seq: u64, status: u32, flags: u32) {
         self.t.push(t);
         self.utc.push(utc);
         self.log.push(log);
@@ -118,11 +101,7 @@ impl Common {
     }
     fn take(&mut self) -> (Vec<ArrayRef>, ArrayRef, ArrayRef) {
         let c = std::mem::take(self);
-        (
-            common(c.t, c.utc, c.log, c.seq),
-            Arc::new(UInt32Array::from(c.status)),
-            Arc::new(UInt32Array::from(c.flags)),
-        )
+        (common(c.t, c.utc, c.log, c.seq), Arc::new(UInt32Array::from(c.status)), Arc::new(UInt32Array::from(c.flags)))
     }
 }
 
@@ -145,9 +124,7 @@ impl Kind for ImuIncrement {
         Some(self)
     }
     fn same_payload(&self, o: &Self) -> bool {
-        bits_eq(&self.dtheta_rad, &o.dtheta_rad)
-            && bits_eq(&self.dv_mps, &o.dv_mps)
-            && self.status == o.status
+        bits_eq(&self.dtheta_rad, &o.dtheta_rad) && bits_eq(&self.dv_mps, &o.dv_mps) && self.status == o.status
     }
     fn checks(stream: &str, s: &Setup<'_>, nominal_dt_ns: i64) -> ImuChecks {
         ImuChecks::new(stream, s.imu.clone(), nominal_dt_ns, s.gravity_at.clone())
@@ -163,8 +140,7 @@ impl Kind for ImuIncrement {
     }
     fn push(cols: &mut ImuCols, r: &Row<Self>, utc: Option<i64>) {
         let m = &r.m;
-        cols.c
-            .push(m.t_ns, utc, r.log_time_ns, m.seq, m.status, r.flags);
+        cols.c.push(m.t_ns, utc, r.log_time_ns, m.seq, m.status, r.flags);
         for i in 0..3 {
             cols.v[i].push(m.dtheta_rad[i]);
             cols.v[3 + i].push(m.dv_mps[i]);
@@ -219,13 +195,10 @@ impl Kind for TurntableAngle {
     fn push(cols: &mut TurntableCols, r: &Row<Self>, utc: Option<i64>) {
         use crate::schema::messages::turntable_status::{COMMANDED_VALID, RATE_VALID};
         let m = &r.m;
-        cols.c
-            .push(m.t_ns, utc, r.log_time_ns, m.seq, m.status, r.flags);
+        cols.c.push(m.t_ns, utc, r.log_time_ns, m.seq, m.status, r.flags);
         cols.angle.push(m.angle_rad);
-        cols.rate
-            .push((m.status & RATE_VALID != 0).then_some(m.rate_radps));
-        cols.cmd
-            .push((m.status & COMMANDED_VALID != 0).then_some(m.commanded_angle_rad));
+        cols.rate.push((m.status & RATE_VALID != 0).then_some(m.rate_radps));
+        cols.cmd.push((m.status & COMMANDED_VALID != 0).then_some(m.commanded_angle_rad));
     }
     fn len(cols: &TurntableCols) -> usize {
         cols.c.t.len()
@@ -273,22 +246,11 @@ impl Kind for NavState {
             self.v_enu_mps[2],
             self.heading_deg,
         ];
-        let b = [
-            o.lat_deg,
-            o.lon_deg,
-            o.height_m,
-            o.v_enu_mps[0],
-            o.v_enu_mps[1],
-            o.v_enu_mps[2],
-            o.heading_deg,
-        ];
+        let b = [o.lat_deg, o.lon_deg, o.height_m, o.v_enu_mps[0], o.v_enu_mps[1], o.v_enu_mps[2], o.heading_deg];
         bits_eq(&a, &b) && self.status == o.status && self.quality == o.quality
     }
     fn checks(stream: &str, _s: &Setup<'_>, _nominal_dt_ns: i64) -> NavChecks {
-        NavChecks {
-            stream: stream.to_string(),
-            counts: NavCounts::default(),
-        }
+        NavChecks { stream: stream.to_string(), counts: NavCounts::default() }
     }
     fn check(&self, c: &mut NavChecks, ev: &mut EventLog) -> u32 {
         check_nav(&c.stream, self, &mut c.counts, ev)
@@ -299,16 +261,11 @@ impl Kind for NavState {
     fn push(cols: &mut NavCols, r: &Row<Self>, utc: Option<i64>) {
         use crate::schema::messages::nav_status::{ATTITUDE_VALID, STD_VALID, VELOCITY_VALID};
         let m = &r.m;
-        cols.c
-            .push(m.t_ns, utc, r.log_time_ns, m.seq, m.status, r.flags);
+        cols.c.push(m.t_ns, utc, r.log_time_ns, m.seq, m.status, r.flags);
         cols.pos[0].push(m.lat_deg);
         cols.pos[1].push(m.lon_deg);
         cols.pos[2].push(m.height_m);
-        let (v, a, s) = (
-            m.status & VELOCITY_VALID != 0,
-            m.status & ATTITUDE_VALID != 0,
-            m.status & STD_VALID != 0,
-        );
+        let (v, a, s) = (m.status & VELOCITY_VALID != 0, m.status & ATTITUDE_VALID != 0, m.status & STD_VALID != 0);
         let vals = [
             (v, m.v_enu_mps[0]),
             (v, m.v_enu_mps[1]),
@@ -335,9 +292,7 @@ impl Kind for NavState {
         for v in &mut cols.opt {
             a.push(opt_f64s(std::mem::take(v)));
         }
-        a.push(Arc::new(UInt32Array::from(std::mem::take(
-            &mut cols.quality,
-        ))));
+        a.push(Arc::new(UInt32Array::from(std::mem::take(&mut cols.quality))));
         a.push(status);
         a.push(fl);
         batch(schema, a)
@@ -426,9 +381,7 @@ impl<M: Kind> StreamState<M> {
         if let Some(le) = self.last_emitted_t {
             if t < le {
                 self.late += 1;
-                return Ok(Err(Late {
-                    last_written_t_ns: le,
-                }));
+                return Ok(Err(Late { last_written_t_ns: le }));
             }
         }
         match self.max_t_seen {
@@ -449,13 +402,7 @@ impl<M: Kind> StreamState<M> {
         Ok(Ok(()))
     }
 
-    fn drain(
-        &mut self,
-        n: usize,
-        out_dir: &Path,
-        setup: &Setup<'_>,
-        ctx: &mut Ctx<'_>,
-    ) -> Result<(), DatasetError> {
+    fn drain(&mut self, n: usize, out_dir: &Path, setup: &Setup<'_>, ctx: &mut Ctx<'_>) -> Result<(), DatasetError> {
         // Stable: equal (t, seq) keep arrival order, so a duplicate follows its original.
         self.buf.sort_by_key(|r| (r.m.t_ns(), r.m.seq()));
         let n = n.min(self.buf.len());
@@ -467,24 +414,11 @@ impl<M: Kind> StreamState<M> {
             let (dt, src) = match self.declared_dt_ns {
                 Some(d) => (d, "declared by the log".to_string()),
                 None => match median_dt_ns(self.buf.iter().map(|r| r.m.t_ns())) {
-                    Some(d) => (
-                        d,
-                        format!(
-                            "median of the first {} steps",
-                            self.buf.len().saturating_sub(1)
-                        ),
-                    ),
-                    None => (
-                        1_000_000_000,
-                        "unknown (fewer than two samples); 1 s assumed".to_string(),
-                    ),
+                    Some(d) => (d, format!("median of the first {} steps", self.buf.len().saturating_sub(1))),
+                    None => (1_000_000_000, "unknown (fewer than two samples); 1 s assumed".to_string()),
                 },
             };
-            self.qc = Some((
-                SeriesQc::new(name, dt, setup.segment_gap_samples),
-                M::checks(name, setup, dt),
-                src,
-            ));
+            self.qc = Some((SeriesQc::new(name, dt, setup.segment_gap_samples), M::checks(name, setup, dt), src));
         }
         let rows: Vec<Row<M>> = self.buf.drain(..n).collect();
         self.last_emitted_t = rows.last().map(|r| r.m.t_ns());
@@ -557,11 +491,18 @@ impl<M: Kind> StreamState<M> {
         self.flush(out_dir)?;
         let name = self.stream.table_name();
         if self.reordered > 0 {
-            let mut e = event(name, "reordered", 0, 0, self.reordered as i64, format!(
-                "{} rows arrived out of sensor-time order (up to {:.6} s early) and were moved into place",
-                self.reordered,
-                self.max_disp as f64 * 1e-9
-            ));
+            let mut e = event(
+                name,
+                "reordered",
+                0,
+                0,
+                self.reordered as i64,
+                format!(
+                    "{} rows arrived out of sensor-time order (up to {:.6} s early) and were moved into place",
+                    self.reordered,
+                    self.max_disp as f64 * 1e-9
+                ),
+            );
             e.t_ns = None;
             e.t_end_ns = None;
             e.value = Some(self.max_disp as f64 * 1e-9);
@@ -575,11 +516,7 @@ impl<M: Kind> StreamState<M> {
             }
             None => (SeriesCounts::default(), None, "no rows".to_string()),
         };
-        let hist = self
-            .qc
-            .as_ref()
-            .map(|q| q.0.hist.clone())
-            .unwrap_or_default();
+        let hist = self.qc.as_ref().map(|q| q.0.hist.clone()).unwrap_or_default();
         let flag_counts = crate::qc::flags::LEGEND
             .iter()
             .filter(|(b, _, _)| self.flag_counts[*b as usize] > 0)

@@ -46,10 +46,7 @@ const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 32;
 #[derive(Debug, thiserror::Error)]
 pub enum McapReadError {
     #[error("{path}: cannot read: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    Io { path: String, source: std::io::Error },
     #[error("{path}: empty file (0 bytes)")]
     Empty { path: String },
     #[error("{path}: not an MCAP file: byte 0 holds {found:02x?}, expected the MCAP magic 89 4d 43 41 50 30 0d 0a")]
@@ -190,42 +187,31 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
         return Ok(None); // no footer: truncated or still being written
     }
     if tail[0] != OP_FOOTER || u64::from_le_bytes(tail[1..9].try_into().unwrap_or_default()) != 20 {
-        return Err(format!(
-            "end magic present but no footer record at byte {tail_start}"
-        ));
+        return Err(format!("end magic present but no footer record at byte {tail_start}"));
     }
     let summary_start = u64::from_le_bytes(tail[9..17].try_into().unwrap_or_default());
     if summary_start == 0 {
-        return Ok(Some(Summary {
-            chunk_starts: vec![],
-            counts: None,
-            data_end: tail_start,
-        }));
+        // A footer without a summary section: the linear scan meets the footer and stops.
+        return Ok(None);
     }
     if summary_start < 8 || summary_start > tail_start {
-        return Err(format!("footer at byte {tail_start} points its summary to byte {summary_start}, outside the file"));
+        return Err(format!(
+            "footer at byte {tail_start} points its summary to byte {summary_start}, outside the file"
+        ));
     }
     let mut buf = Vec::new();
     src.seek(summary_start).map_err(|e| e.to_string())?;
-    src.read_vec(&mut buf, tail_start - summary_start)
-        .map_err(|e| e.to_string())?;
+    src.read_vec(&mut buf, tail_start - summary_start).map_err(|e| e.to_string())?;
     let mut chunk_starts = Vec::new();
     let mut counts = None;
     let mut at = 0usize;
     while at < buf.len() {
         let (op, len) = match record_head(&buf[at..]) {
             Some(h) => h,
-            None => {
-                return Err(format!(
-                    "summary record at byte {} is cut off",
-                    summary_start + at as u64
-                ))
-            }
+            None => return Err(format!("summary record at byte {} is cut off", summary_start + at as u64)),
         };
         let body_start = at + 9;
-        let body_end = body_start
-            .checked_add(len as usize)
-            .filter(|e| *e <= buf.len() && len <= buf.len() as u64);
+        let body_end = body_start.checked_add(len as usize).filter(|e| *e <= buf.len() && len <= buf.len() as u64);
         let Some(body_end) = body_end else {
             return Err(format!(
                 "summary record at byte {} has length {len} beyond the summary",
@@ -236,32 +222,18 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
         match op {
             OP_CHUNK_INDEX => match mcap::parse_record(op, body) {
                 Ok(Record::ChunkIndex(ci)) => chunk_starts.push(ci.chunk_start_offset),
-                _ => {
-                    return Err(format!(
-                        "bad chunk index at byte {}",
-                        summary_start + at as u64
-                    ))
-                }
+                _ => return Err(format!("bad chunk index at byte {}", summary_start + at as u64)),
             },
             OP_STATISTICS => match mcap::parse_record(op, body) {
                 Ok(Record::Statistics(s)) => counts = Some(s.channel_message_counts),
-                _ => {
-                    return Err(format!(
-                        "bad statistics record at byte {}",
-                        summary_start + at as u64
-                    ))
-                }
+                _ => return Err(format!("bad statistics record at byte {}", summary_start + at as u64)),
             },
             _ => {}
         }
         at = body_end;
     }
     chunk_starts.sort_unstable();
-    Ok(Some(Summary {
-        chunk_starts,
-        counts,
-        data_end: summary_start,
-    }))
+    Ok(Some(Summary { chunk_starts, counts, data_end: summary_start }))
 }
 
 fn record_head(b: &[u8]) -> Option<(u8, u64)> {
@@ -302,32 +274,19 @@ struct Registry {
 /// Scans one MCAP file and hands every message to `v`.
 pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError> {
     let p = path.display().to_string();
-    let io = |source| McapReadError::Io {
-        path: p.clone(),
-        source,
-    };
+    let io = |source| McapReadError::Io { path: p.clone(), source };
     let file = File::open(path).map_err(io)?;
     let size = file.metadata().map_err(io)?.len();
     if size == 0 {
         return Err(McapReadError::Empty { path: p });
     }
-    let mut src = Src {
-        r: BufReader::with_capacity(1 << 20, file),
-        pos: 0,
-        size,
-    };
+    let mut src = Src { r: BufReader::with_capacity(1 << 20, file), pos: 0, size };
     let mut magic = vec![0u8; size.min(8) as usize];
     src.read_exact(&mut magic).map_err(io)?;
     if magic.as_slice() != MAGIC {
-        return Err(McapReadError::NotMcap {
-            path: p,
-            found: magic,
-        });
+        return Err(McapReadError::NotMcap { path: p, found: magic });
     }
-    let mut out = FileScan {
-        file_size: size,
-        ..Default::default()
-    };
+    let mut out = FileScan { file_size: size, ..Default::default() };
     let summary = match read_summary(&mut src) {
         Ok(s) => s,
         Err(problem) => {
@@ -357,10 +316,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
                 start: off,
                 end: size,
                 kind: "truncated_record".into(),
-                detail: format!(
-                    "{} bytes left at byte {off}, too few for a record header",
-                    data_end - off
-                ),
+                detail: format!("{} bytes left at byte {off}, too few for a record header", data_end - off),
                 log_time_start: last_log_time,
                 log_time_end: None,
                 messages_lost: BTreeMap::new(),
@@ -376,9 +332,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
         if len > avail {
             // The record claims more bytes than the file has: truncated tail, unclosed chunk,
             // or a corrupt length. Resynchronise at the next indexed chunk when we can.
-            let next_chunk = summary
-                .as_ref()
-                .and_then(|s| s.chunk_starts.iter().copied().find(|&c| c > off));
+            let next_chunk = summary.as_ref().and_then(|s| s.chunk_starts.iter().copied().find(|&c| c > off));
             if let Some(next) = next_chunk {
                 out.damaged.push(DamagedRange {
                     start: off,
@@ -415,7 +369,10 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
                     start: off,
                     end: size,
                     kind: "truncated_record".into(),
-                    detail: format!("{} record at byte {off} claims {len} bytes, only {avail} remain (file truncated)", opcode_name(op)),
+                    detail: format!(
+                        "{} record at byte {off} claims {len} bytes, only {avail} remain (file truncated)",
+                        opcode_name(op)
+                    ),
                     log_time_start: last_log_time,
                     log_time_end: None,
                     messages_lost: BTreeMap::new(),
@@ -434,16 +391,8 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
                 match read_chunk(off, &buf, &mut zstd_dec, &mut chunk_buf) {
                     Ok(hdr) => {
                         *out.compression.entry(hdr.compression.clone()).or_default() += 1;
-                        let flow = walk_records(
-                            off,
-                            &chunk_buf,
-                            true,
-                            false,
-                            &mut reg,
-                            &mut out,
-                            v,
-                            &mut last_log_time,
-                        );
+                        let flow =
+                            walk_records(off, &chunk_buf, true, false, &mut reg, &mut out, v, &mut last_log_time);
                         if flow.is_break() {
                             out.stopped_early = true;
                             break 'records;
@@ -463,10 +412,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
                 src.read_vec(&mut buf, len).map_err(io)?;
                 if let Some(i) = lost_chunk {
                     if let Ok(Record::MessageIndex(mi)) = mcap::parse_record(op, &buf) {
-                        *out.damaged[i]
-                            .messages_lost
-                            .entry(mi.channel_id)
-                            .or_default() += mi.records.len() as u64;
+                        *out.damaged[i].messages_lost.entry(mi.channel_id).or_default() += mi.records.len() as u64;
                     }
                 }
             }
@@ -485,18 +431,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
                 let mut framed = Vec::with_capacity(9 + buf.len());
                 framed.extend_from_slice(&head);
                 framed.extend_from_slice(&buf);
-                if walk_records(
-                    off,
-                    &framed,
-                    false,
-                    false,
-                    &mut reg,
-                    &mut out,
-                    v,
-                    &mut last_log_time,
-                )
-                .is_break()
-                {
+                if walk_records(off, &framed, false, false, &mut reg, &mut out, v, &mut last_log_time).is_break() {
                     out.stopped_early = true;
                     break 'records;
                 }
@@ -527,18 +462,13 @@ struct ChunkHead {
 }
 
 fn parse_chunk_header(body: &[u8]) -> Option<ChunkHead> {
-    let u64_at = |o: usize| {
-        body.get(o..o + 8)
-            .and_then(|s| s.try_into().ok())
-            .map(u64::from_le_bytes)
-    };
+    let u64_at = |o: usize| body.get(o..o + 8).and_then(|s| s.try_into().ok()).map(u64::from_le_bytes);
     let message_start_time = u64_at(0)?;
     let message_end_time = u64_at(8)?;
     let uncompressed_size = u64_at(16)?;
     let uncompressed_crc = u32::from_le_bytes(body.get(24..28)?.try_into().ok()?);
     let clen = u32::from_le_bytes(body.get(28..32)?.try_into().ok()?) as usize;
-    let compression =
-        String::from_utf8_lossy(body.get(32..32usize.checked_add(clen)?)?).into_owned();
+    let compression = String::from_utf8_lossy(body.get(32..32usize.checked_add(clen)?)?).into_owned();
     let records_len = u64_at(32 + clen)?;
     Some(ChunkHead {
         message_start_time,
@@ -572,29 +502,19 @@ fn read_chunk(
     out: &mut Vec<u8>,
 ) -> Result<ChunkHead, DamagedRange> {
     let hdr = parse_chunk_header(body).ok_or_else(|| {
-        damaged(
-            off,
-            "bad_record",
-            format!("chunk at byte {off}: header is cut off or malformed"),
-            None,
-        )
+        damaged(off, "bad_record", format!("chunk at byte {off}: header is cut off or malformed"), None)
     })?;
     let avail = (body.len() - hdr.records_at.min(body.len())) as u64;
     if hdr.records_len > avail {
         return Err(damaged(
             off,
             "bad_record",
-            format!(
-                "chunk at byte {off}: records length {} exceeds the chunk ({avail} bytes)",
-                hdr.records_len
-            ),
+            format!("chunk at byte {off}: records length {} exceeds the chunk ({avail} bytes)", hdr.records_len),
             Some(&hdr),
         ));
     }
     let compressed = &body[hdr.records_at..hdr.records_at + hdr.records_len as usize];
-    let limit = (hdr.records_len.saturating_mul(MAX_CHUNK_EXPANSION))
-        .max(1 << 20)
-        .min(MAX_CHUNK_UNCOMPRESSED);
+    let limit = (hdr.records_len.saturating_mul(MAX_CHUNK_EXPANSION)).max(1 << 20).min(MAX_CHUNK_UNCOMPRESSED);
     if hdr.uncompressed_size > limit {
         return Err(damaged(
             off,
@@ -612,36 +532,22 @@ fn read_chunk(
         "zstd" => {
             out.reserve(hdr.uncompressed_size as usize);
             if let Err(e) = zstd_dec.decompress_to_buffer(compressed, out) {
-                return Err(damaged(
-                    off,
-                    "chunk_decompression",
-                    format!("chunk at byte {off}: zstd: {e}"),
-                    Some(&hdr),
-                ));
+                return Err(damaged(off, "chunk_decompression", format!("chunk at byte {off}: zstd: {e}"), Some(&hdr)));
             }
         }
         "lz4" => {
             out.reserve(hdr.uncompressed_size as usize);
-            let res = lz4::Decoder::new(compressed).and_then(|d| {
-                d.take(hdr.uncompressed_size.saturating_add(1))
-                    .read_to_end(out)
-            });
+            let res = lz4::Decoder::new(compressed)
+                .and_then(|d| d.take(hdr.uncompressed_size.saturating_add(1)).read_to_end(out));
             if let Err(e) = res {
-                return Err(damaged(
-                    off,
-                    "chunk_decompression",
-                    format!("chunk at byte {off}: lz4: {e}"),
-                    Some(&hdr),
-                ));
+                return Err(damaged(off, "chunk_decompression", format!("chunk at byte {off}: lz4: {e}"), Some(&hdr)));
             }
         }
         other => {
             return Err(damaged(
                 off,
                 "unsupported_compression",
-                format!(
-                    "chunk at byte {off}: compression {other:?} is not supported (zstd, lz4, none)"
-                ),
+                format!("chunk at byte {off}: compression {other:?} is not supported (zstd, lz4, none)"),
                 Some(&hdr),
             ))
         }
@@ -650,11 +556,7 @@ fn read_chunk(
         return Err(damaged(
             off,
             "chunk_decompression",
-            format!(
-                "chunk at byte {off}: decompressed to {} bytes, header says {}",
-                out.len(),
-                hdr.uncompressed_size
-            ),
+            format!("chunk at byte {off}: decompressed to {} bytes, header says {}", out.len(), hdr.uncompressed_size),
             Some(&hdr),
         ));
     }
@@ -664,7 +566,10 @@ fn read_chunk(
             return Err(damaged(
                 off,
                 "bad_chunk_crc",
-                format!("chunk at byte {off}: CRC {crc:08x} of the decompressed records, header says {:08x}", hdr.uncompressed_crc),
+                format!(
+                    "chunk at byte {off}: CRC {crc:08x} of the decompressed records, header says {:08x}",
+                    hdr.uncompressed_crc
+                ),
                 Some(&hdr),
             ));
         }
@@ -684,16 +589,8 @@ fn recover_partial_chunk(
     v: &mut dyn Visitor,
     last_log_time: &mut Option<u64>,
 ) -> DamagedRange {
-    let kind = if unclosed {
-        "unclosed_chunk"
-    } else {
-        "truncated_chunk"
-    };
-    let what = if unclosed {
-        "was never closed (record length u64::MAX)"
-    } else {
-        "is cut off by the end of the file"
-    };
+    let kind = if unclosed { "unclosed_chunk" } else { "truncated_chunk" };
+    let what = if unclosed { "was never closed (record length u64::MAX)" } else { "is cut off by the end of the file" };
     let end = off + 9 + body.len() as u64;
     let Some(hdr) = parse_chunk_header(body) else {
         let mut d = damaged(
@@ -711,17 +608,14 @@ fn recover_partial_chunk(
     let compressed = &body[hdr.records_at.min(body.len())..];
     let compressed = &compressed[..compressed.len().min(hdr.records_len as usize)];
     scratch.clear();
-    let cap = (compressed.len() as u64)
-        .saturating_mul(MAX_CHUNK_EXPANSION)
-        .min(MAX_CHUNK_UNCOMPRESSED);
+    let cap = (compressed.len() as u64).saturating_mul(MAX_CHUNK_EXPANSION).min(MAX_CHUNK_UNCOMPRESSED);
     // Streaming decoders give every byte they can before the cut; the error at the cut is expected.
     let _ = match hdr.compression.as_str() {
         "" => {
             scratch.extend_from_slice(compressed);
             Ok(0)
         }
-        "zstd" => zstd::stream::read::Decoder::new(compressed)
-            .and_then(|d| d.take(cap).read_to_end(scratch)),
+        "zstd" => zstd::stream::read::Decoder::new(compressed).and_then(|d| d.take(cap).read_to_end(scratch)),
         "lz4" => lz4::Decoder::new(compressed).and_then(|d| d.take(cap).read_to_end(scratch)),
         _ => Ok(0),
     };
@@ -762,9 +656,8 @@ fn walk_records(
             break;
         };
         let body_start = at + 9;
-        let Some(body_end) = body_start
-            .checked_add(len as usize)
-            .filter(|e| *e <= data.len() && len <= data.len() as u64)
+        let Some(body_end) =
+            body_start.checked_add(len as usize).filter(|e| *e <= data.len() && len <= data.len() as u64)
         else {
             break; // cut off: only possible in recovered chunks (complete ones passed their CRC)
         };
@@ -782,20 +675,13 @@ fn walk_records(
                     offset_in_chunk: if in_chunk { Some(at as u64) } else { None },
                     unverified,
                 };
-                let msg = RawMessage {
-                    channel_id,
-                    sequence,
-                    log_time,
-                    publish_time,
-                    data: &body[MESSAGE_HEADER_LEN..],
-                    loc,
-                };
+                let msg =
+                    RawMessage { channel_id, sequence, log_time, publish_time, data: &body[MESSAGE_HEADER_LEN..], loc };
                 v.message(reg.channels.get(&channel_id), msg)?;
             }
             OP_SCHEMA => {
                 if let Ok(Record::Schema { header, data }) = mcap::parse_record(op, body) {
-                    reg.schemas
-                        .insert(header.id, (header.name, header.encoding, data.into_owned()));
+                    reg.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
                 }
             }
             OP_CHANNEL => {
@@ -823,10 +709,7 @@ fn walk_records(
     ControlFlow::Continue(())
 }
 
-fn channel_info(
-    schemas: &BTreeMap<u16, (String, String, Vec<u8>)>,
-    c: records::Channel,
-) -> ChannelInfo {
+fn channel_info(schemas: &BTreeMap<u16, (String, String, Vec<u8>)>, c: records::Channel) -> ChannelInfo {
     let (schema_name, schema_encoding, schema_data) = schemas
         .get(&c.schema_id)
         .map(|(n, e, d)| (n.clone(), e.clone(), d.clone()))

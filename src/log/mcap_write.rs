@@ -31,11 +31,7 @@ pub struct LogWriterOptions {
 
 impl Default for LogWriterOptions {
     fn default() -> Self {
-        Self {
-            compression: LogCompression::Zstd,
-            chunk_size: 1 << 20,
-            summary: true,
-        }
+        Self { compression: LogCompression::Zstd, chunk_size: 1 << 20, summary: true }
     }
 }
 
@@ -71,29 +67,15 @@ impl<W: Write + Seek> LogWriter<W> {
                 .emit_metadata_indexes(false)
                 .emit_attachment_indexes(false);
         }
-        Ok(Self {
-            w: wo.create(w)?,
-            channels: BTreeMap::new(),
-            seq: BTreeMap::new(),
-            buf: Vec::with_capacity(128),
-        })
+        Ok(Self { w: wo.create(w)?, channels: BTreeMap::new(), seq: BTreeMap::new(), buf: Vec::with_capacity(128) })
     }
 
     /// Writes the log metadata record. `entries` are merged over the format version key.
-    pub fn write_log_metadata(
-        &mut self,
-        entries: &BTreeMap<String, String>,
-    ) -> mcap::McapResult<()> {
+    pub fn write_log_metadata(&mut self, entries: &BTreeMap<String, String>) -> mcap::McapResult<()> {
         let mut metadata = BTreeMap::new();
-        metadata.insert(
-            "rinspipe.log_format".to_string(),
-            LOG_FORMAT_VERSION.to_string(),
-        );
+        metadata.insert("rinspipe.log_format".to_string(), LOG_FORMAT_VERSION.to_string());
         metadata.extend(entries.iter().map(|(k, v)| (k.clone(), v.clone())));
-        self.w.write_metadata(&mcap::records::Metadata {
-            name: LOG_METADATA_NAME.into(),
-            metadata,
-        })
+        self.w.write_metadata(&mcap::records::Metadata { name: LOG_METADATA_NAME.into(), metadata })
     }
 
     fn channel(&mut self, s: Stream) -> mcap::McapResult<u16> {
@@ -101,12 +83,8 @@ impl<W: Write + Seek> LogWriter<W> {
             return Ok(*id);
         }
         let k = s.kind();
-        let schema = self
-            .w
-            .add_schema(k.schema_name, SCHEMA_ENCODING, k.definition.as_bytes())?;
-        let id = self
-            .w
-            .add_channel(schema, s.topic(), MESSAGE_ENCODING, &BTreeMap::new())?;
+        let schema = self.w.add_schema(k.schema_name, SCHEMA_ENCODING, k.definition.as_bytes())?;
+        let id = self.w.add_channel(schema, s.topic(), MESSAGE_ENCODING, &BTreeMap::new())?;
         self.channels.insert(s, id);
         Ok(id)
     }
@@ -121,35 +99,19 @@ impl<W: Write + Seek> LogWriter<W> {
         message_encoding: &str,
     ) -> mcap::McapResult<u16> {
         let sid = self.w.add_schema(schema_name, schema_encoding, schema)?;
-        self.w
-            .add_channel(sid, topic, message_encoding, &BTreeMap::new())
+        self.w.add_channel(sid, topic, message_encoding, &BTreeMap::new())
     }
 
     /// Writes a message body to a channel from `add_raw_channel` (or any declared channel).
-    pub fn write_raw(
-        &mut self,
-        channel_id: u16,
-        log_time_ns: u64,
-        data: &[u8],
-    ) -> mcap::McapResult<()> {
+    pub fn write_raw(&mut self, channel_id: u16, log_time_ns: u64, data: &[u8]) -> mcap::McapResult<()> {
         let seq = self.seq.entry(channel_id).or_default();
         *seq = seq.wrapping_add(1);
-        let header = MessageHeader {
-            channel_id,
-            sequence: *seq,
-            log_time: log_time_ns,
-            publish_time: log_time_ns,
-        };
+        let header = MessageHeader { channel_id, sequence: *seq, log_time: log_time_ns, publish_time: log_time_ns };
         self.w.write_to_known_channel(&header, data)
     }
 
     /// Writes one of our messages on its stream's topic.
-    pub fn write<M: CdrMessage>(
-        &mut self,
-        s: Stream,
-        log_time_ns: u64,
-        m: &M,
-    ) -> mcap::McapResult<()> {
+    pub fn write<M: CdrMessage>(&mut self, s: Stream, log_time_ns: u64, m: &M) -> mcap::McapResult<()> {
         let id = self.channel(s)?;
         let mut b = std::mem::take(&mut self.buf);
         b.clear();

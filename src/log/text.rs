@@ -18,17 +18,9 @@ pub const RAD_PER_ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
 #[derive(Debug, thiserror::Error)]
 pub enum TextError {
     #[error("{path}: cannot read: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    Io { path: String, source: std::io::Error },
     #[error("{path}:{line} (byte {offset}): {what}")]
-    Header {
-        path: String,
-        line: u64,
-        offset: u64,
-        what: String,
-    },
+    Header { path: String, line: u64, offset: u64, what: String },
     #[error("{path}: empty file")]
     Empty { path: String },
 }
@@ -74,18 +66,13 @@ pub struct PsinsHeader {
 }
 
 fn parse_floats(s: &str) -> Option<Vec<f64>> {
-    s.split_whitespace()
-        .map(|t| t.parse::<f64>().ok())
-        .collect()
+    s.split_whitespace().map(|t| t.parse::<f64>().ok()).collect()
 }
 
 /// Reads a PSINS `.imu` file; sample k (1-based) is stamped t0 + k·ts and covers (t_{k-1}, t_k].
 pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHeader, TextError> {
     let p = path.display().to_string();
-    let io = |source| TextError::Io {
-        path: p.clone(),
-        source,
-    };
+    let io = |source| TextError::Io { path: p.clone(), source };
     let mut r = BufReader::with_capacity(1 << 16, File::open(path).map_err(io)?);
     let mut line = String::new();
     let mut offset = 0u64;
@@ -114,26 +101,15 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
             }
         }
         let Some(h) = hdr.as_ref() else {
-            let v = parse_floats(t)
-                .filter(|v| v.len() == 6)
-                .ok_or_else(|| TextError::Header {
-                    path: p.clone(),
-                    line: lineno,
-                    offset: at,
-                    what: format!(
-                        "PSINS header row {} must hold 6 numbers, found {t:?}",
-                        header.len() + 1
-                    ),
-                })?;
+            let v = parse_floats(t).filter(|v| v.len() == 6).ok_or_else(|| TextError::Header {
+                path: p.clone(),
+                line: lineno,
+                offset: at,
+                what: format!("PSINS header row {} must hold 6 numbers, found {t:?}", header.len() + 1),
+            })?;
             header.push(v);
             if header.len() == 3 {
-                hdr = Some(psins_header(
-                    &p,
-                    lineno,
-                    at,
-                    &header,
-                    std::mem::take(&mut comments),
-                )?);
+                hdr = Some(psins_header(&p, lineno, at, &header, std::mem::take(&mut comments))?);
             }
             continue;
         };
@@ -154,28 +130,15 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
         }
         k += 1;
         if let Some(detail) = bad {
-            on(TextEvent::Reject(TextReject {
-                line: lineno,
-                byte_offset: at,
-                reason: "parse_error",
-                detail,
-            }));
+            on(TextEvent::Reject(TextReject { line: lineno, byte_offset: at, reason: "parse_error", detail }));
             continue;
         }
         let c = counts.map(|c| c as f64);
         on(TextEvent::Sample(ImuIncrement {
             t_ns: h.t0_ns + k * h.ts_ns,
             seq: k as u64,
-            dtheta_rad: [
-                c[0] * h.rad_per_count[0],
-                c[1] * h.rad_per_count[1],
-                c[2] * h.rad_per_count[2],
-            ],
-            dv_mps: [
-                c[3] * h.mps_per_count[0],
-                c[4] * h.mps_per_count[1],
-                c[5] * h.mps_per_count[2],
-            ],
+            dtheta_rad: [c[0] * h.rad_per_count[0], c[1] * h.rad_per_count[1], c[2] * h.rad_per_count[2]],
+            dv_mps: [c[3] * h.mps_per_count[0], c[4] * h.mps_per_count[1], c[5] * h.mps_per_count[2]],
             status: 0,
         }));
     }
@@ -200,12 +163,7 @@ fn psins_header(
     h: &[Vec<f64>],
     comments: Vec<String>,
 ) -> Result<PsinsHeader, TextError> {
-    let bad = |what: String| TextError::Header {
-        path: p.to_string(),
-        line,
-        offset,
-        what,
-    };
+    let bad = |what: String| TextError::Header { path: p.to_string(), line, offset, what };
     let (r1, r2, r3) = (&h[0], &h[1], &h[2]);
     let ts_ms = r2[4];
     if !(ts_ms.is_finite() && ts_ms > 0.0) {
@@ -215,9 +173,7 @@ fn psins_header(
     let t0_ns = (r2[3] * 1e9).round();
     let ts_ns = (ts_ms * 1e6).round();
     if (ts_ns - ts_ms * 1e6).abs() > 1e-3 {
-        return Err(bad(format!(
-            "sampling interval {ts_ms} ms is not a whole number of ns"
-        )));
+        return Err(bad(format!("sampling interval {ts_ms} ms is not a whole number of ns")));
     }
     let gf = [r3[0], r3[1], r3[2]];
     let af = [r3[3], r3[4], r3[5]];
@@ -251,18 +207,11 @@ pub fn parse_seconds_ns(s: &str) -> Option<i64> {
     if int.is_empty() && frac.is_empty() {
         return None;
     }
-    if !int.bytes().all(|b| b.is_ascii_digit())
-        || !frac.bytes().all(|b| b.is_ascii_digit())
-        || frac.len() > 9
-    {
+    if !int.bytes().all(|b| b.is_ascii_digit()) || !frac.bytes().all(|b| b.is_ascii_digit()) || frac.len() > 9 {
         return None;
     }
     let i: i64 = if int.is_empty() { 0 } else { int.parse().ok()? };
-    let mut f: i64 = if frac.is_empty() {
-        0
-    } else {
-        frac.parse().ok()?
-    };
+    let mut f: i64 = if frac.is_empty() { 0 } else { frac.parse().ok()? };
     for _ in frac.len()..9 {
         f *= 10;
     }
@@ -274,10 +223,7 @@ pub fn parse_seconds_ns(s: &str) -> Option<i64> {
 /// Returns the number of data lines.
 pub fn read_kfgins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<u64, TextError> {
     let p = path.display().to_string();
-    let io = |source| TextError::Io {
-        path: p.clone(),
-        source,
-    };
+    let io = |source| TextError::Io { path: p.clone(), source };
     let mut r = BufReader::with_capacity(1 << 16, File::open(path).map_err(io)?);
     let mut line = String::new();
     let (mut offset, mut lineno, mut k) = (0u64, 0u64, 0u64);
@@ -295,30 +241,16 @@ pub fn read_kfgins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<u64, Te
             continue;
         }
         k += 1;
-        let toks: Vec<&str> = t
-            .split(|c: char| c.is_whitespace() || c == ',')
-            .filter(|s| !s.is_empty())
-            .collect();
+        let toks: Vec<&str> = t.split(|c: char| c.is_whitespace() || c == ',').filter(|s| !s.is_empty()).collect();
         let reject = |detail: String| {
-            TextEvent::Reject(TextReject {
-                line: lineno,
-                byte_offset: at,
-                reason: "parse_error",
-                detail,
-            })
+            TextEvent::Reject(TextReject { line: lineno, byte_offset: at, reason: "parse_error", detail })
         };
         if toks.len() != 7 {
-            on(reject(format!(
-                "{} columns, expected 7 (t dθx dθy dθz dvx dvy dvz)",
-                toks.len()
-            )));
+            on(reject(format!("{} columns, expected 7 (t dθx dθy dθz dvx dvy dvz)", toks.len())));
             continue;
         }
         let Some(t_ns) = parse_seconds_ns(toks[0]) else {
-            on(reject(format!(
-                "time {:?} is not a decimal number of seconds (≤ 9 decimals)",
-                toks[0]
-            )));
+            on(reject(format!("time {:?} is not a decimal number of seconds (≤ 9 decimals)", toks[0])));
             continue;
         };
         let vals: Option<Vec<f64>> = toks[1..].iter().map(|s| s.parse::<f64>().ok()).collect();
@@ -367,15 +299,11 @@ mod tests {
         let mut ev = Vec::new();
         read_kfgins(f.path(), |e| ev.push(e)).unwrap();
         assert_eq!(ev.len(), 2);
-        let TextEvent::Sample(s) = &ev[0] else {
-            panic!()
-        };
+        let TextEvent::Sample(s) = &ev[0] else { panic!() };
         assert_eq!(s.t_ns, 1_000_010_000_000);
         assert_eq!(s.dtheta_rad, [2e-5, 1e-5, -3e-5]);
         assert_eq!(s.dv_mps, [0.2, 0.1, 0.098]);
-        let TextEvent::Reject(r) = &ev[1] else {
-            panic!()
-        };
+        let TextEvent::Reject(r) = &ev[1] else { panic!() };
         assert_eq!((r.line, r.byte_offset, r.reason), (3, 52, "parse_error"));
     }
 }

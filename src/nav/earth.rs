@@ -23,8 +23,7 @@ pub fn normal_gravity_somigliana(lat: f64, h: f64) -> f64 {
     let s2 = lat.sin().powi(2);
     let g0 = WGS84_GAMMA_E_MPS2 * (1.0 + WGS84_SOMIGLIANA_K * s2) / (1.0 - WGS84_E2 * s2).sqrt();
     let a = WGS84_A_M;
-    g0 * (1.0 - 2.0 / a * (1.0 + WGS84_F + WGS84_M - 2.0 * WGS84_F * s2) * h
-        + 3.0 / (a * a) * h * h)
+    g0 * (1.0 - 2.0 / a * (1.0 + WGS84_F + WGS84_M - 2.0 * WGS84_F * s2) * h + 3.0 / (a * a) * h * h)
 }
 
 #[cfg(test)]
@@ -34,10 +33,7 @@ mod tests {
     fn somigliana_matches_tr8350_values() {
         // TR8350.2 table 3.4: γ at the equator 9.7803253359, at the pole 9.8321849378 m/s².
         assert!((normal_gravity_somigliana(0.0, 0.0) - 9.780_325_335_9).abs() < 1e-10);
-        assert!(
-            (normal_gravity_somigliana(std::f64::consts::FRAC_PI_2, 0.0) - 9.832_184_937_8).abs()
-                < 1e-9
-        );
+        assert!((normal_gravity_somigliana(std::f64::consts::FRAC_PI_2, 0.0) - 9.832_184_937_8).abs() < 1e-9);
         // Free-air gradient ≈ 3.086e-6 s⁻² at mid latitude.
         let d = normal_gravity_somigliana(0.6, 0.0) - normal_gravity_somigliana(0.6, 100.0);
         assert!((d / 100.0 - 3.086e-6).abs() < 0.01e-6);

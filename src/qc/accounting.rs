@@ -59,11 +59,7 @@ impl FileAccount {
     /// Derives the losses from the counts (call once the file is scanned).
     pub fn settle(&mut self) {
         self.losses.clear();
-        self.damaged_bytes = self
-            .damaged_ranges
-            .iter()
-            .map(|d| d.end.saturating_sub(d.start))
-            .sum();
+        self.damaged_bytes = self.damaged_ranges.iter().map(|d| d.end.saturating_sub(d.start)).sum();
         for d in &self.damaged_ranges {
             let lost: u64 = d.messages_lost.values().sum();
             self.losses.push(format!(
@@ -73,17 +69,12 @@ impl FileAccount {
                 d.end,
                 d.kind,
                 d.detail,
-                if lost > 0 {
-                    format!("; {lost} messages lost per the message index")
-                } else {
-                    String::new()
-                }
+                if lost > 0 { format!("; {lost} messages lost per the message index") } else { String::new() }
             ));
         }
         for (topic, c) in &self.channels {
             if c.rejected_total() > 0 {
-                let reasons: Vec<String> =
-                    c.rejected.iter().map(|(r, n)| format!("{n} {r}")).collect();
+                let reasons: Vec<String> = c.rejected.iter().map(|(r, n)| format!("{n} {r}")).collect();
                 self.losses.push(format!(
                     "{}: channel {topic}: {} messages rejected ({})",
                     self.path,
@@ -102,10 +93,8 @@ impl FileAccount {
                 }
             }
             if !c.balanced() {
-                self.losses.push(format!(
-                    "{}: channel {topic}: accounting does not balance (internal error)",
-                    self.path
-                ));
+                self.losses
+                    .push(format!("{}: channel {topic}: accounting does not balance (internal error)", self.path));
             }
         }
     }

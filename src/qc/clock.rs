@@ -61,11 +61,7 @@ pub struct ClockOffsetEstimator {
 
 impl Default for ClockOffsetEstimator {
     fn default() -> Self {
-        Self::new(
-            DEFAULT_WINDOW_S,
-            DEFAULT_EVERY_NTH_WINDOW,
-            DEFAULT_MAX_LAG_S,
-        )
+        Self::new(DEFAULT_WINDOW_S, DEFAULT_EVERY_NTH_WINDOW, DEFAULT_MAX_LAG_S)
     }
 }
 
@@ -103,10 +99,7 @@ impl ClockOffsetEstimator {
             return;
         }
         let b = self.cur[k].get_or_insert_with(|| Buf { idx, s: Vec::new() });
-        b.s.push((
-            t_ns,
-            (dtheta[0] * dtheta[0] + dtheta[1] * dtheta[1]).sqrt() / dt_s,
-        ));
+        b.s.push((t_ns, (dtheta[0] * dtheta[0] + dtheta[1] * dtheta[1]).sqrt() / dt_s));
     }
 
     fn try_pair(&mut self) {
@@ -170,11 +163,7 @@ impl ClockOffsetEstimator {
             }
         }
         let (tau, c) = if f1 > f2 { (x1, f1) } else { (x2, f2) };
-        let (tau, c) = if c >= best.0 {
-            (tau, c)
-        } else {
-            (best.1 as f64, best.0)
-        };
+        let (tau, c) = if c >= best.0 { (tau, c) } else { (best.1 as f64, best.0) };
         if !(c >= MIN_CORRELATION) {
             self.summary.windows_unobservable += 1;
             return;
@@ -231,11 +220,7 @@ fn correlation(a: &[(i64, f64)], b: &[(i64, f64)], tau: f64) -> f64 {
         }
         let (t0, y0) = b[j];
         let (t1, y1) = b[(j + 1).min(b.len() - 1)];
-        let y = if t1 > t0 {
-            y0 + (y1 - y0) * (tt - t0 as f64) / (t1 - t0) as f64
-        } else {
-            y0
-        };
+        let y = if t1 > t0 { y0 + (y1 - y0) * (tt - t0 as f64) / (t1 - t0) as f64 } else { y0 };
         n += 1.0;
         sx += x;
         sy += y;

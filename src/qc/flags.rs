@@ -30,63 +30,19 @@ pub const OUT_OF_RANGE: u32 = 1 << 12;
 
 /// (bit, name, meaning) for every flag; written into the metadata of every table.
 pub const LEGEND: &[(u32, &str, &str)] = &[
-    (
-        0,
-        "gap_before",
-        "samples are missing before this one (sequence or time gap)",
-    ),
-    (
-        1,
-        "time_jump",
-        "time step inconsistent with the sequence counter or nominal rate, or above the jump limit",
-    ),
-    (
-        2,
-        "reordered",
-        "arrived out of sensor-time order; moved into place by ingest",
-    ),
-    (
-        3,
-        "duplicate",
-        "same t_ns and seq as the previous row; replay skips it",
-    ),
-    (
-        4,
-        "time_not_increasing",
-        "same t_ns as the previous row with different seq or content",
-    ),
+    (0, "gap_before", "samples are missing before this one (sequence or time gap)"),
+    (1, "time_jump", "time step inconsistent with the sequence counter or nominal rate, or above the jump limit"),
+    (2, "reordered", "arrived out of sensor-time order; moved into place by ingest"),
+    (3, "duplicate", "same t_ns and seq as the previous row; replay skips it"),
+    (4, "time_not_increasing", "same t_ns as the previous row with different seq or content"),
     (5, "non_finite", "a value is NaN or infinite"),
-    (
-        6,
-        "saturated",
-        "an axis is at or beyond its saturation limit, or the sensor reports saturation",
-    ),
-    (
-        7,
-        "stuck",
-        "an axis repeated one value for the stuck-run limit or longer",
-    ),
+    (6, "saturated", "an axis is at or beyond its saturation limit, or the sensor reports saturation"),
+    (7, "stuck", "an axis repeated one value for the stuck-run limit or longer"),
     (8, "sensor_invalid", "the sensor marked the sample invalid"),
-    (
-        9,
-        "turntable_jump",
-        "turntable angle step inconsistent with the rate limit",
-    ),
-    (
-        10,
-        "turntable_rate_limit",
-        "turntable rate above the configured limit",
-    ),
-    (
-        11,
-        "unverified",
-        "recovered from a truncated or unclosed chunk; chunk CRC not checkable",
-    ),
-    (
-        12,
-        "out_of_range",
-        "a position or attitude value outside its valid range",
-    ),
+    (9, "turntable_jump", "turntable angle step inconsistent with the rate limit"),
+    (10, "turntable_rate_limit", "turntable rate above the configured limit"),
+    (11, "unverified", "recovered from a truncated or unclosed chunk; chunk CRC not checkable"),
+    (12, "out_of_range", "a position or attitude value outside its valid range"),
 ];
 
 /// Flags after which a row must not be used as navigation input without a decision.
@@ -94,11 +50,7 @@ pub const UNUSABLE: u32 = DUPLICATE | NON_FINITE;
 
 /// Names of the flags set in `bits`.
 pub fn names(bits: u32) -> Vec<&'static str> {
-    LEGEND
-        .iter()
-        .filter(|(b, _, _)| bits & (1 << b) != 0)
-        .map(|(_, n, _)| *n)
-        .collect()
+    LEGEND.iter().filter(|(b, _, _)| bits & (1 << b) != 0).map(|(_, n, _)| *n).collect()
 }
 
 #[cfg(test)]

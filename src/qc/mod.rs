@@ -56,14 +56,7 @@ impl EventLog {
 }
 
 /// A constructor shorthand used by the detectors.
-pub fn event(
-    stream: &str,
-    kind: &'static str,
-    t: i64,
-    t_end: i64,
-    count: i64,
-    detail: String,
-) -> QcEvent {
+pub fn event(stream: &str, kind: &'static str, t: i64, t_end: i64, count: i64, detail: String) -> QcEvent {
     QcEvent {
         stream: stream.to_string(),
         kind,

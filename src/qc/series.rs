@@ -7,9 +7,7 @@ use super::{event, flags, EventLog};
 
 /// Δt histogram bin edges, as multiples of the nominal sample interval.
 pub const DT_BIN_EDGES: [f64; 6] = [0.5, 0.9, 1.1, 1.5, 2.5, 10.0];
-pub const DT_BIN_LABELS: [&str; 7] = [
-    "<0.5", "0.5-0.9", "0.9-1.1", "1.1-1.5", "1.5-2.5", "2.5-10", ">=10",
-];
+pub const DT_BIN_LABELS: [&str; 7] = ["<0.5", "0.5-0.9", "0.9-1.1", "1.1-1.5", "1.5-2.5", "2.5-10", ">=10"];
 
 /// A time step further than this from the sequence-implied step is a time jump, in units of
 /// the nominal interval.
@@ -104,26 +102,12 @@ impl SeriesQc {
         if dt <= 0 {
             if dseq == 0 && same_payload {
                 self.counts.duplicates += 1;
-                ev.push(event(
-                    s,
-                    "duplicate",
-                    t,
-                    t,
-                    1,
-                    format!("t_ns {t} seq {seq} repeated with identical values"),
-                ));
+                ev.push(event(s, "duplicate", t, t, 1, format!("t_ns {t} seq {seq} repeated with identical values")));
                 return flags::DUPLICATE;
             }
             self.counts.time_not_increasing += 1;
             self.prev = Some((t, seq));
-            ev.push(event(
-                s,
-                "time_not_increasing",
-                t,
-                t,
-                1,
-                format!("t_ns {t} repeated with seq {ps} → {seq}"),
-            ));
+            ev.push(event(s, "time_not_increasing", t, t, 1, format!("t_ns {t} repeated with seq {ps} → {seq}")));
             return flags::TIME_NOT_INCREASING;
         }
         self.prev = Some((t, seq));
@@ -141,24 +125,14 @@ impl SeriesQc {
                 pt,
                 t,
                 missing as i64,
-                format!(
-                    "seq {ps} → {seq}: {missing} samples missing over {:.6} s",
-                    dt as f64 * 1e-9
-                ),
+                format!("seq {ps} → {seq}: {missing} samples missing over {:.6} s", dt as f64 * 1e-9),
             );
             e.value = Some(dt as f64 * 1e-9);
             e.value_unit = Some("s");
             ev.push(e);
         } else if dseq <= 0 {
             self.counts.sequence_resets += 1;
-            ev.push(event(
-                s,
-                "sequence_reset",
-                pt,
-                t,
-                1,
-                format!("seq {ps} → {seq} while time advanced {dt} ns"),
-            ));
+            ev.push(event(s, "sequence_reset", pt, t, 1, format!("seq {ps} → {seq} while time advanced {dt} ns")));
         }
         // Time step implied by the sequence counter (one step when the counter does not help).
         let steps = if dseq >= 1 { dseq as f64 } else { 1.0 };
@@ -176,10 +150,7 @@ impl SeriesQc {
                         pt,
                         t,
                         1,
-                        format!(
-                            "Δt {dt} ns for one sequence step (nominal {} ns)",
-                            nominal as i64
-                        ),
+                        format!("Δt {dt} ns for one sequence step (nominal {} ns)", nominal as i64),
                     );
                     e.value = Some(err * 1e-9);
                     e.value_unit = Some("s");
@@ -209,10 +180,7 @@ impl SeriesQc {
                     pt,
                     t,
                     1,
-                    format!(
-                        "Δt {dt} ns for {dseq} sequence steps (nominal {} ns each)",
-                        nominal as i64
-                    ),
+                    format!("Δt {dt} ns for {dseq} sequence steps (nominal {} ns each)", nominal as i64),
                 );
                 e.value = Some(err * 1e-9);
                 e.value_unit = Some("s");
@@ -263,22 +231,8 @@ mod tests {
             (40_000_000, 7, false),
             (40_000_000, 8, false), // same time, other seq
         ];
-        let f: Vec<u32> = rows
-            .iter()
-            .map(|&(t, s, same)| q.check(t, s, same, &mut ev))
-            .collect();
-        assert_eq!(
-            f,
-            [
-                0,
-                0,
-                flags::DUPLICATE,
-                flags::GAP_BEFORE,
-                flags::TIME_JUMP,
-                0,
-                flags::TIME_NOT_INCREASING
-            ]
-        );
+        let f: Vec<u32> = rows.iter().map(|&(t, s, same)| q.check(t, s, same, &mut ev)).collect();
+        assert_eq!(f, [0, 0, flags::DUPLICATE, flags::GAP_BEFORE, flags::TIME_JUMP, 0, flags::TIME_NOT_INCREASING]);
         assert_eq!(q.counts.missing_samples, 2);
         assert_eq!(q.counts.duplicates, 1);
         assert_eq!(q.counts.segments, 2);

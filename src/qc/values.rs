@@ -119,10 +119,7 @@ impl ImuChecks {
         gravity_at: Result<(f64, f64, String), String>,
     ) -> Self {
         let (gamma, basis) = match gravity_at {
-            Ok((lat, h, basis)) => (
-                Some(earth::normal_gravity_somigliana(lat.to_radians(), h)),
-                basis,
-            ),
+            Ok((lat, h, basis)) => (Some(earth::normal_gravity_somigliana(lat.to_radians(), h)), basis),
             Err(why) => (None, why),
         };
         let mut counts = ImuValueCounts::default();
@@ -149,14 +146,7 @@ impl ImuChecks {
 
     pub fn check(&mut self, m: &ImuIncrement, ev: &mut EventLog) -> u32 {
         let mut f = 0;
-        let v = [
-            m.dtheta_rad[0],
-            m.dtheta_rad[1],
-            m.dtheta_rad[2],
-            m.dv_mps[0],
-            m.dv_mps[1],
-            m.dv_mps[2],
-        ];
+        let v = [m.dtheta_rad[0], m.dtheta_rad[1], m.dtheta_rad[2], m.dv_mps[0], m.dv_mps[1], m.dv_mps[2]];
         if m.status & imu_status::INVALID != 0 {
             self.counts.sensor_invalid += 1;
             f |= flags::SENSOR_INVALID;
@@ -168,21 +158,10 @@ impl ImuChecks {
         if v.iter().any(|x| !x.is_finite()) {
             self.counts.non_finite += 1;
             f |= flags::NON_FINITE;
-            ev.push(event(
-                &self.stream,
-                "non_finite",
-                m.t_ns,
-                m.t_ns,
-                1,
-                format!("seq {}: {:?}", m.seq, v),
-            ));
+            ev.push(event(&self.stream, "non_finite", m.t_ns, m.t_ns, 1, format!("seq {}: {:?}", m.seq, v)));
         }
         for (i, x) in v.iter().enumerate() {
-            let limit = if i < 3 {
-                self.lim.gyro_limit_radps
-            } else {
-                self.lim.accel_limit_mps2
-            } * self.dt_s;
+            let limit = if i < 3 { self.lim.gyro_limit_radps } else { self.lim.accel_limit_mps2 } * self.dt_s;
             if x.abs() >= limit && x.is_finite() {
                 self.counts.saturated_per_axis[i] += 1;
                 f |= flags::SATURATED;
@@ -193,10 +172,7 @@ impl ImuChecks {
                         m.t_ns,
                         m.t_ns,
                         1,
-                        format!(
-                            "axis {} first at or beyond its limit ({x:e} per sample)",
-                            AXES[i]
-                        ),
+                        format!("axis {} first at or beyond its limit ({x:e} per sample)", AXES[i]),
                     ));
                 }
             }
@@ -204,14 +180,7 @@ impl ImuChecks {
         // Stuck axes and frozen records.
         match &self.prev {
             Some(p) => {
-                let pv = [
-                    p.dtheta_rad[0],
-                    p.dtheta_rad[1],
-                    p.dtheta_rad[2],
-                    p.dv_mps[0],
-                    p.dv_mps[1],
-                    p.dv_mps[2],
-                ];
+                let pv = [p.dtheta_rad[0], p.dtheta_rad[1], p.dtheta_rad[2], p.dv_mps[0], p.dv_mps[1], p.dv_mps[2]];
                 let mut all = true;
                 for i in 0..6 {
                     if v[i].to_bits() == pv[i].to_bits() {
@@ -293,8 +262,7 @@ impl ImuChecks {
             w.dv[i] += m.dv_mps[i];
         }
         w.dt_s += self.dt_s;
-        let fm =
-            (m.dv_mps[0].powi(2) + m.dv_mps[1].powi(2) + m.dv_mps[2].powi(2)).sqrt() / self.dt_s;
+        let fm = (m.dv_mps[0].powi(2) + m.dv_mps[1].powi(2) + m.dv_mps[2].powi(2)).sqrt() / self.dt_s;
         w.f_sum += fm;
         w.f_sq += fm * fm;
         if (w.end_t - w.start_t) as f64 * 1e-9 >= self.lim.gravity_window_s {
@@ -363,9 +331,7 @@ impl ImuChecks {
     }
 }
 
-const AXES: [&str; 6] = [
-    "gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z",
-];
+const AXES: [&str; 6] = ["gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z"];
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -376,10 +342,7 @@ pub struct TurntableLimits {
 
 impl Default for TurntableLimits {
     fn default() -> Self {
-        Self {
-            rate_limit_radps: DEFAULT_TURNTABLE_RATE_LIMIT_RADPS,
-            jump_rad: DEFAULT_TURNTABLE_JUMP_RAD,
-        }
+        Self { rate_limit_radps: DEFAULT_TURNTABLE_RATE_LIMIT_RADPS, jump_rad: DEFAULT_TURNTABLE_JUMP_RAD }
     }
 }
 
@@ -401,12 +364,7 @@ pub struct TurntableChecks {
 
 impl TurntableChecks {
     pub fn new(stream: &str, lim: TurntableLimits) -> Self {
-        Self {
-            stream: stream.to_string(),
-            lim,
-            prev: None,
-            counts: Default::default(),
-        }
+        Self { stream: stream.to_string(), lim, prev: None, counts: Default::default() }
     }
 
     pub fn check(&mut self, m: &TurntableAngle, ev: &mut EventLog) -> u32 {
@@ -452,10 +410,7 @@ impl TurntableChecks {
                 }
             }
         }
-        if f & flags::TURNTABLE_RATE_LIMIT == 0
-            && valid_rate
-            && m.rate_radps.abs() > self.lim.rate_limit_radps
-        {
+        if f & flags::TURNTABLE_RATE_LIMIT == 0 && valid_rate && m.rate_radps.abs() > self.lim.rate_limit_radps {
             c.rate_limit += 1;
             f |= flags::TURNTABLE_RATE_LIMIT;
         }
@@ -466,10 +421,7 @@ impl TurntableChecks {
                 m.t_ns,
                 m.t_ns,
                 1,
-                format!(
-                    "rate first above {:.2}°/s",
-                    self.lim.rate_limit_radps.to_degrees()
-                ),
+                format!("rate first above {:.2}°/s", self.lim.rate_limit_radps.to_degrees()),
             ));
         }
         self.prev = Some((m.t_ns, m.angle_rad));
@@ -494,20 +446,11 @@ pub fn check_nav(stream: &str, m: &NavState, c: &mut NavCounts, ev: &mut EventLo
     }
     if vals.iter().any(|x| !x.is_finite()) {
         c.non_finite += 1;
-        ev.push(event(
-            stream,
-            "non_finite",
-            m.t_ns,
-            m.t_ns,
-            1,
-            format!("seq {}: a value is NaN or infinite", m.seq),
-        ));
+        ev.push(event(stream, "non_finite", m.t_ns, m.t_ns, 1, format!("seq {}: a value is NaN or infinite", m.seq)));
         return flags::NON_FINITE;
     }
-    let bad_att = att
-        && (m.roll_deg.abs() > 180.0
-            || m.pitch_deg.abs() > 90.0
-            || !(0.0..=360.0).contains(&m.heading_deg));
+    let bad_att =
+        att && (m.roll_deg.abs() > 180.0 || m.pitch_deg.abs() > 90.0 || !(0.0..=360.0).contains(&m.heading_deg));
     if m.lat_deg.abs() > 90.0 || !(-180.0..=360.0).contains(&m.lon_deg) || bad_att {
         c.out_of_range += 1;
         ev.push(event(
@@ -516,10 +459,7 @@ pub fn check_nav(stream: &str, m: &NavState, c: &mut NavCounts, ev: &mut EventLo
             m.t_ns,
             m.t_ns,
             1,
-            format!(
-                "seq {}: lat {} lon {} outside the valid range",
-                m.seq, m.lat_deg, m.lon_deg
-            ),
+            format!("seq {}: lat {} lon {} outside the valid range", m.seq, m.lat_deg, m.lon_deg),
         ));
         return flags::OUT_OF_RANGE;
     }

@@ -25,17 +25,9 @@ pub const LOG_FORMAT_VERSION: &str = "1";
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum DecodeError {
     #[error("message is {got} bytes, layout {schema} needs {want}")]
-    Short {
-        schema: &'static str,
-        got: usize,
-        want: usize,
-    },
+    Short { schema: &'static str, got: usize, want: usize },
     #[error("message is {got} bytes, layout {schema} is fixed at {want}")]
-    Long {
-        schema: &'static str,
-        got: usize,
-        want: usize,
-    },
+    Long { schema: &'static str, got: usize, want: usize },
     #[error("encapsulation header {0:02x?} is not CDR_LE (00 01 00 00)")]
     Encapsulation([u8; 4]),
     #[error("sequence number {0} exceeds i64::MAX")]
@@ -169,19 +161,11 @@ fn u32_at(b: &[u8], o: usize) -> u32 {
 fn body<'a>(kind: &MessageKind, b: &'a [u8]) -> Result<&'a [u8], DecodeError> {
     let want = kind.encoded_len();
     if b.len() < want {
-        return Err(DecodeError::Short {
-            schema: kind.schema_name,
-            got: b.len(),
-            want,
-        });
+        return Err(DecodeError::Short { schema: kind.schema_name, got: b.len(), want });
     }
     // CDR allows up to 3 bytes of trailing alignment padding; anything longer is another layout.
     if b.len() > want + 3 {
-        return Err(DecodeError::Long {
-            schema: kind.schema_name,
-            got: b.len(),
-            want,
-        });
+        return Err(DecodeError::Long { schema: kind.schema_name, got: b.len(), want });
     }
     let head = [b[0], b[1], b[2], b[3]];
     // The options bytes may carry padding counts; only the representation id matters.
@@ -267,17 +251,13 @@ impl CdrMessage for NavState {
         out.extend_from_slice(&CDR_LE_HEADER);
         out.extend_from_slice(&self.t_ns.to_le_bytes());
         out.extend_from_slice(&self.seq.to_le_bytes());
-        for v in [self.lat_deg, self.lon_deg, self.height_m]
-            .iter()
-            .chain(&self.v_enu_mps)
-            .chain(&[
-                self.roll_deg,
-                self.pitch_deg,
-                self.heading_deg,
-                self.horizontal_std_m,
-                self.vertical_std_m,
-            ])
-        {
+        for v in [self.lat_deg, self.lon_deg, self.height_m].iter().chain(&self.v_enu_mps).chain(&[
+            self.roll_deg,
+            self.pitch_deg,
+            self.heading_deg,
+            self.horizontal_std_m,
+            self.vertical_std_m,
+        ]) {
             out.extend_from_slice(&v.to_le_bytes());
         }
         out.extend_from_slice(&self.quality.to_le_bytes());
@@ -307,22 +287,13 @@ mod tests {
     fn short_long_and_foreign_bodies_are_refused() {
         let mut v = Vec::new();
         ImuIncrement::default().encode(&mut v);
-        assert!(matches!(
-            ImuIncrement::decode(&v[..60]),
-            Err(DecodeError::Short { got: 60, .. })
-        ));
+        assert!(matches!(ImuIncrement::decode(&v[..60]), Err(DecodeError::Short { got: 60, .. })));
         let mut long = v.clone();
         long.extend_from_slice(&[0; 8]);
-        assert!(matches!(
-            ImuIncrement::decode(&long),
-            Err(DecodeError::Long { .. })
-        ));
+        assert!(matches!(ImuIncrement::decode(&long), Err(DecodeError::Long { .. })));
         let mut be = v.clone();
         be[1] = 0x00; // CDR_BE
-        assert!(matches!(
-            ImuIncrement::decode(&be),
-            Err(DecodeError::Encapsulation(_))
-        ));
+        assert!(matches!(ImuIncrement::decode(&be), Err(DecodeError::Encapsulation(_))));
     }
 
     #[test]
@@ -334,20 +305,10 @@ mod tests {
                 .map(|l| l.split_whitespace().nth(1).unwrap_or("").to_string())
                 .collect()
         };
-        assert_eq!(
-            names(IMU_INCREMENT.definition),
-            ["t_ns", "seq", "dtheta_rad", "dv_mps", "status"]
-        );
+        assert_eq!(names(IMU_INCREMENT.definition), ["t_ns", "seq", "dtheta_rad", "dv_mps", "status"]);
         assert_eq!(
             names(TURNTABLE_ANGLE.definition),
-            [
-                "t_ns",
-                "seq",
-                "angle_rad",
-                "rate_radps",
-                "commanded_angle_rad",
-                "status"
-            ]
+            ["t_ns", "seq", "angle_rad", "rate_radps", "commanded_angle_rad", "status"]
         );
         assert_eq!(names(NAV_STATE.definition).len(), 13);
     }

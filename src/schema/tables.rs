@@ -29,9 +29,7 @@ impl ColType {
             ColType::UInt32 => DataType::UInt32,
             ColType::Float64 => DataType::Float64,
             ColType::Utf8 => DataType::Utf8,
-            ColType::TimestampUsUtc => {
-                DataType::Timestamp(TimeUnit::Microsecond, Some("UTC".into()))
-            }
+            ColType::TimestampUsUtc => DataType::Timestamp(TimeUnit::Microsecond, Some("UTC".into())),
         }
     }
 }
@@ -55,14 +53,7 @@ const fn col(
     frame: &'static str,
     description: &'static str,
 ) -> Column {
-    Column {
-        name,
-        ty,
-        nullable,
-        unit,
-        frame,
-        description,
-    }
+    Column { name, ty, nullable, unit, frame, description }
 }
 
 use ColType::*;
@@ -75,15 +66,15 @@ const T_NS: Column = col(
     "",
     "sensor time, ns since the epoch of the time scale in the `rinspipe` metadata (time_scale)",
 );
-const TIME_UTC: Column = col("time_utc", TimestampUsUtc, true, "us", "", "t_ns converted to UTC with the leap-second table; null when the time scale has no absolute epoch");
-const LOG_TIME: Column = col(
-    "log_time_ns",
-    Int64,
+const TIME_UTC: Column = col(
+    "time_utc",
+    TimestampUsUtc,
     true,
-    "ns",
+    "us",
     "",
-    "MCAP log (receive) time; null for text inputs",
+    "t_ns converted to UTC with the leap-second table; null when the time scale has no absolute epoch",
 );
+const LOG_TIME: Column = col("log_time_ns", Int64, true, "ns", "", "MCAP log (receive) time; null for text inputs");
 const SEQ: Column = col("seq", Int64, false, "", "", "sample counter as logged");
 const QC_FLAGS: Column = col(
     "qc_flags",
@@ -99,54 +90,12 @@ pub const IMU_COLUMNS: &[Column] = &[
     TIME_UTC,
     LOG_TIME,
     SEQ,
-    col(
-        "dtheta_x_rad",
-        Float64,
-        false,
-        "rad",
-        "imu_rfu",
-        "angle increment over (t_prev, t_ns], IMU x (right)",
-    ),
-    col(
-        "dtheta_y_rad",
-        Float64,
-        false,
-        "rad",
-        "imu_rfu",
-        "angle increment, IMU y (forward)",
-    ),
-    col(
-        "dtheta_z_rad",
-        Float64,
-        false,
-        "rad",
-        "imu_rfu",
-        "angle increment, IMU z (up, turntable axis)",
-    ),
-    col(
-        "dv_x_mps",
-        Float64,
-        false,
-        "m/s",
-        "imu_rfu",
-        "velocity increment over (t_prev, t_ns], IMU x (right)",
-    ),
-    col(
-        "dv_y_mps",
-        Float64,
-        false,
-        "m/s",
-        "imu_rfu",
-        "velocity increment, IMU y (forward)",
-    ),
-    col(
-        "dv_z_mps",
-        Float64,
-        false,
-        "m/s",
-        "imu_rfu",
-        "velocity increment, IMU z (up)",
-    ),
+    col("dtheta_x_rad", Float64, false, "rad", "imu_rfu", "angle increment over (t_prev, t_ns], IMU x (right)"),
+    col("dtheta_y_rad", Float64, false, "rad", "imu_rfu", "angle increment, IMU y (forward)"),
+    col("dtheta_z_rad", Float64, false, "rad", "imu_rfu", "angle increment, IMU z (up, turntable axis)"),
+    col("dv_x_mps", Float64, false, "m/s", "imu_rfu", "velocity increment over (t_prev, t_ns], IMU x (right)"),
+    col("dv_y_mps", Float64, false, "m/s", "imu_rfu", "velocity increment, IMU y (forward)"),
+    col("dv_z_mps", Float64, false, "m/s", "imu_rfu", "velocity increment, IMU z (up)"),
     col(
         "status",
         UInt32,
@@ -163,10 +112,38 @@ pub const TURNTABLE_COLUMNS: &[Column] = &[
     TIME_UTC,
     LOG_TIME,
     SEQ,
-    col("turntable_angle_rad", Float64, false, "rad", "body_from_imu_z", "encoder angle of the IMU about body z, continuous"),
-    col("turntable_rate_radps", Float64, true, "rad/s", "body_from_imu_z", "measured turntable rate; null when not logged"),
-    col("commanded_angle_rad", Float64, true, "rad", "body_from_imu_z", "commanded stop position; null when not logged"),
-    col("status", UInt32, false, "", "", "turntable status bits as logged (bit0 moving, bit1 stopped, bit2 rate valid, bit3 commanded valid)"),
+    col(
+        "turntable_angle_rad",
+        Float64,
+        false,
+        "rad",
+        "body_from_imu_z",
+        "encoder angle of the IMU about body z, continuous",
+    ),
+    col(
+        "turntable_rate_radps",
+        Float64,
+        true,
+        "rad/s",
+        "body_from_imu_z",
+        "measured turntable rate; null when not logged",
+    ),
+    col(
+        "commanded_angle_rad",
+        Float64,
+        true,
+        "rad",
+        "body_from_imu_z",
+        "commanded stop position; null when not logged",
+    ),
+    col(
+        "status",
+        UInt32,
+        false,
+        "",
+        "",
+        "turntable status bits as logged (bit0 moving, bit1 stopped, bit2 rate valid, bit3 commanded valid)",
+    ),
     QC_FLAGS,
 ];
 
@@ -175,63 +152,14 @@ pub const NAV_STATE_COLUMNS: &[Column] = &[
     TIME_UTC,
     LOG_TIME,
     SEQ,
-    col(
-        "lat_deg",
-        Float64,
-        false,
-        "deg",
-        "wgs84",
-        "geodetic latitude",
-    ),
+    col("lat_deg", Float64, false, "deg", "wgs84", "geodetic latitude"),
     col("lon_deg", Float64, false, "deg", "wgs84", "longitude"),
-    col(
-        "height_m",
-        Float64,
-        false,
-        "m",
-        "wgs84",
-        "ellipsoidal height",
-    ),
-    col(
-        "v_east_mps",
-        Float64,
-        true,
-        "m/s",
-        "enu",
-        "velocity east; null when not logged",
-    ),
-    col(
-        "v_north_mps",
-        Float64,
-        true,
-        "m/s",
-        "enu",
-        "velocity north; null when not logged",
-    ),
-    col(
-        "v_up_mps",
-        Float64,
-        true,
-        "m/s",
-        "enu",
-        "velocity up; null when not logged",
-    ),
-    col(
-        "roll_deg",
-        Float64,
-        true,
-        "deg",
-        "ship_body_rfu",
-        "roll, right wing down positive; null when not logged",
-    ),
-    col(
-        "pitch_deg",
-        Float64,
-        true,
-        "deg",
-        "ship_body_rfu",
-        "pitch, nose up positive; null when not logged",
-    ),
+    col("height_m", Float64, false, "m", "wgs84", "ellipsoidal height"),
+    col("v_east_mps", Float64, true, "m/s", "enu", "velocity east; null when not logged"),
+    col("v_north_mps", Float64, true, "m/s", "enu", "velocity north; null when not logged"),
+    col("v_up_mps", Float64, true, "m/s", "enu", "velocity up; null when not logged"),
+    col("roll_deg", Float64, true, "deg", "ship_body_rfu", "roll, right wing down positive; null when not logged"),
+    col("pitch_deg", Float64, true, "deg", "ship_body_rfu", "pitch, nose up positive; null when not logged"),
     col(
         "heading_deg",
         Float64,
@@ -240,30 +168,9 @@ pub const NAV_STATE_COLUMNS: &[Column] = &[
         "ship_body_rfu",
         "heading clockwise from true north; null when not logged",
     ),
-    col(
-        "horizontal_std_m",
-        Float64,
-        true,
-        "m",
-        "",
-        "1-sigma horizontal uncertainty; null when not logged",
-    ),
-    col(
-        "vertical_std_m",
-        Float64,
-        true,
-        "m",
-        "",
-        "1-sigma vertical uncertainty; null when not logged",
-    ),
-    col(
-        "quality",
-        UInt32,
-        false,
-        "",
-        "",
-        "fix quality code as logged (see NavState.msg)",
-    ),
+    col("horizontal_std_m", Float64, true, "m", "", "1-sigma horizontal uncertainty; null when not logged"),
+    col("vertical_std_m", Float64, true, "m", "", "1-sigma vertical uncertainty; null when not logged"),
+    col("quality", UInt32, false, "", "", "fix quality code as logged (see NavState.msg)"),
     col("status", UInt32, false, "", "", "validity bits as logged"),
     QC_FLAGS,
 ];
@@ -337,14 +244,8 @@ pub const REJECTED_TABLE: TableDef = TableDef {
     columns: REJECTED_COLUMNS,
 };
 
-pub const ALL_TABLES: &[TableDef] = &[
-    IMU_TABLE,
-    TURNTABLE_TABLE,
-    REFERENCE_TABLE,
-    TRUTH_TABLE,
-    QC_EVENTS_TABLE,
-    REJECTED_TABLE,
-];
+pub const ALL_TABLES: &[TableDef] =
+    &[IMU_TABLE, TURNTABLE_TABLE, REFERENCE_TABLE, TRUTH_TABLE, QC_EVENTS_TABLE, REJECTED_TABLE];
 
 impl TableDef {
     /// Arrow schema with units, frames and descriptions in field metadata.
@@ -417,12 +318,7 @@ mod tests {
                         "ns" => "_ns",
                         _ => "_radps",
                     };
-                    assert!(
-                        c.name.ends_with(suffix),
-                        "{} in {} lacks {suffix}",
-                        c.name,
-                        t.name
-                    );
+                    assert!(c.name.ends_with(suffix), "{} in {} lacks {suffix}", c.name, t.name);
                 }
             }
         }

@@ -14,9 +14,7 @@ use std::io::{Seek, Write};
 use crate::log::mcap_write::{LogWriter, LogWriterOptions};
 use crate::log::{Stream, System};
 use crate::nav::earth;
-use crate::schema::messages::{
-    nav_status, turntable_status, ImuIncrement, NavState, TurntableAngle,
-};
+use crate::schema::messages::{nav_status, turntable_status, ImuIncrement, NavState, TurntableAngle};
 
 /// The 8-order sequence of single-axis moves, degrees (domain.md §1.3).
 pub const EIGHT_ORDER_DEG: [f64; 8] = [180.0, 90.0, -180.0, -90.0, -180.0, -90.0, 180.0, 90.0];
@@ -102,23 +100,14 @@ pub fn trapezoid(angle: f64, rate: f64, acc: f64, t: f64) -> (f64, f64, f64) {
 /// Turntable angle and rate of system `k` (0 = A, 1 = B) on the joint schedule at time `t` (s).
 pub fn joint_schedule(spec: &DemoSpec, k: usize, t: f64) -> (f64, f64, bool) {
     let slot = (t / spec.slot_s).floor() as i64;
-    let (rate, acc) = (
-        spec.table_rate_dps.to_radians(),
-        spec.table_acc_dps2.to_radians(),
-    );
+    let (rate, acc) = (spec.table_rate_dps.to_radians(), spec.table_acc_dps2.to_radians());
     // System k moves at the start of slots with slot % 2 == k.
-    let own = if slot.rem_euclid(2) as usize == k {
-        slot
-    } else {
-        slot - 1
-    };
+    let own = if slot.rem_euclid(2) as usize == k { slot } else { slot - 1 };
     let moves_done = (own - k as i64).div_euclid(2); // index of the move started at `own`
     if own < 0 || moves_done < 0 {
         return (0.0, 0.0, false);
     }
-    let before: f64 = (0..moves_done)
-        .map(|m| EIGHT_ORDER_DEG[(m % 8) as usize].to_radians())
-        .sum();
+    let before: f64 = (0..moves_done).map(|m| EIGHT_ORDER_DEG[(m % 8) as usize].to_radians()).sum();
     let angle = EIGHT_ORDER_DEG[(moves_done % 8) as usize].to_radians();
     let (p, v, dur) = trapezoid(angle, rate, acc, t - own as f64 * spec.slot_s);
     (before + p, v, t - (own as f64 * spec.slot_s) < dur)
@@ -147,11 +136,7 @@ fn ship(spec: &DemoSpec, t: f64) -> ([f64; 3], [f64; 3]) {
     let roll = a[0] * (w[0] * t).sin();
     let pitch = a[1] * (w[1] * t).sin();
     let yaw = a[2] * (w[2] * t).sin();
-    let rates = [
-        a[1] * w[1] * (w[1] * t).cos(),
-        a[0] * w[0] * (w[0] * t).cos(),
-        -a[2] * w[2] * (w[2] * t).cos(),
-    ];
+    let rates = [a[1] * w[1] * (w[1] * t).cos(), a[0] * w[0] * (w[0] * t).cos(), -a[2] * w[2] * (w[2] * t).cos()];
     ([roll, pitch, spec.heading_deg.to_radians() + yaw], rates)
 }
 
@@ -173,13 +158,7 @@ fn increment(spec: &DemoSpec, k: usize, t: f64, dt: f64) -> ([f64; 3], [f64; 3])
     let f_n = [0.0, 0.0, g];
     let fl = lvl(f_n);
     // Tilt by roll (about y) and pitch (about x), first order.
-    let tilt = |v: [f64; 3]| {
-        [
-            v[0] - roll * v[2],
-            v[1] + pitch * v[2],
-            v[2] + roll * v[0] - pitch * v[1],
-        ]
-    };
+    let tilt = |v: [f64; 3]| [v[0] - roll * v[2], v[1] + pitch * v[2], v[2] + roll * v[0] - pitch * v[1]];
     let wb_total = {
         let ee = tilt(e);
         [wb[0] + ee[0], wb[1] + ee[1], wb[2] + ee[2]]
@@ -190,10 +169,7 @@ fn increment(spec: &DemoSpec, k: usize, t: f64, dt: f64) -> ([f64; 3], [f64; 3])
     let to_p = |v: [f64; 3]| [ct * v[0] + st * v[1], -st * v[0] + ct * v[1], v[2]];
     let wp = to_p(wb_total);
     let fp = to_p(fb);
-    (
-        [wp[0] * dt, wp[1] * dt, (wp[2] + theta_dot) * dt],
-        [fp[0] * dt, fp[1] * dt, fp[2] * dt],
-    )
+    ([wp[0] * dt, wp[1] * dt, (wp[2] + theta_dot) * dt], [fp[0] * dt, fp[1] * dt, fp[2] * dt])
 }
 
 /// The log metadata the demo writes.
@@ -203,14 +179,8 @@ pub fn metadata(spec: &DemoSpec) -> BTreeMap<String, String> {
     m.insert("systems".into(), sys.join(","));
     m.insert("time_scale".into(), "gps".into());
     for s in &spec.systems {
-        m.insert(
-            format!("imu_rate_hz.{}", s.letter()),
-            spec.imu_rate_hz.to_string(),
-        );
-        m.insert(
-            format!("turntable_rate_hz.{}", s.letter()),
-            spec.turntable_rate_hz.to_string(),
-        );
+        m.insert(format!("imu_rate_hz.{}", s.letter()), spec.imu_rate_hz.to_string());
+        m.insert(format!("turntable_rate_hz.{}", s.letter()), spec.turntable_rate_hz.to_string());
     }
     m.insert("reference_rate_hz".into(), "1".into());
     m.insert("lever_arm_m.a".into(), "0,0,0".into());
@@ -224,13 +194,7 @@ pub fn metadata(spec: &DemoSpec) -> BTreeMap<String, String> {
         "trial.generator".into(),
         "rinspipe demo generator (first-order increments; moored ship with sway)".into(),
     );
-    m.insert(
-        "trial.schedule".into(),
-        format!(
-            "joint, slot {} s, 8-order, {} deg/s",
-            spec.slot_s, spec.table_rate_dps
-        ),
-    );
+    m.insert("trial.schedule".into(), format!("joint, slot {} s, 8-order, {} deg/s", spec.slot_s, spec.table_rate_dps));
     m
 }
 
@@ -242,11 +206,7 @@ enum Ev {
 }
 
 /// Writes a demo log; returns the number of messages written.
-pub fn write_demo<W: Write + Seek>(
-    w: W,
-    spec: &DemoSpec,
-    opts: &LogWriterOptions,
-) -> mcap::McapResult<(W, u64)> {
+pub fn write_demo<W: Write + Seek>(w: W, spec: &DemoSpec, opts: &LogWriterOptions) -> mcap::McapResult<(W, u64)> {
     let mut lw = LogWriter::new(w, opts)?;
     lw.write_log_metadata(&metadata(spec))?;
     for s in &spec.systems {
@@ -281,32 +241,16 @@ pub fn write_demo<W: Write + Seek>(
                     continue;
                 }
                 let sys = spec.systems[k];
-                let (mut dth, mut dv) = increment(
-                    spec,
-                    if sys == System::B { 1 } else { 0 },
-                    t_s,
-                    imu_dt as f64 * 1e-9,
-                );
+                let (mut dth, mut dv) =
+                    increment(spec, if sys == System::B { 1 } else { 0 }, t_s, imu_dt as f64 * 1e-9);
                 for x in &mut dth {
                     *x += spec.gyro_noise_rad * rng.next();
                 }
                 for x in &mut dv {
                     *x += spec.accel_noise_mps * rng.next();
                 }
-                let stamp = spec.t0_ns
-                    + t_rel
-                    + if sys == System::B {
-                        spec.clock_offset_b_ns
-                    } else {
-                        0
-                    };
-                let m = ImuIncrement {
-                    t_ns: stamp,
-                    seq: n as u64,
-                    dtheta_rad: dth,
-                    dv_mps: dv,
-                    status: 0,
-                };
+                let stamp = spec.t0_ns + t_rel + if sys == System::B { spec.clock_offset_b_ns } else { 0 };
+                let m = ImuIncrement { t_ns: stamp, seq: n as u64, dtheta_rad: dth, dv_mps: dv, status: 0 };
                 lw.write(Stream::Imu(sys), (spec.t0_ns + t_rel) as u64 + 300_000, &m)?;
                 count += 1;
                 cur.push((t_rel + imu_dt, Ev::Imu(k, n + 1)));
@@ -316,21 +260,10 @@ pub fn write_demo<W: Write + Seek>(
                     continue;
                 }
                 let sys = spec.systems[k];
-                let (a, r, moving) =
-                    joint_schedule(spec, if sys == System::B { 1 } else { 0 }, t_s);
-                let stamp = spec.t0_ns
-                    + t_rel
-                    + if sys == System::B {
-                        spec.clock_offset_b_ns
-                    } else {
-                        0
-                    };
+                let (a, r, moving) = joint_schedule(spec, if sys == System::B { 1 } else { 0 }, t_s);
+                let stamp = spec.t0_ns + t_rel + if sys == System::B { spec.clock_offset_b_ns } else { 0 };
                 let status = turntable_status::RATE_VALID
-                    | if moving {
-                        turntable_status::MOVING
-                    } else {
-                        turntable_status::STOPPED
-                    };
+                    | if moving { turntable_status::MOVING } else { turntable_status::STOPPED };
                 // 21-bit encoder quantisation.
                 let q = 2.0 * PI / (1u64 << 21) as f64;
                 let m = TurntableAngle {
@@ -341,11 +274,7 @@ pub fn write_demo<W: Write + Seek>(
                     commanded_angle_rad: f64::NAN,
                     status,
                 };
-                lw.write(
-                    Stream::Turntable(sys),
-                    (spec.t0_ns + t_rel) as u64 + 300_000,
-                    &m,
-                )?;
+                lw.write(Stream::Turntable(sys), (spec.t0_ns + t_rel) as u64 + 300_000, &m)?;
                 count += 1;
                 cur.push((t_rel + tt_dt, Ev::Table(k, n + 1)));
             }
@@ -367,15 +296,9 @@ pub fn write_demo<W: Write + Seek>(
                     horizontal_std_m: 2.0,
                     vertical_std_m: 4.0,
                     quality: 2,
-                    status: nav_status::VELOCITY_VALID
-                        | nav_status::ATTITUDE_VALID
-                        | nav_status::STD_VALID,
+                    status: nav_status::VELOCITY_VALID | nav_status::ATTITUDE_VALID | nav_status::STD_VALID,
                 };
-                lw.write(
-                    Stream::Reference,
-                    (spec.t0_ns + t_rel) as u64 + 50_000_000,
-                    &m,
-                )?;
+                lw.write(Stream::Reference, (spec.t0_ns + t_rel) as u64 + 50_000_000, &m)?;
                 count += 1;
                 cur.push((t_rel + 1_000_000_000, Ev::Reference(n + 1)));
             }
@@ -392,10 +315,7 @@ mod tests {
     fn trapezoid_reaches_its_angle() {
         let (p, v, d) = trapezoid(PI, 6f64.to_radians(), 3f64.to_radians(), 100.0);
         assert!((p - PI).abs() < 1e-12 && v.abs() < 1e-12);
-        assert!(
-            (d - 32.0).abs() < 1e-9,
-            "180° at 6°/s, 3°/s² takes 32 s, got {d}"
-        );
+        assert!((d - 32.0).abs() < 1e-9, "180° at 6°/s, 3°/s² takes 32 s, got {d}");
         let (_, _, d90) = trapezoid(PI / 2.0, 6f64.to_radians(), 3f64.to_radians(), 0.0);
         assert!((d90 - 17.0).abs() < 1e-9);
     }

@@ -1,1 +1,11 @@
+//! Integration tests: one binary, one module per area (each extra test binary would link the
+//! whole stack again).
 
+mod cli;
+mod corpus;
+mod determinism;
+mod fixtures;
+mod interop;
+mod psins;
+mod tables;
+mod util;

@@ -1,0 +1,100 @@
+//! The binary: exit codes, stdout/stderr, `inspect`, `--if-exists`.
+
+use std::process::Command;
+
+use crate::fixtures;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rinspipe"));
+    c.env("NO_COLOR", "1").arg("--no-progress");
+    c
+}
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let o = bin().args(args).output().unwrap();
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stdout).into(),
+        String::from_utf8_lossy(&o.stderr).into(),
+    )
+}
+
+#[test]
+fn exit_codes_follow_the_convention() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("ok");
+    let good = fixtures::path("good.mcap");
+    let (code, _, err) = run(&["ingest", good.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("nothing lost"), "{err}");
+    assert!(out.join("ingest.json").exists());
+    // The same output again: refused (usage), skipped, or overwritten.
+    let (code, _, err) = run(&["ingest", good.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--if-exists"), "{err}");
+    let (code, _, _) = run(&["ingest", good.to_str().unwrap(), "--out", out.to_str().unwrap(), "--if-exists", "skip"]);
+    assert_eq!(code, 0);
+    // Data loss: 3, with the reason on stderr.
+    let bad = fixtures::path("bad_chunk_crc.mcap");
+    let (code, _, err) = run(&["ingest", bad.to_str().unwrap(), "--out", d.path().join("bad").to_str().unwrap()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("DATA LOSS") && err.contains("bad_chunk_crc"), "{err}");
+    // Unreadable input: 1, naming the file.
+    let empty = fixtures::path("empty.mcap");
+    let (code, _, err) = run(&["ingest", empty.to_str().unwrap(), "--out", d.path().join("e").to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("empty.mcap: empty file"), "{err}");
+    // Usage and config errors: 2.
+    let (code, _, _) = run(&["ingest", "--bogus"]);
+    assert_eq!(code, 2);
+    let cfg = d.path().join("bad.toml");
+    std::fs::write(&cfg, "[ingest]\nreorder_windw = 5\n").unwrap();
+    let (code, _, err) = run(&[
+        "ingest",
+        good.to_str().unwrap(),
+        "--out",
+        d.path().join("c").to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("reorder_windw"), "the unknown key is named: {err}");
+}
+
+#[test]
+fn json_report_goes_to_stdout_only() {
+    let d = tempfile::tempdir().unwrap();
+    let good = fixtures::path("good.mcap");
+    let (code, out, _) =
+        run(&["ingest", good.to_str().unwrap(), "--out", d.path().join("j").to_str().unwrap(), "--format-out", "json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).expect("stdout is the JSON report");
+    assert_eq!(v["exit_code"], 0);
+}
+
+#[test]
+fn inspect_summarises_logs_and_datasets() {
+    let good = fixtures::path("good.mcap");
+    let (code, out, _) = run(&["inspect", good.to_str().unwrap(), "--format", "json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let ch = v["channels"].as_array().unwrap();
+    let imu = ch.iter().find(|c| c["topic"] == "/rins_a/imu").unwrap();
+    assert_eq!(imu["messages"], 200);
+    assert!((imu["mean_rate_hz"].as_f64().unwrap() - 200.0).abs() < 1e-6);
+    assert_eq!(v["has_summary"], true);
+    let (code, out, _) = run(&["inspect", fixtures::path("gaps.mcap").to_str().unwrap()]);
+    assert_eq!(code, 0);
+    assert!(out.contains("gaps 2 (5 missing)"), "{out}");
+    let (code, out, _) = run(&["inspect", fixtures::path("truncated_mid_chunk.mcap").to_str().unwrap()]);
+    assert_eq!(code, 0);
+    assert!(out.contains("damaged: bytes") && out.contains("truncated_chunk"), "{out}");
+    // A dataset.
+    let d = tempfile::tempdir().unwrap();
+    let ds = d.path().join("ds");
+    run(&["ingest", good.to_str().unwrap(), "--out", ds.to_str().unwrap()]);
+    let (code, out, _) = run(&["inspect", ds.to_str().unwrap()]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["tables"].as_array().unwrap().len(), 7);
+}

@@ -1,0 +1,350 @@
+//! Every fixture in `tests/fixtures/` with its expected accounting or exact error. The guard
+//! test fails when a fixture has no expectation here (or an expectation has no fixture).
+
+use std::path::Path;
+
+use rinspipe::ingest::{IngestError, IngestOptions, IngestReport};
+use rinspipe::log::mcap_read::McapReadError;
+use rinspipe::qc::flags;
+
+use crate::fixtures;
+use crate::util::*;
+
+type Check = fn();
+
+/// Fixture file → its test.
+const EXPECTATIONS: &[(&str, Check)] = &[
+    ("good.mcap", good),
+    ("truncated_mid_chunk.mcap", truncated_mid_chunk),
+    ("unclosed_chunk.mcap", unclosed_chunk),
+    ("bad_chunk_crc.mcap", bad_chunk_crc),
+    ("no_summary.mcap", no_summary),
+    ("out_of_order.mcap", out_of_order),
+    ("duplicates.mcap", duplicates),
+    ("gaps.mcap", gaps),
+    ("unknown_schema_or_encoding.mcap", unknown_schema_or_encoding),
+    ("short_message.mcap", short_message),
+    ("nan_values.mcap", nan_values),
+    ("empty.mcap", empty),
+    ("not_an_mcap_file.mcap", not_an_mcap_file),
+];
+
+#[test]
+fn guard_every_fixture_has_a_test() {
+    let mut on_disk: Vec<String> = std::fs::read_dir(fixtures::dir())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .filter(|n| n.ends_with(".mcap"))
+        .collect();
+    on_disk.sort();
+    let mut listed: Vec<String> = EXPECTATIONS.iter().map(|(n, _)| n.to_string()).collect();
+    listed.sort();
+    assert_eq!(on_disk, listed, "tests/fixtures and EXPECTATIONS in tests/it/corpus.rs must name the same files");
+}
+
+#[test]
+fn committed_fixtures_match_their_generator() {
+    // The damaged files are golden: they must still be what the generator describes.
+    for (name, bytes) in fixtures::build() {
+        let disk = std::fs::read(fixtures::path(name)).unwrap();
+        assert!(disk == bytes, "{name} differs from fixtures::build(); regenerate deliberately (see fixtures.rs)");
+    }
+}
+
+#[test]
+fn all_fixtures_meet_their_expectations() {
+    for (name, check) in EXPECTATIONS {
+        eprintln!("fixture {name}");
+        check();
+    }
+}
+
+fn run(name: &str) -> (IngestReport, tempfile::TempDir) {
+    run_with(name, &IngestOptions::default())
+}
+
+fn run_with(name: &str, o: &IngestOptions) -> (IngestReport, tempfile::TempDir) {
+    let (r, d) = ingest_with(&[fixtures::path(name)], o);
+    (r.unwrap_or_else(|e| panic!("{name}: {e}")), d)
+}
+
+fn table(d: &tempfile::TempDir, t: &str) -> Vec<arrow_array::RecordBatch> {
+    read_table(&d.path().join(format!("{t}.parquet")))
+}
+
+fn channel<'a>(r: &'a IngestReport, topic: &str) -> &'a rinspipe::qc::accounting::ChannelAccount {
+    r.inputs[0].channels.get(topic).unwrap_or_else(|| panic!("no account for {topic}"))
+}
+
+/// Invariants every successful ingest keeps.
+fn invariants(r: &IngestReport, d: &tempfile::TempDir) {
+    for i in &r.inputs {
+        for (t, c) in &i.channels {
+            assert!(c.balanced(), "{t}: seen {} ≠ decoded + rejected + filtered", c.seen);
+        }
+    }
+    for s in &r.streams {
+        let b = table(d, &s.table);
+        assert_eq!(rows(&b) as u64, s.rows, "{}", s.table);
+        let t = col_i64(&b, "t_ns");
+        assert!(t.windows(2).all(|w| w[0] <= w[1]), "{} not sorted by t_ns", s.table);
+    }
+    let decoded: u64 = r.inputs.iter().flat_map(|i| i.channels.values()).map(|c| c.decoded).sum();
+    let total_rows: u64 = r.streams.iter().map(|s| s.rows).sum();
+    assert_eq!(decoded, total_rows, "every decoded record is a row");
+    assert_eq!(rows(&table(d, "rejected")) as u64, r.rejected_total);
+    assert_eq!(r.exit_code, if r.losses.is_empty() { 0 } else { 3 });
+}
+
+fn good() {
+    let (r, d) = run("good.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 0, "{:?}", r.losses);
+    let scan = r.inputs[0].scan.as_ref().unwrap();
+    assert!(scan.has_summary && scan.damaged.is_empty());
+    assert_eq!(scan.compression.get("zstd").copied(), Some(scan.chunks));
+    for (topic, n) in [
+        ("/rins_a/imu", 200),
+        ("/rins_b/imu", 200),
+        ("/rins_a/turntable", 50),
+        ("/rins_b/turntable", 50),
+        ("/reference/position", 2),
+    ] {
+        let c = channel(&r, topic);
+        assert_eq!((c.seen, c.decoded, c.summary_count), (n, n, Some(n)), "{topic}");
+    }
+    for s in &r.streams {
+        assert!(s.flag_counts.is_empty(), "{}: {:?}", s.table, s.flag_counts);
+        assert_eq!(s.series.missing_samples, 0);
+    }
+    assert_eq!(r.time_scale, "gps");
+    // time_utc is t_ns − 18 s on the GPS scale.
+    let b = table(&d, "imu_a");
+    let utc: Vec<i64> = b
+        .iter()
+        .flat_map(|b| {
+            let a = b
+                .column_by_name("time_utc")
+                .unwrap()
+                .as_any()
+                .downcast_ref::<arrow_array::TimestampMicrosecondArray>()
+                .unwrap()
+                .clone();
+            a.values().to_vec()
+        })
+        .collect();
+    let t = col_i64(&b, "t_ns");
+    assert_eq!(utc[0], (t[0] - 18_000_000_000) / 1000);
+}
+
+/// A cut file: `chunk` is the index of the cut chunk in `source` (the intact log).
+fn damaged_common(
+    name: &str,
+    kind: &str,
+    source: &[u8],
+    chunk: usize,
+    must_recover: bool,
+) -> (IngestReport, tempfile::TempDir) {
+    let (r, d) = run(name);
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3);
+    let i = &r.inputs[0];
+    assert_eq!(i.damaged_ranges.len(), 1, "{:?}", i.damaged_ranges);
+    let dr = &i.damaged_ranges[0];
+    assert_eq!(dr.kind, kind);
+    let chunks = fixtures::chunk_offsets(source);
+    assert_eq!(dr.start, chunks[chunk].0, "damage starts at chunk {}", chunk + 1);
+    assert_eq!(dr.end, i.bytes, "damage runs to the end of the file");
+    if must_recover {
+        assert!(dr.messages_recovered > 0, "a partial uncompressed chunk still yields its complete messages");
+    }
+    // Everything before the cut chunk is intact.
+    let before: u64 = i.channels.values().map(|c| c.decoded).sum::<u64>() - dr.messages_recovered;
+    assert!(before > 0);
+    assert!(dr.log_time_start.is_some() && dr.log_time_end.is_some());
+    // Every recovered message is a row flagged unverified.
+    let unverified: u64 = r.streams.iter().map(|s| *s.flag_counts.get("unverified").unwrap_or(&0)).sum();
+    assert_eq!(unverified, dr.messages_recovered);
+    // No summary survives a cut file: the scan was linear.
+    assert!(!i.scan.as_ref().unwrap().has_summary);
+    assert!(r.losses.iter().any(|l| l.contains(kind)), "{:?}", r.losses);
+    (r, d)
+}
+
+fn truncated_mid_chunk() {
+    // zstd: a chunk this small is one zstd block, which is unreadable once cut.
+    let (r, _) = damaged_common("truncated_mid_chunk.mcap", "truncated_chunk", &fixtures::good_bytes(), 2, false);
+    assert!(r.inputs[0].damaged_ranges[0].detail.contains("cut off by the end of the file"));
+}
+
+fn unclosed_chunk() {
+    let (r, _) = damaged_common("unclosed_chunk.mcap", "unclosed_chunk", &fixtures::plain_bytes(), 3, true);
+    assert!(r.inputs[0].damaged_ranges[0].detail.contains("u64::MAX"));
+}
+
+fn bad_chunk_crc() {
+    let (r, d) = run("bad_chunk_crc.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3);
+    let i = &r.inputs[0];
+    assert_eq!(i.damaged_ranges.len(), 1);
+    let dr = &i.damaged_ranges[0];
+    assert_eq!(dr.kind, "bad_chunk_crc");
+    let bytes = std::fs::read(fixtures::path("bad_chunk_crc.mcap")).unwrap();
+    let chunks = fixtures::chunk_offsets(&bytes);
+    assert_eq!((dr.start, dr.end), (chunks[1].0, chunks[1].0 + chunks[1].1), "exactly the second chunk");
+    assert!(dr.detail.contains("CRC"));
+    // The message index after the bad chunk says what was in it; with the summary's counts
+    // every message is accounted for: seen + lost = summary count, per channel.
+    let lost: u64 = dr.messages_lost.values().sum();
+    assert!(lost > 0);
+    for (t, c) in &i.channels {
+        assert_eq!(c.seen + c.lost_in_damaged_ranges, c.summary_count.unwrap(), "{t}");
+    }
+    assert_eq!(i.channels.values().map(|c| c.lost_in_damaged_ranges).sum::<u64>(), lost);
+}
+
+fn no_summary() {
+    let (r, d) = run("no_summary.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 0, "{:?}", r.losses);
+    let scan = r.inputs[0].scan.as_ref().unwrap();
+    assert!(!scan.has_summary);
+    assert!(scan.compression.contains_key("lz4"));
+    assert_eq!(channel(&r, "/rins_a/imu").decoded, 200);
+    assert!(channel(&r, "/rins_a/imu").summary_count.is_none());
+}
+
+fn out_of_order() {
+    let (r, d) = run("out_of_order.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 0);
+    let s = r.streams.iter().find(|s| s.table == "imu_a").unwrap();
+    assert_eq!(s.reordered, 20);
+    let b = table(&d, "imu_a");
+    assert_eq!(flagged(&b, flags::REORDERED), 20);
+    let t = col_i64(&b, "t_ns");
+    assert!(t.windows(2).all(|w| w[0] < w[1]), "strictly increasing after repair");
+    assert_eq!(s.series.missing_samples, 0);
+    assert_eq!(s.max_reorder_displacement_ns, 5_000_000);
+}
+
+fn duplicates() {
+    let (r, d) = run("duplicates.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 0);
+    let b = table(&d, "imu_a");
+    assert_eq!(rows(&b), 203, "duplicates are kept and flagged, not removed");
+    assert_eq!(flagged(&b, flags::DUPLICATE), 3);
+    let seq = col_i64(&b, "seq");
+    let f = col_u32(&b, "qc_flags");
+    for (i, fl) in f.iter().enumerate() {
+        if fl & flags::DUPLICATE != 0 {
+            assert_eq!(seq[i], seq[i - 1], "a duplicate follows its original");
+        }
+    }
+}
+
+fn gaps() {
+    let (r, d) = run("gaps.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 0, "gaps are flagged, not losses of ingest");
+    let s = r.streams.iter().find(|s| s.table == "imu_a").unwrap();
+    assert_eq!((s.series.sequence_gaps, s.series.missing_samples, s.series.segments), (2, 5, 3));
+    let b = table(&d, "imu_a");
+    assert_eq!(rows(&b), 195);
+    assert_eq!(flagged(&b, flags::GAP_BEFORE), 2);
+    let ev = table(&d, "qc_events");
+    let kinds = col_str(&ev, "kind");
+    let counts = col_i64(&ev, "count");
+    let gap_counts: Vec<i64> =
+        kinds.iter().zip(&counts).filter(|(k, _)| *k == "sequence_gap").map(|(_, c)| *c).collect();
+    assert_eq!(gap_counts, [4, 1]);
+    // Δt histogram: 192 steps of 1×, one of 5×, one of 2×.
+    assert_eq!(s.dt_histogram.counts, [0, 0, 192, 0, 1, 1, 0]);
+}
+
+fn unknown_schema_or_encoding() {
+    let (r, d) = run("unknown_schema_or_encoding.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3);
+    let rej = |t: &str| channel(&r, t).rejected.clone();
+    assert_eq!(rej("/diagnostics").get("unknown_channel"), Some(&3));
+    assert_eq!(rej("/rins_b/imu").get("unknown_schema"), Some(&3));
+    assert_eq!(rej("/rins_b/turntable").get("unknown_encoding"), Some(&3));
+    assert_eq!(channel(&r, "/rins_a/imu").decoded, 20);
+    let b = table(&d, "rejected");
+    assert_eq!(rows(&b), 9);
+    let reasons = col_str(&b, "reason");
+    assert_eq!(reasons.iter().filter(|r| *r == "unknown_schema").count(), 3);
+    // Skipping foreign channels makes them intentional; the wrong schema stays a loss.
+    let (r2, d2) = run_with(
+        "unknown_schema_or_encoding.mcap",
+        &IngestOptions { skip_unknown_channels: true, ..Default::default() },
+    );
+    invariants(&r2, &d2);
+    assert_eq!(r2.inputs[0].channels["/diagnostics"].filtered.get("unknown_channel_skipped"), Some(&3));
+    assert_eq!(r2.rejected_total, 6);
+    assert_eq!(r2.exit_code, 3);
+    // Selecting only our good topic: everything else is filtered and nothing is lost.
+    let (r3, d3) = run_with(
+        "unknown_schema_or_encoding.mcap",
+        &IngestOptions { topics: vec!["/rins_a/imu".into()], ..Default::default() },
+    );
+    invariants(&r3, &d3);
+    assert_eq!(r3.exit_code, 0, "{:?}", r3.losses);
+    assert_eq!(r3.inputs[0].channels["/rins_b/imu"].filtered.get("topic_not_selected"), Some(&3));
+}
+
+fn short_message() {
+    let (r, d) = run("short_message.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3);
+    let c = channel(&r, "/rins_a/imu");
+    assert_eq!((c.seen, c.decoded, c.rejected.get("short_message").copied()), (20, 19, Some(1)));
+    let b = table(&d, "rejected");
+    assert_eq!(col_str(&b, "reason"), ["short_message"]);
+    assert_eq!(col_opt_i64(&b, "sequence"), [Some(11)]);
+    assert!(col_str(&b, "detail")[0].contains("is 40 bytes"), "{:?}", col_str(&b, "detail"));
+    // The offset names a chunk record in the file; the offset inside it is given too.
+    let off = col_i64(&b, "byte_offset")[0] as usize;
+    let bytes = std::fs::read(fixtures::path("short_message.mcap")).unwrap();
+    assert_eq!(bytes[off], 0x06, "byte_offset points at a chunk record");
+    assert!(col_opt_i64(&b, "offset_in_chunk")[0].is_some());
+    assert_eq!(col_str(&b, "channel"), ["/rins_a/imu"]);
+}
+
+fn nan_values() {
+    let (r, d) = run("nan_values.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 0, "non-finite values are flagged, never dropped");
+    let b = table(&d, "imu_a");
+    assert_eq!(rows(&b), 20);
+    assert_eq!(flagged(&b, flags::NON_FINITE), 3);
+    assert!(col_f64(&b, "dtheta_x_rad")[5].is_nan());
+    assert!(col_f64(&b, "dv_z_mps")[7].is_infinite());
+    let ev = table(&d, "qc_events");
+    assert_eq!(col_str(&ev, "kind").iter().filter(|k| *k == "non_finite").count(), 3);
+}
+
+fn expect_err(name: &str) -> IngestError {
+    let (r, d) = ingest_with(&[fixtures::path(name)], &IngestOptions::default());
+    let e = r.err().unwrap_or_else(|| panic!("{name} must fail"));
+    // Nothing is written for an unreadable input.
+    assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 0, "{name}: outputs written");
+    e
+}
+
+fn empty() {
+    let e = expect_err("empty.mcap");
+    assert!(matches!(e, IngestError::Mcap(McapReadError::Empty { .. })), "{e}");
+    assert!(e.to_string().ends_with("empty.mcap: empty file (0 bytes)"), "{e}");
+}
+
+fn not_an_mcap_file() {
+    let e = expect_err("not_an_mcap_file.mcap");
+    assert!(matches!(e, IngestError::Mcap(McapReadError::NotMcap { .. })), "{e}");
+    let s = e.to_string();
+    assert!(s.contains("not an MCAP file: byte 0 holds [74, 2c, 64, 74"), "{s}");
+    let _ = Path::new(&s);
+}

@@ -1,0 +1,188 @@
+//! The fixture corpus: tiny MCAP logs in `tests/fixtures/`, good and damaged, each with its
+//! expected accounting in `corpus.rs`. They are committed (golden bad files); this module
+//! regenerates them: `RINSPIPE_UPDATE_FIXTURES=1 cargo nextest run fixtures::regenerate`.
+
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+use rinspipe::log::mcap_write::{LogCompression, LogWriter, LogWriterOptions};
+use rinspipe::log::{Stream, System};
+use rinspipe::schema::messages::{CdrMessage, ImuIncrement};
+use rinspipe::sim::demo::{metadata, write_demo, DemoSpec};
+
+pub fn dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
+}
+
+pub fn path(name: &str) -> PathBuf {
+    dir().join(name)
+}
+
+/// One second of the demo log: 200 + 200 IMU, 50 + 50 turntable, 2 reference messages.
+pub fn spec() -> DemoSpec {
+    DemoSpec { duration_s: 1.0, ..DemoSpec::default() }
+}
+
+fn small_chunks(compression: LogCompression, summary: bool) -> LogWriterOptions {
+    LogWriterOptions { compression, chunk_size: 8 * 1024, summary }
+}
+
+fn demo(opts: &LogWriterOptions) -> Vec<u8> {
+    write_demo(Cursor::new(Vec::new()), &spec(), opts).expect("demo log").0.into_inner()
+}
+
+/// IMU A messages of the demo, decoded again, for fixtures that rewrite the stream.
+fn imu_a_messages() -> Vec<ImuIncrement> {
+    use rinspipe::log::mcap_read::{scan, ChannelInfo, RawMessage, Visitor};
+    struct V(Vec<ImuIncrement>);
+    impl Visitor for V {
+        fn message(&mut self, c: Option<&ChannelInfo>, m: RawMessage<'_>) -> std::ops::ControlFlow<()> {
+            if c.is_some_and(|c| c.topic == "/rins_a/imu") {
+                self.0.push(ImuIncrement::decode(m.data).unwrap());
+            }
+            std::ops::ControlFlow::Continue(())
+        }
+    }
+    let tmp = tempfile::NamedTempFile::new().unwrap();
+    std::fs::write(tmp.path(), demo(&LogWriterOptions::default())).unwrap();
+    let mut v = V(Vec::new());
+    scan(tmp.path(), &mut v).unwrap();
+    v.0
+}
+
+/// Writes IMU A messages (in the given order) plus the metadata, nothing else.
+fn imu_log(msgs: &[ImuIncrement], extra: impl FnOnce(&mut LogWriter<Cursor<Vec<u8>>>)) -> Vec<u8> {
+    let mut w = LogWriter::new(Cursor::new(Vec::new()), &small_chunks(LogCompression::Zstd, true)).unwrap();
+    w.write_log_metadata(&metadata(&spec())).unwrap();
+    w.declare(Stream::Imu(System::A)).unwrap();
+    for m in msgs {
+        w.write(Stream::Imu(System::A), m.t_ns as u64, m).unwrap();
+    }
+    extra(&mut w);
+    w.finish().unwrap().into_inner()
+}
+
+/// Offsets of the chunk records of a file with a summary.
+pub fn chunk_offsets(bytes: &[u8]) -> Vec<(u64, u64)> {
+    let s = mcap::Summary::read(bytes).unwrap().expect("summary");
+    let mut v: Vec<(u64, u64)> = s.chunk_indexes.iter().map(|c| (c.chunk_start_offset, c.chunk_length)).collect();
+    v.sort();
+    v
+}
+
+/// The good zstd log the damaged fixtures are cut from.
+pub fn good_bytes() -> Vec<u8> {
+    demo(&small_chunks(LogCompression::Zstd, true))
+}
+
+/// The same log with uncompressed chunks.
+pub fn plain_bytes() -> Vec<u8> {
+    demo(&small_chunks(LogCompression::None, true))
+}
+
+/// (file name, bytes) of every fixture.
+pub fn build() -> Vec<(&'static str, Vec<u8>)> {
+    let good = good_bytes();
+    let chunks = chunk_offsets(&good);
+    assert!(chunks.len() >= 4, "fixture needs several chunks");
+    let mut out = vec![("good.mcap", good.clone())];
+
+    // Cut in the middle of the third chunk.
+    let (c3, l3) = chunks[2];
+    out.push(("truncated_mid_chunk.mcap", good[..(c3 + l3 / 2) as usize].to_vec()));
+
+    // A chunk that was never closed: the writer died with the length still u64::MAX. An
+    // uncompressed chunk, so its complete messages can be recovered.
+    let plain = plain_bytes();
+    let pc = chunk_offsets(&plain);
+    let (c4, l4) = pc[3];
+    let mut unclosed = plain[..(c4 + l4 * 2 / 3) as usize].to_vec();
+    unclosed[c4 as usize + 1..c4 as usize + 9].copy_from_slice(&u64::MAX.to_le_bytes());
+    out.push(("unclosed_chunk.mcap", unclosed));
+
+    // Uncompressed chunks, one payload byte flipped inside the second chunk.
+    let mut bad_crc = plain.clone();
+    let flip = (pc[1].0 + pc[1].1 / 2) as usize;
+    bad_crc[flip] ^= 0x40;
+    out.push(("bad_chunk_crc.mcap", bad_crc));
+
+    out.push(("no_summary.mcap", demo(&small_chunks(LogCompression::Lz4, false))));
+
+    let imu = imu_a_messages();
+    // Swap neighbours: every 10th message arrives after the one that follows it.
+    let mut ooo = imu.clone();
+    for i in (0..ooo.len() - 1).step_by(10) {
+        ooo.swap(i, i + 1);
+    }
+    out.push(("out_of_order.mcap", imu_log(&ooo, |_| {})));
+
+    // Messages 50, 100, 150 written twice.
+    let mut dup = Vec::new();
+    for (i, m) in imu.iter().enumerate() {
+        dup.push(*m);
+        if i > 0 && i % 50 == 0 {
+            dup.push(*m);
+        }
+    }
+    out.push(("duplicates.mcap", imu_log(&dup, |_| {})));
+
+    // Samples 60..63 (4) and 120 (1) missing.
+    let gaps: Vec<ImuIncrement> =
+        imu.iter().enumerate().filter(|(i, _)| !(60..64).contains(i) && *i != 120).map(|(_, m)| *m).collect();
+    out.push(("gaps.mcap", imu_log(&gaps, |_| {})));
+
+    // A foreign channel, our topic with a foreign schema, our topic with another encoding.
+    out.push((
+        "unknown_schema_or_encoding.mcap",
+        imu_log(&imu[..20], |w| {
+            let diag = w.add_raw_channel("/diagnostics", "diag", "jsonschema", b"{}", "json").unwrap();
+            let other =
+                w.add_raw_channel("/rins_b/imu", "sensor_msgs/msg/Imu", "ros2msg", b"# foreign", "cdr").unwrap();
+            let json = w
+                .add_raw_channel("/rins_b/turntable", "rinspipe_msgs/msg/TurntableAngle", "ros2msg", b"", "json")
+                .unwrap();
+            for i in 0..3u64 {
+                w.write_raw(diag, 1_767_225_618_000_000_000 + i, b"{\"ok\":true}").unwrap();
+                w.write_raw(other, 1_767_225_618_000_000_000 + i, &[0u8; 64]).unwrap();
+                w.write_raw(json, 1_767_225_618_000_000_000 + i, b"{}").unwrap();
+            }
+        }),
+    ));
+
+    // Message 10 cut to 40 bytes.
+    out.push((
+        "short_message.mcap",
+        imu_log(&[], |w| {
+            let id = w.declare(Stream::Imu(System::A)).unwrap();
+            for (i, m) in imu.iter().take(20).enumerate() {
+                let mut b = Vec::new();
+                m.encode(&mut b);
+                if i == 10 {
+                    b.truncate(40);
+                }
+                w.write_raw(id, m.t_ns as u64, &b).unwrap();
+            }
+        }),
+    ));
+
+    // NaN in dθx of samples 5 and 6, +∞ in dv_z of sample 7.
+    let mut nan = imu[..20].to_vec();
+    nan[5].dtheta_rad[0] = f64::NAN;
+    nan[6].dtheta_rad[0] = f64::NAN;
+    nan[7].dv_mps[2] = f64::INFINITY;
+    out.push(("nan_values.mcap", imu_log(&nan, |_| {})));
+
+    out.push(("empty.mcap", Vec::new()));
+    out.push(("not_an_mcap_file.mcap", b"t,dtheta_x,dtheta_y\n0.005,1e-6,2e-6\n".to_vec()));
+    out
+}
+
+#[test]
+#[ignore = "writes tests/fixtures; run with RINSPIPE_UPDATE_FIXTURES=1"]
+fn regenerate() {
+    assert!(std::env::var_os("RINSPIPE_UPDATE_FIXTURES").is_some(), "set RINSPIPE_UPDATE_FIXTURES=1");
+    std::fs::create_dir_all(dir()).unwrap();
+    for (name, bytes) in build() {
+        std::fs::write(path(name), bytes).unwrap();
+    }
+}
