@@ -282,9 +282,60 @@ pub fn tables_json() -> serde_json::Value {
     })
 }
 
+/// `schemas/tables.md`: the human-readable form of the same definitions.
+pub fn tables_markdown() -> String {
+    let mut m = String::new();
+    m.push_str("# rinspipe output tables\n\n");
+    m.push_str("Generated from `src/schema/tables.rs` (a test keeps this file current; the machine-readable copy is\n");
+    m.push_str("`tables.json`, which the tests check every written Parquet file against).\n\n");
+    m.push_str(&format!("Table schema version: {TABLE_SCHEMA_VERSION}.\n\n"));
+    m.push_str("Frames: `imu_rfu` is the IMU frame p (x right, y forward, z up; the turntable turns it about z);\n");
+    m.push_str("`ship_body_rfu` the ship body frame; `enu` east-north-up; `wgs84` geodetic coordinates.\n");
+    m.push_str("Heading is clockwise from true north. Time is integer ns (`t_ns`) on the time scale named in the\n");
+    m.push_str("`rinspipe` metadata; `time_utc` is derived from it.\n\n");
+    m.push_str("Every file carries one key-value metadata entry `rinspipe` (also as Arrow schema metadata) with\n");
+    m.push_str("versioned JSON provenance: schema_version, producer, producer_version, stage, table, time_scale,\n");
+    m.push_str("frames, units, qc_flag_legend, inputs (path, bytes, sha256), config (sha256, json), log_metadata,\n");
+    m.push_str("and qc (the stream's QC figures). Units and frames are also Arrow field metadata (`unit`, `frame`).\n\n");
+    m.push_str("## qc_flags\n\n| bit | name | meaning |\n|---|---|---|\n");
+    for (bit, name, what) in crate::qc::flags::LEGEND {
+        m.push_str(&format!("| {bit} | `{name}` | {what} |\n"));
+    }
+    for t in ALL_TABLES {
+        m.push_str(&format!("\n## `{}.parquet`\n\n{}.", t.name, t.description));
+        if !t.sorted_by.is_empty() {
+            m.push_str(&format!(" Sorted by `{}`.", t.sorted_by.join("`, `")));
+        }
+        m.push_str("\n\n| column | type | nullable | unit | frame | description |\n|---|---|---|---|---|---|\n");
+        for c in t.columns {
+            let ty = serde_json::to_value(c.ty).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
+            m.push_str(&format!(
+                "| `{}` | {} | {} | {} | {} | {} |\n",
+                c.name,
+                ty,
+                if c.nullable { "yes" } else { "no" },
+                c.unit,
+                c.frame,
+                c.description.replace('|', "\\|")
+            ));
+        }
+    }
+    m
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn committed_tables_md_is_current() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/schemas/tables.md");
+        let want = tables_markdown();
+        if std::env::var_os("RINSPIPE_UPDATE_SCHEMAS").is_some() {
+            std::fs::write(path, &want).unwrap();
+        }
+        assert!(std::fs::read_to_string(path).unwrap_or_default() == want, "schemas/tables.md is stale; rerun with RINSPIPE_UPDATE_SCHEMAS=1");
+    }
 
     #[test]
     fn committed_tables_json_is_current() {
