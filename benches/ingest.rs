@@ -23,7 +23,8 @@ fn log(dir: &Path, messages: u64) -> PathBuf {
         let spec = DemoSpec { duration_s: (messages as f64 / MSGS_PER_S).round(), ..DemoSpec::default() };
         let t = Instant::now();
         let tmp = p.with_extension("tmp");
-        let (_, n) = write_demo(BufWriter::new(File::create(&tmp).unwrap()), &spec, &LogWriterOptions::default()).unwrap();
+        let (_, n) =
+            write_demo(BufWriter::new(File::create(&tmp).unwrap()), &spec, &LogWriterOptions::default()).unwrap();
         std::fs::rename(&tmp, &p).unwrap();
         let s = t.elapsed().as_secs_f64();
         println!("generate {n} messages: {s:.2} s ({:.2} M msg/s incl. MCAP writing)", n as f64 / s / 1e6);

@@ -222,15 +222,6 @@ fn sys_idx(s: System) -> usize {
 }
 
 impl<'o> Ingest<'o> {
-    fn setup(&self) -> Setup<'o> {
-        Setup {
-            imu: &self.opts.imu,
-            turntable: &self.opts.turntable,
-            gravity_at: self.gravity_at.clone(),
-            segment_gap_samples: self.opts.segment_gap_samples,
-        }
-    }
-
     /// Applies what the log metadata declares (first declaration wins; conflicts are reported).
     fn absorb_metadata(&mut self, source: &str, map: &BTreeMap<String, String>) {
         for (k, v) in map {
@@ -302,7 +293,12 @@ impl<'o> Ingest<'o> {
         log_time_ns: Option<i64>,
         fl: u32,
     ) -> Result<Option<String>, IngestError> {
-        let setup = self.setup();
+        let setup = Setup {
+            imu: &self.opts.imu,
+            turntable: &self.opts.turntable,
+            gravity_at: &self.gravity_at,
+            segment_gap_samples: self.opts.segment_gap_samples,
+        };
         let mut ctx = Ctx { events: &mut self.events, clock: &mut self.clock, time_scale: self.time_scale };
         let od = &self.out_dir;
         let late = match (s, m) {
@@ -382,6 +378,7 @@ struct McapVisitor<'a, 'o> {
     acct: &'a mut FileAccount,
     routes: BTreeMap<u16, Route>,
     id_topic: BTreeMap<u16, String>,
+    by_id: BTreeMap<u16, ChannelAccount>,
     progress: &'a mut dyn FnMut(u64, u64, u64),
     bytes_before: u64,
     bytes_total: u64,
@@ -435,58 +432,51 @@ impl McapVisitor<'_, '_> {
         Route::Stream(s)
     }
 
+    /// The account of channel `id` (accounts are per channel id during the scan, merged by
+    /// topic afterwards; a hot path, so no allocation once the account exists).
     fn account(&mut self, ch: Option<&ChannelInfo>, id: u16) -> &mut ChannelAccount {
-        let topic = ch.map(|c| c.topic.clone()).unwrap_or_else(|| format!("<undeclared channel id {id}>"));
-        let e = self.acct.channels.entry(topic.clone()).or_default();
-        if e.topic.is_empty() {
-            e.topic = topic;
+        self.by_id.entry(id).or_insert_with(|| {
+            let mut e = ChannelAccount {
+                topic: ch.map(|c| c.topic.clone()).unwrap_or_else(|| format!("<undeclared channel id {id}>")),
+                ..Default::default()
+            };
             if let Some(c) = ch {
                 e.schema_name = c.schema_name.clone();
                 e.schema_encoding = c.schema_encoding.clone();
                 e.message_encoding = c.message_encoding.clone();
             }
-        }
-        e
+            e
+        })
     }
 
     fn handle(&mut self, ch: Option<&ChannelInfo>, msg: RawMessage<'_>) -> Result<(), IngestError> {
-        let route = match ch {
-            Some(c) => self.routes.get(&c.id).cloned().unwrap_or_else(|| self.route(c)),
-            None => Route::Reject(
-                "unknown_channel",
-                format!("message names channel id {} that the file never declares", msg.channel_id),
-            ),
-        };
-        let route_table = match &route {
-            Route::Stream(s) => Some(s.table_name()),
-            _ => None,
-        };
-        let source = self.acct.path.clone();
-        let topic = ch.map(|c| c.topic.clone());
-        let log_time = i64::try_from(msg.log_time).ok();
-        let rej = |reason: &str, detail: String| Rejected {
-            source: source.clone(),
-            byte_offset: msg.loc.byte_offset,
-            offset_in_chunk: msg.loc.offset_in_chunk,
-            channel: topic.clone(),
-            log_time_ns: log_time,
-            sequence: Some(msg.sequence as i64),
-            reason: reason.to_string(),
-            detail,
-        };
         enum Outcome {
             Filtered(&'static str),
             Decoded,
             Rejected(&'static str, String),
         }
-        let outcome = match route {
-            Route::Filter(why) => Outcome::Filtered(why),
-            Route::Reject(why, detail) => Outcome::Rejected(why, detail),
-            Route::Stream(s) => match AnyMsg::decode(s, msg.data) {
+        let stream = match ch.and_then(|c| self.routes.get(&c.id)) {
+            Some(Route::Stream(s)) => Ok(*s),
+            Some(Route::Filter(why)) => Err(Outcome::Filtered(why)),
+            Some(Route::Reject(why, detail)) => Err(Outcome::Rejected(why, detail.clone())),
+            None => Err(match ch {
+                Some(c) => match self.route(c) {
+                    Route::Stream(_) | Route::Filter(_) => unreachable!("routes are set when a channel is declared"),
+                    Route::Reject(why, detail) => Outcome::Rejected(why, detail),
+                },
+                None => Outcome::Rejected(
+                    "unknown_channel",
+                    format!("message names channel id {} that the file never declares", msg.channel_id),
+                ),
+            }),
+        };
+        let log_time = i64::try_from(msg.log_time).ok();
+        let outcome = match stream {
+            Err(o) => o,
+            Ok(s) => match AnyMsg::decode(s, msg.data) {
                 Err(e) => Outcome::Rejected(decode_reason(&e), format!("{}: {e}", s.topic())),
                 Ok(m) if !self.ing.in_time_range(m.t_ns()) => Outcome::Filtered("outside_time_range"),
                 Ok(m) => {
-                    self.ing.st.present.insert(s);
                     let fl = if msg.loc.unverified { flags::UNVERIFIED } else { 0 };
                     match self.ing.push_row(s, m, log_time, fl)? {
                         None => Outcome::Decoded,
@@ -495,21 +485,26 @@ impl McapVisitor<'_, '_> {
                 }
             },
         };
-        let table = route_table.map(str::to_string);
         let a = self.account(ch, msg.channel_id);
         a.seen += 1;
         if msg.loc.unverified {
             a.recovered_unverified += 1;
         }
-        if table.is_some() {
-            a.table = table;
-        }
         match outcome {
-            Outcome::Filtered(why) => *a.filtered.entry(why.into()).or_default() += 1,
             Outcome::Decoded => a.decoded += 1,
+            Outcome::Filtered(why) => *a.filtered.entry(why.into()).or_default() += 1,
             Outcome::Rejected(why, detail) => {
                 *a.rejected.entry(why.into()).or_default() += 1;
-                let r = rej(why, detail);
+                let r = Rejected {
+                    source: self.acct.path.clone(),
+                    byte_offset: msg.loc.byte_offset,
+                    offset_in_chunk: msg.loc.offset_in_chunk,
+                    channel: ch.map(|c| c.topic.clone()),
+                    log_time_ns: log_time,
+                    sequence: Some(msg.sequence as i64),
+                    reason: why.to_string(),
+                    detail,
+                };
                 self.ing.reject(r)?;
             }
         }
@@ -523,9 +518,16 @@ impl Visitor for McapVisitor<'_, '_> {
         if let Route::Stream(s) = r {
             self.ing.st.present.insert(s);
         }
+        let table = match &r {
+            Route::Stream(s) => Some(s.table_name().to_string()),
+            _ => None,
+        };
         self.routes.insert(ch.id, r);
         self.id_topic.insert(ch.id, ch.topic.clone());
-        self.account(Some(ch), ch.id);
+        let a = self.account(Some(ch), ch.id);
+        if table.is_some() {
+            a.table = table;
+        }
     }
     fn metadata(&mut self, name: &str, map: &BTreeMap<String, String>) {
         if name == messages::LOG_METADATA_NAME {
@@ -691,6 +693,7 @@ pub fn run(
                     acct: &mut acct,
                     routes: BTreeMap::new(),
                     id_topic: BTreeMap::new(),
+                    by_id: BTreeMap::new(),
                     progress: &mut *progress,
                     bytes_before,
                     bytes_total,
@@ -701,7 +704,9 @@ pub fn run(
                     return Err(e);
                 }
                 let id_topic = std::mem::take(&mut v.id_topic);
+                let by_id = std::mem::take(&mut v.by_id);
                 drop(v);
+                merge_by_topic(&mut acct, by_id);
                 settle_mcap(&mut acct, scan, &id_topic);
             }
             InputFormat::Psins | InputFormat::KfGins => {
@@ -714,7 +719,13 @@ pub fn run(
     }
 
     // Drain, close checks, write the small tables.
-    let setup = ing.setup();
+    let gravity_at = ing.gravity_at.clone();
+    let setup = Setup {
+        imu: &opts.imu,
+        turntable: &opts.turntable,
+        gravity_at: &gravity_at,
+        segment_gap_samples: opts.segment_gap_samples,
+    };
     let mut reports = Vec::new();
     let mut writers: Vec<(Stream, TableWriter)> = Vec::new();
     {
@@ -898,6 +909,28 @@ pub fn run(
     dataset::atomic::write_atomic(&ing.out_dir.join("ingest.json"), &json)
         .map_err(|source| IngestError::Io { path: out_dir.join("ingest.json").display().to_string(), source })?;
     Ok(report)
+}
+
+/// Channel accounts per id → per topic (a topic declared twice in one file is one account).
+fn merge_by_topic(acct: &mut FileAccount, by_id: BTreeMap<u16, ChannelAccount>) {
+    for (_, c) in by_id {
+        match acct.channels.get_mut(&c.topic) {
+            None => {
+                acct.channels.insert(c.topic.clone(), c);
+            }
+            Some(e) => {
+                e.seen += c.seen;
+                e.decoded += c.decoded;
+                e.recovered_unverified += c.recovered_unverified;
+                for (k, n) in c.rejected {
+                    *e.rejected.entry(k).or_default() += n;
+                }
+                for (k, n) in c.filtered {
+                    *e.filtered.entry(k).or_default() += n;
+                }
+            }
+        }
+    }
 }
 
 /// Folds the scan's findings into the file account.

@@ -30,7 +30,7 @@ pub struct Row<M> {
 pub struct Setup<'a> {
     pub imu: &'a ImuLimits,
     pub turntable: &'a TurntableLimits,
-    pub gravity_at: Result<(f64, f64, String), String>,
+    pub gravity_at: &'a Result<(f64, f64, String), String>,
     pub segment_gap_samples: u64,
 }
 

@@ -296,7 +296,9 @@ pub fn tables_markdown() -> String {
     m.push_str("Every file carries one key-value metadata entry `rinspipe` (also as Arrow schema metadata) with\n");
     m.push_str("versioned JSON provenance: schema_version, producer, producer_version, stage, table, time_scale,\n");
     m.push_str("frames, units, qc_flag_legend, inputs (path, bytes, sha256), config (sha256, json), log_metadata,\n");
-    m.push_str("and qc (the stream's QC figures). Units and frames are also Arrow field metadata (`unit`, `frame`).\n\n");
+    m.push_str(
+        "and qc (the stream's QC figures). Units and frames are also Arrow field metadata (`unit`, `frame`).\n\n",
+    );
     m.push_str("## qc_flags\n\n| bit | name | meaning |\n|---|---|---|\n");
     for (bit, name, what) in crate::qc::flags::LEGEND {
         m.push_str(&format!("| {bit} | `{name}` | {what} |\n"));
@@ -334,7 +336,10 @@ mod tests {
         if std::env::var_os("RINSPIPE_UPDATE_SCHEMAS").is_some() {
             std::fs::write(path, &want).unwrap();
         }
-        assert!(std::fs::read_to_string(path).unwrap_or_default() == want, "schemas/tables.md is stale; rerun with RINSPIPE_UPDATE_SCHEMAS=1");
+        assert!(
+            std::fs::read_to_string(path).unwrap_or_default() == want,
+            "schemas/tables.md is stale; rerun with RINSPIPE_UPDATE_SCHEMAS=1"
+        );
     }
 
     #[test]
