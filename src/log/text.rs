@@ -65,6 +65,33 @@ pub struct PsinsHeader {
     pub comments: Vec<String>,
 }
 
+/// Lines of a text file with their 1-based number and byte offset.
+struct Lines {
+    r: BufReader<File>,
+    buf: String,
+    offset: u64,
+    lineno: u64,
+}
+
+impl Lines {
+    fn open(path: &Path) -> std::io::Result<Self> {
+        Ok(Self { r: BufReader::with_capacity(1 << 16, File::open(path)?), buf: String::new(), offset: 0, lineno: 0 })
+    }
+
+    /// The next line, trimmed, with its number and offset; `None` at the end.
+    fn next_line(&mut self) -> std::io::Result<Option<(u64, u64, &str)>> {
+        self.buf.clear();
+        let n = self.r.read_line(&mut self.buf)?;
+        if n == 0 {
+            return Ok(None);
+        }
+        self.lineno += 1;
+        let at = self.offset;
+        self.offset += n as u64;
+        Ok(Some((self.lineno, at, self.buf.trim())))
+    }
+}
+
 fn parse_floats(s: &str) -> Option<Vec<f64>> {
     s.split_whitespace().map(|t| t.parse::<f64>().ok()).collect()
 }
@@ -73,24 +100,12 @@ fn parse_floats(s: &str) -> Option<Vec<f64>> {
 pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHeader, TextError> {
     let p = path.display().to_string();
     let io = |source| TextError::Io { path: p.clone(), source };
-    let mut r = BufReader::with_capacity(1 << 16, File::open(path).map_err(io)?);
-    let mut line = String::new();
-    let mut offset = 0u64;
-    let mut lineno = 0u64;
+    let mut lines = Lines::open(path).map_err(io)?;
     let mut comments = Vec::new();
     let mut header: Vec<Vec<f64>> = Vec::new();
     let mut hdr: Option<PsinsHeader> = None;
     let mut k: i64 = 0;
-    loop {
-        line.clear();
-        let n = r.read_line(&mut line).map_err(io)?;
-        if n == 0 {
-            break;
-        }
-        lineno += 1;
-        let at = offset;
-        offset += n as u64;
-        let t = line.trim();
+    while let Some((lineno, at, t)) = lines.next_line().map_err(io)? {
         if t.is_empty() {
             continue;
         }
@@ -142,6 +157,7 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
             status: 0,
         }));
     }
+    let (offset, lineno) = (lines.offset, lines.lineno);
     hdr.ok_or_else(|| {
         if offset == 0 {
             TextError::Empty { path: p.clone() }
@@ -224,19 +240,9 @@ pub fn parse_seconds_ns(s: &str) -> Option<i64> {
 pub fn read_kfgins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<u64, TextError> {
     let p = path.display().to_string();
     let io = |source| TextError::Io { path: p.clone(), source };
-    let mut r = BufReader::with_capacity(1 << 16, File::open(path).map_err(io)?);
-    let mut line = String::new();
-    let (mut offset, mut lineno, mut k) = (0u64, 0u64, 0u64);
-    loop {
-        line.clear();
-        let n = r.read_line(&mut line).map_err(io)?;
-        if n == 0 {
-            break;
-        }
-        lineno += 1;
-        let at = offset;
-        offset += n as u64;
-        let t = line.trim();
+    let mut lines = Lines::open(path).map_err(io)?;
+    let mut k = 0u64;
+    while let Some((lineno, at, t)) = lines.next_line().map_err(io)? {
         if t.is_empty() || t.starts_with('#') || t.starts_with('%') {
             continue;
         }
@@ -267,7 +273,7 @@ pub fn read_kfgins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<u64, Te
             status: 0,
         }));
     }
-    if offset == 0 {
+    if lines.offset == 0 {
         return Err(TextError::Empty { path: p });
     }
     Ok(k)

@@ -27,6 +27,15 @@ pub struct QcEvent {
     pub detail: String,
 }
 
+impl QcEvent {
+    /// The event with its kind-specific figure.
+    pub fn with_value(mut self, value: f64, unit: &'static str) -> Self {
+        self.value = Some(value);
+        self.value_unit = Some(unit);
+        self
+    }
+}
+
 /// Collects events with a cap per kind; the totals stay exact.
 #[derive(Debug, Default)]
 pub struct EventLog {

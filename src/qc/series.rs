@@ -119,17 +119,17 @@ impl SeriesQc {
             missing = (dseq - 1) as u64;
             self.counts.sequence_gaps += 1;
             f |= flags::GAP_BEFORE;
-            let mut e = event(
-                s,
-                "sequence_gap",
-                pt,
-                t,
-                missing as i64,
-                format!("seq {ps} → {seq}: {missing} samples missing over {:.6} s", dt as f64 * 1e-9),
+            ev.push(
+                event(
+                    s,
+                    "sequence_gap",
+                    pt,
+                    t,
+                    missing as i64,
+                    format!("seq {ps} → {seq}: {missing} samples missing over {:.6} s", dt as f64 * 1e-9),
+                )
+                .with_value(dt as f64 * 1e-9, "s"),
             );
-            e.value = Some(dt as f64 * 1e-9);
-            e.value_unit = Some("s");
-            ev.push(e);
         } else if dseq <= 0 {
             self.counts.sequence_resets += 1;
             ev.push(event(s, "sequence_reset", pt, t, 1, format!("seq {ps} → {seq} while time advanced {dt} ns")));
@@ -144,47 +144,47 @@ impl SeriesQc {
                 if dseq == 1 {
                     self.counts.time_jumps += 1;
                     f |= flags::TIME_JUMP;
-                    let mut e = event(
+                    ev.push(
+                        event(
+                            s,
+                            "time_jump",
+                            pt,
+                            t,
+                            1,
+                            format!("Δt {dt} ns for one sequence step (nominal {} ns)", nominal as i64),
+                        )
+                        .with_value(err * 1e-9, "s"),
+                    );
+                } else if m > 0 {
+                    missing = missing.max(m);
+                    self.counts.time_gaps += 1;
+                    f |= flags::GAP_BEFORE;
+                    ev.push(
+                        event(
+                            s,
+                            "time_gap",
+                            pt,
+                            t,
+                            m as i64,
+                            format!("Δt {dt} ns ≈ {m} missing samples (sequence counter unusable)"),
+                        )
+                        .with_value(dt as f64 * 1e-9, "s"),
+                    );
+                }
+            } else {
+                self.counts.time_jumps += 1;
+                f |= flags::TIME_JUMP;
+                ev.push(
+                    event(
                         s,
                         "time_jump",
                         pt,
                         t,
                         1,
-                        format!("Δt {dt} ns for one sequence step (nominal {} ns)", nominal as i64),
-                    );
-                    e.value = Some(err * 1e-9);
-                    e.value_unit = Some("s");
-                    ev.push(e);
-                } else if m > 0 {
-                    missing = missing.max(m);
-                    self.counts.time_gaps += 1;
-                    f |= flags::GAP_BEFORE;
-                    let mut e = event(
-                        s,
-                        "time_gap",
-                        pt,
-                        t,
-                        m as i64,
-                        format!("Δt {dt} ns ≈ {m} missing samples (sequence counter unusable)"),
-                    );
-                    e.value = Some(dt as f64 * 1e-9);
-                    e.value_unit = Some("s");
-                    ev.push(e);
-                }
-            } else {
-                self.counts.time_jumps += 1;
-                f |= flags::TIME_JUMP;
-                let mut e = event(
-                    s,
-                    "time_jump",
-                    pt,
-                    t,
-                    1,
-                    format!("Δt {dt} ns for {dseq} sequence steps (nominal {} ns each)", nominal as i64),
+                        format!("Δt {dt} ns for {dseq} sequence steps (nominal {} ns each)", nominal as i64),
+                    )
+                    .with_value(err * 1e-9, "s"),
                 );
-                e.value = Some(err * 1e-9);
-                e.value_unit = Some("s");
-                ev.push(e);
             }
         }
         self.counts.missing_samples += missing;

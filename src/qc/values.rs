@@ -308,13 +308,10 @@ impl ImuChecks {
 
     fn flush_over(&mut self, ev: &mut EventLog) {
         if let Some((s, e, n, dev)) = self.over.take() {
-            let mut x = event(&self.stream, "gravity_mismatch", s, e, n as i64, format!(
+            ev.push(event(&self.stream, "gravity_mismatch", s, e, n as i64, format!(
                 "{n} static window(s): |mean specific force| differs from normal gravity {:.6} m/s² by up to {dev:+.5} m/s²",
                 self.gamma.unwrap_or(f64::NAN)
-            ));
-            x.value = Some(dev);
-            x.value_unit = Some("m/s^2");
-            ev.push(x);
+            )).with_value(dev, "m/s^2"));
         }
     }
 
@@ -393,17 +390,17 @@ impl TurntableChecks {
                 if da.abs() > self.lim.jump_rad && rate.abs() > self.lim.rate_limit_radps {
                     c.jumps += 1;
                     f |= flags::TURNTABLE_JUMP;
-                    let mut e = event(
-                        &self.stream,
-                        "turntable_jump",
-                        pt,
-                        m.t_ns,
-                        1,
-                        format!("angle stepped {:.4}° in {:.4} s", da.to_degrees(), dt),
+                    ev.push(
+                        event(
+                            &self.stream,
+                            "turntable_jump",
+                            pt,
+                            m.t_ns,
+                            1,
+                            format!("angle stepped {:.4}° in {:.4} s", da.to_degrees(), dt),
+                        )
+                        .with_value(da, "rad"),
                     );
-                    e.value = Some(da);
-                    e.value_unit = Some("rad");
-                    ev.push(e);
                 } else if rate.abs() > self.lim.rate_limit_radps {
                     c.rate_limit += 1;
                     f |= flags::TURNTABLE_RATE_LIMIT;
