@@ -18,19 +18,22 @@ use arrow_array::RecordBatch;
 use arrow_schema::{Schema, SchemaRef};
 use parquet::arrow::arrow_writer::ArrowWriterOptions;
 use parquet::arrow::{encode_arrow_schema, ArrowWriter, ARROW_SCHEMA_META_KEY};
-use parquet::basic::{Compression, ZstdLevel};
+use parquet::basic::{Compression, Encoding, ZstdLevel};
 use parquet::file::metadata::{KeyValue, SortingColumn};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::schema::types::ColumnPath;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
-use crate::schema::tables::TableDef;
+use crate::schema::tables::{ColType, TableDef};
 use atomic::AtomicFile;
 
-/// Rows per row group: within the 256k–1M range readers handle well.
-pub const ROW_GROUP_ROWS: usize = 1 << 20;
-/// ZSTD level: 3 measured 3.7–4.0 M rows/s at ~38 % smaller files than level 1 (stack.md §5).
-pub const ZSTD_LEVEL: i32 = 3;
+/// Rows per row group: the low end of the 256k–1M range readers handle well, because a writer
+/// holds its open row group in memory (measured: 2^20 made peak RSS grow past 300 MB).
+pub const ROW_GROUP_ROWS: usize = 1 << 18;
+/// ZSTD level 1: measured on the 10 M-message ingest benchmark, level 3 cost ~0.8 s more CPU
+/// (≈ 12 % of the whole ingest) for files 2 % smaller (IMU noise floats barely compress).
+pub const ZSTD_LEVEL: i32 = 1;
 /// Key of the provenance entry in the Parquet key-value metadata.
 pub const PROVENANCE_KEY: &str = "rinspipe";
 /// Batches in flight between the decoder and a table's writer thread.
@@ -63,13 +66,28 @@ pub fn writer_properties(def: &TableDef) -> WriterProperties {
         .filter_map(|c| def.column_index(c))
         .map(|i| SortingColumn { column_idx: i as i32, descending: false, nulls_first: false })
         .collect();
-    WriterProperties::builder()
+    let mut b = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::try_new(ZSTD_LEVEL).unwrap_or_default()))
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
         .set_statistics_enabled(EnabledStatistics::Page)
         .set_sorting_columns(if sorting.is_empty() { None } else { Some(sorting) })
         .set_created_by(concat!("rinspipe ", env!("CARGO_PKG_VERSION")).to_string())
-        .build()
+        // Measured: dictionary encoding of sensor floats never pays (every value differs) and was
+        // ~15 % of ingest time; keep it for the string columns only.
+        .set_dictionary_enabled(false);
+    for c in def.columns {
+        let path = ColumnPath::from(c.name);
+        b = match c.ty {
+            // Time stamps, counters, flags: DELTA_BINARY_PACKED stores a regular series in a few
+            // bits per row (read by pyarrow, DuckDB, polars, Spark).
+            ColType::Int64 | ColType::UInt32 | ColType::TimestampUsUtc => {
+                b.set_column_encoding(path, Encoding::DELTA_BINARY_PACKED)
+            }
+            ColType::Utf8 => b.set_column_dictionary_enabled(path, true),
+            ColType::Float64 => b,
+        };
+    }
+    b.build()
 }
 
 enum Msg {
@@ -99,6 +117,7 @@ impl TableWriter {
         let handle = std::thread::Builder::new()
             .name(format!("write-{table}"))
             .spawn(move || -> Result<TableOutput, DatasetError> {
+                yield_to_critical_path();
                 let ps = p.display().to_string();
                 let pq = |source| DatasetError::Parquet { path: ps.clone(), source };
                 let mut file = file;
@@ -186,6 +205,21 @@ impl Drop for TableWriter {
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
+    }
+}
+
+/// Lowers the calling thread's scheduling priority (nice +10, Linux per-thread).
+///
+/// The decoder thread is the critical path of ingest; the writer and hashing threads have less
+/// work in total. At equal priority the scheduler splits the two cores evenly between all
+/// runnable threads and the decoder gets about half a core (measured: 1.5 of 2 cores busy);
+/// niced helpers let the decoder keep a core to itself.
+pub fn yield_to_critical_path() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: gettid and setpriority take no pointers; failure only leaves the priority as is.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 10);
     }
 }
 

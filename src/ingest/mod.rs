@@ -643,12 +643,12 @@ pub fn run(
         .map_err(|source| IngestError::Io { path: out_dir.display().to_string(), source })?;
     let bytes_total: u64 = files.iter().map(|f| f.2).sum();
 
-    // Inputs are hashed on a second thread while the first decodes.
-    let to_hash: Vec<PathBuf> = files.iter().map(|f| f.0.clone()).collect();
+    // MCAP inputs are hashed by the scan itself; text inputs on a second thread meanwhile.
+    let to_hash: Vec<PathBuf> = files.iter().filter(|f| f.1 != InputFormat::Mcap).map(|f| f.0.clone()).collect();
     let hasher = std::thread::spawn(move || {
-        to_hash.iter().map(|p| sha256_file(p).map_err(|e| (p.clone(), e))).collect::<Vec<_>>()
+        dataset::yield_to_critical_path();
+        to_hash.into_iter().map(|p| sha256_file(&p).map(|h| (p.clone(), h)).map_err(|e| (p, e))).collect::<Vec<_>>()
     });
-
     let w = opts.reorder_window;
     let mut ing = Ingest {
         opts,
@@ -777,11 +777,21 @@ pub fn run(
     }
 
     let hashes = hasher.join().map_err(|_| IngestError::Usage("input hashing thread panicked".into()))?;
-    for (acct, h) in accounts.iter_mut().zip(hashes) {
+    let mut text_hash: BTreeMap<String, String> = BTreeMap::new();
+    for h in hashes {
         match h {
-            Ok(h) => acct.sha256 = h,
+            Ok((p, h)) => {
+                text_hash.insert(p.display().to_string(), h);
+            }
             Err((p, source)) => return Err(IngestError::Io { path: p.display().to_string(), source }),
         }
+    }
+    for acct in accounts.iter_mut() {
+        let h = match acct.scan.as_ref() {
+            Some(scan) => scan.sha256.clone(),
+            None => text_hash.get(&acct.path).cloned(),
+        };
+        acct.sha256 = h.ok_or_else(|| IngestError::Usage(format!("{}: no sha256 (scan incomplete)", acct.path)))?;
     }
     for a in &mut accounts {
         a.settle();

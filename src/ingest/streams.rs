@@ -331,6 +331,8 @@ pub struct StreamState<M: Kind> {
     pub stream: Stream,
     window: usize,
     buf: Vec<Row<M>>,
+    /// `buf` is sorted by (t_ns, seq).
+    in_order: bool,
     last_emitted_t: Option<i64>,
     max_t_seen: Option<i64>,
     reordered: u64,
@@ -353,6 +355,7 @@ impl<M: Kind> StreamState<M> {
             stream,
             window: window.max(1),
             buf: Vec::new(),
+            in_order: true,
             last_emitted_t: None,
             max_t_seen: None,
             reordered: 0,
@@ -395,6 +398,9 @@ impl<M: Kind> StreamState<M> {
         if r.flags & flags::UNVERIFIED != 0 {
             self.unverified += 1;
         }
+        if self.buf.last().is_some_and(|l| (l.m.t_ns(), l.m.seq()) > (t, r.m.seq())) {
+            self.in_order = false;
+        }
         self.buf.push(r);
         if self.buf.len() >= 2 * self.window {
             self.drain(self.window, out_dir, setup, ctx)?;
@@ -403,8 +409,12 @@ impl<M: Kind> StreamState<M> {
     }
 
     fn drain(&mut self, n: usize, out_dir: &Path, setup: &Setup<'_>, ctx: &mut Ctx<'_>) -> Result<(), DatasetError> {
-        // Stable: equal (t, seq) keep arrival order, so a duplicate follows its original.
-        self.buf.sort_by_key(|r| (r.m.t_ns(), r.m.seq()));
+        // Stable: equal (t, seq) keep arrival order, so a duplicate follows its original. Skipped
+        // when every row arrived in order (the common case).
+        if !self.in_order {
+            self.buf.sort_by_key(|r| (r.m.t_ns(), r.m.seq()));
+            self.in_order = true;
+        }
         let n = n.min(self.buf.len());
         if n == 0 {
             return Ok(());
@@ -420,8 +430,8 @@ impl<M: Kind> StreamState<M> {
             };
             self.qc = Some((SeriesQc::new(name, dt, setup.segment_gap_samples), M::checks(name, setup, dt), src));
         }
-        let rows: Vec<Row<M>> = self.buf.drain(..n).collect();
-        self.last_emitted_t = rows.last().map(|r| r.m.t_ns());
+        self.last_emitted_t = Some(self.buf[n - 1].m.t_ns());
+        let mut buf = std::mem::take(&mut self.buf);
         let Some(mut qc) = self.qc.take() else {
             return Ok(());
         };
@@ -431,7 +441,11 @@ impl<M: Kind> StreamState<M> {
             _ => 0,
         };
         let dt_s = series.nominal_dt_ns() as f64 * 1e-9;
-        for mut r in rows {
+        let mut result = Ok(());
+        for mut r in buf.drain(..n) {
+            if result.is_err() {
+                continue;
+            }
             let same = self.prev.as_ref().is_some_and(|p| p.same_payload(&r.m));
             r.flags |= series.check(r.m.t_ns(), r.m.seq(), same, ctx.events);
             if r.flags & flags::DUPLICATE == 0 {
@@ -451,14 +465,12 @@ impl<M: Kind> StreamState<M> {
             M::push(&mut self.cols, &r, ctx.time_scale.to_utc_us(r.m.t_ns()));
             self.prev = Some(r.m);
             if M::len(&self.cols) >= BATCH_ROWS {
-                if let Err(e) = self.flush(out_dir) {
-                    self.qc = Some(qc);
-                    return Err(e);
-                }
+                result = self.flush(out_dir);
             }
         }
+        self.buf = buf;
         self.qc = Some(qc);
-        Ok(())
+        result
     }
 
     fn flush(&mut self, out_dir: &Path) -> Result<(), DatasetError> {
@@ -516,7 +528,8 @@ impl<M: Kind> StreamState<M> {
             }
             None => (SeriesCounts::default(), None, "no rows".to_string()),
         };
-        let hist = self.qc.as_ref().map(|q| q.0.hist.clone()).unwrap_or_default();
+        let mut hist = self.qc.as_ref().map(|q| q.0.hist.clone()).unwrap_or_default();
+        hist.finalize();
         let flag_counts = crate::qc::flags::LEGEND
             .iter()
             .filter(|(b, _, _)| self.flag_counts[*b as usize] > 0)

@@ -13,12 +13,13 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufReader, Read};
+use std::io::{BufRead, BufReader, Read};
 use std::ops::ControlFlow;
 use std::path::Path;
 
 use mcap::records::{self, Record};
 use serde::Serialize;
+use sha2::{Digest, Sha256};
 
 /// `\x89MCAP0\r\n`
 pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
@@ -138,6 +139,8 @@ pub struct FileScan {
     pub bytes_scanned: u64,
     /// Scan stopped early at the visitor's request.
     pub stopped_early: bool,
+    /// sha256 of the whole file, computed while scanning (absent when the scan stopped early).
+    pub sha256: Option<String>,
 }
 
 struct Summary {
@@ -151,15 +154,42 @@ struct Src {
     r: BufReader<File>,
     pos: u64,
     size: u64,
+    /// sha256 of the file's bytes [0, hashed_upto) while reading in order; the bytes the scan
+    /// skips are read through, so the whole file is hashed in the same pass.
+    hash: Option<Sha256>,
+    hashed_upto: u64,
 }
 
 impl Src {
     fn read_exact(&mut self, buf: &mut [u8]) -> std::io::Result<()> {
-        self.r.read_exact(buf)?;
+        if buf.len() >= (1 << 16) {
+            // Large reads (chunks) skip the buffer: one copy from the kernel, not two.
+            let have = self.r.buffer().len().min(buf.len());
+            buf[..have].copy_from_slice(&self.r.buffer()[..have]);
+            self.r.consume(have);
+            self.r.get_mut().read_exact(&mut buf[have..])?;
+        } else {
+            self.r.read_exact(buf)?;
+        }
+        if let Some(h) = self.hash.as_mut() {
+            if self.pos == self.hashed_upto {
+                h.update(&*buf);
+                self.hashed_upto += buf.len() as u64;
+            }
+        }
         self.pos += buf.len() as u64;
         Ok(())
     }
     fn seek(&mut self, pos: u64) -> std::io::Result<()> {
+        if self.hash.is_some() && pos > self.pos && self.pos == self.hashed_upto {
+            // Read through what is skipped so the hash stays complete.
+            let mut scratch = vec![0u8; (pos - self.pos).min(1 << 20) as usize];
+            while self.pos < pos {
+                let n = ((pos - self.pos) as usize).min(scratch.len());
+                self.read_exact(&mut scratch[..n])?;
+            }
+            return Ok(());
+        }
         if pos != self.pos {
             let delta = pos as i64 - self.pos as i64;
             self.r.seek_relative(delta)?;
@@ -171,6 +201,16 @@ impl Src {
         buf.clear();
         buf.resize(n as usize, 0);
         self.read_exact(buf)
+    }
+    /// Hashes the rest of the file (the summary section the scan does not walk) and returns the
+    /// digest, or `None` when reading was not in order from the start.
+    fn finish_hash(&mut self) -> std::io::Result<Option<String>> {
+        if self.hash.is_none() || self.pos != self.hashed_upto {
+            return Ok(None);
+        }
+        let size = self.size;
+        self.seek(size)?;
+        Ok(self.hash.take().map(|h| crate::dataset::hex(&h.finalize())))
     }
 }
 
@@ -271,7 +311,40 @@ struct Registry {
     channels: BTreeMap<u16, ChannelInfo>,
 }
 
+/// What the framing thread hands the walking thread, in file order.
+enum Block {
+    /// Records to walk: a decompressed chunk (`in_chunk`) or one re-framed top-level record.
+    Records {
+        off: u64,
+        data: Vec<u8>,
+        in_chunk: bool,
+    },
+    /// The readable prefix of a cut chunk; the walker counts its messages into `damage`.
+    Recovered {
+        off: u64,
+        data: Vec<u8>,
+        damage: DamagedRange,
+    },
+    Damaged(DamagedRange),
+}
+
+/// Framing results that only the framing thread knows.
+#[derive(Default)]
+struct FrameStats {
+    chunks: u64,
+    compression: BTreeMap<String, u64>,
+    data_end_seen: bool,
+    pos: u64,
+    sha256: Option<String>,
+}
+
+/// Blocks in flight between the framing and walking threads (≈ chunks, 1 MiB each by default).
+const BLOCKS_IN_FLIGHT: usize = 8;
+
 /// Scans one MCAP file and hands every message to `v`.
+///
+/// Two threads: one reads, frames, decompresses and checks chunks; the caller's thread walks
+/// the records and runs the visitor (decoding), so decompression overlaps decoding.
 pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError> {
     let p = path.display().to_string();
     let io = |source| McapReadError::Io { path: p.clone(), source };
@@ -280,7 +353,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
     if size == 0 {
         return Err(McapReadError::Empty { path: p });
     }
-    let mut src = Src { r: BufReader::with_capacity(1 << 20, file), pos: 0, size };
+    let mut src = Src { r: BufReader::with_capacity(1 << 20, file), pos: 0, size, hash: None, hashed_upto: 0 };
     let mut magic = vec![0u8; size.min(8) as usize];
     src.read_exact(&mut magic).map_err(io)?;
     if magic.as_slice() != MAGIC {
@@ -298,86 +371,156 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
     out.summary_message_counts = summary.as_ref().and_then(|s| s.counts.clone());
     let data_end = summary.as_ref().map(|s| s.data_end).unwrap_or(size);
     src.seek(8).map_err(io)?;
+    let mut h = Sha256::new();
+    h.update(&magic);
+    src.hash = Some(h);
+    src.hashed_upto = 8;
+    let chunk_starts = summary.map(|s| s.chunk_starts).unwrap_or_default();
 
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Block>(BLOCKS_IN_FLIGHT);
+    let (recycle_tx, recycle_rx) = std::sync::mpsc::channel::<Vec<u8>>();
     let mut reg = Registry::default();
-    let mut buf: Vec<u8> = Vec::new();
-    let mut chunk_buf: Vec<u8> = Vec::new();
-    let mut zstd_dec = zstd::bulk::Decompressor::new().map_err(io)?;
-    // Index into out.damaged of a chunk whose messages were lost; message index records that
-    // follow it count those messages.
-    let mut lost_chunk: Option<usize> = None;
     let mut last_log_time: Option<u64> = None;
+    let stats = std::thread::scope(|sc| {
+        let framer = sc.spawn(move || frame(&mut src, data_end, &chunk_starts, &tx, &recycle_rx));
+        for block in rx.iter() {
+            let flow = match block {
+                Block::Records { off, data, in_chunk } => {
+                    v.progress(off);
+                    let f = walk_records(off, &data, in_chunk, false, &mut reg, &mut out, v, &mut last_log_time);
+                    let _ = recycle_tx.send(data);
+                    f
+                }
+                Block::Recovered { off, data, mut damage } => {
+                    let before: u64 = out.messages_framed.values().sum();
+                    let _ = walk_records(off, &data, true, true, &mut reg, &mut out, v, &mut last_log_time);
+                    let n = out.messages_framed.values().sum::<u64>() - before;
+                    damage.messages_recovered = n;
+                    damage.detail = damage.detail.replace("{recovered}", &n.to_string());
+                    damage.log_time_start = last_log_time.or(damage.log_time_start);
+                    out.damaged.push(damage);
+                    ControlFlow::Continue(())
+                }
+                Block::Damaged(mut d) => {
+                    if d.log_time_start.is_none() {
+                        d.log_time_start = last_log_time;
+                    }
+                    out.damaged.push(d);
+                    ControlFlow::Continue(())
+                }
+            };
+            if flow.is_break() {
+                out.stopped_early = true;
+                break;
+            }
+        }
+        drop(rx);
+        framer.join()
+    });
+    let stats = match stats {
+        Ok(Ok(s)) => s,
+        Ok(Err(e)) => return Err(io(e)),
+        Err(_) => return Err(io(std::io::Error::other("MCAP framing thread panicked"))),
+    };
+    out.chunks = stats.chunks;
+    out.compression = stats.compression;
+    out.data_end_seen = stats.data_end_seen;
+    out.sha256 = if out.stopped_early { None } else { stats.sha256 };
+    out.bytes_scanned = if out.stopped_early { stats.pos } else { size };
+    v.progress(out.bytes_scanned);
+    Ok(out)
+}
 
-    'records: while src.pos < data_end {
+fn plain_damage(start: u64, end: u64, kind: &str, detail: String) -> DamagedRange {
+    DamagedRange {
+        start,
+        end,
+        kind: kind.into(),
+        detail,
+        log_time_start: None,
+        log_time_end: None,
+        messages_lost: BTreeMap::new(),
+        messages_recovered: 0,
+    }
+}
+
+/// The framing thread: top-level records → blocks. Returns early (Ok) when the walker stops.
+fn frame(
+    src: &mut Src,
+    data_end: u64,
+    chunk_starts: &[u64],
+    tx: &std::sync::mpsc::SyncSender<Block>,
+    recycle: &std::sync::mpsc::Receiver<Vec<u8>>,
+) -> std::io::Result<FrameStats> {
+    let size = src.size;
+    let mut st = FrameStats::default();
+    let mut buf: Vec<u8> = Vec::new();
+    let mut zstd_dec = zstd::bulk::Decompressor::new()?;
+    // A chunk whose messages were lost: the message index records after it count them.
+    let mut pending: Option<DamagedRange> = None;
+    let fresh = |recycle: &std::sync::mpsc::Receiver<Vec<u8>>| recycle.try_recv().unwrap_or_default();
+    macro_rules! send {
+        ($b:expr) => {{
+            if let Some(d) = pending.take() {
+                if tx.send(Block::Damaged(d)).is_err() {
+                    st.pos = src.pos;
+                    return Ok(st);
+                }
+            }
+            if tx.send($b).is_err() {
+                st.pos = src.pos;
+                return Ok(st);
+            }
+        }};
+    }
+    while src.pos < data_end {
         let off = src.pos;
-        v.progress(off);
         if data_end - off < 9 {
-            out.damaged.push(DamagedRange {
-                start: off,
-                end: size,
-                kind: "truncated_record".into(),
-                detail: format!("{} bytes left at byte {off}, too few for a record header", data_end - off),
-                log_time_start: last_log_time,
-                log_time_end: None,
-                messages_lost: BTreeMap::new(),
-                messages_recovered: 0,
-            });
+            send!(Block::Damaged(plain_damage(
+                off,
+                size,
+                "truncated_record",
+                format!("{} bytes left at byte {off}, too few for a record header", data_end - off)
+            )));
             break;
         }
         let mut head = [0u8; 9];
-        src.read_exact(&mut head).map_err(io)?;
+        src.read_exact(&mut head)?;
         let op = head[0];
         let len = u64::from_le_bytes(head[1..9].try_into().unwrap_or_default());
         let avail = data_end - off - 9;
         if len > avail {
             // The record claims more bytes than the file has: truncated tail, unclosed chunk,
             // or a corrupt length. Resynchronise at the next indexed chunk when we can.
-            let next_chunk = summary.as_ref().and_then(|s| s.chunk_starts.iter().copied().find(|&c| c > off));
-            if let Some(next) = next_chunk {
-                out.damaged.push(DamagedRange {
-                    start: off,
-                    end: next,
-                    kind: "bad_record_length".into(),
-                    detail: format!(
+            if let Some(next) = chunk_starts.iter().copied().find(|&c| c > off) {
+                send!(Block::Damaged(plain_damage(
+                    off,
+                    next,
+                    "bad_record_length",
+                    format!(
                         "{} record at byte {off} claims {len} bytes, only {avail} remain; resumed at the next indexed chunk (byte {next})",
                         opcode_name(op)
-                    ),
-                    log_time_start: last_log_time,
-                    log_time_end: None,
-                    messages_lost: BTreeMap::new(),
-                    messages_recovered: 0,
-                });
-                src.seek(next).map_err(io)?;
+                    )
+                )));
+                src.seek(next)?;
                 continue;
             }
             if op == OP_CHUNK {
-                src.read_vec(&mut buf, avail).map_err(io)?;
-                let unclosed = len == u64::MAX;
-                let d = recover_partial_chunk(
-                    off,
-                    &buf,
-                    unclosed,
-                    &mut chunk_buf,
-                    &mut reg,
-                    &mut out,
-                    v,
-                    &mut last_log_time,
-                );
-                out.damaged.push(d);
+                src.read_vec(&mut buf, avail)?;
+                let mut data = fresh(recycle);
+                if let Some(b) = recover_partial_chunk(off, &buf, len == u64::MAX, &mut data, &mut st) {
+                    send!(b);
+                }
             } else {
-                out.damaged.push(DamagedRange {
-                    start: off,
-                    end: size,
-                    kind: "truncated_record".into(),
-                    detail: format!(
+                send!(Block::Damaged(plain_damage(
+                    off,
+                    size,
+                    "truncated_record",
+                    format!(
                         "{} record at byte {off} claims {len} bytes, only {avail} remain (file truncated)",
                         opcode_name(op)
-                    ),
-                    log_time_start: last_log_time,
-                    log_time_end: None,
-                    messages_lost: BTreeMap::new(),
-                    messages_recovered: 0,
-                });
+                    )
+                )));
             }
             src.pos = size;
             break;
@@ -385,69 +528,67 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
         let end = off + 9 + len;
         match op {
             OP_CHUNK => {
-                out.chunks += 1;
-                src.read_vec(&mut buf, len).map_err(io)?;
-                lost_chunk = None;
-                match read_chunk(off, &buf, &mut zstd_dec, &mut chunk_buf) {
+                st.chunks += 1;
+                src.read_vec(&mut buf, len)?;
+                let mut data = fresh(recycle);
+                match read_chunk(off, &buf, &mut zstd_dec, &mut data) {
                     Ok(hdr) => {
-                        *out.compression.entry(hdr.compression.clone()).or_default() += 1;
-                        let flow =
-                            walk_records(off, &chunk_buf, true, false, &mut reg, &mut out, v, &mut last_log_time);
-                        if flow.is_break() {
-                            out.stopped_early = true;
-                            break 'records;
-                        }
+                        *st.compression.entry(hdr.compression).or_default() += 1;
+                        send!(Block::Records { off, data, in_chunk: true });
                     }
                     Err(mut d) => {
                         d.end = end;
                         if let Some(hdr) = parse_chunk_header(&buf) {
-                            *out.compression.entry(hdr.compression.clone()).or_default() += 1;
+                            *st.compression.entry(hdr.compression).or_default() += 1;
                         }
-                        lost_chunk = Some(out.damaged.len());
-                        out.damaged.push(d);
+                        if let Some(p) = pending.take() {
+                            send!(Block::Damaged(p));
+                        }
+                        pending = Some(d);
                     }
                 }
             }
             OP_MESSAGE_INDEX => {
-                src.read_vec(&mut buf, len).map_err(io)?;
-                if let Some(i) = lost_chunk {
+                src.read_vec(&mut buf, len)?;
+                if let Some(d) = pending.as_mut() {
                     if let Ok(Record::MessageIndex(mi)) = mcap::parse_record(op, &buf) {
-                        *out.damaged[i].messages_lost.entry(mi.channel_id).or_default() += mi.records.len() as u64;
+                        *d.messages_lost.entry(mi.channel_id).or_default() += mi.records.len() as u64;
                     }
                 }
             }
             OP_DATA_END => {
-                out.data_end_seen = true;
-                src.seek(end).map_err(io)?;
+                st.data_end_seen = true;
+                src.seek(end)?;
                 break;
             }
             OP_FOOTER => {
-                src.seek(end).map_err(io)?;
+                src.seek(end)?;
                 break;
             }
             OP_HEADER | OP_SCHEMA | OP_CHANNEL | OP_MESSAGE | OP_METADATA => {
-                src.read_vec(&mut buf, len).map_err(io)?;
                 // Re-frame the single record so top-level and in-chunk records share one path.
-                let mut framed = Vec::with_capacity(9 + buf.len());
-                framed.extend_from_slice(&head);
-                framed.extend_from_slice(&buf);
-                if walk_records(off, &framed, false, false, &mut reg, &mut out, v, &mut last_log_time).is_break() {
-                    out.stopped_early = true;
-                    break 'records;
-                }
+                let mut data = fresh(recycle);
+                data.clear();
+                data.extend_from_slice(&head);
+                data.resize(9 + len as usize, 0);
+                src.read_exact(&mut data[9..])?;
+                send!(Block::Records { off, data, in_chunk: false });
             }
             _ => {
                 // Attachments, indexes and unknown opcodes carry no messages.
-                src.seek(end).map_err(io)?;
+                src.seek(end)?;
             }
         }
         if src.pos != end {
-            src.seek(end).map_err(io)?;
+            src.seek(end)?;
         }
     }
-    out.bytes_scanned = if out.stopped_early { src.pos } else { size };
-    v.progress(out.bytes_scanned);
-    Ok(out)
+    if let Some(d) = pending.take() {
+        let _ = tx.send(Block::Damaged(d));
+    }
+    st.pos = src.pos;
+    st.sha256 = src.finish_hash()?;
+    Ok(st)
 }
 
 struct ChunkHead {
@@ -577,18 +718,15 @@ fn read_chunk(
     Ok(hdr)
 }
 
-/// Recovers what can be read from a chunk cut off by the end of the file.
-#[allow(clippy::too_many_arguments)]
+/// Decompresses what can be read of a chunk cut off by the end of the file; the walker counts
+/// the messages in it.
 fn recover_partial_chunk(
     off: u64,
     body: &[u8],
     unclosed: bool,
-    scratch: &mut Vec<u8>,
-    reg: &mut Registry,
-    out: &mut FileScan,
-    v: &mut dyn Visitor,
-    last_log_time: &mut Option<u64>,
-) -> DamagedRange {
+    out: &mut Vec<u8>,
+    st: &mut FrameStats,
+) -> Option<Block> {
     let kind = if unclosed { "unclosed_chunk" } else { "truncated_chunk" };
     let what = if unclosed { "was never closed (record length u64::MAX)" } else { "is cut off by the end of the file" };
     let end = off + 9 + body.len() as u64;
@@ -600,42 +738,36 @@ fn recover_partial_chunk(
             None,
         );
         d.end = end;
-        d.log_time_start = *last_log_time;
-        return d;
+        return Some(Block::Damaged(d));
     };
-    *out.compression.entry(hdr.compression.clone()).or_default() += 1;
-    out.chunks += 1;
+    *st.compression.entry(hdr.compression.clone()).or_default() += 1;
+    st.chunks += 1;
     let compressed = &body[hdr.records_at.min(body.len())..];
     let compressed = &compressed[..compressed.len().min(hdr.records_len as usize)];
-    scratch.clear();
+    out.clear();
     let cap = (compressed.len() as u64).saturating_mul(MAX_CHUNK_EXPANSION).min(MAX_CHUNK_UNCOMPRESSED);
     // Streaming decoders give every byte they can before the cut; the error at the cut is expected.
     let _ = match hdr.compression.as_str() {
         "" => {
-            scratch.extend_from_slice(compressed);
+            out.extend_from_slice(compressed);
             Ok(0)
         }
-        "zstd" => zstd::stream::read::Decoder::new(compressed).and_then(|d| d.take(cap).read_to_end(scratch)),
-        "lz4" => lz4::Decoder::new(compressed).and_then(|d| d.take(cap).read_to_end(scratch)),
+        "zstd" => zstd::stream::read::Decoder::new(compressed).and_then(|d| d.take(cap).read_to_end(out)),
+        "lz4" => lz4::Decoder::new(compressed).and_then(|d| d.take(cap).read_to_end(out)),
         _ => Ok(0),
     };
-    let before: u64 = out.messages_framed.values().sum();
-    let _ = walk_records(off, scratch, true, true, reg, out, v, last_log_time);
-    let recovered = out.messages_framed.values().sum::<u64>() - before;
     let mut d = damaged(
         off,
         kind,
         format!(
-            "chunk at byte {off} {what}; {recovered} messages recovered from {} of {} decompressed bytes (CRC not checkable, rows flagged unverified)",
-            scratch.len(),
+            "chunk at byte {off} {what}; {{recovered}} messages recovered from {} of {} decompressed bytes (CRC not checkable, rows flagged unverified)",
+            out.len(),
             hdr.uncompressed_size
         ),
         Some(&hdr),
     );
     d.end = end;
-    d.log_time_start = (*last_log_time).or(Some(hdr.message_start_time));
-    d.messages_recovered = recovered;
-    d
+    Some(Block::Recovered { off, data: std::mem::take(out), damage: d })
 }
 
 /// Walks the records of a chunk (or one re-framed top-level record).

@@ -135,8 +135,18 @@ impl ClockOffsetEstimator {
         let step = ((a.s[a.s.len() - 1].0 - a.s[0].0) / (a.s.len() as i64 - 1)).max(1);
         let n = self.max_lag_ns / step;
         let r = |tau: f64| correlation(&a.s, &b.s, tau);
+        // Coarse search every 4th lag, then every lag around the best coarse one.
         let mut best = (f64::NEG_INFINITY, 0i64);
-        for k in -n..=n {
+        let mut k = -n;
+        while k <= n {
+            let c = r((k * step) as f64);
+            if c > best.0 {
+                best = (c, k * step);
+            }
+            k += 4;
+        }
+        let centre = best.1 / step;
+        for k in (centre - 3).max(-n)..=(centre + 3).min(n) {
             let c = r((k * step) as f64);
             if c > best.0 {
                 best = (c, k * step);
@@ -147,7 +157,8 @@ impl ClockOffsetEstimator {
         let g = 0.618_033_988_75;
         let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
         let (mut f1, mut f2) = (r(x1), r(x2));
-        for _ in 0..40 {
+        // 25 steps shrink the bracket by 0.618^25 ≈ 6e-6 of a sample interval.
+        for _ in 0..25 {
             if f1 > f2 {
                 hi = x2;
                 x2 = x1;

@@ -36,7 +36,11 @@ impl DtHistogram {
         self.max_dt_ns = Some(self.max_dt_ns.map_or(dt, |m| m.max(dt)));
         self.sum += dt as i128;
         self.n += 1;
-        self.mean_dt_ns = Some(self.sum as f64 / self.n as f64);
+    }
+
+    /// Fills in the mean (kept out of the per-row path).
+    pub fn finalize(&mut self) {
+        self.mean_dt_ns = (self.n > 0).then(|| self.sum as f64 / self.n as f64);
     }
 }
 
@@ -97,7 +101,8 @@ impl SeriesQc {
             return 0;
         };
         let dt = t - pt;
-        let dseq = seq as i128 - ps as i128;
+        // Sequence numbers are ≤ i64::MAX (checked at decode), so the difference fits in i64.
+        let dseq = seq as i64 - ps as i64;
         let s = &self.stream;
         if dt <= 0 {
             if dseq == 0 && same_payload {
