@@ -89,13 +89,24 @@ fn main() {
             if pin != want_pin {
                 continue;
             }
-            let (wall, msgs, rss) = run(bin, &input, &dir.join("out"), pin);
+            // Three runs; the VM's speed varies by ±10 %, so report the best and the median.
+            let mut walls = Vec::new();
+            let (mut msgs, mut rss) = (0, 0);
+            for _ in 0..3 {
+                let (w, m, r) = run(bin, &input, &dir.join("out"), pin);
+                walls.push(w);
+                msgs = m;
+                rss = r;
+            }
+            walls.sort_by(f64::total_cmp);
+            let (best, median) = (walls[0], walls[1]);
             println!(
-                "ingest {msgs} msgs ({:.0} MB zstd MCAP), {}: {wall:.2} s, {:.2} M msg/s, {:.0} MB/s, peak RSS {:.0} MB",
+                "ingest {msgs} msgs ({:.0} MB zstd MCAP), {}: best {best:.2} s = {:.2} M msg/s ({:.0} MB/s), median {median:.2} s = {:.2} M msg/s, peak RSS {:.0} MB",
                 bytes as f64 / 1e6,
                 if pin { "1 core (taskset -c 0)" } else { "2 cores" },
-                msgs as f64 / wall / 1e6,
-                bytes as f64 / wall / 1e6,
+                msgs as f64 / best / 1e6,
+                bytes as f64 / best / 1e6,
+                msgs as f64 / median / 1e6,
                 rss as f64 / 1024.0
             );
         }

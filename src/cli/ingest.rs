@@ -122,7 +122,13 @@ pub fn run(a: Args, common: &Common) -> Result<i32, Failure> {
     if a.format_out == "json" {
         println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
     }
-    print_summary(&report);
+    if !common.quiet {
+        print_summary(&report);
+    } else if !report.losses.is_empty() {
+        for l in &report.losses {
+            eprintln!("rinspipe: data loss: {l}");
+        }
+    }
     Ok(if report.losses.is_empty() { EXIT_OK } else { EXIT_DATA_LOSS })
 }
 

@@ -38,7 +38,7 @@ pub struct Cli {
 enum Cmd {
     /// Read logs (MCAP, PSINS .imu, KF-GINS text) into Parquet tables, accounting for every record.
     #[command(after_help = AFTER_HELP)]
-    Ingest(ingest::Args),
+    Ingest(Box<ingest::Args>),
     /// Summarise a log or an ingested dataset (channels, counts, rates, time span, gaps).
     #[command(after_help = AFTER_HELP)]
     Inspect(inspect::Args),
@@ -67,6 +67,7 @@ pub fn usage(msg: impl Into<String>) -> Failure {
 
 pub struct Common {
     pub progress: bool,
+    pub quiet: bool,
 }
 
 pub fn main() -> i32 {
@@ -79,9 +80,12 @@ pub fn main() -> i32 {
         }
     };
     init_logging(&cli);
-    let common = Common { progress: !cli.no_progress && !cli.quiet && std::env::var_os("NO_PROGRESS").is_none() };
+    let common = Common {
+        progress: !cli.no_progress && !cli.quiet && std::env::var_os("NO_PROGRESS").is_none(),
+        quiet: cli.quiet,
+    };
     let r = match cli.cmd {
-        Cmd::Ingest(a) => ingest::run(a, &common),
+        Cmd::Ingest(a) => ingest::run(*a, &common),
         Cmd::Inspect(a) => inspect::run(a),
     };
     match r {

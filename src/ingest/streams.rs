@@ -319,7 +319,32 @@ pub struct StreamReport {
     pub unverified: u64,
     /// Rows per flag name.
     pub flag_counts: std::collections::BTreeMap<&'static str, u64>,
+    /// MCAP log (receive) time minus sensor time, over all rows that have a log time.
+    pub log_minus_sensor_time: Option<LagStats>,
     pub values: serde_json::Value,
+}
+
+/// min / max / mean of log time − sensor time, ns.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct LagStats {
+    pub min_ns: i64,
+    pub max_ns: i64,
+    pub mean_ns: f64,
+    #[serde(skip)]
+    sum: i128,
+    pub rows: u64,
+}
+
+impl LagStats {
+    fn add(&mut self, d: i64) {
+        if self.rows == 0 {
+            (self.min_ns, self.max_ns) = (d, d);
+        }
+        self.min_ns = self.min_ns.min(d);
+        self.max_ns = self.max_ns.max(d);
+        self.sum += d as i128;
+        self.rows += 1;
+    }
 }
 
 /// A record that came too late for the reorder window.
@@ -345,6 +370,7 @@ pub struct StreamState<M: Kind> {
     prev: Option<M>,
     cols: M::Cols,
     flag_counts: [u64; 32],
+    lag: LagStats,
     writer: Option<TableWriter>,
     schema: SchemaRef,
 }
@@ -367,6 +393,7 @@ impl<M: Kind> StreamState<M> {
             prev: None,
             cols: M::Cols::default(),
             flag_counts: [0; 32],
+            lag: LagStats::default(),
             writer: None,
             schema: stream.table().arrow_schema(),
         }
@@ -462,6 +489,9 @@ impl<M: Kind> StreamState<M> {
                 self.flag_counts[b as usize] += 1;
                 f &= f - 1;
             }
+            if let Some(lt) = r.log_time_ns {
+                self.lag.add(lt.saturating_sub(r.m.t_ns()));
+            }
             M::push(&mut self.cols, &r, ctx.time_scale.to_utc_us(r.m.t_ns()));
             self.prev = Some(r.m);
             if M::len(&self.cols) >= BATCH_ROWS {
@@ -548,6 +578,8 @@ impl<M: Kind> StreamState<M> {
             late_rejected: self.late,
             unverified: self.unverified,
             flag_counts,
+            log_minus_sensor_time: (self.lag.rows > 0)
+                .then(|| LagStats { mean_ns: self.lag.sum as f64 / self.lag.rows as f64, ..self.lag }),
             values: checks.unwrap_or(serde_json::Value::Null),
         })
     }

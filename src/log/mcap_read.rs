@@ -636,6 +636,8 @@ fn damaged(off: u64, kind: &str, detail: String, hdr: Option<&ChunkHead>) -> Dam
 }
 
 /// Decompresses a complete chunk into `out` and checks its CRC.
+// The error is the damage report itself, once per damaged chunk: its size does not matter.
+#[allow(clippy::result_large_err)]
 fn read_chunk(
     off: u64,
     body: &[u8],
@@ -655,7 +657,7 @@ fn read_chunk(
         ));
     }
     let compressed = &body[hdr.records_at..hdr.records_at + hdr.records_len as usize];
-    let limit = (hdr.records_len.saturating_mul(MAX_CHUNK_EXPANSION)).max(1 << 20).min(MAX_CHUNK_UNCOMPRESSED);
+    let limit = hdr.records_len.saturating_mul(MAX_CHUNK_EXPANSION).clamp(1 << 20, MAX_CHUNK_UNCOMPRESSED);
     if hdr.uncompressed_size > limit {
         return Err(damaged(
             off,

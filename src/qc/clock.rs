@@ -84,7 +84,7 @@ impl ClockOffsetEstimator {
 
     /// Feeds one IMU sample of system `k` (0 = A, 1 = B) in time order; `dt_s` is its interval.
     pub fn push(&mut self, k: usize, t_ns: i64, dtheta: &[f64; 3], dt_s: f64) {
-        if !(dt_s > 0.0) || !dtheta[0].is_finite() || !dtheta[1].is_finite() {
+        if dt_s.is_nan() || dt_s <= 0.0 || !dtheta[0].is_finite() || !dtheta[1].is_finite() {
             return;
         }
         let idx = t_ns.div_euclid(self.window_ns);
@@ -103,10 +103,7 @@ impl ClockOffsetEstimator {
     }
 
     fn try_pair(&mut self) {
-        loop {
-            let (Some(a), Some(b)) = (self.done[0].first(), self.done[1].first()) else {
-                break;
-            };
+        while let (Some(a), Some(b)) = (self.done[0].first(), self.done[1].first()) {
             if a.idx < b.idx {
                 self.done[0].remove(0);
                 continue;
@@ -175,7 +172,7 @@ impl ClockOffsetEstimator {
         }
         let (tau, c) = if f1 > f2 { (x1, f1) } else { (x2, f2) };
         let (tau, c) = if c >= best.0 { (tau, c) } else { (best.1 as f64, best.0) };
-        if !(c >= MIN_CORRELATION) {
+        if c.is_nan() || c < MIN_CORRELATION {
             self.summary.windows_unobservable += 1;
             return;
         }

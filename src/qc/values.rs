@@ -462,3 +462,144 @@ pub fn check_nav(stream: &str, m: &NavState, c: &mut NavCounts, ev: &mut EventLo
     }
     0
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::schema::messages::turntable_status;
+
+    const DT_NS: i64 = 5_000_000;
+
+    fn imu(k: i64, dtheta: [f64; 3], dv: [f64; 3]) -> ImuIncrement {
+        ImuIncrement { t_ns: k * DT_NS, seq: k as u64, dtheta_rad: dtheta, dv_mps: dv, status: 0 }
+    }
+
+    /// A quiet IMU at 30°N: gravity on z, small varying rates (no axis repeats).
+    fn quiet(k: i64, g: f64) -> ImuIncrement {
+        let e = 1e-9 * (k % 7) as f64;
+        imu(k, [1e-7 + e, 2e-7 - e, 3e-7 + e], [1e-6 * (k % 3) as f64, 1e-6 * (k % 5) as f64, g * 0.005 + e])
+    }
+
+    fn checks(g_lat: Option<f64>) -> ImuChecks {
+        let at = match g_lat {
+            Some(l) => Ok((l, 0.0, "test".to_string())),
+            None => Err("none".to_string()),
+        };
+        ImuChecks::new("imu_a", ImuLimits::default(), DT_NS, at)
+    }
+
+    #[test]
+    fn saturation_is_counted_per_axis() {
+        let mut c = checks(None);
+        let mut ev = EventLog::default();
+        // 400 °/s × 5 ms = 0.0349 rad per sample is the default gyro limit.
+        let over = DEFAULT_GYRO_LIMIT_RADPS * 0.005 * 1.01;
+        assert_eq!(c.check(&imu(1, [0.0, over, 0.0], [0.0, 0.0, 0.049]), &mut ev) & flags::SATURATED, flags::SATURATED);
+        assert_eq!(c.check(&imu(2, [0.0, over * 0.5, 0.0], [0.0, 0.0, 0.049]), &mut ev) & flags::SATURATED, 0);
+        let mut status = imu(3, [0.0; 3], [0.0; 3]);
+        status.status = imu_status::ACCEL_SATURATED;
+        assert_ne!(c.check(&status, &mut ev) & flags::SATURATED, 0);
+        assert_eq!(c.counts.saturated_per_axis, [0, 1, 0, 0, 0, 0]);
+        assert_eq!(c.counts.sensor_reported_saturation, 1);
+    }
+
+    #[test]
+    fn a_stuck_axis_and_a_frozen_record_are_flagged() {
+        let mut c = checks(None);
+        let mut ev = EventLog::default();
+        let n = DEFAULT_STUCK_AXIS_RUN as i64 + 10;
+        let mut stuck = 0;
+        for k in 0..n {
+            let mut m = quiet(k, 9.79);
+            m.dtheta_rad[2] = 4e-7; // z gyro frozen
+            stuck += (c.check(&m, &mut ev) & flags::STUCK != 0) as i64;
+        }
+        assert_eq!(stuck, 11, "flagged from the run-limit-th repeat on");
+        assert_eq!(c.counts.stuck_samples_per_axis[2], 11);
+        let frozen = quiet(n, 9.79);
+        let mut f = 0;
+        for k in 0..(DEFAULT_STUCK_RECORD_RUN as i64 + 5) {
+            let mut m = frozen;
+            m.t_ns = (n + 1 + k) * DT_NS;
+            m.seq = (n + 1 + k) as u64;
+            f += (c.check(&m, &mut ev) & flags::STUCK != 0) as i64;
+        }
+        // 25 identical records: flagged from the 20th on.
+        assert_eq!(f, 6, "a frozen record is caught at {DEFAULT_STUCK_RECORD_RUN} identical records in a row");
+        c.finish(&mut ev);
+        assert!(ev.events.iter().any(|e| e.kind == "stuck" && e.detail.contains("gyro z")));
+        assert!(ev.events.iter().any(|e| e.kind == "stuck" && e.detail.contains("frozen")));
+    }
+
+    #[test]
+    fn static_specific_force_is_compared_with_normal_gravity() {
+        let g30 = earth::normal_gravity_somigliana(30f64.to_radians(), 0.0);
+        let mut ok = checks(Some(30.0));
+        let mut ev = EventLog::default();
+        for k in 0..(200 * 200) {
+            ok.check(&quiet(k, g30), &mut ev);
+        }
+        ok.finish(&mut ev);
+        let g = &ok.counts.gravity;
+        assert!(g.static_windows >= 19, "{g:?}");
+        assert!(g.max_abs_deviation_mps2.unwrap() < 1e-4, "{g:?}");
+        assert_eq!(g.windows_over_tolerance, 0);
+        // A 0.2 % scale error (≈ 2 mg) is reported as one merged event.
+        let mut bad = checks(Some(30.0));
+        let mut ev = EventLog::default();
+        for k in 0..(200 * 200) {
+            bad.check(&quiet(k, g30 * 1.002), &mut ev);
+        }
+        bad.finish(&mut ev);
+        assert!(bad.counts.gravity.windows_over_tolerance >= 19);
+        let e: Vec<_> = ev.events.iter().filter(|e| e.kind == "gravity_mismatch").collect();
+        assert_eq!(e.len(), 1);
+        assert!((e[0].value.unwrap() - g30 * 0.002).abs() < 1e-4);
+    }
+
+    #[test]
+    fn turntable_jumps_and_rate_limits() {
+        let mut c = TurntableChecks::new("turntable_a", TurntableLimits::default());
+        let mut ev = EventLog::default();
+        let dt = 20_000_000i64;
+        let mk = |k: i64, a: f64, rate: f64| TurntableAngle {
+            t_ns: k * dt,
+            seq: k as u64,
+            angle_rad: a,
+            rate_radps: rate,
+            commanded_angle_rad: f64::NAN,
+            status: turntable_status::RATE_VALID,
+        };
+        let six = 6f64.to_radians();
+        let mut a = 0.0;
+        let mut fl = Vec::new();
+        for k in 0..10 {
+            a += six * 0.02;
+            fl.push(c.check(&mk(k, a, six), &mut ev));
+        }
+        assert!(fl.iter().all(|f| *f == 0), "6°/s is within limits");
+        // A 5° encoder step in one sample.
+        fl.push(c.check(&mk(10, a + 5f64.to_radians(), six), &mut ev));
+        assert_eq!(fl[10], flags::TURNTABLE_JUMP);
+        // A reported rate of 30°/s.
+        let f = c.check(&mk(11, a + 5f64.to_radians() + six * 0.02, 30f64.to_radians()), &mut ev);
+        assert_eq!(f, flags::TURNTABLE_RATE_LIMIT);
+        let f = c.check(&mk(12, f64::NAN, 0.0), &mut ev);
+        assert_eq!(f, flags::NON_FINITE);
+        assert_eq!((c.counts.jumps, c.counts.rate_limit, c.counts.non_finite), (1, 1, 1));
+    }
+
+    #[test]
+    fn positions_out_of_range_are_flagged() {
+        let mut c = NavCounts::default();
+        let mut ev = EventLog::default();
+        let m = NavState { lat_deg: 91.0, lon_deg: 10.0, ..Default::default() };
+        assert_eq!(check_nav("reference", &m, &mut c, &mut ev), flags::OUT_OF_RANGE);
+        let m = NavState { lat_deg: 30.0, lon_deg: f64::NAN, ..Default::default() };
+        assert_eq!(check_nav("reference", &m, &mut c, &mut ev), flags::NON_FINITE);
+        let m = NavState { lat_deg: 30.0, lon_deg: 114.0, heading_deg: 400.0, ..Default::default() };
+        assert_eq!(check_nav("reference", &m, &mut c, &mut ev), 0, "attitude not valid: not checked");
+        let m = NavState { status: nav_status::ATTITUDE_VALID, ..m };
+        assert_eq!(check_nav("reference", &m, &mut c, &mut ev), flags::OUT_OF_RANGE);
+    }
+}

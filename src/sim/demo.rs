@@ -229,10 +229,7 @@ pub fn write_demo<W: Write + Seek>(w: W, spec: &DemoSpec, opts: &LogWriterOption
         cur.push((phase + tt_dt, Ev::Table(k, 1)));
     }
     cur.push((0, Ev::Reference(0)));
-    loop {
-        let Some(i) = (0..cur.len()).min_by_key(|&i| cur[i].0) else {
-            break;
-        };
+    while let Some(i) = (0..cur.len()).min_by_key(|&i| cur[i].0) {
         let (t_rel, ev) = cur.swap_remove(i);
         let t_s = t_rel as f64 * 1e-9;
         match ev {

@@ -79,7 +79,7 @@ fn late_records_beyond_the_window_are_rejected_not_dropped() {
     w.write(Stream::Imu(System::A), 101 * 5_000_000, &mk(1)).unwrap();
     w.finish().unwrap();
     let opts = IngestOptions { reorder_window: 8, ..Default::default() };
-    let (r, d) = ingest_with(&[p.clone()], &opts);
+    let (r, d) = ingest_with(std::slice::from_ref(&p), &opts);
     let r = r.unwrap();
     assert_eq!(r.exit_code, 3);
     assert_eq!(r.rejected_total, 1);
