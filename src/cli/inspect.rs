@@ -18,7 +18,11 @@ pub struct Args {
 pub fn run(a: Args) -> Result<i32, Failure> {
     if a.path.is_dir() {
         let v = inspect::inspect_dataset(&a.path)?;
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        if a.format == "json" {
+            println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        } else {
+            print_dataset(&v);
+        }
         return Ok(EXIT_OK);
     }
     let s = inspect::inspect_log(&a.path)?;
@@ -55,4 +59,42 @@ pub fn run(a: Args) -> Result<i32, Failure> {
         println!("damaged: bytes {}..{} {}: {}", d.start, d.end, d.kind, d.detail);
     }
     Ok(EXIT_OK)
+}
+
+fn print_dataset(v: &serde_json::Value) {
+    println!("dataset:     {}", v["dataset"].as_str().unwrap_or("-"));
+    println!("ingest exit: {}   time scale: {}", v["exit_code"], v["time_scale"].as_str().unwrap_or("-"));
+    if let Some(l) = v["losses"].as_array().filter(|l| !l.is_empty()) {
+        println!("losses:");
+        for x in l {
+            println!("  - {}", x.as_str().unwrap_or(""));
+        }
+    }
+    println!("streams:");
+    for s in v["streams"].as_array().into_iter().flatten() {
+        let secs = |k: &str| s[k].as_i64().map(|t| format!("{:.3}", t as f64 * 1e-9)).unwrap_or_else(|| "-".into());
+        println!(
+            "  {:<12} {:>10} rows  t {}..{} s  dt {} ns  missing {}  flags {}",
+            s["table"].as_str().unwrap_or(""),
+            s["rows"],
+            secs("first_t_ns"),
+            secs("last_t_ns"),
+            s["nominal_dt_ns"],
+            s["missing_samples"],
+            s["flag_counts"]
+        );
+    }
+    if let Some(m) = v["clock_offset_b_vs_a"]["median_offset_b_minus_a_ns"].as_i64() {
+        println!("clock offset B − A: {:.1} µs", m as f64 * 1e-3);
+    }
+    println!("files:");
+    for t in v["tables"].as_array().into_iter().flatten() {
+        println!(
+            "  {:<22} {:>10} rows  {:>3} row groups  {:>12} bytes",
+            t["file"].as_str().unwrap_or(""),
+            t["rows"],
+            t["row_groups"],
+            t["bytes"]
+        );
+    }
 }

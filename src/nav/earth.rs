@@ -1,4 +1,8 @@
 //! WGS-84 Earth model. Constants from NGA TR8350.2 (3rd ed., amendment 2, 2000), tables 3.1–3.4.
+//!
+//! Navigation frame ENU. Latitude/longitude in rad, height in m (ellipsoidal).
+
+use serde::{Deserialize, Serialize};
 
 /// Semi-major axis a, m (TR8350.2 table 3.1).
 pub const WGS84_A_M: f64 = 6_378_137.0;
@@ -16,14 +20,138 @@ pub const WGS84_SOMIGLIANA_K: f64 = 0.001_931_852_652_41;
 pub const WGS84_GM_M3PS2: f64 = 3.986_004_418e14;
 /// m = ω²a²b/GM (TR8350.2 table 3.4).
 pub const WGS84_M: f64 = 0.002_449_786_003_08;
+/// Earth rate used by PSINS and KF-GINS (7.2921151467e-5 rad/s, the GRS80 value; Moritz 1980,
+/// "Geodetic Reference System 1980"), selectable so comparisons are made on equal terms.
+pub const GRS80_OMEGA_IE_RADPS: f64 = 7.292_115_146_7e-5;
+/// Normal gravity at the equator of GRS80, m/s² (Moritz 1980), used by PSINS and KF-GINS.
+pub const GRS80_GAMMA_E_MPS2: f64 = 9.780_326_771_5;
+
+/// Normal gravity formula, by name, so a replay can use the formula a public program uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum GravityModel {
+    /// WGS-84 Somigliana closed form (TR8350.2 eq. 4-1) with the second-order height
+    /// expansion (TR8350.2 eq. 4-3). The default.
+    #[default]
+    Wgs84,
+    /// WGS-84 Somigliana × (1 − 2h/a): the linear height term of pyins (`pyins/earth.py`).
+    SomiglianaLinear,
+    /// Torge & Müller, Geodesy (4th ed.) eq. 4.78a/4.79 series, as in KF-GINS
+    /// (`src/common/earth.h`, `Earth::gravity`): γ0 = 9.7803267715(1 + 0.0052790414 s² +
+    /// 0.0000232718 s⁴ + 0.0000001262 s⁶ + 0.0000000007 s⁸), γ = γ0 − (3.0877e-6 −
+    /// 4.3e-9 s²)h + 0.72e-12 h².
+    KfGins,
+    /// GRS80 series of PSINS (`base/base1/earth.m`): g0(1 + 5.27094e-3 s² + 2.32718e-5 s⁴) −
+    /// 3.086e-6 h, g0 = 9.7803267715.
+    Psins,
+}
+
+impl GravityModel {
+    /// Normal gravity magnitude at latitude `lat` (rad) and height `h` (m), m/s².
+    #[inline]
+    pub fn gravity(self, lat: f64, h: f64) -> f64 {
+        let s2 = lat.sin().powi(2);
+        match self {
+            GravityModel::Wgs84 => normal_gravity_somigliana(lat, h),
+            GravityModel::SomiglianaLinear => somigliana0(s2) * (1.0 - 2.0 * h / WGS84_A_M),
+            GravityModel::KfGins => {
+                let s4 = s2 * s2;
+                let g0 = GRS80_GAMMA_E_MPS2
+                    * (1.0
+                        + 0.005_279_041_4 * s2
+                        + 0.000_023_271_8 * s4
+                        + 0.000_000_126_2 * s4 * s2
+                        + 0.000_000_000_7 * s4 * s4);
+                g0 - (3.0877e-6 - 4.3e-9 * s2) * h + 0.72e-12 * h * h
+            }
+            GravityModel::Psins => GRS80_GAMMA_E_MPS2 * (1.0 + 5.27094e-3 * s2 + 2.32718e-5 * s2 * s2) - 3.086e-6 * h,
+        }
+    }
+}
+
+#[inline]
+fn somigliana0(s2: f64) -> f64 {
+    WGS84_GAMMA_E_MPS2 * (1.0 + WGS84_SOMIGLIANA_K * s2) / (1.0 - WGS84_E2 * s2).sqrt()
+}
 
 /// Normal gravity on and above the ellipsoid: Somigliana's closed form (TR8350.2 eq. 4-1)
 /// with the second-order height expansion (TR8350.2 eq. 4-3). `lat` in rad, `h` in m.
 pub fn normal_gravity_somigliana(lat: f64, h: f64) -> f64 {
     let s2 = lat.sin().powi(2);
-    let g0 = WGS84_GAMMA_E_MPS2 * (1.0 + WGS84_SOMIGLIANA_K * s2) / (1.0 - WGS84_E2 * s2).sqrt();
     let a = WGS84_A_M;
-    g0 * (1.0 - 2.0 / a * (1.0 + WGS84_F + WGS84_M - 2.0 * WGS84_F * s2) * h + 3.0 / (a * a) * h * h)
+    somigliana0(s2) * (1.0 - 2.0 / a * (1.0 + WGS84_F + WGS84_M - 2.0 * WGS84_F * s2) * h + 3.0 / (a * a) * h * h)
+}
+
+/// The Earth model of a replay: ellipsoid, rotation rate, gravity formula.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EarthModel {
+    pub a_m: f64,
+    pub e2: f64,
+    pub omega_ie_radps: f64,
+    pub gravity: GravityModel,
+}
+
+impl Default for EarthModel {
+    fn default() -> Self {
+        Self { a_m: WGS84_A_M, e2: WGS84_E2, omega_ie_radps: WGS84_OMEGA_IE_RADPS, gravity: GravityModel::Wgs84 }
+    }
+}
+
+/// Earth quantities at one position and velocity.
+#[derive(Debug, Clone, Copy)]
+pub struct EarthAt {
+    /// Meridian radius + h, m.
+    pub rm_h: f64,
+    /// Transverse (prime-vertical) radius + h, m.
+    pub rn_h: f64,
+    pub sin_lat: f64,
+    pub cos_lat: f64,
+    /// Earth rate in ENU, rad/s.
+    pub omega_ie_n: [f64; 3],
+    /// Transport rate in ENU, rad/s.
+    pub omega_en_n: [f64; 3],
+    /// Gravity magnitude, m/s² (the vector is [0, 0, −g] in ENU).
+    pub g: f64,
+}
+
+impl EarthModel {
+    /// Models of the public programs, for comparisons on equal terms.
+    pub fn named(gravity: GravityModel) -> Self {
+        match gravity {
+            GravityModel::KfGins | GravityModel::Psins => {
+                Self { omega_ie_radps: GRS80_OMEGA_IE_RADPS, gravity, ..Self::default() }
+            }
+            _ => Self { gravity, ..Self::default() },
+        }
+    }
+
+    /// (R_M, R_N) without height, m.
+    #[inline]
+    pub fn radii(&self, sin_lat: f64) -> (f64, f64) {
+        let q = 1.0 - self.e2 * sin_lat * sin_lat;
+        let sq = q.sqrt();
+        (self.a_m * (1.0 - self.e2) / (q * sq), self.a_m / sq)
+    }
+
+    /// Radii, Earth and transport rates and gravity at `lat` (rad), `h` (m), `v_enu` (m/s).
+    #[inline]
+    pub fn at(&self, lat: f64, h: f64, v_enu: &[f64; 3]) -> EarthAt {
+        let (sin_lat, cos_lat) = lat.sin_cos();
+        let (rm, rn) = self.radii(sin_lat);
+        let (rm_h, rn_h) = (rm + h, rn + h);
+        let w = self.omega_ie_radps;
+        let ve_rn = v_enu[0] / rn_h;
+        EarthAt {
+            rm_h,
+            rn_h,
+            sin_lat,
+            cos_lat,
+            omega_ie_n: [0.0, w * cos_lat, w * sin_lat],
+            omega_en_n: [-v_enu[1] / rm_h, ve_rn, ve_rn * sin_lat / cos_lat],
+            g: self.gravity.gravity(lat, h),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -38,5 +166,32 @@ mod tests {
         let d = normal_gravity_somigliana(0.6, 0.0) - normal_gravity_somigliana(0.6, 100.0);
         assert!((d / 100.0 - 3.086e-6).abs() < 0.01e-6);
         assert!((WGS84_E2 - 6.694_379_990_14e-3).abs() < 1e-14);
+    }
+
+    #[test]
+    fn gravity_formulas_agree_to_a_few_micro_g() {
+        // domain.md §3.6: the formulas differ by ~1e-6 m/s² at the surface.
+        for lat_deg in [0.0f64, 30.0, 34.25, 60.0, 89.0] {
+            let lat = lat_deg.to_radians();
+            let g = GravityModel::Wgs84.gravity(lat, 0.0);
+            for m in [GravityModel::SomiglianaLinear, GravityModel::KfGins, GravityModel::Psins] {
+                assert!((m.gravity(lat, 0.0) - g).abs() < 2e-5, "{m:?} at {lat_deg}°");
+            }
+            for m in [GravityModel::SomiglianaLinear, GravityModel::KfGins, GravityModel::Psins] {
+                let d = (m.gravity(lat, 0.0) - m.gravity(lat, 1000.0)) / 1000.0;
+                assert!((d - 3.086e-6).abs() < 0.03e-6, "{m:?} free-air gradient {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn radii_and_rates() {
+        let e = EarthModel::default();
+        let (rm, rn) = e.radii(0.0);
+        assert!((rn - WGS84_A_M).abs() < 1e-6);
+        assert!((rm - WGS84_A_M * (1.0 - WGS84_E2)).abs() < 1e-6);
+        let at = e.at(30f64.to_radians(), 0.0, &[10.0, 0.0, 0.0]);
+        assert!((at.omega_ie_n[2] - WGS84_OMEGA_IE_RADPS * 0.5).abs() < 1e-15);
+        assert!((at.omega_en_n[1] - 10.0 / at.rn_h).abs() < 1e-18);
     }
 }

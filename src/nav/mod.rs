@@ -1,4 +1,6 @@
-//! Navigation core (no I/O). So far: the Earth model used by ingest QC; the mechanization
-//! follows in the navigation-core issue.
+//! Navigation core (no I/O): Earth model, attitude, strapdown mechanization from increments,
+//! sensor compensation, alignment. Works on values and slices, so it is tested and
+//! benchmarked alone.
 
+pub mod attitude;
 pub mod earth;

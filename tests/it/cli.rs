@@ -93,8 +93,11 @@ fn inspect_summarises_logs_and_datasets() {
     let d = tempfile::tempdir().unwrap();
     let ds = d.path().join("ds");
     run(&["ingest", good.to_str().unwrap(), "--out", ds.to_str().unwrap()]);
-    let (code, out, _) = run(&["inspect", ds.to_str().unwrap()]);
+    let (code, out, _) = run(&["inspect", ds.to_str().unwrap(), "--format", "json"]);
     assert_eq!(code, 0);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["tables"].as_array().unwrap().len(), 7);
+    let (code, out, _) = run(&["inspect", ds.to_str().unwrap()]);
+    assert_eq!(code, 0);
+    assert!(out.contains("imu_a.parquet") && out.contains("200 rows"), "{out}");
 }

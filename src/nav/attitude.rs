@@ -1,0 +1,138 @@
+//! Attitude: quaternion, DCM, rotation vector, Euler angles — with the conventions written down.
+//!
+//! - Navigation frame n: ENU (x east, y north, z up). Body frame b: RFU (x right, y forward,
+//!   z up), as in PSINS and the RINS literature.
+//! - `q_nb` / `nav_from_body` rotates body vectors into the navigation frame: v_n = C_nb · v_b.
+//! - Output angles are the aerospace ones, independent of the internal frames: heading ψ
+//!   clockwise from true north, pitch θ nose up, roll φ right wing down, defined by
+//!   C^NED_FRD = Rz(ψ)·Ry(θ)·Rx(φ) (KF-GINS, pyins and most reference systems report these).
+//!   C^ENU_RFU = P·C^NED_FRD·P with P the axis swap [[0,1,0],[1,0,0],[0,0,−1]].
+
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+
+/// ENU↔NED and RFU↔FRD axis swap (its own inverse).
+pub fn swap_p() -> Matrix3<f64> {
+    Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0)
+}
+
+/// Quaternion of a rotation vector. A Taylor series below |φ|² = 1e-8 keeps full precision
+/// for the tiny per-sample angles (the same switch point as PSINS `rv2q`).
+#[inline]
+pub fn rv2q(phi: &Vector3<f64>) -> UnitQuaternion<f64> {
+    let n2 = phi.norm_squared();
+    let (c, s) = if n2 < 1e-8 {
+        (1.0 - n2 / 8.0 + n2 * n2 / 384.0, 0.5 - n2 / 48.0 + n2 * n2 / 3840.0)
+    } else {
+        let n = n2.sqrt();
+        let (sn, cn) = (0.5 * n).sin_cos();
+        (cn, sn / n)
+    };
+    UnitQuaternion::new_unchecked(Quaternion::new(c, s * phi.x, s * phi.y, s * phi.z))
+}
+
+/// Rotation vector of a quaternion (inverse of `rv2q`).
+pub fn q2rv(q: &UnitQuaternion<f64>) -> Vector3<f64> {
+    q.scaled_axis()
+}
+
+/// `nav_from_body` DCM (ENU ← RFU) from roll, pitch, heading (rad; aerospace convention above).
+pub fn nav_from_body_euler(roll: f64, pitch: f64, heading: f64) -> Matrix3<f64> {
+    let c_ned_frd = (UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading)
+        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pitch)
+        * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), roll))
+    .to_rotation_matrix()
+    .into_inner();
+    let p = swap_p();
+    p * c_ned_frd * p
+}
+
+/// Roll, pitch, heading (rad; heading in [0, 2π)) of a `nav_from_body` DCM (ENU ← RFU).
+pub fn euler_of_nav_from_body(c_nb: &Matrix3<f64>) -> (f64, f64, f64) {
+    let p = swap_p();
+    let c = p * c_nb * p; // NED ← FRD
+    let pitch = (-c[(2, 0)]).clamp(-1.0, 1.0).asin();
+    let roll = c[(2, 1)].atan2(c[(2, 2)]);
+    let heading = c[(1, 0)].atan2(c[(0, 0)]).rem_euclid(std::f64::consts::TAU);
+    (roll, pitch, heading)
+}
+
+pub fn q_of_euler(roll: f64, pitch: f64, heading: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_matrix(&nav_from_body_euler(roll, pitch, heading))
+}
+
+pub fn euler_of_q(q: &UnitQuaternion<f64>) -> (f64, f64, f64) {
+    euler_of_nav_from_body(&q.to_rotation_matrix().into_inner())
+}
+
+/// Analytic coarse alignment on a static base (double-vector / TRIAD): gravity and Earth rate
+/// seen in the body frame (means over a window) against their known ENU directions.
+pub fn coarse_align(f_b: &Vector3<f64>, w_b: &Vector3<f64>, lat: f64) -> Option<UnitQuaternion<f64>> {
+    // In ENU, the specific force of a static body is +g up; Earth rate is [0, ω cosL, ω sinL].
+    let f_n = Vector3::new(0.0, 0.0, 1.0);
+    let w_n = Vector3::new(0.0, lat.cos(), lat.sin());
+    let triad = |a: &Vector3<f64>, b: &Vector3<f64>| -> Option<Matrix3<f64>> {
+        let v1 = a.try_normalize(1e-12)?;
+        let v2 = a.cross(b).try_normalize(1e-12)?;
+        let v3 = v2.cross(&v1);
+        Some(Matrix3::from_columns(&[v1, v2, v3]))
+    };
+    let m_n = triad(&f_n, &w_n)?;
+    let m_b = triad(f_b, w_b)?;
+    Some(UnitQuaternion::from_matrix(&(m_n * m_b.transpose())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn heading_is_clockwise_from_north() {
+        // Heading 90°: the forward axis (body y) points east.
+        let c = nav_from_body_euler(0.0, 0.0, 90f64.to_radians());
+        let fwd = c * Vector3::new(0.0, 1.0, 0.0);
+        assert!((fwd - Vector3::new(1.0, 0.0, 0.0)).norm() < 1e-15);
+        // Pitch up: forward gains +up; roll right wing down: right axis gains −up.
+        let c = nav_from_body_euler(0.1, 0.2, 0.0);
+        assert!((c * Vector3::new(0.0, 1.0, 0.0)).z > 0.0);
+        assert!((c * Vector3::new(1.0, 0.0, 0.0)).z < 0.0);
+    }
+
+    #[test]
+    fn rv2q_matches_axis_angle_across_the_taylor_switch() {
+        for n in [1e-9, 1e-5, 9.99e-5, 1.0001e-4, 1e-2, 0.5, 3.0] {
+            let v = Vector3::new(0.3, -0.5, 0.8).normalize() * n;
+            let q = rv2q(&v);
+            let r = UnitQuaternion::from_scaled_axis(v);
+            assert!(q.angle_to(&r) < 1e-15 * n.max(1.0) + 1e-17, "{n}");
+            assert!((q.norm() - 1.0).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn coarse_alignment_recovers_attitude() {
+        let q = q_of_euler(0.01, -0.02, 1.3);
+        let lat = 0.6f64;
+        let c_bn = q.to_rotation_matrix().into_inner().transpose();
+        let f_b = c_bn * Vector3::new(0.0, 0.0, 9.8);
+        let w_b = c_bn * Vector3::new(0.0, 7.29e-5 * lat.cos(), 7.29e-5 * lat.sin());
+        let a = coarse_align(&f_b, &w_b, lat).unwrap();
+        assert!(a.angle_to(&q) < 1e-10);
+    }
+
+    proptest! {
+        #[test]
+        fn euler_round_trip(r in -3.1f64..3.1, p in -1.5f64..1.5, h in 0.0f64..6.28) {
+            let (r2, p2, h2) = euler_of_q(&q_of_euler(r, p, h));
+            prop_assert!((r2 - r).abs() < 1e-9 && (p2 - p).abs() < 1e-9);
+            let dh = (h2 - h).rem_euclid(std::f64::consts::TAU);
+            prop_assert!(dh.min(std::f64::consts::TAU - dh) < 1e-9);
+        }
+
+        #[test]
+        fn rotation_vector_round_trip(x in -1.0f64..1.0, y in -1.0f64..1.0, z in -1.0f64..1.0) {
+            let v = Vector3::new(x, y, z);
+            prop_assert!((q2rv(&rv2q(&v)) - v).norm() < 1e-12);
+        }
+    }
+}
