@@ -170,13 +170,17 @@ mod tests {
 
     #[test]
     fn gravity_formulas_agree_to_a_few_micro_g() {
-        // domain.md §3.6: the formulas differ by ~1e-6 m/s² at the surface.
+        // The pyins and KF-GINS formulas differ from WGS-84 by 1.4e-6 m/s² at the surface (their
+        // γe is GRS80's). PSINS's series uses 5.27094e-3 where GRS80 has 5.2790414e-3 for the
+        // sin² term, so it differs by −sin²L · 7.9e-5 m/s² (−2.4e-5 at 34°, −7.9e-5 at the pole).
         for lat_deg in [0.0f64, 30.0, 34.25, 60.0, 89.0] {
             let lat = lat_deg.to_radians();
             let g = GravityModel::Wgs84.gravity(lat, 0.0);
-            for m in [GravityModel::SomiglianaLinear, GravityModel::KfGins, GravityModel::Psins] {
-                assert!((m.gravity(lat, 0.0) - g).abs() < 2e-5, "{m:?} at {lat_deg}°");
+            for m in [GravityModel::SomiglianaLinear, GravityModel::KfGins] {
+                assert!((m.gravity(lat, 0.0) - g).abs() < 1.5e-6, "{m:?} at {lat_deg}°");
             }
+            let psins = GravityModel::Psins.gravity(lat, 0.0) - g;
+            assert!((psins - (1.4356e-6 - 8.1e-5 * lat.sin().powi(2))).abs() < 2e-6, "PSINS at {lat_deg}°: {psins}");
             for m in [GravityModel::SomiglianaLinear, GravityModel::KfGins, GravityModel::Psins] {
                 let d = (m.gravity(lat, 0.0) - m.gravity(lat, 1000.0)) / 1000.0;
                 assert!((d - 3.086e-6).abs() < 0.03e-6, "{m:?} free-air gradient {d}");
