@@ -10,6 +10,7 @@ pub mod inspect;
 pub mod log;
 pub mod nav;
 pub mod qc;
+pub mod replay;
 pub mod schema;
 pub mod sim;
 pub mod time;

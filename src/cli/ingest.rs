@@ -2,7 +2,6 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use rinspipe::ingest::{self, IngestOptions, IngestReport, InputFormat};
 
 use super::{progress::Progress, usage, Common, Failure, EXIT_DATA_LOSS, EXIT_OK};
@@ -56,22 +55,8 @@ pub struct Args {
     format_out: String,
 }
 
-#[derive(serde::Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-struct ConfigFile {
-    #[serde(default)]
-    ingest: Option<IngestOptions>,
-}
-
 pub fn options(a: &Args) -> Result<IngestOptions, Failure> {
-    let mut o = match &a.config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
-            let cfg: ConfigFile = toml::from_str(&text).map_err(|e| usage(format!("config {}: {e}", p.display())))?;
-            cfg.ingest.unwrap_or_default()
-        }
-        None => IngestOptions::default(),
-    };
+    let mut o = super::config::load(a.config.as_deref())?.ingest.unwrap_or_default();
     if let Some(f) = &a.format {
         o.format = InputFormat::parse(f);
     }

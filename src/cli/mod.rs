@@ -1,9 +1,11 @@
 //! Command line: one module per verb, progress and logging setup, and the one place where
 //! outcomes become exit codes.
 
+mod config;
 mod ingest;
 mod inspect;
 mod progress;
+mod replay;
 
 use clap::{Parser, Subcommand};
 
@@ -42,6 +44,9 @@ enum Cmd {
     /// Summarise a log or an ingested dataset (channels, counts, rates, time span, gaps).
     #[command(after_help = AFTER_HELP)]
     Inspect(inspect::Args),
+    /// Strapdown mechanization of one system's IMU table of a dataset (pure inertial).
+    #[command(after_help = AFTER_HELP)]
+    Replay(Box<replay::Args>),
 }
 
 /// A failure with its exit code.
@@ -87,6 +92,7 @@ pub fn main() -> i32 {
     let r = match cli.cmd {
         Cmd::Ingest(a) => ingest::run(*a, &common),
         Cmd::Inspect(a) => inspect::run(a),
+        Cmd::Replay(a) => replay::run(*a),
     };
     match r {
         Ok(code) => code,

@@ -26,6 +26,9 @@ pub const GRS80_OMEGA_IE_RADPS: f64 = 7.292_115_146_7e-5;
 /// Normal gravity at the equator of GRS80, m/s² (Moritz 1980), used by PSINS and KF-GINS.
 pub const GRS80_GAMMA_E_MPS2: f64 = 9.780_326_771_5;
 
+/// PSINS flattening 1/298.257 (`glvf.m`).
+pub const PSINS_F: f64 = 1.0 / 298.257;
+
 /// Normal gravity formula, by name, so a replay can use the formula a public program uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -41,9 +44,14 @@ pub enum GravityModel {
     /// 0.0000232718 s⁴ + 0.0000001262 s⁶ + 0.0000000007 s⁸), γ = γ0 − (3.0877e-6 −
     /// 4.3e-9 s²)h + 0.72e-12 h².
     KfGins,
-    /// GRS80 series of PSINS (`base/base1/earth.m`): g0(1 + 5.27094e-3 s² + 2.32718e-5 s⁴) −
-    /// 3.086e-6 h, g0 = 9.7803267715.
+    /// PSINS toolbox 2024 (`base/base1/earth.m` at WangShanpeng/PSINS c1706f1, domain.md
+    /// §3.6): g_L = g0(1 + β sin²L − β1 sin²2L), m = aω²/g0, β = 5m/2 − f − 17mf/14,
+    /// β1 = (5mf − f²)/8; g = g_L(1 − 2h_R − 5h_R²), h_R = h/(a(1 − f sin²L)); with PSINS's
+    /// a = 6378137, f = 1/298.257, ω = 7.2921151467e-5, g0 = 9.7803267715.
     Psins,
+    /// The older PSINS series (`earth.m`/`ethupdate.m` of 2014): g0(1 + 5.27094e-3 s² +
+    /// 2.32718e-5 s⁴) − 3.086e-6 h, g0 = 9.7803267715.
+    Psins2014,
 }
 
 impl GravityModel {
@@ -64,7 +72,19 @@ impl GravityModel {
                         + 0.000_000_000_7 * s4 * s4);
                 g0 - (3.0877e-6 - 4.3e-9 * s2) * h + 0.72e-12 * h * h
             }
-            GravityModel::Psins => GRS80_GAMMA_E_MPS2 * (1.0 + 5.27094e-3 * s2 + 2.32718e-5 * s2 * s2) - 3.086e-6 * h,
+            GravityModel::Psins => {
+                let (a, f, w, g0) = (WGS84_A_M, PSINS_F, GRS80_OMEGA_IE_RADPS, GRS80_GAMMA_E_MPS2);
+                let m = a * w * w / g0;
+                let beta = 2.5 * m - f - 17.0 / 14.0 * m * f;
+                let beta1 = (5.0 * m * f - f * f) / 8.0;
+                let s2l = (2.0 * lat).sin().powi(2);
+                let gl = g0 * (1.0 + beta * s2 - beta1 * s2l);
+                let hr = h / (a * (1.0 - f * s2));
+                gl * (1.0 - 2.0 * hr - 5.0 * hr * hr)
+            }
+            GravityModel::Psins2014 => {
+                GRS80_GAMMA_E_MPS2 * (1.0 + 5.27094e-3 * s2 + 2.32718e-5 * s2 * s2) - 3.086e-6 * h
+            }
         }
     }
 }
@@ -119,8 +139,9 @@ impl EarthModel {
     /// Models of the public programs, for comparisons on equal terms.
     pub fn named(gravity: GravityModel) -> Self {
         match gravity {
-            GravityModel::KfGins | GravityModel::Psins => {
-                Self { omega_ie_radps: GRS80_OMEGA_IE_RADPS, gravity, ..Self::default() }
+            GravityModel::KfGins => Self { omega_ie_radps: GRS80_OMEGA_IE_RADPS, gravity, ..Self::default() },
+            GravityModel::Psins | GravityModel::Psins2014 => {
+                Self { omega_ie_radps: GRS80_OMEGA_IE_RADPS, e2: PSINS_F * (2.0 - PSINS_F), gravity, ..Self::default() }
             }
             _ => Self { gravity, ..Self::default() },
         }
@@ -170,18 +191,20 @@ mod tests {
 
     #[test]
     fn gravity_formulas_agree_to_a_few_micro_g() {
-        // The pyins and KF-GINS formulas differ from WGS-84 by 1.4e-6 m/s² at the surface (their
-        // γe is GRS80's). PSINS's series uses 5.27094e-3 where GRS80 has 5.2790414e-3 for the
+        // The KF-GINS and PSINS (2024) formulas differ from WGS-84 by 1.4–1.5e-6 m/s² at the
+        // surface (their γe is GRS80's). The 2014 PSINS series uses 5.27094e-3 where GRS80 has 5.2790414e-3 for the
         // sin² term, so it differs by −sin²L · 7.9e-5 m/s² (−2.4e-5 at 34°, −7.9e-5 at the pole).
         for lat_deg in [0.0f64, 30.0, 34.25, 60.0, 89.0] {
             let lat = lat_deg.to_radians();
             let g = GravityModel::Wgs84.gravity(lat, 0.0);
-            for m in [GravityModel::SomiglianaLinear, GravityModel::KfGins] {
-                assert!((m.gravity(lat, 0.0) - g).abs() < 1.5e-6, "{m:?} at {lat_deg}°");
-            }
-            let psins = GravityModel::Psins.gravity(lat, 0.0) - g;
-            assert!((psins - (1.4356e-6 - 8.1e-5 * lat.sin().powi(2))).abs() < 2e-6, "PSINS at {lat_deg}°: {psins}");
             for m in [GravityModel::SomiglianaLinear, GravityModel::KfGins, GravityModel::Psins] {
+                assert!((m.gravity(lat, 0.0) - g).abs() < 1.6e-6, "{m:?} at {lat_deg}°");
+            }
+            let psins = GravityModel::Psins2014.gravity(lat, 0.0) - g;
+            assert!((psins - (1.4356e-6 - 8.1e-5 * lat.sin().powi(2))).abs() < 2e-6, "PSINS at {lat_deg}°: {psins}");
+            for m in
+                [GravityModel::SomiglianaLinear, GravityModel::KfGins, GravityModel::Psins, GravityModel::Psins2014]
+            {
                 let d = (m.gravity(lat, 0.0) - m.gravity(lat, 1000.0)) / 1000.0;
                 assert!((d - 3.086e-6).abs() < 0.03e-6, "{m:?} free-air gradient {d}");
             }

@@ -3,4 +3,6 @@
 //! benchmarked alone.
 
 pub mod attitude;
+pub mod compensate;
 pub mod earth;
+pub mod mech;

@@ -244,8 +244,36 @@ pub const REJECTED_TABLE: TableDef = TableDef {
     columns: REJECTED_COLUMNS,
 };
 
+pub const NAV_COLUMNS: &[Column] = &[
+    col("t_ns", Int64, false, "ns", "", "time of the navigation solution, on the input dataset's time scale"),
+    TIME_UTC,
+    col("lat_deg", Float64, false, "deg", "wgs84", "geodetic latitude"),
+    col("lon_deg", Float64, false, "deg", "wgs84", "longitude"),
+    col("height_m", Float64, false, "m", "wgs84", "ellipsoidal height"),
+    col("v_east_mps", Float64, false, "m/s", "enu", "velocity east"),
+    col("v_north_mps", Float64, false, "m/s", "enu", "velocity north"),
+    col("v_up_mps", Float64, false, "m/s", "enu", "velocity up"),
+    col(
+        "roll_deg",
+        Float64,
+        false,
+        "deg",
+        "imu_rfu",
+        "roll of the mechanized frame, right wing down positive (aerospace ZYX Euler angles)",
+    ),
+    col("pitch_deg", Float64, false, "deg", "imu_rfu", "pitch, nose up positive"),
+    col("heading_deg", Float64, false, "deg", "imu_rfu", "heading clockwise from true north, [0, 360)"),
+];
+
+pub const NAV_TABLE: TableDef = TableDef {
+    name: "nav_{mode}",
+    description: "navigation solution of a replay, at the configured output epochs",
+    sorted_by: &["t_ns"],
+    columns: NAV_COLUMNS,
+};
+
 pub const ALL_TABLES: &[TableDef] =
-    &[IMU_TABLE, TURNTABLE_TABLE, REFERENCE_TABLE, TRUTH_TABLE, QC_EVENTS_TABLE, REJECTED_TABLE];
+    &[IMU_TABLE, TURNTABLE_TABLE, REFERENCE_TABLE, TRUTH_TABLE, QC_EVENTS_TABLE, REJECTED_TABLE, NAV_TABLE];
 
 impl TableDef {
     /// Arrow schema with units, frames and descriptions in field metadata.

@@ -1,0 +1,73 @@
+//! `rinspipe replay DATASET --out NAV.parquet`
+
+use std::path::PathBuf;
+
+use rinspipe::nav::earth::GravityModel;
+use rinspipe::nav::mech::Vertical;
+use rinspipe::replay;
+
+use super::{usage, Failure, EXIT_OK};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// An ingested dataset directory.
+    dataset: PathBuf,
+    /// Output nav table (Parquet).
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Config file (TOML); its [replay] section sets everything below.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// System to replay.
+    #[arg(long, value_parser = ["a", "b"])]
+    system: Option<String>,
+    /// Normal gravity formula.
+    #[arg(long, value_parser = ["wgs84", "somigliana-linear", "kf-gins", "psins"])]
+    gravity: Option<String>,
+    /// Vertical channel: free, or held at --height-m.
+    #[arg(long, value_parser = ["free", "hold"])]
+    vertical: Option<String>,
+    #[arg(long)]
+    height_m: Option<f64>,
+    /// Output period, s (0: every sample).
+    #[arg(long)]
+    output_period_s: Option<f64>,
+    /// What to do when the output exists.
+    #[arg(long, value_parser = ["error", "skip", "overwrite"], default_value = "error")]
+    if_exists: String,
+}
+
+pub fn run(a: Args) -> Result<i32, Failure> {
+    let mut cfg = super::config::load(a.config.as_deref())?.replay.unwrap_or_default();
+    if let Some(s) = a.system {
+        cfg.system = s;
+    }
+    if let Some(g) = a.gravity {
+        cfg.gravity = serde_json::from_value(serde_json::Value::String(g)).map_err(|e| usage(e.to_string()))?;
+    }
+    match a.vertical.as_deref() {
+        Some("free") => cfg.vertical = Vertical::Free,
+        Some(_) => cfg.vertical = Vertical::Hold { height_m: a.height_m.unwrap_or(cfg.initial.height_m) },
+        None => {}
+    }
+    if let Some(p) = a.output_period_s {
+        cfg.output.period_s = p;
+    }
+    let _: GravityModel = cfg.gravity;
+    if a.out.exists() {
+        match a.if_exists.as_str() {
+            "skip" => return Ok(EXIT_OK),
+            "overwrite" => {}
+            _ => return Err(usage(format!("{} exists; pass --if-exists overwrite or skip", a.out.display()))),
+        }
+    }
+    let r = replay::run(&a.dataset, &cfg, &a.out).map_err(|e| match e {
+        replay::ReplayError::Config(m) => usage(m),
+        other => Failure::from(other),
+    })?;
+    eprintln!(
+        "replay single-{}: {} samples integrated ({} duplicates skipped), {} output rows → {}",
+        cfg.system, r.samples_integrated, r.duplicates_skipped, r.output.rows, r.output.path
+    );
+    Ok(EXIT_OK)
+}

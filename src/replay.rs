@@ -1,0 +1,449 @@
+//! `replay`: an ingested dataset's IMU table → compensation → mechanization → nav table.
+//! Streams the input in Parquet batches; memory does not grow with log length.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, TimestampMicrosecondArray, UInt32Array};
+use nalgebra::{UnitQuaternion, Vector3};
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::ProjectionMask;
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{self, DatasetError, TableOutput, TableWriter};
+use crate::nav::attitude::{coarse_align, euler_of_q, q_of_euler};
+use crate::nav::compensate::{Compensator, ImuCalibration};
+use crate::nav::earth::{EarthModel, GravityModel};
+use crate::nav::mech::{Coning, MechConfig, MechError, Mechanizer, Pva, Vertical};
+use crate::qc::flags;
+use crate::schema::tables::NAV_TABLE;
+use crate::time::TimeScale;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{path}: {what}")]
+    Input { path: String, what: String },
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("{0}")]
+    Mech(#[from] MechError),
+    #[error("{0}")]
+    Config(String),
+}
+
+/// Where the initial state comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialSource {
+    /// Position, velocity, attitude and time given below.
+    #[default]
+    Explicit,
+    /// Analytic coarse alignment on a static base over `align_window_s` from `t_ns` (position
+    /// given below, velocity zero).
+    CoarseAlignment,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InitialState {
+    pub source: InitialSource,
+    /// Time of the initial state: a sample time of the IMU table (that sample only seeds the
+    /// previous-sample coning term), or none for the first sample.
+    pub t_ns: Option<i64>,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub height_m: f64,
+    pub v_enu_mps: [f64; 3],
+    pub roll_deg: f64,
+    pub pitch_deg: f64,
+    /// Clockwise from true north.
+    pub heading_deg: f64,
+    pub align_window_s: f64,
+}
+
+impl Default for InitialState {
+    fn default() -> Self {
+        Self {
+            source: InitialSource::Explicit,
+            t_ns: None,
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+            height_m: 0.0,
+            v_enu_mps: [0.0; 3],
+            roll_deg: 0.0,
+            pitch_deg: 0.0,
+            heading_deg: 0.0,
+            align_window_s: 300.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OutputEpochs {
+    /// Output period, s (0: every sample).
+    pub period_s: f64,
+    /// Outputs at t_ns ≡ phase (mod period).
+    pub phase_s: f64,
+}
+
+impl Default for OutputEpochs {
+    fn default() -> Self {
+        Self { period_s: 1.0, phase_s: 0.0 }
+    }
+}
+
+/// The `[replay]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// System whose IMU table is replayed ("a" or "b").
+    pub system: String,
+    pub gravity: GravityModel,
+    /// Earth model overrides (ellipsoid and rate follow the gravity model's program when absent).
+    pub earth: Option<EarthModel>,
+    pub coning: Coning,
+    pub vertical: Vertical,
+    /// Largest sample interval accepted, s; a longer gap stops the replay with an error.
+    pub max_dt_s: f64,
+    pub initial: InitialState,
+    pub output: OutputEpochs,
+    pub calibration: ImuCalibration,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            system: "a".into(),
+            gravity: GravityModel::Wgs84,
+            earth: None,
+            coning: Coning::OnePlusPrevious,
+            vertical: Vertical::Free,
+            max_dt_s: 0.1,
+            initial: InitialState::default(),
+            output: OutputEpochs::default(),
+            calibration: ImuCalibration::default(),
+        }
+    }
+}
+
+impl ReplayConfig {
+    pub fn mech(&self) -> MechConfig {
+        MechConfig {
+            earth: self.earth.unwrap_or_else(|| EarthModel::named(self.gravity)),
+            coning: self.coning,
+            vertical: self.vertical,
+            max_dt_ns: (self.max_dt_s * 1e9).round() as i64,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ReplayReport {
+    pub input: String,
+    pub samples_read: u64,
+    pub samples_integrated: u64,
+    pub duplicates_skipped: u64,
+    pub first_t_ns: Option<i64>,
+    pub last_t_ns: Option<i64>,
+    pub output: TableOutput,
+}
+
+/// A navigation output row.
+#[derive(Debug, Clone, Copy)]
+pub struct NavRow {
+    pub t_ns: i64,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub h_m: f64,
+    pub v_enu: [f64; 3],
+    pub roll_deg: f64,
+    pub pitch_deg: f64,
+    pub heading_deg: f64,
+}
+
+impl NavRow {
+    pub fn of(p: &Pva) -> Self {
+        let (r, pi, h) = euler_of_q(&p.q_nb);
+        NavRow {
+            t_ns: p.t_ns,
+            lat_deg: p.lat.to_degrees(),
+            lon_deg: p.lon.to_degrees(),
+            h_m: p.h,
+            v_enu: [p.v_n.x, p.v_n.y, p.v_n.z],
+            roll_deg: r.to_degrees(),
+            pitch_deg: pi.to_degrees(),
+            heading_deg: h.to_degrees(),
+        }
+    }
+}
+
+/// IMU samples of a dataset table, in batches: (t_ns, dθ, dv, qc_flags).
+pub struct ImuReader {
+    path: PathBuf,
+    inner: parquet::arrow::arrow_reader::ParquetRecordBatchReader,
+}
+
+pub struct ImuBatch {
+    pub t_ns: Vec<i64>,
+    pub dtheta: [Vec<f64>; 3],
+    pub dv: [Vec<f64>; 3],
+    pub flags: Vec<u32>,
+}
+
+impl ImuReader {
+    pub fn open(path: &Path) -> Result<Self, ReplayError> {
+        let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
+        let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+        let b = ParquetRecordBatchReaderBuilder::try_new(f)
+            .map_err(|e| bad(format!("not a readable Parquet file: {e}")))?;
+        let names =
+            ["t_ns", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps", "qc_flags"];
+        let schema = b.parquet_schema();
+        let mut idx = Vec::new();
+        for n in names {
+            let i = (0..schema.num_columns())
+                .find(|&i| schema.column(i).name() == n)
+                .ok_or_else(|| bad(format!("column {n} missing: not an IMU table of rinspipe")))?;
+            idx.push(i);
+        }
+        let mask = ProjectionMask::leaves(schema, idx);
+        let inner = b.with_projection(mask).with_batch_size(1 << 16).build().map_err(|e| bad(e.to_string()))?;
+        Ok(Self { path: path.to_path_buf(), inner })
+    }
+
+    pub fn next_batch(&mut self) -> Result<Option<ImuBatch>, ReplayError> {
+        let bad = |what: String| ReplayError::Input { path: self.path.display().to_string(), what };
+        let Some(b) = self.inner.next() else { return Ok(None) };
+        let b = b.map_err(|e| bad(e.to_string()))?;
+        let f64s = |n: &str| -> Result<Vec<f64>, ReplayError> {
+            let c = b.column_by_name(n).ok_or_else(|| bad(format!("column {n} missing")))?;
+            let a =
+                c.as_any().downcast_ref::<Float64Array>().ok_or_else(|| bad(format!("column {n} is not float64")))?;
+            Ok(a.values().to_vec())
+        };
+        let t = b
+            .column_by_name("t_ns")
+            .and_then(|c| c.as_any().downcast_ref::<Int64Array>())
+            .ok_or_else(|| bad("t_ns is not int64".into()))?;
+        let fl = b
+            .column_by_name("qc_flags")
+            .and_then(|c| c.as_any().downcast_ref::<UInt32Array>())
+            .ok_or_else(|| bad("qc_flags is not uint32".into()))?;
+        Ok(Some(ImuBatch {
+            t_ns: t.values().to_vec(),
+            dtheta: [f64s("dtheta_x_rad")?, f64s("dtheta_y_rad")?, f64s("dtheta_z_rad")?],
+            dv: [f64s("dv_x_mps")?, f64s("dv_y_mps")?, f64s("dv_z_mps")?],
+            flags: fl.values().to_vec(),
+        }))
+    }
+}
+
+/// Builds nav-table batches and writes them.
+pub struct NavSink {
+    rows: Vec<NavRow>,
+    writer: TableWriter,
+    time_scale: TimeScale,
+}
+
+impl NavSink {
+    pub fn create(path: &Path, time_scale: TimeScale) -> Result<Self, ReplayError> {
+        Ok(Self { rows: Vec::new(), writer: TableWriter::create(path, &NAV_TABLE, "nav")?, time_scale })
+    }
+
+    pub fn push(&mut self, r: NavRow) -> Result<(), ReplayError> {
+        self.rows.push(r);
+        if self.rows.len() >= 1 << 16 {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), ReplayError> {
+        let rows = std::mem::take(&mut self.rows);
+        let f = |g: fn(&NavRow) -> f64| -> ArrayRef { Arc::new(Float64Array::from_iter_values(rows.iter().map(g))) };
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.t_ns))),
+            Arc::new(
+                TimestampMicrosecondArray::from_iter(rows.iter().map(|r| self.time_scale.to_utc_us(r.t_ns)))
+                    .with_timezone("UTC"),
+            ),
+            f(|r| r.lat_deg),
+            f(|r| r.lon_deg),
+            f(|r| r.h_m),
+            f(|r| r.v_enu[0]),
+            f(|r| r.v_enu[1]),
+            f(|r| r.v_enu[2]),
+            f(|r| r.roll_deg),
+            f(|r| r.pitch_deg),
+            f(|r| r.heading_deg),
+        ];
+        let b = RecordBatch::try_new(NAV_TABLE.arrow_schema(), cols).expect("nav columns match their schema");
+        self.writer.write(b)?;
+        Ok(())
+    }
+
+    pub fn finish(mut self, provenance: String) -> Result<TableOutput, ReplayError> {
+        self.flush()?;
+        Ok(self.writer.finish(provenance)?)
+    }
+}
+
+/// The time scale and provenance of a dataset, from its `ingest.json`.
+fn dataset_meta(dir: &Path) -> (TimeScale, serde_json::Value) {
+    let v: serde_json::Value =
+        std::fs::read(dir.join("ingest.json")).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    let ts = v["time_scale"].as_str().and_then(TimeScale::parse).unwrap_or(TimeScale::Unknown);
+    (ts, v)
+}
+
+/// Runs a single-system replay of `dataset` into `out`.
+pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayReport, ReplayError> {
+    let sys = match cfg.system.as_str() {
+        "a" | "b" => cfg.system.as_str(),
+        s => return Err(ReplayError::Config(format!("replay.system must be \"a\" or \"b\", not {s:?}"))),
+    };
+    if cfg.output.period_s.is_nan() || cfg.output.period_s < 0.0 || cfg.max_dt_s.is_nan() || cfg.max_dt_s <= 0.0 {
+        return Err(ReplayError::Config("replay.output.period_s must be ≥ 0 and replay.max_dt_s > 0".into()));
+    }
+    let input = dataset.join(format!("imu_{sys}.parquet"));
+    let (time_scale, meta) = dataset_meta(dataset);
+    let mut rd = ImuReader::open(&input)?;
+    let mech = cfg.mech();
+    let comp = Compensator::new(&cfg.calibration);
+    let period = (cfg.output.period_s * 1e9).round() as i64;
+    let phase = (cfg.output.phase_s * 1e9).round() as i64;
+    let at_epoch = |t: i64| period == 0 || (t - phase).rem_euclid(period) == 0;
+    let mut sink = NavSink::create(out, time_scale)?;
+    let init = &cfg.initial;
+    let (lat0, lon0) = (init.lat_deg.to_radians(), init.lon_deg.to_radians());
+    let mut m: Option<Mechanizer> = None;
+    let mut prev_t: Option<i64> = None;
+    let (mut read, mut dups) = (0u64, 0u64);
+    let (mut first_t, mut last_t) = (None, None);
+    // Coarse alignment accumulators.
+    let (mut sum_f, mut sum_w, mut sum_t) = (Vector3::zeros(), Vector3::zeros(), 0.0f64);
+    let mut align_start = init.t_ns;
+    while let Some(b) = rd.next_batch()? {
+        for i in 0..b.t_ns.len() {
+            let t = b.t_ns[i];
+            read += 1;
+            if b.flags[i] & flags::DUPLICATE != 0 {
+                dups += 1;
+                continue;
+            }
+            let dt = match prev_t {
+                Some(p) => (t - p) as f64 * 1e-9,
+                None => 0.0,
+            };
+            prev_t = Some(t);
+            first_t.get_or_insert(t);
+            last_t = Some(t);
+            let (dth, dv) =
+                comp.apply([b.dtheta[0][i], b.dtheta[1][i], b.dtheta[2][i]], [b.dv[0][i], b.dv[1][i], b.dv[2][i]], dt);
+            match m.as_mut() {
+                Some(m) => {
+                    m.step(t, dth, dv)?;
+                    if at_epoch(t) {
+                        sink.push(NavRow::of(&m.pva))?;
+                    }
+                }
+                None => match init.source {
+                    InitialSource::Explicit => {
+                        let t0 = init.t_ns.unwrap_or(t);
+                        if t < t0 {
+                            continue;
+                        }
+                        if t > t0 {
+                            return Err(ReplayError::Config(format!(
+                                "replay.initial.t_ns = {t0} is not a sample time of {} (next sample at {t})",
+                                input.display()
+                            )));
+                        }
+                        let pva = Pva {
+                            t_ns: t0,
+                            lat: lat0,
+                            lon: lon0,
+                            h: init.height_m,
+                            v_n: Vector3::from(init.v_enu_mps),
+                            q_nb: q_of_euler(
+                                init.roll_deg.to_radians(),
+                                init.pitch_deg.to_radians(),
+                                init.heading_deg.to_radians(),
+                            ),
+                        };
+                        let mut mm = Mechanizer::new(mech, pva);
+                        if dt > 0.0 {
+                            mm.seed(dth, dv, dt);
+                        }
+                        if at_epoch(t0) {
+                            sink.push(NavRow::of(&mm.pva))?;
+                        }
+                        m = Some(mm);
+                    }
+                    InitialSource::CoarseAlignment => {
+                        let start = *align_start.get_or_insert(t);
+                        if t <= start {
+                            continue;
+                        }
+                        sum_f += Vector3::from(dv);
+                        sum_w += Vector3::from(dth);
+                        sum_t += dt;
+                        if sum_t >= init.align_window_s {
+                            let q = coarse_align(&(sum_f / sum_t), &(sum_w / sum_t), lat0).ok_or_else(|| {
+                                ReplayError::Config(
+                                    "coarse alignment failed: specific force and rate are parallel or zero".into(),
+                                )
+                            })?;
+                            let pva =
+                                Pva { t_ns: t, lat: lat0, lon: lon0, h: init.height_m, v_n: Vector3::zeros(), q_nb: q };
+                            let mut mm = Mechanizer::new(mech, pva);
+                            mm.seed(dth, dv, dt);
+                            if at_epoch(t) {
+                                sink.push(NavRow::of(&mm.pva))?;
+                            }
+                            m = Some(mm);
+                        }
+                    }
+                },
+            }
+        }
+    }
+    let Some(m) = m else {
+        return Err(ReplayError::Config(format!("{}: no sample at or after the initial time", input.display())));
+    };
+    let prov = serde_json::json!({
+        "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
+        "producer": "rinspipe",
+        "producer_version": env!("CARGO_PKG_VERSION"),
+        "stage": "replay",
+        "mode": format!("single-{sys}"),
+        "table": "nav",
+        "time_scale": time_scale.name(),
+        "frames": {
+            "navigation": "ENU",
+            "attitude": "of the mechanized IMU frame (right-forward-up) w.r.t. local level; aerospace ZYX Euler angles, heading clockwise from true north",
+        },
+        "units": NAV_TABLE.columns.iter().filter(|c| !c.unit.is_empty()).map(|c| (c.name.to_string(), serde_json::Value::from(c.unit))).collect::<serde_json::Map<_, _>>(),
+        "inputs": [{"path": input.display().to_string(), "sha256": dataset::file_sha256(&input).map(|x| x.1).unwrap_or_default()}],
+        "dataset_inputs": meta["inputs"].as_array().map(|a| a.iter().map(|i| serde_json::json!({"path": i["path"], "sha256": i["sha256"]})).collect::<Vec<_>>()),
+        "config": serde_json::to_value(cfg).unwrap_or_default(),
+        "samples_integrated": m.steps,
+        "duplicates_skipped": dups,
+    });
+    let output = sink.finish(serde_json::to_string(&prov).unwrap_or_default())?;
+    Ok(ReplayReport {
+        input: input.display().to_string(),
+        samples_read: read,
+        samples_integrated: m.steps,
+        duplicates_skipped: dups,
+        first_t_ns: first_t,
+        last_t_ns: last_t,
+        output,
+    })
+}
+
+/// Initial attitude quaternion of a config (for tests and callers).
+pub fn initial_q(init: &InitialState) -> UnitQuaternion<f64> {
+    q_of_euler(init.roll_deg.to_radians(), init.pitch_deg.to_radians(), init.heading_deg.to_radians())
+}
