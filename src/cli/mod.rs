@@ -92,7 +92,7 @@ pub fn main() -> i32 {
     let r = match cli.cmd {
         Cmd::Ingest(a) => ingest::run(*a, &common),
         Cmd::Inspect(a) => inspect::run(a),
-        Cmd::Replay(a) => replay::run(*a),
+        Cmd::Replay(a) => replay::run(*a, common.quiet),
     };
     match r {
         Ok(code) => code,

@@ -37,7 +37,7 @@ pub struct Args {
     if_exists: String,
 }
 
-pub fn run(a: Args) -> Result<i32, Failure> {
+pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
     let mut cfg = super::config::load(a.config.as_deref())?.replay.unwrap_or_default();
     if let Some(s) = a.system {
         cfg.system = s;
@@ -65,9 +65,11 @@ pub fn run(a: Args) -> Result<i32, Failure> {
         replay::ReplayError::Config(m) => usage(m),
         other => Failure::from(other),
     })?;
-    eprintln!(
-        "replay single-{}: {} samples integrated ({} duplicates skipped), {} output rows → {}",
-        cfg.system, r.samples_integrated, r.duplicates_skipped, r.output.rows, r.output.path
-    );
+    if !quiet {
+        eprintln!(
+            "replay single-{}: {} samples integrated ({} duplicates skipped), {} output rows → {}",
+            cfg.system, r.samples_integrated, r.duplicates_skipped, r.output.rows, r.output.path
+        );
+    }
     Ok(EXIT_OK)
 }

@@ -15,13 +15,14 @@ pub fn swap_p() -> Matrix3<f64> {
     Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0)
 }
 
-/// Quaternion of a rotation vector. A Taylor series below |φ|² = 1e-8 keeps full precision
-/// for the tiny per-sample angles (the same switch point as PSINS `rv2q`).
+/// Quaternion of a rotation vector. Below |φ| = 0.01 rad (every per-sample angle up to 2 rad/s
+/// at 200 Hz) a Taylor series to the 6th power is exact to ~1e-23 and avoids sin/cos.
 #[inline]
 pub fn rv2q(phi: &Vector3<f64>) -> UnitQuaternion<f64> {
     let n2 = phi.norm_squared();
-    let (c, s) = if n2 < 1e-8 {
-        (1.0 - n2 / 8.0 + n2 * n2 / 384.0, 0.5 - n2 / 48.0 + n2 * n2 / 3840.0)
+    let (c, s) = if n2 < 1e-4 {
+        let n4 = n2 * n2;
+        (1.0 - n2 / 8.0 + n4 / 384.0 - n4 * n2 / 46_080.0, 0.5 - n2 / 48.0 + n4 / 3840.0 - n4 * n2 / 645_120.0)
     } else {
         let n = n2.sqrt();
         let (sn, cn) = (0.5 * n).sin_cos();

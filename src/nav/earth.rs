@@ -58,9 +58,16 @@ impl GravityModel {
     /// Normal gravity magnitude at latitude `lat` (rad) and height `h` (m), m/s².
     #[inline]
     pub fn gravity(self, lat: f64, h: f64) -> f64 {
-        let s2 = lat.sin().powi(2);
+        let (s, c) = lat.sin_cos();
+        self.gravity_sc(s, c, h)
+    }
+
+    /// The same from sin and cos of the latitude (the mechanization has them already).
+    #[inline]
+    pub fn gravity_sc(self, sin_lat: f64, cos_lat: f64, h: f64) -> f64 {
+        let s2 = sin_lat * sin_lat;
         match self {
-            GravityModel::Wgs84 => normal_gravity_somigliana(lat, h),
+            GravityModel::Wgs84 => normal_gravity_s2(s2, h),
             GravityModel::SomiglianaLinear => somigliana0(s2) * (1.0 - 2.0 * h / WGS84_A_M),
             GravityModel::KfGins => {
                 let s4 = s2 * s2;
@@ -77,7 +84,7 @@ impl GravityModel {
                 let m = a * w * w / g0;
                 let beta = 2.5 * m - f - 17.0 / 14.0 * m * f;
                 let beta1 = (5.0 * m * f - f * f) / 8.0;
-                let s2l = (2.0 * lat).sin().powi(2);
+                let s2l = (2.0 * sin_lat * cos_lat).powi(2);
                 let gl = g0 * (1.0 + beta * s2 - beta1 * s2l);
                 let hr = h / (a * (1.0 - f * s2));
                 gl * (1.0 - 2.0 * hr - 5.0 * hr * hr)
@@ -97,7 +104,11 @@ fn somigliana0(s2: f64) -> f64 {
 /// Normal gravity on and above the ellipsoid: Somigliana's closed form (TR8350.2 eq. 4-1)
 /// with the second-order height expansion (TR8350.2 eq. 4-3). `lat` in rad, `h` in m.
 pub fn normal_gravity_somigliana(lat: f64, h: f64) -> f64 {
-    let s2 = lat.sin().powi(2);
+    normal_gravity_s2(lat.sin().powi(2), h)
+}
+
+#[inline]
+fn normal_gravity_s2(s2: f64, h: f64) -> f64 {
     let a = WGS84_A_M;
     somigliana0(s2) * (1.0 - 2.0 / a * (1.0 + WGS84_F + WGS84_M - 2.0 * WGS84_F * s2) * h + 3.0 / (a * a) * h * h)
 }
@@ -170,7 +181,7 @@ impl EarthModel {
             cos_lat,
             omega_ie_n: [0.0, w * cos_lat, w * sin_lat],
             omega_en_n: [-v_enu[1] / rm_h, ve_rn, ve_rn * sin_lat / cos_lat],
-            g: self.gravity.gravity(lat, h),
+            g: self.gravity.gravity_sc(sin_lat, cos_lat, h),
         }
     }
 }

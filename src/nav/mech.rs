@@ -104,13 +104,16 @@ pub struct Mechanizer {
     prev: Option<([f64; 3], [f64; 3], f64)>,
     /// Last navigation-frame acceleration, for the midpoint extrapolation.
     acc_n: [f64; 3],
+    /// Meridian radius + h at the last midpoint.
+    rm_h: f64,
     /// Steps taken.
     pub steps: u64,
 }
 
 impl Mechanizer {
     pub fn new(cfg: MechConfig, pva: Pva) -> Self {
-        Self { cfg, pva, prev: None, acc_n: [0.0; 3], steps: 0 }
+        let rm_h = cfg.earth.at(pva.lat, pva.h, &[0.0; 3]).rm_h;
+        Self { cfg, pva, prev: None, acc_n: [0.0; 3], rm_h, steps: 0 }
     }
 
     /// Uses a sample only as the "previous" of the next one (the sample at the initial time:
@@ -149,8 +152,9 @@ impl Mechanizer {
         let v = [p.v_n.x, p.v_n.y, p.v_n.z];
         // 1. Earth quantities at the midpoint, extrapolated with the last acceleration.
         let v_mid = [v[0] + 0.5 * t * self.acc_n[0], v[1] + 0.5 * t * self.acc_n[1], v[2] + 0.5 * t * self.acc_n[2]];
-        let e0 = self.cfg.earth.at(p.lat, p.h, &v);
-        let lat_mid = p.lat + 0.5 * t * v_mid[1] / e0.rm_h;
+        // The meridian radius of the previous step's midpoint is close enough for a half-step
+        // extrapolation (it changes by < 1e-9 relative per step).
+        let lat_mid = p.lat + 0.5 * t * v_mid[1] / self.rm_h;
         let h_mid = p.h + 0.5 * t * v_mid[2];
         let e: EarthAt = self.cfg.earth.at(lat_mid, h_mid, &v_mid);
         let w_in =
@@ -187,6 +191,7 @@ impl Mechanizer {
             f_n[2] - 0.5 * zf[2] + (-e.g - cor[2]) * t,
         ];
         let v_new = [v[0] + dv_n[0], v[1] + dv_n[1], v[2] + dv_n[2]];
+        self.rm_h = e.rm_h;
         self.acc_n = [dv_n[0] / t, dv_n[1] / t, dv_n[2] / t];
 
         // 3. Position (trapezoidal velocity, radii at the midpoint).

@@ -6,3 +6,6 @@ pub mod attitude;
 pub mod compensate;
 pub mod earth;
 pub mod mech;
+
+#[cfg(test)]
+mod tests_laws;
