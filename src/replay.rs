@@ -41,6 +41,9 @@ pub enum InitialSource {
     /// Analytic coarse alignment on a static base over `align_window_s` from `t_ns` (position
     /// given below, velocity zero).
     CoarseAlignment,
+    /// The first fix of the dataset's reference table at or after `t_ns` with attitude (its
+    /// velocity when logged, else zero); the IMU must have a sample at that fix's time.
+    Reference,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -184,11 +187,12 @@ pub struct ImuReader {
     inner: parquet::arrow::arrow_reader::ParquetRecordBatchReader,
 }
 
+/// One batch of IMU columns (Arrow arrays: no copy out of the decoded pages).
 pub struct ImuBatch {
-    pub t_ns: Vec<i64>,
-    pub dtheta: [Vec<f64>; 3],
-    pub dv: [Vec<f64>; 3],
-    pub flags: Vec<u32>,
+    pub t_ns: Int64Array,
+    pub dtheta: [Float64Array; 3],
+    pub dv: [Float64Array; 3],
+    pub flags: UInt32Array,
 }
 
 impl ImuReader {
@@ -216,11 +220,11 @@ impl ImuReader {
         let bad = |what: String| ReplayError::Input { path: self.path.display().to_string(), what };
         let Some(b) = self.inner.next() else { return Ok(None) };
         let b = b.map_err(|e| bad(e.to_string()))?;
-        let f64s = |n: &str| -> Result<Vec<f64>, ReplayError> {
+        let f64s = |n: &str| -> Result<Float64Array, ReplayError> {
             let c = b.column_by_name(n).ok_or_else(|| bad(format!("column {n} missing")))?;
             let a =
                 c.as_any().downcast_ref::<Float64Array>().ok_or_else(|| bad(format!("column {n} is not float64")))?;
-            Ok(a.values().to_vec())
+            Ok(a.clone())
         };
         let t = b
             .column_by_name("t_ns")
@@ -231,10 +235,10 @@ impl ImuReader {
             .and_then(|c| c.as_any().downcast_ref::<UInt32Array>())
             .ok_or_else(|| bad("qc_flags is not uint32".into()))?;
         Ok(Some(ImuBatch {
-            t_ns: t.values().to_vec(),
+            t_ns: t.clone(),
             dtheta: [f64s("dtheta_x_rad")?, f64s("dtheta_y_rad")?, f64s("dtheta_z_rad")?],
             dv: [f64s("dv_x_mps")?, f64s("dv_y_mps")?, f64s("dv_z_mps")?],
-            flags: fl.values().to_vec(),
+            flags: fl.clone(),
         }))
     }
 }
@@ -308,14 +312,68 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
     }
     let input = dataset.join(format!("imu_{sys}.parquet"));
     let (time_scale, meta) = dataset_meta(dataset);
-    let mut rd = ImuReader::open(&input)?;
+    let from_ref;
+    let init = if cfg.initial.source == InitialSource::Reference {
+        from_ref = reference_initial(dataset, &cfg.initial)?;
+        &from_ref
+    } else {
+        &cfg.initial
+    };
+    let rd = ImuReader::open(&input)?;
+    // Parquet decoding and the input's sha256 run on other threads, overlapping the
+    // mechanization (BENCHMARKS.md has the figures).
+    std::thread::scope(|sc| {
+        let hasher = sc.spawn(|| {
+            dataset::file_sha256(&input)
+                .map(|x| x.1)
+                .map_err(|e| ReplayError::Input { path: input.display().to_string(), what: format!("hashing: {e}") })
+        });
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<ImuBatch, ReplayError>>(2);
+        sc.spawn(move || {
+            let mut rd = rd;
+            loop {
+                match rd.next_batch() {
+                    Ok(Some(b)) => {
+                        if tx.send(Ok(b)).is_err() {
+                            return;
+                        }
+                    }
+                    Ok(None) => return,
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        return;
+                    }
+                }
+            }
+        });
+        let r = integrate(&input, init, cfg, &rx, NavSink::create(out, time_scale)?);
+        drop(rx);
+        let sha = hasher.join().map_err(|_| ReplayError::Config("hashing thread panicked".into()))??;
+        let (m, sink, stats) = r?;
+        finish(&input, cfg, sys, time_scale, &meta, m, sink, stats, sha)
+    })
+}
+
+/// Counters of one replay pass.
+struct PassStats {
+    read: u64,
+    dups: u64,
+    first_t: Option<i64>,
+    last_t: Option<i64>,
+}
+
+fn integrate(
+    input: &Path,
+    init: &InitialState,
+    cfg: &ReplayConfig,
+    rx: &std::sync::mpsc::Receiver<Result<ImuBatch, ReplayError>>,
+    mut sink: NavSink,
+) -> Result<(Mechanizer, NavSink, PassStats), ReplayError> {
     let mech = cfg.mech();
     let comp = Compensator::new(&cfg.calibration);
     let period = (cfg.output.period_s * 1e9).round() as i64;
     let phase = (cfg.output.phase_s * 1e9).round() as i64;
     let at_epoch = |t: i64| period == 0 || (t - phase).rem_euclid(period) == 0;
-    let mut sink = NavSink::create(out, time_scale)?;
-    let init = &cfg.initial;
     let (lat0, lon0) = (init.lat_deg.to_radians(), init.lon_deg.to_radians());
     let mut m: Option<Mechanizer> = None;
     let mut prev_t: Option<i64> = None;
@@ -324,11 +382,15 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
     // Coarse alignment accumulators.
     let (mut sum_f, mut sum_w, mut sum_t) = (Vector3::zeros(), Vector3::zeros(), 0.0f64);
     let mut align_start = init.t_ns;
-    while let Some(b) = rd.next_batch()? {
-        for i in 0..b.t_ns.len() {
-            let t = b.t_ns[i];
+    for b in rx.iter() {
+        let b = b?;
+        let (tv, fl) = (b.t_ns.values(), b.flags.values());
+        let (gx, gy, gz) = (b.dtheta[0].values(), b.dtheta[1].values(), b.dtheta[2].values());
+        let (ax, ay, az) = (b.dv[0].values(), b.dv[1].values(), b.dv[2].values());
+        for i in 0..tv.len() {
+            let t = tv[i];
             read += 1;
-            if b.flags[i] & flags::DUPLICATE != 0 {
+            if fl[i] & flags::DUPLICATE != 0 {
                 dups += 1;
                 continue;
             }
@@ -339,8 +401,7 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
             prev_t = Some(t);
             first_t.get_or_insert(t);
             last_t = Some(t);
-            let (dth, dv) =
-                comp.apply([b.dtheta[0][i], b.dtheta[1][i], b.dtheta[2][i]], [b.dv[0][i], b.dv[1][i], b.dv[2][i]], dt);
+            let (dth, dv) = comp.apply([gx[i], gy[i], gz[i]], [ax[i], ay[i], az[i]], dt);
             match m.as_mut() {
                 Some(m) => {
                     m.step(t, dth, dv)?;
@@ -349,12 +410,16 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
                     }
                 }
                 None => match init.source {
-                    InitialSource::Explicit => {
+                    InitialSource::Explicit | InitialSource::Reference => {
                         let t0 = init.t_ns.unwrap_or(t);
                         if t < t0 {
                             continue;
                         }
-                        if t > t0 {
+                        // The state may also be given one interval before the table's first sample
+                        // (that sample's interval then starts at t0); anything else would split
+                        // a sample's interval.
+                        let first_sample_follows = read - dups == 1 && t - t0 <= mech.max_dt_ns;
+                        if t > t0 && !first_sample_follows {
                             return Err(ReplayError::Config(format!(
                                 "replay.initial.t_ns = {t0} is not a sample time of {} (next sample at {t})",
                                 input.display()
@@ -373,11 +438,16 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
                             ),
                         };
                         let mut mm = Mechanizer::new(mech, pva);
-                        if dt > 0.0 {
-                            mm.seed(dth, dv, dt);
-                        }
                         if at_epoch(t0) {
                             sink.push(NavRow::of(&mm.pva))?;
+                        }
+                        if t > t0 {
+                            mm.step(t, dth, dv)?;
+                            if at_epoch(t) {
+                                sink.push(NavRow::of(&mm.pva))?;
+                            }
+                        } else if dt > 0.0 {
+                            mm.seed(dth, dv, dt);
                         }
                         m = Some(mm);
                     }
@@ -412,6 +482,21 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
     let Some(m) = m else {
         return Err(ReplayError::Config(format!("{}: no sample at or after the initial time", input.display())));
     };
+    Ok((m, sink, PassStats { read, dups, first_t, last_t }))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    input: &Path,
+    cfg: &ReplayConfig,
+    sys: &str,
+    time_scale: TimeScale,
+    meta: &serde_json::Value,
+    m: Mechanizer,
+    sink: NavSink,
+    st: PassStats,
+    sha256: String,
+) -> Result<ReplayReport, ReplayError> {
     let prov = serde_json::json!({
         "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
         "producer": "rinspipe",
@@ -425,22 +510,68 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
             "attitude": "of the mechanized IMU frame (right-forward-up) w.r.t. local level; aerospace ZYX Euler angles, heading clockwise from true north",
         },
         "units": NAV_TABLE.columns.iter().filter(|c| !c.unit.is_empty()).map(|c| (c.name.to_string(), serde_json::Value::from(c.unit))).collect::<serde_json::Map<_, _>>(),
-        "inputs": [{"path": input.display().to_string(), "sha256": dataset::file_sha256(&input).map(|x| x.1).unwrap_or_default()}],
+        "inputs": [{"path": input.display().to_string(), "sha256": sha256}],
         "dataset_inputs": meta["inputs"].as_array().map(|a| a.iter().map(|i| serde_json::json!({"path": i["path"], "sha256": i["sha256"]})).collect::<Vec<_>>()),
         "config": serde_json::to_value(cfg).unwrap_or_default(),
         "samples_integrated": m.steps,
-        "duplicates_skipped": dups,
+        "duplicates_skipped": st.dups,
     });
     let output = sink.finish(serde_json::to_string(&prov).unwrap_or_default())?;
     Ok(ReplayReport {
         input: input.display().to_string(),
-        samples_read: read,
+        samples_read: st.read,
         samples_integrated: m.steps,
-        duplicates_skipped: dups,
-        first_t_ns: first_t,
-        last_t_ns: last_t,
+        duplicates_skipped: st.dups,
+        first_t_ns: st.first_t,
+        last_t_ns: st.last_t,
         output,
     })
+}
+
+/// The initial state from the first usable reference fix at or after `init.t_ns`.
+fn reference_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, ReplayError> {
+    let path = dataset.join("reference.parquet");
+    let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
+    let f = std::fs::File::open(&path)
+        .map_err(|e| bad(format!("{e} (replay.initial.source = \"reference\" needs the reference table)")))?;
+    let rd = ParquetRecordBatchReaderBuilder::try_new(f)
+        .map_err(|e| bad(e.to_string()))?
+        .build()
+        .map_err(|e| bad(e.to_string()))?;
+    for b in rd {
+        let b = b.map_err(|e| bad(e.to_string()))?;
+        let col = |n: &str| -> Result<Float64Array, ReplayError> {
+            b.column_by_name(n)
+                .and_then(|c| c.as_any().downcast_ref::<Float64Array>().cloned())
+                .ok_or_else(|| bad(format!("column {n} missing")))
+        };
+        let t = b
+            .column_by_name("t_ns")
+            .and_then(|c| c.as_any().downcast_ref::<Int64Array>().cloned())
+            .ok_or_else(|| bad("t_ns missing".into()))?;
+        let (lat, lon, h) = (col("lat_deg")?, col("lon_deg")?, col("height_m")?);
+        let (ve, vn, vu) = (col("v_east_mps")?, col("v_north_mps")?, col("v_up_mps")?);
+        let (r, p, y) = (col("roll_deg")?, col("pitch_deg")?, col("heading_deg")?);
+        for i in 0..b.num_rows() {
+            if init.t_ns.is_some_and(|t0| t.value(i) < t0) || r.is_null(i) || p.is_null(i) || y.is_null(i) {
+                continue;
+            }
+            let v = |a: &Float64Array| if a.is_null(i) { 0.0 } else { a.value(i) };
+            return Ok(InitialState {
+                source: InitialSource::Reference,
+                t_ns: Some(t.value(i)),
+                lat_deg: lat.value(i),
+                lon_deg: lon.value(i),
+                height_m: h.value(i),
+                v_enu_mps: [v(&ve), v(&vn), v(&vu)],
+                roll_deg: r.value(i),
+                pitch_deg: p.value(i),
+                heading_deg: y.value(i),
+                align_window_s: init.align_window_s,
+            });
+        }
+    }
+    Err(bad(format!("no fix with attitude at or after t_ns {:?}", init.t_ns)))
 }
 
 /// Initial attitude quaternion of a config (for tests and callers).

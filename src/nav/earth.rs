@@ -144,6 +144,10 @@ pub struct EarthAt {
     pub omega_en_n: [f64; 3],
     /// Gravity magnitude, m/s² (the vector is [0, 0, −g] in ENU).
     pub g: f64,
+    /// 1/(R_M + h), 1/(R_N + h), 1/cos L: the mechanization multiplies instead of dividing.
+    pub inv_rm_h: f64,
+    pub inv_rn_h: f64,
+    pub inv_cos_lat: f64,
 }
 
 impl EarthModel {
@@ -167,21 +171,40 @@ impl EarthModel {
     }
 
     /// Radii, Earth and transport rates and gravity at `lat` (rad), `h` (m), `v_enu` (m/s).
+    /// One sin/cos, one square root and four divisions: this runs once per sample.
     #[inline]
     pub fn at(&self, lat: f64, h: f64, v_enu: &[f64; 3]) -> EarthAt {
         let (sin_lat, cos_lat) = lat.sin_cos();
-        let (rm, rn) = self.radii(sin_lat);
+        let s2 = sin_lat * sin_lat;
+        let isq = 1.0 / (1.0 - self.e2 * s2).sqrt();
+        let rn = self.a_m * isq;
+        let rm = self.a_m * (1.0 - self.e2) * isq * isq * isq;
         let (rm_h, rn_h) = (rm + h, rn + h);
+        let (inv_rm_h, inv_rn_h, inv_cos_lat) = (1.0 / rm_h, 1.0 / rn_h, 1.0 / cos_lat);
         let w = self.omega_ie_radps;
-        let ve_rn = v_enu[0] / rn_h;
+        let ve_rn = v_enu[0] * inv_rn_h;
+        let g = match self.gravity {
+            // Somigliana's denominator is the same √(1 − e²sin²L) (when the ellipsoid is WGS-84).
+            GravityModel::Wgs84 if self.e2 == WGS84_E2 => {
+                let a = WGS84_A_M;
+                WGS84_GAMMA_E_MPS2
+                    * (1.0 + WGS84_SOMIGLIANA_K * s2)
+                    * isq
+                    * (1.0 - 2.0 / a * (1.0 + WGS84_F + WGS84_M - 2.0 * WGS84_F * s2) * h + 3.0 / (a * a) * h * h)
+            }
+            other => other.gravity_sc(sin_lat, cos_lat, h),
+        };
         EarthAt {
             rm_h,
             rn_h,
             sin_lat,
             cos_lat,
             omega_ie_n: [0.0, w * cos_lat, w * sin_lat],
-            omega_en_n: [-v_enu[1] / rm_h, ve_rn, ve_rn * sin_lat / cos_lat],
-            g: self.gravity.gravity_sc(sin_lat, cos_lat, h),
+            omega_en_n: [-v_enu[1] * inv_rm_h, ve_rn, ve_rn * sin_lat * inv_cos_lat],
+            g,
+            inv_rm_h,
+            inv_rn_h,
+            inv_cos_lat,
         }
     }
 }
@@ -229,6 +252,9 @@ mod tests {
         assert!((rn - WGS84_A_M).abs() < 1e-6);
         assert!((rm - WGS84_A_M * (1.0 - WGS84_E2)).abs() < 1e-6);
         let at = e.at(30f64.to_radians(), 0.0, &[10.0, 0.0, 0.0]);
+        assert!((at.g - normal_gravity_somigliana(30f64.to_radians(), 0.0)).abs() < 1e-14);
+        let at100 = e.at(30f64.to_radians(), 100.0, &[0.0; 3]);
+        assert!((at100.g - normal_gravity_somigliana(30f64.to_radians(), 100.0)).abs() < 1e-14);
         assert!((at.omega_ie_n[2] - WGS84_OMEGA_IE_RADPS * 0.5).abs() < 1e-15);
         assert!((at.omega_en_n[1] - 10.0 / at.rn_h).abs() < 1e-18);
     }

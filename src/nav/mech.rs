@@ -104,16 +104,16 @@ pub struct Mechanizer {
     prev: Option<([f64; 3], [f64; 3], f64)>,
     /// Last navigation-frame acceleration, for the midpoint extrapolation.
     acc_n: [f64; 3],
-    /// Meridian radius + h at the last midpoint.
-    rm_h: f64,
+    /// 1/(meridian radius + h) at the last midpoint.
+    inv_rm_h: f64,
     /// Steps taken.
     pub steps: u64,
 }
 
 impl Mechanizer {
     pub fn new(cfg: MechConfig, pva: Pva) -> Self {
-        let rm_h = cfg.earth.at(pva.lat, pva.h, &[0.0; 3]).rm_h;
-        Self { cfg, pva, prev: None, acc_n: [0.0; 3], rm_h, steps: 0 }
+        let inv_rm_h = cfg.earth.at(pva.lat, pva.h, &[0.0; 3]).inv_rm_h;
+        Self { cfg, pva, prev: None, acc_n: [0.0; 3], inv_rm_h, steps: 0 }
     }
 
     /// Uses a sample only as the "previous" of the next one (the sample at the initial time:
@@ -154,7 +154,7 @@ impl Mechanizer {
         let v_mid = [v[0] + 0.5 * t * self.acc_n[0], v[1] + 0.5 * t * self.acc_n[1], v[2] + 0.5 * t * self.acc_n[2]];
         // The meridian radius of the previous step's midpoint is close enough for a half-step
         // extrapolation (it changes by < 1e-9 relative per step).
-        let lat_mid = p.lat + 0.5 * t * v_mid[1] / self.rm_h;
+        let lat_mid = p.lat + 0.5 * t * v_mid[1] * self.inv_rm_h;
         let h_mid = p.h + 0.5 * t * v_mid[2];
         let e: EarthAt = self.cfg.earth.at(lat_mid, h_mid, &v_mid);
         let w_in =
@@ -163,6 +163,7 @@ impl Mechanizer {
 
         // Two-interval coefficient (1/12 for uniform sampling).
         let (pth, pdv, c) = match (self.prev, self.cfg.coning) {
+            (Some((pth, pdv, t1)), Coning::OnePlusPrevious) if t1 == t => (pth, pdv, 1.0 / 12.0),
             (Some((pth, pdv, t1)), Coning::OnePlusPrevious) if t1 > 0.0 => (pth, pdv, t * t / (6.0 * t1 * (t1 + t))),
             _ => ([0.0; 3], [0.0; 3], 0.0),
         };
@@ -191,13 +192,14 @@ impl Mechanizer {
             f_n[2] - 0.5 * zf[2] + (-e.g - cor[2]) * t,
         ];
         let v_new = [v[0] + dv_n[0], v[1] + dv_n[1], v[2] + dv_n[2]];
-        self.rm_h = e.rm_h;
-        self.acc_n = [dv_n[0] / t, dv_n[1] / t, dv_n[2] / t];
+        self.inv_rm_h = e.inv_rm_h;
+        let inv_t = 1.0 / t;
+        self.acc_n = [dv_n[0] * inv_t, dv_n[1] * inv_t, dv_n[2] * inv_t];
 
         // 3. Position (trapezoidal velocity, radii at the midpoint).
         let mut v_new = v_new;
-        p.lat += 0.5 * t * (v[1] + v_new[1]) / e.rm_h;
-        p.lon += 0.5 * t * (v[0] + v_new[0]) / (e.rn_h * e.cos_lat);
+        p.lat += 0.5 * t * (v[1] + v_new[1]) * e.inv_rm_h;
+        p.lon += 0.5 * t * (v[0] + v_new[0]) * e.inv_rn_h * e.inv_cos_lat;
         match self.cfg.vertical {
             Vertical::Free => p.h += 0.5 * t * (v[2] + v_new[2]),
             Vertical::Hold { height_m } => {

@@ -8,5 +8,6 @@ mod fixtures;
 mod interop;
 mod nav_golden;
 mod psins;
+mod replay;
 mod tables;
 mod util;

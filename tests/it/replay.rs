@@ -1,0 +1,141 @@
+//! `replay` beyond the golden log: initial state from the reference table, coarse alignment,
+//! vertical damping, gaps, config errors.
+
+use std::path::{Path, PathBuf};
+
+use rinspipe::ingest::IngestOptions;
+use rinspipe::nav::mech::Vertical;
+use rinspipe::replay::{self, InitialSource, InitialState, OutputEpochs, ReplayConfig, ReplayError};
+
+use crate::fixtures;
+use crate::util::*;
+
+fn ingest(input: PathBuf) -> tempfile::TempDir {
+    let (r, d) = ingest_with(&[input], &IngestOptions::default());
+    r.unwrap();
+    d
+}
+
+fn lasergyro() -> tempfile::TempDir {
+    ingest(shared_data().join("psins-lasergyro/lasergyro.imu"))
+}
+
+fn lasergyro_cfg() -> ReplayConfig {
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/psins-lasergyro.toml"))
+        .unwrap();
+    #[derive(serde::Deserialize)]
+    struct F {
+        replay: ReplayConfig,
+    }
+    toml::from_str::<F>(&text).unwrap().replay
+}
+
+#[test]
+fn initial_state_from_the_reference_table() {
+    let d = ingest(fixtures::path("good.mcap"));
+    let cfg = ReplayConfig {
+        initial: InitialState { source: InitialSource::Reference, ..Default::default() },
+        vertical: Vertical::Hold { height_m: 0.0 },
+        output: OutputEpochs { period_s: 0.5, phase_s: 0.0 },
+        ..Default::default()
+    };
+    let out = d.path().join("nav_single_a.parquet");
+    let r = replay::run(d.path(), &cfg, &out).unwrap();
+    let refs = read_table(&d.path().join("reference.parquet"));
+    let nav = read_table(&out);
+    let t = col_i64(&nav, "t_ns");
+    assert_eq!(t[0], col_i64(&refs, "t_ns")[0], "starts at the first reference fix");
+    assert!(
+        (col_f64(&nav, "heading_deg")[0] - col_f64(&refs, "heading_deg")[0]).abs() < 1e-9,
+        "to rounding of the Euler round trip"
+    );
+    assert!((col_f64(&nav, "lat_deg")[0] - col_f64(&refs, "lat_deg")[0]).abs() < 1e-12);
+    assert!(t.windows(2).all(|w| w[1] - w[0] == 500_000_000));
+    assert_eq!(r.samples_integrated, 200, "the first fix precedes the first sample by one interval");
+    let prov = rinspipe::dataset::read_provenance(&out).unwrap().unwrap();
+    assert_eq!(prov["stage"], "replay");
+    assert_eq!(prov["mode"], "single-a");
+    assert_eq!(prov["inputs"][0]["sha256"].as_str().unwrap().len(), 64);
+}
+
+#[test]
+fn coarse_alignment_on_the_laser_gyro_log_finds_its_gyrocompass_heading() {
+    // README of the data: gyrocompass heading 88.59° over the whole record, 83.2° over the
+    // first 300 s (pulled off by the vehicle's disturbance).
+    let d = lasergyro();
+    for (window, want, tol) in [(1800.0, 88.59, 0.3), (300.0, 83.2, 1.0)] {
+        let mut cfg = lasergyro_cfg();
+        cfg.initial = InitialState {
+            source: InitialSource::CoarseAlignment,
+            align_window_s: window,
+            t_ns: Some(10_000_000),
+            ..cfg.initial
+        };
+        cfg.output = OutputEpochs { period_s: 0.0, phase_s: 0.0 };
+        let out = d.path().join(format!("align{window}.parquet"));
+        replay::run(d.path(), &cfg, &out).unwrap();
+        let nav = read_table(&out);
+        let h = col_f64(&nav, "heading_deg")[0];
+        let (r, p) = (col_f64(&nav, "roll_deg")[0], col_f64(&nav, "pitch_deg")[0]);
+        eprintln!("coarse alignment over {window} s: heading {h:.3}°, roll {r:.3}°, pitch {p:.3}°");
+        assert!((h - want).abs() < tol, "{window} s: heading {h}");
+        assert!((0.2..0.4).contains(&r) && (0.85..1.0).contains(&p), "roll {r} pitch {p}");
+    }
+}
+
+#[test]
+fn vertical_damping_holds_height_where_the_free_channel_diverges() {
+    let d = lasergyro();
+    let mut free = lasergyro_cfg();
+    free.output = OutputEpochs { period_s: 10.0, phase_s: 0.0 };
+    let mut damp = free.clone();
+    damp.vertical = Vertical::Damp { height_m: 380.0, omega_n: 0.1, xi: 0.707 };
+    replay::run(d.path(), &free, &d.path().join("free.parquet")).unwrap();
+    replay::run(d.path(), &damp, &d.path().join("damp.parquet")).unwrap();
+    let hf = *col_f64(&read_table(&d.path().join("free.parquet")), "height_m").last().unwrap();
+    let hd = col_f64(&read_table(&d.path().join("damp.parquet")), "height_m");
+    eprintln!("height after 1847 s: free {hf:.1} m, damped {:.2} m", hd.last().unwrap());
+    assert!(hf < 0.0, "the free channel diverges (the reference programs: about −590 m)");
+    assert!(
+        hd.iter().all(|h| (h - 380.0).abs() < 2.0),
+        "damped: {:?}",
+        hd.iter().map(|h| h - 380.0).fold(0.0f64, |a, b| a.max(b.abs()))
+    );
+}
+
+#[test]
+fn a_gap_stops_the_replay_with_its_time() {
+    let d = ingest(fixtures::path("gaps.mcap"));
+    let cfg = ReplayConfig { max_dt_s: 0.0075, ..Default::default() };
+    let e = replay::run(d.path(), &cfg, &d.path().join("nav.parquet")).unwrap_err();
+    assert!(matches!(e, ReplayError::Mech(rinspipe::nav::mech::MechError::Gap { dt_ns: 25_000_000, .. })), "{e}");
+    assert!(e.to_string().contains("not bridged"), "{e}");
+    assert!(!d.path().join("nav.parquet").exists(), "no partial output under the final name");
+}
+
+#[test]
+fn cli_replay_rejects_unknown_keys_and_bad_initial_times() {
+    let d = ingest(fixtures::path("good.mcap"));
+    let bin = env!("CARGO_BIN_EXE_rinspipe");
+    let cfg = d.path().join("bad.toml");
+    std::fs::write(&cfg, "[replay]\nsystem = \"a\"\ngravty = \"wgs84\"\n").unwrap();
+    let o = std::process::Command::new(bin)
+        .args(["replay", d.path().to_str().unwrap(), "--out"])
+        .arg(d.path().join("x.parquet"))
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("gravty"));
+    std::fs::write(&cfg, "[replay.initial]\nt_ns = 7\n").unwrap();
+    let o = std::process::Command::new(bin)
+        .args(["replay", d.path().to_str().unwrap(), "--out"])
+        .arg(d.path().join("y.parquet"))
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not a sample time"));
+}
