@@ -275,7 +275,7 @@ mod tests {
     #[ignore = "72 h at 200 Hz (52 M steps): run with --ignored in release"]
     fn exact_static_increments_stay_put_for_72_hours() {
         let (horiz, att) = static_run(72.0, 200.0, Vertical::Hold { height_m: 0.0 });
-        eprintln!("72 h static: horizontal {horiz:.4} m, attitude {att:.4}″");
+        eprintln!("72 h static: horizontal {horiz:.3e} m, attitude {att:.3e}″");
         assert!(horiz < 5.0, "horizontal drift {horiz} m after 72 h");
         assert!(att < 1.0, "attitude error {att}″ after 72 h");
     }

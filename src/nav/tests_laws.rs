@@ -155,3 +155,93 @@ fn coning_correction_leaves_the_known_fourth_order_drift() {
         assert!(without > 100.0 * with);
     }
 }
+
+#[test]
+fn jittered_time_stamps_keep_the_coning_accuracy() {
+    // Intervals alternating 4 ms / 6 ms (mean 5 ms): the general two-interval coefficient keeps
+    // the residual near the uniform-sampling law; without it (c = 1/12) the error is larger.
+    let (alpha, omega) = (0.01f64, std::f64::consts::TAU * 2.0);
+    let att = |t: f64| {
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), omega * t)
+            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), alpha)
+            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -omega * t)
+    };
+    let rate = |t: f64| (att(t).inverse() * Vector3::z() - Vector3::z()) * omega;
+    let inc = |a: f64, b: f64| {
+        // 64-point midpoint rule: plenty for these smooth rates.
+        let n = 64;
+        let h = (b - a) / n as f64;
+        (0..n).map(|i| rate(a + (i as f64 + 0.5) * h)).sum::<Vector3<f64>>() * h
+    };
+    let earth = EarthModel { omega_ie_radps: 0.0, ..EarthModel::default() };
+    let cfg = MechConfig {
+        earth,
+        coning: Coning::OnePlusPrevious,
+        vertical: Vertical::Hold { height_m: 0.0 },
+        max_dt_ns: 1_000_000_000,
+    };
+    let mut m =
+        Mechanizer::new(cfg, Pva { t_ns: 0, lat: 0.0, lon: 0.0, h: 0.0, v_n: Vector3::zeros(), q_nb: att(0.0) });
+    let d0 = inc(-0.006, 0.0);
+    m.seed([d0.x, d0.y, d0.z], [0.0; 3], 0.006);
+    let mut t_ns = 0i64;
+    for k in 0..4000 {
+        let dt_ns = if k % 2 == 0 { 4_000_000 } else { 6_000_000 };
+        let d = inc(t_ns as f64 * 1e-9, (t_ns + dt_ns) as f64 * 1e-9);
+        t_ns += dt_ns;
+        m.step(t_ns, [d.x, d.y, d.z], [0.0; 3]).unwrap();
+    }
+    let secs = t_ns as f64 * 1e-9;
+    let drift = (att(secs).inverse() * m.pva.q_nb).scaled_axis().norm() / secs;
+    let lam = omega * 0.005;
+    let uniform = alpha * alpha * omega * lam.powi(4) / 60.0;
+    let uncorrected = alpha * alpha * omega * lam.powi(2) / 12.0;
+    eprintln!("jittered: drift {drift:.3e} rad/s; uniform law {uniform:.3e}; uncorrected {uncorrected:.3e}");
+    assert!(drift < 5.0 * uniform, "{drift} vs {uniform}");
+    assert!(drift < uncorrected / 50.0);
+}
+
+#[test]
+fn compensation_removes_known_sensor_errors() {
+    use super::compensate::{Compensator, ImuCalibration, SensorCalibration};
+    // Exact static increments corrupted by bias, symmetric/asymmetric scale factor and
+    // installation errors; compensating with the same parameters restores the clean result.
+    let lat = 30f64.to_radians();
+    let cal = ImuCalibration {
+        gyro: SensorCalibration {
+            bias: [0.01f64.to_radians() / 3600.0, -0.02f64.to_radians() / 3600.0, 0.005f64.to_radians() / 3600.0],
+            scale: [10e-6, -10e-6, 10e-6],
+            scale_asym: [1e-6, 1e-6, 1e-6],
+            misalignment: [[0.0, 5e-5, -5e-5], [-5e-5, 0.0, 5e-5], [5e-5, -5e-5, 0.0]],
+        },
+        accel: SensorCalibration {
+            bias: [2e-4, -2e-4, 2e-4],
+            scale: [10e-6; 3],
+            scale_asym: [0.0; 3],
+            misalignment: [[0.0, 0.0, 0.0], [5e-5, 0.0, 0.0], [-5e-5, 5e-5, 0.0]],
+        },
+    };
+    let cfg = MechConfig { vertical: Vertical::Hold { height_m: 0.0 }, ..Default::default() };
+    let g = cfg.earth.gravity.gravity(lat, 0.0);
+    let q0 = q_of_euler(0.01, 0.02, 0.5);
+    let t = 0.01;
+    let w = q0.inverse() * Vector3::new(0.0, WGS84_OMEGA_IE_RADPS * lat.cos(), WGS84_OMEGA_IE_RADPS * lat.sin()) * t;
+    let f = q0.inverse() * Vector3::new(0.0, 0.0, g) * t;
+    let (dth, dv) = ([w.x, w.y, w.z], [f.x, f.y, f.z]);
+    let bad = (Compensator::corrupt(&cal.gyro, dth, t), Compensator::corrupt(&cal.accel, dv, t));
+    let comp = Compensator::new(&cal);
+    let run = |x: ([f64; 3], [f64; 3]), compensate: bool| {
+        let mut m = Mechanizer::new(cfg, Pva { t_ns: 0, lat, lon: 0.0, h: 0.0, v_n: Vector3::zeros(), q_nb: q0 });
+        let x = if compensate { comp.apply(x.0, x.1, t) } else { x };
+        m.seed(x.0, x.1, t);
+        for k in 1..=(3600 * 100) {
+            m.step(k * 10_000_000, x.0, x.1).unwrap();
+        }
+        let e = cfg.earth.at(lat, 0.0, &[0.0; 3]);
+        ((m.pva.lat - lat) * e.rm_h).hypot(m.pva.lon * e.rn_h * lat.cos())
+    };
+    let (clean, corrupted, compensated) = (run((dth, dv), false), run(bad, false), run(bad, true));
+    eprintln!("1 h static: clean {clean:.2e} m, corrupted {corrupted:.1} m, compensated {compensated:.2e} m");
+    assert!(corrupted > 100.0);
+    assert!(compensated < 0.01, "{compensated}");
+}
