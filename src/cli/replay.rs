@@ -22,7 +22,7 @@ pub struct Args {
     #[arg(long, value_parser = ["a", "b"])]
     system: Option<String>,
     /// Normal gravity formula.
-    #[arg(long, value_parser = ["wgs84", "somigliana-linear", "kf-gins", "psins"])]
+    #[arg(long, value_parser = ["wgs84", "somigliana-linear", "kf-gins", "psins", "psins2014"])]
     gravity: Option<String>,
     /// Vertical channel: free, or held at --height-m.
     #[arg(long, value_parser = ["free", "hold"])]
