@@ -143,53 +143,22 @@ impl SeriesQc {
         let steps = if dseq >= 1 { dseq as f64 } else { 1.0 };
         let err = dt as f64 - steps * nominal;
         if err.abs() > TIME_JUMP_TOLERANCE * nominal {
-            if dseq <= 1 && err > 0.0 {
-                // Counter says contiguous (or is unusable) but time skipped.
-                let m = ((dt as f64 / nominal).round() as u64).saturating_sub(1);
-                if dseq == 1 {
-                    self.counts.time_jumps += 1;
-                    f |= flags::TIME_JUMP;
-                    ev.push(
-                        event(
-                            s,
-                            "time_jump",
-                            pt,
-                            t,
-                            1,
-                            format!("Δt {dt} ns for one sequence step (nominal {} ns)", nominal as i64),
-                        )
-                        .with_value(err * 1e-9, "s"),
-                    );
-                } else if m > 0 {
+            // Counter says contiguous (or is unusable) but time skipped: a gap when the counter
+            // is unusable, else a clock jump.
+            let m = ((dt as f64 / nominal).round() as u64).saturating_sub(1);
+            if dseq < 1 && err > 0.0 {
+                if m > 0 {
                     missing = missing.max(m);
                     self.counts.time_gaps += 1;
                     f |= flags::GAP_BEFORE;
-                    ev.push(
-                        event(
-                            s,
-                            "time_gap",
-                            pt,
-                            t,
-                            m as i64,
-                            format!("Δt {dt} ns ≈ {m} missing samples (sequence counter unusable)"),
-                        )
-                        .with_value(dt as f64 * 1e-9, "s"),
-                    );
+                    let detail = format!("Δt {dt} ns ≈ {m} missing samples (sequence counter unusable)");
+                    ev.push(event(s, "time_gap", pt, t, m as i64, detail).with_value(dt as f64 * 1e-9, "s"));
                 }
             } else {
                 self.counts.time_jumps += 1;
                 f |= flags::TIME_JUMP;
-                ev.push(
-                    event(
-                        s,
-                        "time_jump",
-                        pt,
-                        t,
-                        1,
-                        format!("Δt {dt} ns for {dseq} sequence steps (nominal {} ns each)", nominal as i64),
-                    )
-                    .with_value(err * 1e-9, "s"),
-                );
+                let detail = format!("Δt {dt} ns for {dseq} sequence step(s) (nominal {} ns each)", nominal as i64);
+                ev.push(event(s, "time_jump", pt, t, 1, detail).with_value(err * 1e-9, "s"));
             }
         }
         self.counts.missing_samples += missing;
