@@ -57,8 +57,15 @@ pub fn euler_of_nav_from_body(c_nb: &Matrix3<f64>) -> (f64, f64, f64) {
     (roll, pitch, heading)
 }
 
+/// `nav_from_body` quaternion of roll, pitch, heading: q_P ⊗ q(ZYX, NED←FRD) ⊗ q_P⁻¹, where
+/// q_P is the 180° rotation about (1, 1, 0)/√2 that the axis swap P is.
 pub fn q_of_euler(roll: f64, pitch: f64, heading: f64) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_matrix(&nav_from_body_euler(roll, pitch, heading))
+    let q_ned = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading)
+        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pitch)
+        * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), roll);
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let q_p = UnitQuaternion::new_unchecked(Quaternion::new(0.0, h, h, 0.0));
+    q_p * q_ned * q_p.inverse()
 }
 
 pub fn euler_of_q(q: &UnitQuaternion<f64>) -> (f64, f64, f64) {
@@ -108,6 +115,13 @@ mod tests {
             assert!(q.angle_to(&r) < 1e-15 * n.max(1.0) + 1e-17, "{n}");
             assert!((q.norm() - 1.0).abs() < 1e-15);
         }
+    }
+
+    #[test]
+    fn quaternion_and_dcm_of_euler_agree() {
+        let q = q_of_euler(0.1, -0.2, 2.5);
+        let c = nav_from_body_euler(0.1, -0.2, 2.5);
+        assert!((q.to_rotation_matrix().into_inner() - c).norm() < 1e-14);
     }
 
     #[test]

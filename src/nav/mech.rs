@@ -122,6 +122,15 @@ impl Mechanizer {
         self.prev = Some((dtheta, dv, dt_s));
     }
 
+    /// Sets the reference height of a held or damped vertical channel (an external height
+    /// source: sea level with tide, a depth gauge, the reference channel).
+    pub fn set_reference_height(&mut self, h: f64) {
+        match &mut self.cfg.vertical {
+            Vertical::Hold { height_m } | Vertical::Damp { height_m, .. } => *height_m = h,
+            Vertical::Free => {}
+        }
+    }
+
     /// Forgets the previous sample (after a gap or a handover to another IMU that has no history).
     pub fn reset_history(&mut self) {
         self.prev = None;
@@ -146,29 +155,46 @@ impl Mechanizer {
         Ok(())
     }
 
+    /// Step quantities that do not depend on this sample's increments: the midpoint Earth
+    /// quantities and the two-interval coefficient. Shared by `step` and `inverse_step`.
     #[inline]
-    fn step_dt(&mut self, t: f64, dth: [f64; 3], dv: [f64; 3]) {
-        let p = &mut self.pva;
+    fn midpoint(&self, t: f64) -> Mid {
+        let p = &self.pva;
         let v = [p.v_n.x, p.v_n.y, p.v_n.z];
-        // 1. Earth quantities at the midpoint, extrapolated with the last acceleration.
-        let v_mid = [v[0] + 0.5 * t * self.acc_n[0], v[1] + 0.5 * t * self.acc_n[1], v[2] + 0.5 * t * self.acc_n[2]];
-        // The meridian radius of the previous step's midpoint is close enough for a half-step
+        // Earth quantities at the midpoint, extrapolated with the last acceleration. The
+        // meridian radius of the previous midpoint is close enough for the half-step
         // extrapolation (it changes by < 1e-9 relative per step).
+        let v_mid = [v[0] + 0.5 * t * self.acc_n[0], v[1] + 0.5 * t * self.acc_n[1], v[2] + 0.5 * t * self.acc_n[2]];
         let lat_mid = p.lat + 0.5 * t * v_mid[1] * self.inv_rm_h;
         let h_mid = p.h + 0.5 * t * v_mid[2];
         let e: EarthAt = self.cfg.earth.at(lat_mid, h_mid, &v_mid);
         let w_in =
             [e.omega_ie_n[0] + e.omega_en_n[0], e.omega_ie_n[1] + e.omega_en_n[1], e.omega_ie_n[2] + e.omega_en_n[2]];
         let zeta = [w_in[0] * t, w_in[1] * t, w_in[2] * t];
-
         // Two-interval coefficient (1/12 for uniform sampling).
         let (pth, pdv, c) = match (self.prev, self.cfg.coning) {
             (Some((pth, pdv, t1)), Coning::OnePlusPrevious) if t1 == t => (pth, pdv, 1.0 / 12.0),
             (Some((pth, pdv, t1)), Coning::OnePlusPrevious) if t1 > 0.0 => (pth, pdv, t * t / (6.0 * t1 * (t1 + t))),
             _ => ([0.0; 3], [0.0; 3], 0.0),
         };
+        let w2 = [
+            2.0 * e.omega_ie_n[0] + e.omega_en_n[0],
+            2.0 * e.omega_ie_n[1] + e.omega_en_n[1],
+            2.0 * e.omega_ie_n[2] + e.omega_en_n[2],
+        ];
+        let cor = cross(&w2, &v_mid);
+        // Gravity and Coriolis velocity change over the step.
+        let dv_g = [-cor[0] * t, -cor[1] * t, (-e.g - cor[2]) * t];
+        Mid { e, zeta, pth, pdv, c, dv_g }
+    }
 
-        // 2. Velocity.
+    #[inline]
+    fn step_dt(&mut self, t: f64, dth: [f64; 3], dv: [f64; 3]) {
+        let Mid { e, zeta, pth, pdv, c, dv_g } = self.midpoint(t);
+        let p = &mut self.pva;
+        let v = [p.v_n.x, p.v_n.y, p.v_n.z];
+
+        // Velocity.
         let rot = cross(&dth, &dv);
         let s1 = cross(&pth, &dv);
         let s2 = cross(&pdv, &dth);
@@ -180,23 +206,13 @@ impl Mechanizer {
         let f_n = p.q_nb * dvb;
         let f_n = [f_n.x, f_n.y, f_n.z];
         let zf = cross(&zeta, &f_n);
-        let w2 = [
-            2.0 * e.omega_ie_n[0] + e.omega_en_n[0],
-            2.0 * e.omega_ie_n[1] + e.omega_en_n[1],
-            2.0 * e.omega_ie_n[2] + e.omega_en_n[2],
-        ];
-        let cor = cross(&w2, &v_mid);
-        let dv_n = [
-            f_n[0] - 0.5 * zf[0] - cor[0] * t,
-            f_n[1] - 0.5 * zf[1] - cor[1] * t,
-            f_n[2] - 0.5 * zf[2] + (-e.g - cor[2]) * t,
-        ];
+        let dv_n = [f_n[0] - 0.5 * zf[0] + dv_g[0], f_n[1] - 0.5 * zf[1] + dv_g[1], f_n[2] - 0.5 * zf[2] + dv_g[2]];
         let v_new = [v[0] + dv_n[0], v[1] + dv_n[1], v[2] + dv_n[2]];
         self.inv_rm_h = e.inv_rm_h;
         let inv_t = 1.0 / t;
         self.acc_n = [dv_n[0] * inv_t, dv_n[1] * inv_t, dv_n[2] * inv_t];
 
-        // 3. Position (trapezoidal velocity, radii at the midpoint).
+        // Position (trapezoidal velocity, radii at the midpoint).
         let mut v_new = v_new;
         p.lat += 0.5 * t * (v[1] + v_new[1]) * e.inv_rm_h;
         p.lon += 0.5 * t * (v[0] + v_new[0]) * e.inv_rn_h * e.inv_cos_lat;
@@ -218,7 +234,7 @@ impl Mechanizer {
         }
         p.v_n = Vector3::new(v_new[0], v_new[1], v_new[2]);
 
-        // 4. Attitude.
+        // Attitude.
         let ct = cross(&pth, &dth);
         let phi = Vector3::new(dth[0] + c * ct[0], dth[1] + c * ct[1], dth[2] + c * ct[2]);
         let q_nn = rv2q(&Vector3::new(-zeta[0], -zeta[1], -zeta[2]));
@@ -228,6 +244,54 @@ impl Mechanizer {
         self.prev = Some((dth, dv, t));
         self.steps += 1;
     }
+
+    /// Inverse mechanization (in the manner of PSINS `avp2imu`): the increments that take the
+    /// current state to attitude `q_target` and velocity `v_target` at `t_ns` under exactly this
+    /// mechanization, then the step with them. Position follows from the velocities as the
+    /// mechanization integrates it, so a replay of the increments reproduces the whole state to
+    /// rounding. The vertical channel must be `Free`.
+    pub fn inverse_step(
+        &mut self,
+        t_ns: i64,
+        q_target: &UnitQuaternion<f64>,
+        v_target: &Vector3<f64>,
+    ) -> Result<([f64; 3], [f64; 3]), MechError> {
+        let dt_ns = t_ns - self.pva.t_ns;
+        if dt_ns <= 0 {
+            return Err(MechError::Backwards { t_ns, prev_ns: self.pva.t_ns });
+        }
+        let t = dt_ns as f64 * 1e-9;
+        let Mid { zeta, pth, pdv, c, dv_g, .. } = self.midpoint(t);
+        let p = &self.pva;
+        // Attitude: q_k = q(−ζ) q_{k−1} q(φ) ⇒ q(φ) = q_{k−1}⁻¹ q(ζ) q_k; φ = (I + c[pθ×]) dθ.
+        let q_nn_inv = rv2q(&Vector3::new(zeta[0], zeta[1], zeta[2]));
+        let phi = (p.q_nb.inverse() * q_nn_inv * q_target).scaled_axis();
+        let skew = |a: &[f64; 3]| nalgebra::Matrix3::new(0.0, -a[2], a[1], a[2], 0.0, -a[0], -a[1], a[0], 0.0);
+        let a_th = nalgebra::Matrix3::identity() + skew(&pth) * c;
+        let dth = a_th.lu().solve(&phi).unwrap_or(phi);
+        // Velocity: v_k − v_{k−1} − Δv_g = (I − ½[ζ×]) C_nb Δv_b.
+        let w = v_target - p.v_n - Vector3::from(dv_g);
+        let f_n = (nalgebra::Matrix3::identity() - skew(&zeta) * 0.5).lu().solve(&w).unwrap_or(w);
+        let dvb = p.q_nb.inverse() * f_n;
+        // Δv_b = (I + ½[dθ×] + c[pθ×]) dv + c pdv × dθ.
+        let dth_a = [dth.x, dth.y, dth.z];
+        let a_v = nalgebra::Matrix3::identity() + skew(&dth_a) * 0.5 + skew(&pth) * c;
+        let rhs = dvb - Vector3::from(cross(&pdv, &dth_a)) * c;
+        let dv = a_v.lu().solve(&rhs).unwrap_or(rhs);
+        let dv_a = [dv.x, dv.y, dv.z];
+        self.step(t_ns, dth_a, dv_a)?;
+        Ok((dth_a, dv_a))
+    }
+}
+
+/// See `Mechanizer::midpoint`.
+struct Mid {
+    e: EarthAt,
+    zeta: [f64; 3],
+    pth: [f64; 3],
+    pdv: [f64; 3],
+    c: f64,
+    dv_g: [f64; 3],
 }
 
 #[cfg(test)]

@@ -73,29 +73,7 @@ impl Default for DemoSpec {
     }
 }
 
-/// Position and rate of a trapezoidal move of `angle` (rad) at `rate` (rad/s) and `acc` (rad/s²),
-/// `t` seconds after its start. Returns (angle so far, rate, duration).
-pub fn trapezoid(angle: f64, rate: f64, acc: f64, t: f64) -> (f64, f64, f64) {
-    let a = angle.abs();
-    let s = angle.signum();
-    let t_acc = rate / acc;
-    let (t_acc, v_max, t_total) = if acc * t_acc * t_acc >= a {
-        let ta = (a / acc).sqrt();
-        (ta, acc * ta, 2.0 * ta)
-    } else {
-        (t_acc, rate, 2.0 * t_acc + (a - acc * t_acc * t_acc) / rate)
-    };
-    let t = t.clamp(0.0, t_total);
-    let (p, v) = if t < t_acc {
-        (0.5 * acc * t * t, acc * t)
-    } else if t < t_total - t_acc {
-        (0.5 * acc * t_acc * t_acc + v_max * (t - t_acc), v_max)
-    } else {
-        let r = t_total - t;
-        (a - 0.5 * acc * r * r, acc * r)
-    };
-    (s * p, s * v, t_total)
-}
+pub use super::schedule::trapezoid;
 
 /// Turntable angle and rate of system `k` (0 = A, 1 = B) on the joint schedule at time `t` (s).
 pub fn joint_schedule(spec: &DemoSpec, k: usize, t: f64) -> (f64, f64, bool) {
@@ -307,15 +285,6 @@ pub fn write_demo<W: Write + Seek>(w: W, spec: &DemoSpec, opts: &LogWriterOption
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn trapezoid_reaches_its_angle() {
-        let (p, v, d) = trapezoid(PI, 6f64.to_radians(), 3f64.to_radians(), 100.0);
-        assert!((p - PI).abs() < 1e-12 && v.abs() < 1e-12);
-        assert!((d - 32.0).abs() < 1e-9, "180° at 6°/s, 3°/s² takes 32 s, got {d}");
-        let (_, _, d90) = trapezoid(PI / 2.0, 6f64.to_radians(), 3f64.to_radians(), 0.0);
-        assert!((d90 - 17.0).abs() < 1e-9);
-    }
 
     #[test]
     fn joint_schedule_always_has_one_system_stopped() {

@@ -1,4 +1,8 @@
 //! Log generation. `demo` is the first-order generator behind the sample log and the ingest
-//! fixtures; the full simulator (exact increments, error model) builds on it.
+//! fixtures; `schedule` (turntable schemes), `motion` (ship truth) and `truth` (exact
+//! increments by inverse mechanization) are the simulator's core.
 
 pub mod demo;
+pub mod motion;
+pub mod schedule;
+pub mod truth;

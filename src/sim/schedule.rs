@@ -1,0 +1,247 @@
+//! Turntable schedules: a table of moves (signed angle, trapezoidal rate profile) with dwells,
+//! repeated; presets for the classic single-axis schemes and the joint slot alternation
+//! (domain.md §1.3, §2.3).
+
+use serde::{Deserialize, Serialize};
+
+/// The classic rotation schemes (sequences of moves, degrees).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// The turntable never moves.
+    #[default]
+    None,
+    /// Constant rate in one direction (reversing every `reverse_every_s` when set).
+    Continuous,
+    /// 0° / 180°: +180, −180.
+    TwoPosition,
+    /// 0°, 180°, 90°, 270° with reversal: +180, −90, +180, −270 (mean angle 135°).
+    FourPosition,
+    /// Four positions in eight orders: +180 +90 −180 −90 −180 −90 +180 +90 (net 0, mean 0).
+    EightOrder,
+    /// The eight-order sequence with each move at the start of alternate slots of `slot_s`
+    /// (system A even slots, B odd: `slot_offset`), so at every instant one system is stopped.
+    Joint,
+}
+
+impl Preset {
+    pub fn moves_deg(self) -> &'static [f64] {
+        match self {
+            Preset::None | Preset::Continuous => &[],
+            Preset::TwoPosition => &[180.0, -180.0],
+            Preset::FourPosition => &[180.0, -90.0, 180.0, -270.0],
+            Preset::EightOrder | Preset::Joint => &[180.0, 90.0, -180.0, -90.0, -180.0, -90.0, 180.0, 90.0],
+        }
+    }
+}
+
+/// Schedule parameters (a `[systems.X.turntable]` section of a scenario).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScheduleSpec {
+    pub preset: Preset,
+    /// Move rate, °/s (PSINS 1-axis demo: 180° in 30 s; domain.md §1.3: 6°/s).
+    pub rate_dps: f64,
+    /// Angular acceleration of the trapezoid, °/s².
+    pub acc_dps2: f64,
+    /// Stop after each move, s (rotation–stop presets other than `joint`).
+    pub dwell_s: f64,
+    /// Slot length, s (`joint`).
+    pub slot_s: f64,
+    /// First slot in which this system moves (`joint`: 0 for A, 1 for B).
+    pub slot_offset: u32,
+    /// Reversal period of `continuous`, s (0: never).
+    pub reverse_every_s: f64,
+    /// Encoder angle of the IMU at t = 0, °.
+    pub start_deg: f64,
+}
+
+impl Default for ScheduleSpec {
+    fn default() -> Self {
+        Self {
+            preset: Preset::None,
+            rate_dps: 6.0,
+            acc_dps2: 3.0,
+            dwell_s: 90.0,
+            slot_s: 60.0,
+            slot_offset: 0,
+            reverse_every_s: 0.0,
+            start_deg: 0.0,
+        }
+    }
+}
+
+/// Position and rate of a trapezoidal move of `angle` (rad) at `rate` (rad/s), `acc` (rad/s²),
+/// `t` s after its start: (angle so far, rate, duration).
+pub fn trapezoid(angle: f64, rate: f64, acc: f64, t: f64) -> (f64, f64, f64) {
+    let a = angle.abs();
+    let s = angle.signum();
+    let t_acc = rate / acc;
+    let (t_acc, v_max, t_total) = if acc * t_acc * t_acc >= a {
+        let ta = (a / acc).sqrt();
+        (ta, acc * ta, 2.0 * ta)
+    } else {
+        (t_acc, rate, 2.0 * t_acc + (a - acc * t_acc * t_acc) / rate)
+    };
+    let t = t.clamp(0.0, t_total);
+    let (p, v) = if t < t_acc {
+        (0.5 * acc * t * t, acc * t)
+    } else if t < t_total - t_acc {
+        (0.5 * acc * t_acc * t_acc + v_max * (t - t_acc), v_max)
+    } else {
+        let r = t_total - t;
+        (a - 0.5 * acc * r * r, acc * r)
+    };
+    (s * p, s * v, t_total)
+}
+
+/// A schedule ready to evaluate: move start times within one cycle.
+#[derive(Debug, Clone)]
+pub struct Schedule {
+    spec: ScheduleSpec,
+    moves: Vec<(f64, f64)>,
+    cycle_s: f64,
+}
+
+impl Schedule {
+    pub fn new(spec: &ScheduleSpec) -> Result<Self, String> {
+        let (rate, acc) = (spec.rate_dps.to_radians(), spec.acc_dps2.to_radians());
+        if spec.preset != Preset::None && !(rate > 0.0 && acc > 0.0) {
+            return Err(format!(
+                "turntable rate_dps and acc_dps2 must be positive (got {} and {})",
+                spec.rate_dps, spec.acc_dps2
+            ));
+        }
+        let mut moves = Vec::new();
+        let mut t = 0.0;
+        let cycle_s = match spec.preset {
+            Preset::None | Preset::Continuous => 0.0,
+            Preset::Joint => {
+                if spec.slot_s <= 0.0 {
+                    return Err("joint schedule needs slot_s > 0".into());
+                }
+                for (i, a) in spec.preset.moves_deg().iter().enumerate() {
+                    let start = (spec.slot_offset as f64 + 2.0 * i as f64) * spec.slot_s;
+                    let (_, _, d) = trapezoid(a.to_radians(), rate, acc, 0.0);
+                    if d > spec.slot_s {
+                        return Err(format!("a {a}° move takes {d:.1} s, longer than the {} s slot", spec.slot_s));
+                    }
+                    moves.push((start, a.to_radians()));
+                }
+                16.0 * spec.slot_s
+            }
+            _ => {
+                for a in spec.preset.moves_deg() {
+                    moves.push((t, a.to_radians()));
+                    t += trapezoid(a.to_radians(), rate, acc, 0.0).2 + spec.dwell_s;
+                }
+                t
+            }
+        };
+        Ok(Self { spec: spec.clone(), moves, cycle_s })
+    }
+
+    /// (angle rad, rate rad/s, moving) at `t` s.
+    pub fn at(&self, t: f64) -> (f64, f64, bool) {
+        let (rate, acc) = (self.spec.rate_dps.to_radians(), self.spec.acc_dps2.to_radians());
+        let a0 = self.spec.start_deg.to_radians();
+        match self.spec.preset {
+            Preset::None => (a0, 0.0, false),
+            Preset::Continuous => {
+                let p = self.spec.reverse_every_s;
+                if p > 0.0 {
+                    // Triangle wave: forward for p, back for p.
+                    let ph = t.rem_euclid(2.0 * p);
+                    if ph < p {
+                        (a0 + rate * ph, rate, true)
+                    } else {
+                        (a0 + rate * (2.0 * p - ph), -rate, true)
+                    }
+                } else {
+                    (a0 + rate * t, rate, true)
+                }
+            }
+            _ => {
+                let k = (t / self.cycle_s).floor();
+                let tc = t - k * self.cycle_s;
+                let mut angle = a0;
+                for &(start, a) in &self.moves {
+                    if tc < start {
+                        break;
+                    }
+                    let (p, v, d) = trapezoid(a, rate, acc, tc - start);
+                    if tc - start < d {
+                        return (angle + p, v, true);
+                    }
+                    angle += a;
+                }
+                (angle, 0.0, false)
+            }
+        }
+    }
+
+    pub fn cycle_s(&self) -> f64 {
+        self.cycle_s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trapezoid_durations() {
+        let (p, v, d) = trapezoid(std::f64::consts::PI, 6f64.to_radians(), 3f64.to_radians(), 100.0);
+        assert!((p - std::f64::consts::PI).abs() < 1e-12 && v.abs() < 1e-12);
+        assert!((d - 32.0).abs() < 1e-9, "180° at 6°/s, 3°/s² takes 32 s, got {d}");
+        assert!(
+            (trapezoid(std::f64::consts::FRAC_PI_2, 6f64.to_radians(), 3f64.to_radians(), 0.0).2 - 17.0).abs() < 1e-9
+        );
+    }
+
+    #[test]
+    fn joint_schedules_always_leave_one_system_stopped_and_close_their_cycle() {
+        let a = Schedule::new(&ScheduleSpec { preset: Preset::Joint, ..Default::default() }).unwrap();
+        let b = Schedule::new(&ScheduleSpec { preset: Preset::Joint, slot_offset: 1, ..Default::default() }).unwrap();
+        let mut t = 0.0;
+        while t < 3000.0 {
+            assert!(!(a.at(t).2 && b.at(t).2), "both moving at {t}");
+            t += 0.25;
+        }
+        assert_eq!(a.cycle_s(), 960.0);
+        assert!(a.at(959.0).0.abs() < 1e-12 && !a.at(959.0).2, "back at 0 after the cycle's eight moves");
+        // Each stop position is held for the same total time (modulation of constant biases):
+        // Σ dwell·e^{jθ} ≈ 0 over a cycle.
+        let (mut c, mut s) = (0.0, 0.0);
+        let n = 96_000;
+        for i in 0..n {
+            let (th, _, _) = a.at(i as f64 * 0.01);
+            c += th.cos();
+            s += th.sin();
+        }
+        assert!((c / n as f64).abs() < 0.01 && (s / n as f64).abs() < 0.01, "{c} {s}");
+    }
+
+    #[test]
+    fn rotation_stop_presets_visit_their_positions() {
+        let s =
+            Schedule::new(&ScheduleSpec { preset: Preset::FourPosition, dwell_s: 10.0, ..Default::default() }).unwrap();
+        let mut stops = Vec::new();
+        let mut t = 0.0;
+        let mut was_moving = false;
+        while t < s.cycle_s() {
+            let (a, _, m) = s.at(t);
+            if was_moving && !m {
+                stops.push(a.to_degrees().round() as i64);
+            }
+            was_moving = m;
+            t += 0.05;
+        }
+        assert_eq!(stops, [180, 90, 270, 0]);
+        let c =
+            Schedule::new(&ScheduleSpec { preset: Preset::Continuous, reverse_every_s: 60.0, ..Default::default() })
+                .unwrap();
+        assert!((c.at(30.0).0.to_degrees() - 180.0).abs() < 1e-9 && (c.at(90.0).0.to_degrees() - 180.0).abs() < 1e-9);
+        assert!(Schedule::new(&ScheduleSpec { preset: Preset::Joint, slot_s: 20.0, ..Default::default() }).is_err());
+    }
+}

@@ -1,0 +1,179 @@
+//! Exact increments from truth: each IMU's attitude (ship attitude × mounting × turntable
+//! angle) and velocity (ship velocity + lever-arm motion) at its sample epochs, turned into
+//! the increments that our mechanization integrates back into exactly that truth (inverse
+//! mechanization, in the manner of PSINS `avp2imu`). Position follows from the velocities.
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use super::motion::MotionSpec;
+use super::schedule::Schedule;
+use crate::nav::earth::EarthModel;
+use crate::nav::mech::{MechConfig, MechError, Mechanizer, Pva, Vertical};
+
+/// Generator of one IMU's exact increments.
+pub struct ImuTruth {
+    motion: MotionSpec,
+    lever_b: Vector3<f64>,
+    /// body ← turntable base (small mounting rotation).
+    mount: UnitQuaternion<f64>,
+    schedule: Option<Schedule>,
+    /// True time of the generator's state, s.
+    mech: Mechanizer,
+}
+
+impl ImuTruth {
+    /// `lat`, `lon` (rad), `h` of the ship reference point at t = 0 (true time 0 ↔ `t0_ns`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        earth: EarthModel,
+        motion: MotionSpec,
+        lat: f64,
+        lon: f64,
+        h: f64,
+        t0_ns: i64,
+        lever_b: Vector3<f64>,
+        mount: UnitQuaternion<f64>,
+        schedule: Option<Schedule>,
+    ) -> Self {
+        let mut me = Self {
+            motion,
+            lever_b,
+            mount,
+            schedule,
+            mech: Mechanizer::new(
+                MechConfig { earth, vertical: Vertical::Free, max_dt_ns: i64::MAX, ..Default::default() },
+                Pva { t_ns: t0_ns, lat, lon, h, v_n: Vector3::zeros(), q_nb: UnitQuaternion::identity() },
+            ),
+        };
+        // The IMU's own position: the reference point plus the rotated lever arm.
+        let (q, _) = motion.at(0.0);
+        let d = q * lever_b;
+        let e = earth.at(lat, h, &[0.0; 3]);
+        let q0 = me.attitude(0.0);
+        let p = &mut me.mech.pva;
+        p.lat += d.y * e.inv_rm_h;
+        p.lon += d.x * e.inv_rn_h * e.inv_cos_lat;
+        p.h += d.z;
+        p.v_n = motion.velocity_of(0.0, &lever_b);
+        p.q_nb = q0;
+        me
+    }
+
+    /// `nav_from_imu` at true time `t` s.
+    pub fn attitude(&self, t: f64) -> UnitQuaternion<f64> {
+        let (q, _) = self.motion.at(t);
+        let theta = self.schedule.as_ref().map(|s| s.at(t).0).unwrap_or(0.0);
+        q * self.mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta)
+    }
+
+    /// Turntable (angle, rate, moving) at `t` s.
+    pub fn turntable(&self, t: f64) -> (f64, f64, bool) {
+        self.schedule.as_ref().map(|s| s.at(t)).unwrap_or((0.0, 0.0, false))
+    }
+
+    /// The state (truth) the generator is at.
+    pub fn pva(&self) -> &Pva {
+        &self.mech.pva
+    }
+
+    /// Exact increments over (previous epoch, `t_ns`] (`t_ns` on the true time line of `t0_ns`).
+    pub fn next(&mut self, t_ns: i64, t0_ns: i64) -> Result<([f64; 3], [f64; 3]), MechError> {
+        let t = (t_ns - t0_ns) as f64 * 1e-9;
+        let q = self.attitude(t);
+        let v = self.motion.velocity_of(t, &self.lever_b);
+        self.mech.inverse_step(t_ns, &q, &v)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::motion::{Sway, Wave};
+    use crate::sim::schedule::{Preset, ScheduleSpec};
+
+    fn sailing() -> MotionSpec {
+        let w = |a: f64, p: f64| Wave { amplitude: a, period_s: p, phase_deg: 0.0 };
+        MotionSpec {
+            speed_kn: 10.0,
+            heading_deg: 45.0,
+            sway: Sway { roll: w(5.0, 10.0), pitch: w(3.0, 8.0), yaw: w(2.0, 12.0), heave: w(0.5, 8.0) },
+        }
+    }
+
+    /// Perfect sensors, sailing with sway, joint schedule: a replay reproduces the truth.
+    fn perfect_replay(seconds: f64, lever: Vector3<f64>, slot_offset: u32) -> (f64, f64) {
+        let earth = EarthModel::default();
+        let (lat, lon) = (30f64.to_radians(), 114f64.to_radians());
+        let sched = Schedule::new(&ScheduleSpec { preset: Preset::Joint, slot_offset, ..Default::default() }).unwrap();
+        let t0 = 1_000_000_000i64;
+        let mut g = ImuTruth::new(earth, sailing(), lat, lon, 0.0, t0, lever, UnitQuaternion::identity(), Some(sched));
+        let init = *g.pva();
+        // The replay: the same mechanization from the true initial state, vertical channel damped
+        // to the true height (an external height reference; a free channel amplifies rounding
+        // by e^(t/570 s) and would overflow in 72 h).
+        let cfg = MechConfig {
+            earth,
+            vertical: Vertical::Damp { height_m: 0.0, omega_n: 0.1, xi: 0.707 },
+            max_dt_ns: 10_000_000,
+            ..Default::default()
+        };
+        let mut m = Mechanizer::new(cfg, init);
+        let dt = 5_000_000i64;
+        let n = (seconds * 200.0) as i64;
+        let (mut max_h, mut max_a) = (0.0f64, 0.0f64);
+        for k in 1..=n {
+            let t = t0 + k * dt;
+            let h_prev = g.pva().h;
+            let (dth, dv) = g.next(t, t0).unwrap();
+            m.set_reference_height(0.5 * (h_prev + g.pva().h));
+            m.step(t, dth, dv).unwrap();
+            if k % 200 == 0 {
+                let truth = g.pva();
+                let e = earth.at(truth.lat, 0.0, &[0.0; 3]);
+                let hor = ((m.pva.lat - truth.lat) * e.rm_h).hypot((m.pva.lon - truth.lon) * e.rn_h * e.cos_lat);
+                // Against the analytic attitude, not only the generator's state.
+                let att = m.pva.q_nb.angle_to(&g.attitude((t - t0) as f64 * 1e-9)).to_degrees() * 3600.0;
+                max_h = max_h.max(hor);
+                max_a = max_a.max(att);
+            }
+        }
+        (max_h, max_a)
+    }
+
+    #[test]
+    fn perfect_sensors_sailing_with_sway_replay_to_the_truth() {
+        for (lever, off) in [(Vector3::zeros(), 0), (Vector3::new(2.0, -3.0, 0.5), 1)] {
+            let (h, a) = perfect_replay(300.0, lever, off);
+            eprintln!("5 min sailing, lever {lever:?}: max horizontal {h:.2e} m, max attitude {a:.2e}″");
+            assert!(h < 0.01 && a < 0.01, "{h} m {a}″");
+        }
+    }
+
+    #[test]
+    #[ignore = "72 h at 200 Hz (52 M samples): run with --ignored in release"]
+    fn perfect_sensors_sailing_72_hours() {
+        let (h, a) = perfect_replay(72.0 * 3600.0, Vector3::new(2.0, -3.0, 0.5), 1);
+        eprintln!("72 h sailing: max horizontal {h:.3e} m, max attitude {a:.3e}″");
+        assert!(h < 5.0 && a < 1.0, "{h} m {a}″");
+    }
+
+    #[test]
+    fn the_truth_ship_moves_at_its_speed_and_course() {
+        let earth = EarthModel::default();
+        let (lat, lon) = (30f64.to_radians(), 114f64.to_radians());
+        let t0 = 0i64;
+        let mut g =
+            ImuTruth::new(earth, sailing(), lat, lon, 0.0, t0, Vector3::zeros(), UnitQuaternion::identity(), None);
+        for k in 1..=(3600 * 100) {
+            g.next(k * 10_000_000, t0).unwrap();
+        }
+        let p = g.pva();
+        let e = earth.at(lat, 0.0, &[0.0; 3]);
+        let (dn, de) = ((p.lat - lat) * e.rm_h, (p.lon - lon) * e.rn_h * e.cos_lat);
+        let dist = dn.hypot(de) / 1852.0;
+        let course = de.atan2(dn).to_degrees();
+        assert!((dist - 10.0).abs() < 0.01, "10 kn for an hour: {dist} n mile");
+        assert!((course - 45.0).abs() < 0.05, "course {course}");
+        assert!(p.h.abs() < 0.6, "heave only: {}", p.h);
+    }
+}
