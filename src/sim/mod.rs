@@ -3,6 +3,7 @@
 //! increments by inverse mechanization) are the simulator's core.
 
 pub mod demo;
+pub mod errors;
 pub mod motion;
 pub mod schedule;
 pub mod truth;
