@@ -136,6 +136,8 @@ impl Triad {
         }
     }
 
+    // One index walks four per-axis arrays (output, Markov state, quantization residual).
+    #[allow(clippy::needless_range_loop)]
     fn apply(&mut self, x: [f64; 3], dt: f64, rng: &mut Rng) -> ([f64; 3], bool) {
         if self.identity {
             return (x, false);
