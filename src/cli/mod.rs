@@ -6,6 +6,7 @@ mod ingest;
 mod inspect;
 mod progress;
 mod replay;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 
@@ -47,6 +48,9 @@ enum Cmd {
     /// Strapdown mechanization of one system's IMU table of a dataset (pure inertial).
     #[command(after_help = AFTER_HELP)]
     Replay(Box<replay::Args>),
+    /// Write a dual-RINS MCAP log with exact truth from a scenario (motion, turntables, sensor errors).
+    #[command(after_help = AFTER_HELP)]
+    Simulate(simulate::Args),
 }
 
 /// A failure with its exit code.
@@ -93,6 +97,7 @@ pub fn main() -> i32 {
         Cmd::Ingest(a) => ingest::run(*a, &common),
         Cmd::Inspect(a) => inspect::run(a),
         Cmd::Replay(a) => replay::run(*a, common.quiet),
+        Cmd::Simulate(a) => simulate::run(a, common.quiet),
     };
     match r {
         Ok(code) => code,

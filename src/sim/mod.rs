@@ -5,5 +5,6 @@
 pub mod demo;
 pub mod errors;
 pub mod motion;
+pub mod scenario;
 pub mod schedule;
 pub mod truth;

@@ -106,7 +106,7 @@ pub struct Schedule {
 impl Schedule {
     pub fn new(spec: &ScheduleSpec) -> Result<Self, String> {
         let (rate, acc) = (spec.rate_dps.to_radians(), spec.acc_dps2.to_radians());
-        if spec.preset != Preset::None && !(rate > 0.0 && acc > 0.0) {
+        if spec.preset != Preset::None && (rate.is_nan() || acc.is_nan() || rate <= 0.0 || acc <= 0.0) {
             return Err(format!(
                 "turntable rate_dps and acc_dps2 must be positive (got {} and {})",
                 spec.rate_dps, spec.acc_dps2

@@ -9,5 +9,6 @@ mod interop;
 mod nav_golden;
 mod psins;
 mod replay;
+mod simulate;
 mod tables;
 mod util;

@@ -1,0 +1,66 @@
+//! `rinspipe simulate SCENARIO.toml --out LOG.mcap`
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use rinspipe::dataset::atomic::AtomicFile;
+use rinspipe::sim::scenario::{simulate, Scenario, SimError};
+
+use super::{usage, Failure, EXIT_OK};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Scenario file (TOML).
+    scenario: PathBuf,
+    /// Output MCAP log.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Override the scenario's duration, s.
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// What to do when the output exists.
+    #[arg(long, value_parser = ["error", "skip", "overwrite"], default_value = "error")]
+    if_exists: String,
+}
+
+pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
+    let text = std::fs::read_to_string(&a.scenario).with_context(|| format!("reading {}", a.scenario.display()))?;
+    let mut s = Scenario::from_toml(&text).map_err(|e| usage(format!("{}: {e}", a.scenario.display())))?;
+    if let Some(seed) = a.seed {
+        s.seed = seed;
+    }
+    if let Some(d) = a.duration_s {
+        s.duration_s = d;
+    }
+    if a.out.exists() {
+        match a.if_exists.as_str() {
+            "skip" => return Ok(EXIT_OK),
+            "overwrite" => {}
+            _ => return Err(usage(format!("{} exists; pass --if-exists overwrite or skip", a.out.display()))),
+        }
+    }
+    let started = std::time::Instant::now();
+    let mut f = AtomicFile::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let (w, report) = simulate(&s, std::io::BufWriter::with_capacity(1 << 20, f.file_mut())).map_err(|e| match e {
+        SimError::Scenario(m) => usage(m),
+        other => Failure::from(other),
+    })?;
+    w.into_inner().map_err(|e| anyhow::anyhow!("writing {}: {}", a.out.display(), e.error()))?;
+    f.commit().with_context(|| format!("writing {}", a.out.display()))?;
+    if !quiet {
+        let wall = started.elapsed().as_secs_f64();
+        eprintln!(
+            "simulate {}: {} messages ({:?} IMU samples, dropped {:?}, duplicated {:?}) in {wall:.2} s → {}",
+            s.name,
+            report.messages,
+            report.imu_samples,
+            report.dropped,
+            report.duplicated,
+            a.out.display()
+        );
+    }
+    Ok(EXIT_OK)
+}

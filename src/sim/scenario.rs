@@ -1,0 +1,435 @@
+//! Scenarios (`rinspipe simulate SCENARIO.toml`) and the log generator: two IMUs with exact
+//! increments from the truth, their error models, turntables, the two-system geometry (lever
+//! arms, mounting of B, clock offset and drift, sample phase, dropouts, duplicates), 1 Hz
+//! reference fixes and the truth channel, written as an MCAP log in exactly the schemas
+//! `ingest` reads. The same scenario and seed give a byte-identical log.
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::errors::{ImuErrorModel, ImuErrors, Rng};
+use super::motion::MotionSpec;
+use super::schedule::{Schedule, ScheduleSpec};
+use super::truth::ImuTruth;
+use crate::log::mcap_write::{LogCompression, LogWriter, LogWriterOptions};
+use crate::log::{Stream, System};
+use crate::nav::attitude::euler_of_q;
+use crate::nav::earth::{EarthModel, GravityModel};
+use crate::schema::messages::{imu_status, nav_status, turntable_status, ImuIncrement, NavState, TurntableAngle};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("scenario: {0}")]
+    Scenario(String),
+    #[error("writing the log: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("mechanization: {0}")]
+    Mech(#[from] crate::nav::mech::MechError),
+}
+
+/// One system of the scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SystemSpec {
+    pub turntable: ScheduleSpec,
+    pub errors: ImuErrors,
+    /// IMU position from the ship reference point, body frame (right, forward, up), m.
+    pub lever_arm_m: [f64; 3],
+    /// Small rotation of this system's base relative to the ship body, arcsec (about x, y, z).
+    pub mounting_arcsec: [f64; 3],
+    /// Sensor clock minus true time at the start, ns, and its drift, ppm.
+    pub clock_offset_ns: i64,
+    pub clock_drift_ppm: f64,
+    /// Sample epochs are offset from the true-time grid by this, ns (0 ≤ phase < interval).
+    pub phase_ns: i64,
+    /// Encoder quantum (rad; default 21 bits per turn) and white noise (arcsec).
+    pub encoder_quantum_rad: f64,
+    pub encoder_noise_arcsec: f64,
+    /// IMU samples in these windows `[start_s, length_s]` are not written (dropouts).
+    pub dropouts: Vec<[f64; 2]>,
+    /// Every n-th IMU message is written twice (0: never).
+    pub duplicate_every: u64,
+}
+
+impl Default for SystemSpec {
+    fn default() -> Self {
+        Self {
+            turntable: ScheduleSpec::default(),
+            errors: ImuErrors::default(),
+            lever_arm_m: [0.0; 3],
+            mounting_arcsec: [0.0; 3],
+            clock_offset_ns: 0,
+            clock_drift_ppm: 0.0,
+            phase_ns: 0,
+            encoder_quantum_rad: std::f64::consts::TAU / (1u64 << 21) as f64,
+            encoder_noise_arcsec: 0.0,
+            dropouts: Vec::new(),
+            duplicate_every: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReferenceSpec {
+    /// 1σ white noise of the reference fixes: horizontal and vertical position (m).
+    pub horizontal_noise_m: f64,
+    pub vertical_noise_m: f64,
+}
+
+impl Default for ReferenceSpec {
+    fn default() -> Self {
+        Self { horizontal_noise_m: 0.0, vertical_noise_m: 0.0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    pub duration_s: f64,
+    pub seed: u64,
+    pub imu_rate_hz: f64,
+    pub turntable_rate_hz: f64,
+    pub reference_rate_hz: f64,
+    pub truth_rate_hz: f64,
+    /// Start, ns since 1970 on the GPS time scale.
+    pub t0_ns: i64,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub height_m: f64,
+    /// Gravity formula of the truth (a replay with the same formula sees exact increments).
+    pub gravity: GravityModel,
+    pub motion: MotionSpec,
+    pub reference: ReferenceSpec,
+    /// "zstd", "lz4" or "none".
+    pub compression: String,
+    pub systems: BTreeMap<String, SystemSpec>,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self {
+            name: "unnamed".into(),
+            duration_s: 60.0,
+            seed: 1,
+            imu_rate_hz: 200.0,
+            turntable_rate_hz: 50.0,
+            reference_rate_hz: 1.0,
+            truth_rate_hz: 1.0,
+            // 2026-01-01T00:00:18 GPS = 2026-01-01T00:00:00 UTC.
+            t0_ns: 1_767_225_618_000_000_000,
+            lat_deg: 30.0,
+            lon_deg: 114.0,
+            height_m: 0.0,
+            gravity: GravityModel::Wgs84,
+            motion: MotionSpec::default(),
+            reference: ReferenceSpec::default(),
+            compression: "zstd".into(),
+            systems: BTreeMap::new(),
+        }
+    }
+}
+
+impl Scenario {
+    pub fn from_toml(text: &str) -> Result<Self, SimError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| SimError::Scenario(e.to_string()))?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |m: String| Err(SimError::Scenario(m));
+        let positive = |x: f64| x > 0.0 && x.is_finite();
+        if !positive(self.duration_s) || !positive(self.imu_rate_hz) || !positive(self.turntable_rate_hz) {
+            return bad("duration_s, imu_rate_hz and turntable_rate_hz must be positive".into());
+        }
+        if self.reference_rate_hz.is_nan()
+            || self.reference_rate_hz < 0.0
+            || self.truth_rate_hz.is_nan()
+            || self.truth_rate_hz < 0.0
+        {
+            return bad("reference_rate_hz and truth_rate_hz must be ≥ 0".into());
+        }
+        if self.systems.is_empty() {
+            return bad("no [systems.a] / [systems.b] section".into());
+        }
+        for (k, s) in &self.systems {
+            if System::parse(k).is_none() {
+                return bad(format!("systems.{k}: systems are \"a\" and \"b\""));
+            }
+            let dt = (1e9 / self.imu_rate_hz) as i64;
+            if s.phase_ns < 0 || s.phase_ns >= dt {
+                return bad(format!("systems.{k}.phase_ns must be in [0, {dt})"));
+            }
+            Schedule::new(&s.turntable).map_err(|e| SimError::Scenario(format!("systems.{k}.turntable: {e}")))?;
+        }
+        match self.compression.as_str() {
+            "zstd" | "lz4" | "none" => Ok(()),
+            c => bad(format!("compression {c:?}: zstd, lz4 or none")),
+        }
+    }
+}
+
+/// The log metadata of a scenario.
+fn metadata(s: &Scenario) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    let sys: Vec<&str> = s.systems.keys().map(String::as_str).collect();
+    m.insert("systems".into(), sys.join(","));
+    m.insert("time_scale".into(), "gps".into());
+    for (k, sp) in &s.systems {
+        m.insert(format!("imu_rate_hz.{k}"), s.imu_rate_hz.to_string());
+        m.insert(format!("turntable_rate_hz.{k}"), s.turntable_rate_hz.to_string());
+        m.insert(format!("lever_arm_m.{k}"), sp.lever_arm_m.map(|x| x.to_string()).join(","));
+        m.insert(
+            format!("mounting_rad.{k}"),
+            sp.mounting_arcsec.map(|x| (x.to_radians() / 3600.0).to_string()).join(","),
+        );
+    }
+    m.insert("reference_rate_hz".into(), s.reference_rate_hz.to_string());
+    m.insert("turntable_axis".into(), "z".into());
+    m.insert("origin_lat_deg".into(), s.lat_deg.to_string());
+    m.insert("origin_lon_deg".into(), s.lon_deg.to_string());
+    m.insert("origin_height_m".into(), s.height_m.to_string());
+    m.insert("trial.generator".into(), concat!("rinspipe simulate ", env!("CARGO_PKG_VERSION")).into());
+    m.insert("trial.scenario".into(), s.name.clone());
+    m.insert("trial.seed".into(), s.seed.to_string());
+    m.insert("trial.scenario_toml".into(), toml::to_string(s).unwrap_or_default());
+    m
+}
+
+struct SysGen {
+    sys: System,
+    spec: SystemSpec,
+    truth: ImuTruth,
+    errors: ImuErrorModel,
+    rng: Rng,
+    next_k: i64,
+    next_tt: i64,
+    dt_ns: i64,
+    tt_dt_ns: i64,
+    written: u64,
+}
+
+impl SysGen {
+    fn stamp(&self, t_true_rel_ns: i64, t0: i64) -> i64 {
+        t0 + t_true_rel_ns
+            + self.spec.clock_offset_ns
+            + (t_true_rel_ns as f64 * self.spec.clock_drift_ppm * 1e-6).round() as i64
+    }
+}
+
+/// Counts of what a simulation wrote.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SimReport {
+    pub messages: u64,
+    pub imu_samples: BTreeMap<String, u64>,
+    pub dropped: BTreeMap<String, u64>,
+    pub duplicated: BTreeMap<String, u64>,
+}
+
+/// Writes the scenario's log; returns what was written.
+pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), SimError> {
+    s.validate()?;
+    let earth = EarthModel::named(s.gravity);
+    let compression = match s.compression.as_str() {
+        "lz4" => LogCompression::Lz4,
+        "none" => LogCompression::None,
+        _ => LogCompression::Zstd,
+    };
+    let mut lw = LogWriter::new(w, &LogWriterOptions { compression, ..Default::default() })?;
+    lw.write_log_metadata(&metadata(s))?;
+    let (lat, lon) = (s.lat_deg.to_radians(), s.lon_deg.to_radians());
+    let t0 = s.t0_ns;
+    let dt_ns = (1e9 / s.imu_rate_hz).round() as i64;
+    let tt_dt_ns = (1e9 / s.turntable_rate_hz).round() as i64;
+    let mut gens = Vec::new();
+    for (i, (k, sp)) in s.systems.iter().enumerate() {
+        let sys = System::parse(k).ok_or_else(|| SimError::Scenario(format!("system {k}")))?;
+        let sched = Schedule::new(&sp.turntable).map_err(SimError::Scenario)?;
+        let m = sp.mounting_arcsec.map(|x| x.to_radians() / 3600.0);
+        let mount = UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]));
+        let truth =
+            ImuTruth::new(earth, s.motion, lat, lon, s.height_m, t0, Vector3::from(sp.lever_arm_m), mount, Some(sched));
+        let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1);
+        lw.declare(Stream::Imu(sys))?;
+        lw.declare(Stream::Turntable(sys))?;
+        gens.push(SysGen {
+            sys,
+            spec: sp.clone(),
+            truth,
+            errors: ImuErrorModel::new(&sp.errors, seed),
+            rng: Rng::new(seed ^ 0x5bd1_e995),
+            next_k: 1,
+            next_tt: 0,
+            dt_ns,
+            tt_dt_ns,
+            written: 0,
+        });
+    }
+    let mut reference =
+        ImuTruth::new(earth, s.motion, lat, lon, s.height_m, t0, Vector3::zeros(), UnitQuaternion::identity(), None);
+    let ref_dt = if s.reference_rate_hz > 0.0 { (1e9 / s.reference_rate_hz).round() as i64 } else { i64::MAX };
+    let truth_dt = if s.truth_rate_hz > 0.0 { (1e9 / s.truth_rate_hz).round() as i64 } else { i64::MAX };
+    if s.reference_rate_hz > 0.0 {
+        lw.declare(Stream::Reference)?;
+    }
+    if s.truth_rate_hz > 0.0 {
+        lw.declare(Stream::Truth)?;
+    }
+    if ref_dt != i64::MAX && ref_dt % dt_ns != 0 || truth_dt != i64::MAX && truth_dt % dt_ns != 0 {
+        return Err(SimError::Scenario(
+            "reference and truth intervals must be whole multiples of the IMU interval".into(),
+        ));
+    }
+    let mut ref_rng = Rng::new(s.seed ^ 0x9e37_79b9);
+    let end = (s.duration_s * 1e9).round() as i64;
+    let mut report = SimReport::default();
+    let write_nav = |lw: &mut LogWriter<W>,
+                     t_rel: i64,
+                     p: &crate::nav::mech::Pva,
+                     stream: Stream,
+                     seq: u64,
+                     rng: Option<&mut Rng>|
+     -> Result<(), SimError> {
+        let (roll, pitch, heading) = euler_of_q(&p.q_nb);
+        let (mut lat_deg, mut lon_deg, mut h) = (p.lat.to_degrees(), p.lon.to_degrees(), p.h);
+        let (hs, vs, quality) = match rng {
+            Some(rng) => {
+                let (hn, vn) = (s.reference.horizontal_noise_m, s.reference.vertical_noise_m);
+                let e = earth.at(p.lat, p.h, &[0.0; 3]);
+                lat_deg += (hn * rng.gauss() * e.inv_rm_h).to_degrees();
+                lon_deg += (hn * rng.gauss() * e.inv_rn_h * e.inv_cos_lat).to_degrees();
+                h += vn * rng.gauss();
+                (hn, vn, 2)
+            }
+            None => (0.0, 0.0, 8),
+        };
+        let m = NavState {
+            t_ns: t0 + t_rel,
+            seq,
+            lat_deg,
+            lon_deg,
+            height_m: h,
+            v_enu_mps: [p.v_n.x, p.v_n.y, p.v_n.z],
+            roll_deg: roll.to_degrees(),
+            pitch_deg: pitch.to_degrees(),
+            heading_deg: heading.to_degrees(),
+            horizontal_std_m: hs,
+            vertical_std_m: vs,
+            quality,
+            status: nav_status::VELOCITY_VALID | nav_status::ATTITUDE_VALID | nav_status::STD_VALID,
+        };
+        lw.write(stream, (t0 + t_rel) as u64 + 20_000_000, &m)?;
+        Ok(())
+    };
+    // Fixes at t0, then the reference point's own truth steps at the IMU rate so its fixes
+    // at every multiple of their interval are exact.
+    let p0 = *reference.pva();
+    if ref_dt != i64::MAX {
+        write_nav(&mut lw, 0, &p0, Stream::Reference, 0, Some(&mut ref_rng))?;
+        report.messages += 1;
+    }
+    if truth_dt != i64::MAX {
+        write_nav(&mut lw, 0, &p0, Stream::Truth, 0, None)?;
+        report.messages += 1;
+    }
+    let mut ref_k = 0i64;
+    loop {
+        // The next event on the true time line: IMU samples, encoder samples, reference steps.
+        let mut best: Option<(i64, usize, u8)> = None;
+        for (i, g) in gens.iter().enumerate() {
+            let ti = g.spec.phase_ns + g.next_k * g.dt_ns;
+            let tt = g.spec.phase_ns + g.next_tt * g.tt_dt_ns;
+            for (t, kind) in [(ti, 0u8), (tt, 1u8)] {
+                if t <= end && best.is_none_or(|b| t < b.0) {
+                    best = Some((t, i, kind));
+                }
+            }
+        }
+        let ref_next = (ref_k + 1) * dt_ns;
+        let (t_next, who) = match best {
+            Some((t, i, kind)) if t < ref_next || ref_next > end => (t, Some((i, kind))),
+            _ if ref_next <= end => (ref_next, None),
+            _ => break,
+        };
+        match who {
+            None => {
+                ref_k += 1;
+                reference.next(t0 + ref_next, t0)?;
+                let p = *reference.pva();
+                if ref_next % ref_dt == 0 {
+                    write_nav(
+                        &mut lw,
+                        ref_next,
+                        &p,
+                        Stream::Reference,
+                        (ref_next / ref_dt) as u64,
+                        Some(&mut ref_rng),
+                    )?;
+                    report.messages += 1;
+                }
+                if ref_next % truth_dt == 0 {
+                    write_nav(&mut lw, ref_next, &p, Stream::Truth, (ref_next / truth_dt) as u64, None)?;
+                    report.messages += 1;
+                }
+            }
+            Some((i, 0)) => {
+                let g = &mut gens[i];
+                g.next_k += 1;
+                let (dth, dv) = g.truth.next(t0 + t_next, t0)?;
+                let dt = g.dt_ns as f64 * 1e-9;
+                let (mth, mdv, gs, as_) = g.errors.apply(dth, dv, dt);
+                let t_s = t_next as f64 * 1e-9;
+                let letter = g.sys.letter().to_string();
+                if g.spec.dropouts.iter().any(|w| t_s >= w[0] && t_s < w[0] + w[1]) {
+                    *report.dropped.entry(letter).or_default() += 1;
+                    continue;
+                }
+                let status =
+                    if gs { imu_status::GYRO_SATURATED } else { 0 } | if as_ { imu_status::ACCEL_SATURATED } else { 0 };
+                let m = ImuIncrement {
+                    t_ns: g.stamp(t_next, t0),
+                    seq: (g.next_k - 1) as u64,
+                    dtheta_rad: mth,
+                    dv_mps: mdv,
+                    status,
+                };
+                let log_time = (t0 + t_next) as u64 + 300_000;
+                lw.write(Stream::Imu(g.sys), log_time, &m)?;
+                g.written += 1;
+                report.messages += 1;
+                *report.imu_samples.entry(letter.clone()).or_default() += 1;
+                if g.spec.duplicate_every > 0 && g.written % g.spec.duplicate_every == 0 {
+                    lw.write(Stream::Imu(g.sys), log_time, &m)?;
+                    report.messages += 1;
+                    *report.duplicated.entry(letter).or_default() += 1;
+                }
+            }
+            Some((i, _)) => {
+                let g = &mut gens[i];
+                g.next_tt += 1;
+                let (a, r, moving) = g.truth.turntable(t_next as f64 * 1e-9);
+                let q = g.spec.encoder_quantum_rad;
+                let noisy = a + g.spec.encoder_noise_arcsec.to_radians() / 3600.0 * g.rng.gauss();
+                let angle = if q > 0.0 { (noisy / q).round() * q } else { noisy };
+                let status = turntable_status::RATE_VALID
+                    | if moving { turntable_status::MOVING } else { turntable_status::STOPPED };
+                let m = TurntableAngle {
+                    t_ns: g.stamp(t_next, t0),
+                    seq: g.next_tt as u64,
+                    angle_rad: angle,
+                    rate_radps: r,
+                    commanded_angle_rad: f64::NAN,
+                    status,
+                };
+                lw.write(Stream::Turntable(g.sys), (t0 + t_next) as u64 + 300_000, &m)?;
+                report.messages += 1;
+            }
+        }
+    }
+    Ok((lw.finish()?, report))
+}

@@ -1,0 +1,119 @@
+//! `simulate`: logs that ingest cleanly, deterministic per seed, the two-system geometry and
+//! the requested defects visible to ingest QC, the clock offset recoverable.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use rinspipe::ingest::IngestOptions;
+use rinspipe::qc::flags;
+use rinspipe::sim::scenario::{simulate, Scenario};
+
+use crate::util::*;
+
+fn sample_scenario() -> Scenario {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml");
+    Scenario::from_toml(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+fn write(s: &Scenario, path: &Path) {
+    let f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let (w, _) = simulate(s, f).unwrap();
+    drop(w);
+}
+
+#[test]
+fn the_bundled_sample_log_is_what_its_scenario_generates() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("s.mcap");
+    write(&sample_scenario(), &p);
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.mcap");
+    assert!(
+        std::fs::read(&p).unwrap() == std::fs::read(&committed).unwrap(),
+        "regenerate sample-data/dual-rins-sample.mcap (README)"
+    );
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_noise() {
+    let d = tempfile::tempdir().unwrap();
+    let mut s = sample_scenario();
+    s.duration_s = 5.0;
+    let (a, b, c) = (d.path().join("a.mcap"), d.path().join("b.mcap"), d.path().join("c.mcap"));
+    write(&s, &a);
+    write(&s, &b);
+    s.seed = 2;
+    write(&s, &c);
+    assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap());
+    assert!(std::fs::read(&a).unwrap() != std::fs::read(&c).unwrap());
+}
+
+#[test]
+fn a_simulated_log_ingests_with_nothing_rejected_and_the_clock_offset_recovered() {
+    let d = tempfile::tempdir().unwrap();
+    let mut s = sample_scenario();
+    s.duration_s = 120.0;
+    s.systems.get_mut("b").unwrap().clock_offset_ns = 1_000_000;
+    let p = d.path().join("s.mcap");
+    write(&s, &p);
+    let (r, out) = ingest_with(&[p], &IngestOptions { clock_every_nth_window: 1, ..Default::default() });
+    let r = r.unwrap();
+    assert_eq!(r.exit_code, 0, "{:?}", r.losses);
+    assert_eq!(r.rejected_total, 0);
+    for s in &r.streams {
+        assert!(s.flag_counts.is_empty(), "{}: {:?}", s.table, s.flag_counts);
+    }
+    let c = r.clock_offset_b_vs_a.unwrap();
+    let med = c.median_offset_b_minus_a_ns.unwrap();
+    eprintln!("clock offset of B: true 1000 µs, estimated {:.1} µs from {} windows", med as f64 * 1e-3, c.estimates);
+    assert!((med - 1_000_000).abs() < 50_000, "{med} ns");
+    // The truth channel is there, at 1 Hz, and the ship made 10 kn on 045°.
+    let t = read_table(&out.path().join("truth.parquet"));
+    let (lat, lon) = (col_f64(&t, "lat_deg"), col_f64(&t, "lon_deg"));
+    let n = lat.len() - 1;
+    let dn = (lat[n] - lat[0]).to_radians() * 6_335_439.0 / (1.0 - 0.00669438 * 0.25f64).powf(1.5);
+    let de =
+        (lon[n] - lon[0]).to_radians() * 6_378_137.0 * 30f64.to_radians().cos() / (1.0 - 0.00669438 * 0.25f64).sqrt();
+    let knots = dn.hypot(de) / 120.0 * 3600.0 / 1852.0;
+    assert!((knots - 10.0).abs() < 0.05, "{knots} kn");
+}
+
+#[test]
+fn requested_dropouts_and_duplicates_show_up_in_ingest_qc() {
+    let d = tempfile::tempdir().unwrap();
+    let mut s = sample_scenario();
+    s.duration_s = 20.0;
+    let b = s.systems.get_mut("b").unwrap();
+    b.dropouts = vec![[5.0, 0.1], [10.0, 0.025]];
+    b.duplicate_every = 1000;
+    let p = d.path().join("s.mcap");
+    write(&s, &p);
+    let (r, out) = ingest_with(&[p], &IngestOptions::default());
+    let r = r.unwrap();
+    let sb = r.streams.iter().find(|s| s.table == "imu_b").unwrap();
+    assert_eq!(sb.series.missing_samples, 20 + 5, "0.1 s and 0.025 s at 200 Hz");
+    assert_eq!(sb.series.sequence_gaps, 2);
+    let tb = read_table(&out.path().join("imu_b.parquet"));
+    assert_eq!(flagged(&tb, flags::DUPLICATE) as u64, sb.series.duplicates);
+    assert_eq!(sb.series.duplicates, (4000 - 25) / 1000);
+}
+
+#[test]
+fn the_simulate_verb_writes_the_scenario() {
+    let d = tempfile::tempdir().unwrap();
+    let scen: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml");
+    let out = d.path().join("x.mcap");
+    let o = Command::new(env!("CARGO_BIN_EXE_rinspipe"))
+        .args(["simulate", scen.to_str().unwrap(), "--out", out.to_str().unwrap(), "--duration-s", "3"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.exists());
+    let bad = d.path().join("bad.toml");
+    std::fs::write(&bad, "duration_s = 10\n[systems.c]\n").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_rinspipe"))
+        .args(["simulate", bad.to_str().unwrap(), "--out", d.path().join("y.mcap").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("systems.c"), "{}", String::from_utf8_lossy(&o.stderr));
+}
