@@ -38,7 +38,17 @@ pub struct Sway {
     pub heave: Wave,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// A leg of the voyage: from its start the ship turns (and changes speed) to its course over
+/// |Δψ| / `turn_rate_dps` seconds with a cosine ramp (continuous rate), then holds it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct Leg {
+    pub start_s: f64,
+    pub speed_kn: f64,
+    pub heading_deg: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MotionSpec {
     /// Speed over ground, knots (1 kn = 1852/3600 m/s); 0 for a moored or static base.
@@ -46,11 +56,15 @@ pub struct MotionSpec {
     /// Course and mean heading, degrees clockwise from north.
     pub heading_deg: f64,
     pub sway: Sway,
+    /// Later legs (sorted by start); the first leg is `speed_kn`/`heading_deg` from t = 0.
+    pub legs: Vec<Leg>,
+    /// Turn rate at leg changes, °/s.
+    pub turn_rate_dps: f64,
 }
 
 impl Default for MotionSpec {
     fn default() -> Self {
-        Self { speed_kn: 0.0, heading_deg: 0.0, sway: Sway::default() }
+        Self { speed_kn: 0.0, heading_deg: 0.0, sway: Sway::default(), legs: Vec::new(), turn_rate_dps: 1.0 }
     }
 }
 
@@ -58,15 +72,31 @@ impl Default for MotionSpec {
 pub const NMILE_M: f64 = 1852.0;
 
 impl MotionSpec {
+    /// Course (rad) and speed (m/s) at `t` s.
+    pub fn course(&self, t: f64) -> (f64, f64) {
+        let (mut psi, mut kn) = (self.heading_deg, self.speed_kn);
+        for leg in &self.legs {
+            if t < leg.start_s {
+                break;
+            }
+            let d = (leg.heading_deg - psi + 540.0).rem_euclid(360.0) - 180.0;
+            let dur = if self.turn_rate_dps > 0.0 { (d.abs() / self.turn_rate_dps).max(1.0) } else { 1.0 };
+            let s = ((t - leg.start_s) / dur).min(1.0);
+            let w = 0.5 * (1.0 - (std::f64::consts::PI * s).cos());
+            psi += d * w;
+            kn += (leg.speed_kn - kn) * w;
+        }
+        (psi.to_radians(), kn * NMILE_M / 3600.0)
+    }
+
     /// Attitude (`nav_from_body`) and ENU velocity of the ship reference point at `t` s.
     pub fn at(&self, t: f64) -> (UnitQuaternion<f64>, Vector3<f64>) {
         let (r, _) = self.sway.roll.at(t);
         let (p, _) = self.sway.pitch.at(t);
         let (y, _) = self.sway.yaw.at(t);
         let (_, hv) = self.sway.heave.at(t);
-        let psi = self.heading_deg.to_radians();
+        let (psi, v) = self.course(t);
         let q = q_of_euler(r.to_radians(), p.to_radians(), psi + y.to_radians());
-        let v = self.speed_kn * NMILE_M / 3600.0;
         (q, Vector3::new(v * psi.sin(), v * psi.cos(), hv))
     }
 
@@ -81,5 +111,30 @@ impl MotionSpec {
         let (qa, _) = self.at(t - h);
         let (qb, _) = self.at(t + h);
         v + (qb * lever_b - qa * lever_b) / (2.0 * h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn legs_turn_smoothly_to_their_course_and_speed() {
+        let m = MotionSpec {
+            speed_kn: 10.0,
+            heading_deg: 350.0,
+            legs: vec![Leg { start_s: 100.0, speed_kn: 14.0, heading_deg: 20.0 }],
+            turn_rate_dps: 1.0,
+            ..Default::default()
+        };
+        let deg = |t: f64| m.course(t).0.to_degrees().rem_euclid(360.0);
+        assert!((deg(50.0) - 350.0).abs() < 1e-9);
+        // The short way round: 30° over 30 s, half way after 15 s.
+        assert!((deg(115.0) - 5.0).abs() < 1e-9, "{}", deg(115.0));
+        assert!((deg(200.0) - 20.0).abs() < 1e-9);
+        assert!((m.course(200.0).1 - 14.0 * NMILE_M / 3600.0).abs() < 1e-12);
+        // Continuous heading rate: no step at the start of the turn.
+        let r0 = (deg(100.01) - deg(100.0)) / 0.01;
+        assert!(r0.abs() < 0.01, "{r0} °/s");
     }
 }

@@ -252,8 +252,17 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
         let sched = Schedule::new(&sp.turntable).map_err(SimError::Scenario)?;
         let m = sp.mounting_arcsec.map(|x| x.to_radians() / 3600.0);
         let mount = UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]));
-        let truth =
-            ImuTruth::new(earth, s.motion, lat, lon, s.height_m, t0, Vector3::from(sp.lever_arm_m), mount, Some(sched));
+        let truth = ImuTruth::new(
+            earth,
+            s.motion.clone(),
+            lat,
+            lon,
+            s.height_m,
+            t0,
+            Vector3::from(sp.lever_arm_m),
+            mount,
+            Some(sched),
+        );
         let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1);
         lw.declare(Stream::Imu(sys))?;
         lw.declare(Stream::Turntable(sys))?;
@@ -270,8 +279,17 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
             written: 0,
         });
     }
-    let mut reference =
-        ImuTruth::new(earth, s.motion, lat, lon, s.height_m, t0, Vector3::zeros(), UnitQuaternion::identity(), None);
+    let mut reference = ImuTruth::new(
+        earth,
+        s.motion.clone(),
+        lat,
+        lon,
+        s.height_m,
+        t0,
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        None,
+    );
     let ref_dt = if s.reference_rate_hz > 0.0 { (1e9 / s.reference_rate_hz).round() as i64 } else { i64::MAX };
     let truth_dt = if s.truth_rate_hz > 0.0 { (1e9 / s.truth_rate_hz).round() as i64 } else { i64::MAX };
     if s.reference_rate_hz > 0.0 {

@@ -22,12 +22,22 @@ pub enum Preset {
     /// The eight-order sequence with each move at the start of alternate slots of `slot_s`
     /// (system A even slots, B odd: `slot_offset`), so at every instant one system is stopped.
     Joint,
+    /// The move table `moves` (signed angle, dwell after it), repeated.
+    Custom,
+}
+
+/// One row of a custom move table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct MoveSpec {
+    pub angle_deg: f64,
+    pub dwell_s: f64,
 }
 
 impl Preset {
     pub fn moves_deg(self) -> &'static [f64] {
         match self {
-            Preset::None | Preset::Continuous => &[],
+            Preset::None | Preset::Continuous | Preset::Custom => &[],
             Preset::TwoPosition => &[180.0, -180.0],
             Preset::FourPosition => &[180.0, -90.0, 180.0, -270.0],
             Preset::EightOrder | Preset::Joint => &[180.0, 90.0, -180.0, -90.0, -180.0, -90.0, 180.0, 90.0],
@@ -54,6 +64,8 @@ pub struct ScheduleSpec {
     pub reverse_every_s: f64,
     /// Encoder angle of the IMU at t = 0, °.
     pub start_deg: f64,
+    /// The move table of `custom`.
+    pub moves: Vec<MoveSpec>,
 }
 
 impl Default for ScheduleSpec {
@@ -67,6 +79,7 @@ impl Default for ScheduleSpec {
             slot_offset: 0,
             reverse_every_s: 0.0,
             start_deg: 0.0,
+            moves: Vec::new(),
         }
     }
 }
@@ -129,6 +142,16 @@ impl Schedule {
                     moves.push((start, a.to_radians()));
                 }
                 16.0 * spec.slot_s
+            }
+            Preset::Custom => {
+                if spec.moves.is_empty() {
+                    return Err("custom schedule needs a `moves` table".into());
+                }
+                for m in &spec.moves {
+                    moves.push((t, m.angle_deg.to_radians()));
+                    t += trapezoid(m.angle_deg.to_radians(), rate, acc, 0.0).2 + m.dwell_s.max(0.0);
+                }
+                t
             }
             _ => {
                 for a in spec.preset.moves_deg() {
@@ -243,5 +266,16 @@ mod tests {
                 .unwrap();
         assert!((c.at(30.0).0.to_degrees() - 180.0).abs() < 1e-9 && (c.at(90.0).0.to_degrees() - 180.0).abs() < 1e-9);
         assert!(Schedule::new(&ScheduleSpec { preset: Preset::Joint, slot_s: 20.0, ..Default::default() }).is_err());
+        // A custom table: +90 (17 s), dwell 3 s, −90, dwell 3 s → cycle 40 s.
+        let m = |a: f64| MoveSpec { angle_deg: a, dwell_s: 3.0 };
+        let c = Schedule::new(&ScheduleSpec {
+            preset: Preset::Custom,
+            moves: vec![m(90.0), m(-90.0)],
+            ..Default::default()
+        })
+        .unwrap();
+        assert!((c.cycle_s() - 40.0).abs() < 1e-9);
+        assert!((c.at(18.0).0.to_degrees() - 90.0).abs() < 1e-9 && !c.at(18.0).2);
+        assert!(c.at(41.0).2 && c.at(39.5).0.abs() < 1e-12);
     }
 }

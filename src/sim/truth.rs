@@ -35,6 +35,7 @@ impl ImuTruth {
         mount: UnitQuaternion<f64>,
         schedule: Option<Schedule>,
     ) -> Self {
+        let v0 = motion.velocity_of(0.0, &lever_b);
         let mut me = Self {
             motion,
             lever_b,
@@ -46,7 +47,7 @@ impl ImuTruth {
             ),
         };
         // The IMU's own position: the reference point plus the rotated lever arm.
-        let (q, _) = motion.at(0.0);
+        let (q, _) = me.motion.at(0.0);
         let d = q * lever_b;
         let e = earth.at(lat, h, &[0.0; 3]);
         let q0 = me.attitude(0.0);
@@ -54,7 +55,7 @@ impl ImuTruth {
         p.lat += d.y * e.inv_rm_h;
         p.lon += d.x * e.inv_rn_h * e.inv_cos_lat;
         p.h += d.z;
-        p.v_n = motion.velocity_of(0.0, &lever_b);
+        p.v_n = v0;
         p.q_nb = q0;
         me
     }
@@ -97,6 +98,7 @@ mod tests {
             speed_kn: 10.0,
             heading_deg: 45.0,
             sway: Sway { roll: w(5.0, 10.0), pitch: w(3.0, 8.0), yaw: w(2.0, 12.0), heave: w(0.5, 8.0) },
+            ..Default::default()
         }
     }
 
@@ -106,7 +108,11 @@ mod tests {
         let (lat, lon) = (30f64.to_radians(), 114f64.to_radians());
         let sched = Schedule::new(&ScheduleSpec { preset: Preset::Joint, slot_offset, ..Default::default() }).unwrap();
         let t0 = 1_000_000_000i64;
-        let mut g = ImuTruth::new(earth, sailing(), lat, lon, 0.0, t0, lever, UnitQuaternion::identity(), Some(sched));
+        let mut motion = sailing();
+        // A turn to 135° at 10 kn → 12 kn after two minutes.
+        motion.legs.push(crate::sim::motion::Leg { start_s: 120.0, speed_kn: 12.0, heading_deg: 135.0 });
+        motion.turn_rate_dps = 1.0;
+        let mut g = ImuTruth::new(earth, motion, lat, lon, 0.0, t0, lever, UnitQuaternion::identity(), Some(sched));
         let init = *g.pva();
         // The replay: the same mechanization from the true initial state, vertical channel damped
         // to the true height (an external height reference; a free channel amplifies rounding

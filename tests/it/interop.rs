@@ -159,3 +159,20 @@ fn python_mcap_reads_our_logs() {
     assert_eq!(v["first"]["/rins_b/imu"]["t_ns"], col_i64(&b, "t_ns")[0]);
     assert_eq!(v["first"]["/rins_b/imu"]["dtheta"][1].as_f64().unwrap(), col_f64(&b, "dtheta_y_rad")[0]);
 }
+
+#[test]
+fn python_mcap_reads_the_simulated_sample_log() {
+    if !python_ready() {
+        return;
+    }
+    let log = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.mcap");
+    let v: serde_json::Value = serde_json::from_str(&python(PY_READ, &[log.to_str().unwrap()])).unwrap();
+    let (r, d) = ingest_with(&[log], &IngestOptions::default());
+    let r = r.unwrap();
+    for (topic, c) in &r.inputs[0].channels {
+        assert_eq!(v["counts"][topic].as_u64(), Some(c.seen), "{topic}");
+    }
+    let b = read_table(&d.path().join("imu_b.parquet"));
+    assert_eq!(v["first"]["/rins_b/imu"]["t_ns"], col_i64(&b, "t_ns")[0]);
+    assert_eq!(v["first"]["/rins_b/imu"]["dv"][2].as_f64().unwrap(), col_f64(&b, "dv_z_mps")[0]);
+}
