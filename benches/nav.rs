@@ -56,10 +56,58 @@ fn run_measured(c: &mut Command) -> (f64, u64) {
     }
 }
 
+/// The simulator on the bundled sample scenario stretched to `seconds`: (IMU samples/s with
+/// MCAP writing, IMU samples/s of the exact-increment generator alone).
+fn simulate(seconds: f64) -> (f64, f64) {
+    use rinspipe::sim::scenario::{simulate, Scenario};
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml"))
+        .unwrap();
+    let mut s = Scenario::from_toml(&text).unwrap();
+    s.duration_s = seconds;
+    let start = Instant::now();
+    let (w, rep) = simulate(&s, std::io::Cursor::new(Vec::with_capacity(1 << 28))).unwrap();
+    let full = start.elapsed().as_secs_f64();
+    std::hint::black_box(w.into_inner().len());
+    let n: u64 = rep.imu_samples.values().sum();
+    // Generator only: one system's truth → exact increments → error model.
+    use nalgebra::UnitQuaternion;
+    use rinspipe::nav::earth::EarthModel;
+    use rinspipe::sim::errors::ImuErrorModel;
+    use rinspipe::sim::schedule::Schedule;
+    use rinspipe::sim::truth::ImuTruth;
+    let sys = &s.systems["a"];
+    let mut g = ImuTruth::new(
+        EarthModel::default(),
+        s.motion.clone(),
+        0.5,
+        2.0,
+        0.0,
+        0,
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Some(Schedule::new(&sys.turntable).unwrap()),
+    );
+    let mut e = ImuErrorModel::new(&sys.errors, 1);
+    let k = (seconds * 200.0) as i64;
+    let start = Instant::now();
+    for i in 1..=k {
+        let (a, b) = g.next(i * 5_000_000, 0).unwrap();
+        std::hint::black_box(e.apply(a, b, 0.005));
+    }
+    let gen = start.elapsed().as_secs_f64();
+    (n as f64 / full, k as f64 / gen)
+}
+
 fn main() {
     if std::env::args().any(|a| a == "--list") {
         return;
     }
+    let (with_mcap, generator) = simulate(600.0);
+    println!(
+        "simulate (sample scenario, 10 min, two systems): {:.2} M IMU samples/s including MCAP writing; generator alone {:.2} M samples/s (one core)",
+        with_mcap / 1e6,
+        generator / 1e6
+    );
     let n = 20_000_000;
     let mut best = 0.0f64;
     for _ in 0..3 {
