@@ -27,11 +27,13 @@ pub struct LogWriterOptions {
     pub chunk_size: u64,
     /// Write chunk and summary indexes (a file without a summary is still valid MCAP).
     pub summary: bool,
+    /// Codec level (0: the codec's default; zstd 1 is about twice as fast as its default 3).
+    pub level: u32,
 }
 
 impl Default for LogWriterOptions {
     fn default() -> Self {
-        Self { compression: LogCompression::Zstd, chunk_size: 1 << 20, summary: true }
+        Self { compression: LogCompression::Zstd, chunk_size: 1 << 20, summary: true, level: 0 }
     }
 }
 
@@ -55,6 +57,7 @@ impl<W: Write + Seek> LogWriter<W> {
             .chunk_size(Some(opts.chunk_size))
             // Measured on 2 cores: multithreaded zstd is slower than one thread (stack.md §4).
             .compression_threads(0)
+            .compression_level(opts.level)
             .profile(PROFILE)
             .library(concat!("rinspipe ", env!("CARGO_PKG_VERSION")));
         if !opts.summary {

@@ -266,22 +266,25 @@ impl Mechanizer {
         // Attitude: q_k = q(−ζ) q_{k−1} q(φ) ⇒ q(φ) = q_{k−1}⁻¹ q(ζ) q_k; φ = (I + c[pθ×]) dθ.
         let q_nn_inv = rv2q(&Vector3::new(zeta[0], zeta[1], zeta[2]));
         let phi = (p.q_nb.inverse() * q_nn_inv * q_target).scaled_axis();
-        let skew = |a: &[f64; 3]| nalgebra::Matrix3::new(0.0, -a[2], a[1], a[2], 0.0, -a[0], -a[1], a[0], 0.0);
-        let a_th = nalgebra::Matrix3::identity() + skew(&pth) * c;
-        let dth = a_th.lu().solve(&phi).unwrap_or(phi);
+        let pth_v = Vector3::from(pth);
+        let dth = solve_i_plus_skew(&(pth_v * c), &phi);
         // Velocity: v_k − v_{k−1} − Δv_g = (I − ½[ζ×]) C_nb Δv_b.
         let w = v_target - p.v_n - Vector3::from(dv_g);
-        let f_n = (nalgebra::Matrix3::identity() - skew(&zeta) * 0.5).lu().solve(&w).unwrap_or(w);
+        let f_n = solve_i_plus_skew(&(Vector3::from(zeta) * -0.5), &w);
         let dvb = p.q_nb.inverse() * f_n;
-        // Δv_b = (I + ½[dθ×] + c[pθ×]) dv + c pdv × dθ.
-        let dth_a = [dth.x, dth.y, dth.z];
-        let a_v = nalgebra::Matrix3::identity() + skew(&dth_a) * 0.5 + skew(&pth) * c;
-        let rhs = dvb - Vector3::from(cross(&pdv, &dth_a)) * c;
-        let dv = a_v.lu().solve(&rhs).unwrap_or(rhs);
-        let dv_a = [dv.x, dv.y, dv.z];
+        // Δv_b = (I + [(½dθ + c·pθ)×]) dv + c·pdv × dθ.
+        let rhs = dvb - Vector3::from(pdv).cross(&dth) * c;
+        let dv = solve_i_plus_skew(&(dth * 0.5 + pth_v * c), &rhs);
+        let (dth_a, dv_a) = ([dth.x, dth.y, dth.z], [dv.x, dv.y, dv.z]);
         self.step(t_ns, dth_a, dv_a)?;
         Ok((dth_a, dv_a))
     }
+}
+
+/// x with (I + [a×]) x = b: x = (b − a×b + (a·b) a) / (1 + |a|²), exactly.
+#[inline]
+fn solve_i_plus_skew(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector3<f64> {
+    (b - a.cross(b) + a * a.dot(b)) / (1.0 + a.norm_squared())
 }
 
 /// See `Mechanizer::midpoint`.
@@ -342,6 +345,14 @@ mod tests {
         eprintln!("72 h static: horizontal {horiz:.3e} m, attitude {att:.3e}″");
         assert!(horiz < 5.0, "horizontal drift {horiz} m after 72 h");
         assert!(att < 1.0, "attitude error {att}″ after 72 h");
+    }
+
+    #[test]
+    fn closed_form_solve_of_identity_plus_skew() {
+        let a = Vector3::new(0.3, -0.2, 0.7);
+        let b = Vector3::new(1.0, 2.0, -0.5);
+        let x = solve_i_plus_skew(&a, &b);
+        assert!((x + a.cross(&x) - b).norm() < 1e-14);
     }
 
     #[test]

@@ -100,23 +100,53 @@ impl MotionSpec {
         (q, Vector3::new(v * psi.sin(), v * psi.cos(), hv))
     }
 
-    /// Velocity of a point at `lever_b` (body frame, m) from the reference point: v + d(C_nb r)/dt,
-    /// the derivative by a central difference (error ~1e-12 m/s for ship motion).
+    /// Velocity of a point at `lever_b` (body frame, m) from the reference point:
+    /// v + C_nb (ω_nb × r), with ω_nb from the Euler-angle rates (ZYX, in FRD, swapped to RFU).
     pub fn velocity_of(&self, t: f64, lever_b: &Vector3<f64>) -> Vector3<f64> {
-        let (_, v) = self.at(t);
+        let (q, v) = self.at(t);
         if lever_b.norm_squared() == 0.0 {
             return v;
         }
+        let (r, rd) = self.sway.roll.at(t);
+        let (p, pd) = self.sway.pitch.at(t);
+        let (_, yd) = self.sway.yaw.at(t);
+        // Course rate: only legs turn the course (a cheap central difference of the ramp).
         let h = 1e-3;
-        let (qa, _) = self.at(t - h);
-        let (qb, _) = self.at(t + h);
-        v + (qb * lever_b - qa * lever_b) / (2.0 * h)
+        let cd = if self.legs.is_empty() { 0.0 } else { (self.course(t + h).0 - self.course(t - h).0) / (2.0 * h) };
+        let (phi, theta) = (r.to_radians(), p.to_radians());
+        let (phid, thetad, psid) = (rd.to_radians(), pd.to_radians(), yd.to_radians() + cd);
+        let (sf, cf) = phi.sin_cos();
+        let (st, ct) = theta.sin_cos();
+        let w_frd = Vector3::new(phid - psid * st, thetad * cf + psid * ct * sf, -thetad * sf + psid * ct * cf);
+        let w_rfu = Vector3::new(w_frd.y, w_frd.x, -w_frd.z);
+        v + q * w_rfu.cross(lever_b)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lever_arm_velocity_is_the_derivative_of_the_rotated_lever() {
+        let w = |a: f64, p: f64| Wave { amplitude: a, period_s: p, phase_deg: 30.0 };
+        let m = MotionSpec {
+            speed_kn: 10.0,
+            heading_deg: 45.0,
+            sway: Sway { roll: w(5.0, 10.0), pitch: w(3.0, 8.0), yaw: w(2.0, 12.0), heave: w(0.5, 8.0) },
+            legs: vec![Leg { start_s: 10.0, speed_kn: 12.0, heading_deg: 90.0 }],
+            turn_rate_dps: 2.0,
+        };
+        let r = Vector3::new(2.0, -3.0, 0.5);
+        for t in [1.0, 7.3, 12.0, 30.0] {
+            let h = 1e-4;
+            let (qa, _) = m.at(t - h);
+            let (qb, va) = m.at(t + h);
+            let _ = va;
+            let fd = m.at(t).1 + (qb * r - qa * r) / (2.0 * h);
+            assert!((m.velocity_of(t, &r) - fd).norm() < 1e-7, "t {t}: {} vs {fd}", m.velocity_of(t, &r));
+        }
+    }
 
     #[test]
     fn legs_turn_smoothly_to_their_course_and_speed() {

@@ -240,7 +240,8 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
         "none" => LogCompression::None,
         _ => LogCompression::Zstd,
     };
-    let mut lw = LogWriter::new(w, &LogWriterOptions { compression, ..Default::default() })?;
+    // zstd level 1: noisy sensor floats hardly compress better at higher levels.
+    let mut lw = LogWriter::new(w, &LogWriterOptions { compression, level: 1, ..Default::default() })?;
     lw.write_log_metadata(&metadata(s))?;
     let (lat, lon) = (s.lat_deg.to_radians(), s.lon_deg.to_radians());
     let t0 = s.t0_ns;
