@@ -74,15 +74,12 @@ fn simulate(seconds: f64) -> (f64, f64) {
     use rinspipe::nav::earth::EarthModel;
     use rinspipe::sim::errors::ImuErrorModel;
     use rinspipe::sim::schedule::Schedule;
-    use rinspipe::sim::truth::ImuTruth;
+    use rinspipe::sim::truth::{ImuTruth, TruthStart};
     let sys = &s.systems["a"];
+    let start = TruthStart { earth: EarthModel::default(), lat: 0.5, lon: 2.0, h: 0.0, t0_ns: 0 };
     let mut g = ImuTruth::new(
-        EarthModel::default(),
+        &start,
         s.motion.clone(),
-        0.5,
-        2.0,
-        0.0,
-        0,
         Vector3::zeros(),
         UnitQuaternion::identity(),
         Some(Schedule::new(&sys.turntable).unwrap()),

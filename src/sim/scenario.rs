@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use super::errors::{ImuErrorModel, ImuErrors, Rng};
 use super::motion::MotionSpec;
 use super::schedule::{Schedule, ScheduleSpec};
-use super::truth::ImuTruth;
+use super::truth::{ImuTruth, TruthStart};
 use crate::log::mcap_write::{LogCompression, LogWriter, LogWriterOptions};
 use crate::log::{Stream, System};
 use crate::nav::attitude::euler_of_q;
@@ -247,23 +247,14 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
     let t0 = s.t0_ns;
     let dt_ns = (1e9 / s.imu_rate_hz).round() as i64;
     let tt_dt_ns = (1e9 / s.turntable_rate_hz).round() as i64;
+    let start = TruthStart { earth, lat, lon, h: s.height_m, t0_ns: t0 };
     let mut gens = Vec::new();
     for (i, (k, sp)) in s.systems.iter().enumerate() {
         let sys = System::parse(k).ok_or_else(|| SimError::Scenario(format!("system {k}")))?;
         let sched = Schedule::new(&sp.turntable).map_err(SimError::Scenario)?;
         let m = sp.mounting_arcsec.map(|x| x.to_radians() / 3600.0);
         let mount = UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]));
-        let truth = ImuTruth::new(
-            earth,
-            s.motion.clone(),
-            lat,
-            lon,
-            s.height_m,
-            t0,
-            Vector3::from(sp.lever_arm_m),
-            mount,
-            Some(sched),
-        );
+        let truth = ImuTruth::new(&start, s.motion.clone(), Vector3::from(sp.lever_arm_m), mount, Some(sched));
         let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1);
         lw.declare(Stream::Imu(sys))?;
         lw.declare(Stream::Turntable(sys))?;
@@ -280,17 +271,7 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
             written: 0,
         });
     }
-    let mut reference = ImuTruth::new(
-        earth,
-        s.motion.clone(),
-        lat,
-        lon,
-        s.height_m,
-        t0,
-        Vector3::zeros(),
-        UnitQuaternion::identity(),
-        None,
-    );
+    let mut reference = ImuTruth::new(&start, s.motion.clone(), Vector3::zeros(), UnitQuaternion::identity(), None);
     let ref_dt = if s.reference_rate_hz > 0.0 { (1e9 / s.reference_rate_hz).round() as i64 } else { i64::MAX };
     let truth_dt = if s.truth_rate_hz > 0.0 { (1e9 / s.truth_rate_hz).round() as i64 } else { i64::MAX };
     if s.reference_rate_hz > 0.0 {

@@ -10,6 +10,17 @@ use super::schedule::Schedule;
 use crate::nav::earth::EarthModel;
 use crate::nav::mech::{MechConfig, MechError, Mechanizer, Pva, Vertical};
 
+/// Where and when the truth starts: the ship reference point at true time 0 ↔ `t0_ns`.
+#[derive(Debug, Clone, Copy)]
+pub struct TruthStart {
+    pub earth: EarthModel,
+    /// Latitude, longitude (rad), height (m).
+    pub lat: f64,
+    pub lon: f64,
+    pub h: f64,
+    pub t0_ns: i64,
+}
+
 /// Generator of one IMU's exact increments.
 pub struct ImuTruth {
     motion: MotionSpec,
@@ -22,19 +33,16 @@ pub struct ImuTruth {
 }
 
 impl ImuTruth {
-    /// `lat`, `lon` (rad), `h` of the ship reference point at t = 0 (true time 0 ↔ `t0_ns`).
-    #[allow(clippy::too_many_arguments)]
+    /// An IMU at `lever_b` (body frame, m) on a base mounted at `mount` (body ← base), turned
+    /// by `schedule` about its z axis.
     pub fn new(
-        earth: EarthModel,
+        start: &TruthStart,
         motion: MotionSpec,
-        lat: f64,
-        lon: f64,
-        h: f64,
-        t0_ns: i64,
         lever_b: Vector3<f64>,
         mount: UnitQuaternion<f64>,
         schedule: Option<Schedule>,
     ) -> Self {
+        let TruthStart { earth, lat, lon, h, t0_ns } = *start;
         let v0 = motion.velocity_of(0.0, &lever_b);
         let mut me = Self {
             motion,
@@ -112,7 +120,8 @@ mod tests {
         // A turn to 135° at 10 kn → 12 kn after two minutes.
         motion.legs.push(crate::sim::motion::Leg { start_s: 120.0, speed_kn: 12.0, heading_deg: 135.0 });
         motion.turn_rate_dps = 1.0;
-        let mut g = ImuTruth::new(earth, motion, lat, lon, 0.0, t0, lever, UnitQuaternion::identity(), Some(sched));
+        let start = TruthStart { earth, lat, lon, h: 0.0, t0_ns: t0 };
+        let mut g = ImuTruth::new(&start, motion, lever, UnitQuaternion::identity(), Some(sched));
         let init = *g.pva();
         // The replay: the same mechanization from the true initial state, vertical channel damped
         // to the true height (an external height reference; a free channel amplifies rounding
