@@ -177,8 +177,8 @@ mod tests {
         let earth = EarthModel::default();
         let (lat, lon) = (30f64.to_radians(), 114f64.to_radians());
         let t0 = 0i64;
-        let mut g =
-            ImuTruth::new(earth, sailing(), lat, lon, 0.0, t0, Vector3::zeros(), UnitQuaternion::identity(), None);
+        let start = TruthStart { earth, lat, lon, h: 0.0, t0_ns: t0 };
+        let mut g = ImuTruth::new(&start, sailing(), Vector3::zeros(), UnitQuaternion::identity(), None);
         for k in 1..=(3600 * 100) {
             g.next(k * 10_000_000, t0).unwrap();
         }
