@@ -112,6 +112,19 @@ pub struct ReplayConfig {
     pub initial: InitialState,
     pub output: OutputEpochs,
     pub calibration: ImuCalibration,
+    /// `auto`: when the dataset has this system's turntable table, the output attitude (and an
+    /// initial attitude given as input) is the ship's: C_nb = C_np · R_z(θ)ᵀ · C_bt ᵀ with the
+    /// encoder angle θ interpolated at the epoch and the base mounting from the log metadata.
+    /// `off`: the attitude of the mechanized IMU frame.
+    pub turntable: TurntableUse,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TurntableUse {
+    #[default]
+    Auto,
+    Off,
 }
 
 impl Default for ReplayConfig {
@@ -126,6 +139,7 @@ impl Default for ReplayConfig {
             initial: InitialState::default(),
             output: OutputEpochs::default(),
             calibration: ImuCalibration::default(),
+            turntable: TurntableUse::Auto,
         }
     }
 }
@@ -167,7 +181,12 @@ pub struct NavRow {
 
 impl NavRow {
     pub fn of(p: &Pva) -> Self {
-        let (r, pi, h) = euler_of_q(&p.q_nb);
+        Self::with_attitude(p, &p.q_nb)
+    }
+
+    /// The row with another attitude (the ship's, from the IMU's and the turntable angle).
+    pub fn with_attitude(p: &Pva, q_nb: &UnitQuaternion<f64>) -> Self {
+        let (r, pi, h) = euler_of_q(q_nb);
         NavRow {
             t_ns: p.t_ns,
             lat_deg: p.lat.to_degrees(),
@@ -240,6 +259,94 @@ impl ImuReader {
             dv: [f64s("dv_x_mps")?, f64s("dv_y_mps")?, f64s("dv_z_mps")?],
             flags: fl.clone(),
         }))
+    }
+}
+
+/// The encoder angle of one system, interpolated at increasing times, streamed from its
+/// turntable table; with the base mounting it relates the IMU frame to the ship body.
+pub struct TurntableTrack {
+    path: PathBuf,
+    inner: parquet::arrow::arrow_reader::ParquetRecordBatchReader,
+    t: Vec<i64>,
+    a: Vec<f64>,
+    i: usize,
+    /// body ← turntable base.
+    mount: UnitQuaternion<f64>,
+}
+
+impl TurntableTrack {
+    pub fn open(path: &Path, mount: UnitQuaternion<f64>) -> Result<Self, ReplayError> {
+        let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
+        let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+        let b = ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| bad(e.to_string()))?;
+        let schema = b.parquet_schema();
+        let idx: Vec<usize> = ["t_ns", "turntable_angle_rad"]
+            .iter()
+            .map(|n| {
+                (0..schema.num_columns())
+                    .find(|&i| schema.column(i).name() == *n)
+                    .ok_or_else(|| bad(format!("column {n} missing")))
+            })
+            .collect::<Result<_, _>>()?;
+        let mask = ProjectionMask::leaves(schema, idx);
+        let inner = b.with_projection(mask).build().map_err(|e| bad(e.to_string()))?;
+        Ok(Self { path: path.to_path_buf(), inner, t: Vec::new(), a: Vec::new(), i: 0, mount })
+    }
+
+    fn refill(&mut self) -> Result<bool, ReplayError> {
+        let bad = |what: String| ReplayError::Input { path: self.path.display().to_string(), what };
+        let Some(b) = self.inner.next() else { return Ok(false) };
+        let b = b.map_err(|e| bad(e.to_string()))?;
+        let t = b.column(0).as_any().downcast_ref::<Int64Array>().ok_or_else(|| bad("t_ns".into()))?;
+        let a = b.column(1).as_any().downcast_ref::<Float64Array>().ok_or_else(|| bad("angle".into()))?;
+        // Keep the last sample for interpolation across the batch boundary.
+        let keep = self.t.len().saturating_sub(1).min(self.i);
+        self.t.drain(..keep);
+        self.a.drain(..keep);
+        self.i -= keep;
+        self.t.extend_from_slice(t.values());
+        self.a.extend_from_slice(a.values());
+        Ok(true)
+    }
+
+    /// Encoder angle at `t` (rad), linearly interpolated; `t` must not decrease between calls.
+    pub fn angle_at(&mut self, t: i64) -> Result<f64, ReplayError> {
+        loop {
+            while self.i + 1 < self.t.len() && self.t[self.i + 1] <= t {
+                self.i += 1;
+            }
+            if self.i + 1 < self.t.len() || !self.refill()? {
+                break;
+            }
+        }
+        let n = self.t.len();
+        // Just outside the encoder's span (its first sample after the first IMU sample, say)
+        // the nearest angle is held, up to `HOLD_NS`; further is an error.
+        const HOLD_NS: i64 = 100_000_000;
+        if n > 0 && t < self.t[0] && self.t[0] - t <= HOLD_NS {
+            return Ok(self.a[0]);
+        }
+        if n > 0 && self.i + 1 >= n && t > self.t[n - 1] && t - self.t[n - 1] <= HOLD_NS {
+            return Ok(self.a[n - 1]);
+        }
+        if n == 0 || t < self.t[0] || (self.i + 1 >= n && t > self.t[n - 1]) {
+            return Err(ReplayError::Input {
+                path: self.path.display().to_string(),
+                what: format!("no encoder samples within 0.1 s of t_ns {t}"),
+            });
+        }
+        let i = self.i;
+        if i + 1 >= n || self.t[i] == t {
+            return Ok(self.a[i]);
+        }
+        let w = (t - self.t[i]) as f64 / (self.t[i + 1] - self.t[i]) as f64;
+        Ok(self.a[i] + w * (self.a[i + 1] - self.a[i]))
+    }
+
+    /// `imu ← body` at `t`: (C_bt · R_z(θ))ᵀ.
+    pub fn imu_from_body(&mut self, t: i64) -> Result<UnitQuaternion<f64>, ReplayError> {
+        let th = self.angle_at(t)?;
+        Ok((self.mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), th)).inverse())
     }
 }
 
@@ -320,6 +427,19 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
         &cfg.initial
     };
     let rd = ImuReader::open(&input)?;
+    let tt_path = dataset.join(format!("turntable_{sys}.parquet"));
+    let mut track = match cfg.turntable {
+        TurntableUse::Auto if tt_path.exists() => {
+            let m = meta["log_metadata"][format!("mounting_rad.{sys}")]
+                .as_str()
+                .map(|v| v.split(',').filter_map(|x| x.trim().parse::<f64>().ok()).collect::<Vec<_>>())
+                .filter(|v| v.len() == 3)
+                .unwrap_or_else(|| vec![0.0; 3]);
+            Some(TurntableTrack::open(&tt_path, UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2])))?)
+        }
+        _ => None,
+    };
+    let ship_attitude = track.is_some();
     // Parquet decoding and the input's sha256 run on other threads, overlapping the
     // mechanization (BENCHMARKS.md has the figures).
     std::thread::scope(|sc| {
@@ -346,11 +466,11 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
                 }
             }
         });
-        let r = integrate(&input, init, cfg, &rx, NavSink::create(out, time_scale)?);
+        let r = integrate(&input, init, cfg, &rx, NavSink::create(out, time_scale)?, track.as_mut());
         drop(rx);
         let sha = hasher.join().map_err(|_| ReplayError::Config("hashing thread panicked".into()))??;
         let (m, sink, stats) = r?;
-        finish(&input, cfg, sys, time_scale, &meta, m, sink, stats, sha)
+        finish(&input, cfg, sys, time_scale, &meta, m, sink, stats, sha, ship_attitude)
     })
 }
 
@@ -368,7 +488,15 @@ fn integrate(
     cfg: &ReplayConfig,
     rx: &std::sync::mpsc::Receiver<Result<ImuBatch, ReplayError>>,
     mut sink: NavSink,
+    mut track: Option<&mut TurntableTrack>,
 ) -> Result<(Mechanizer, NavSink, PassStats), ReplayError> {
+    // The output row: the IMU attitude, or the ship's when the turntable angle is known.
+    let row = |p: &Pva, track: &mut Option<&mut TurntableTrack>| -> Result<NavRow, ReplayError> {
+        Ok(match track.as_deref_mut() {
+            Some(tr) => NavRow::with_attitude(p, &(p.q_nb * tr.imu_from_body(p.t_ns)?)),
+            None => NavRow::of(p),
+        })
+    };
     let mech = cfg.mech();
     let comp = Compensator::new(&cfg.calibration);
     let period = (cfg.output.period_s * 1e9).round() as i64;
@@ -406,7 +534,7 @@ fn integrate(
                 Some(m) => {
                     m.step(t, dth, dv)?;
                     if at_epoch(t) {
-                        sink.push(NavRow::of(&m.pva))?;
+                        sink.push(row(&m.pva, &mut track)?)?;
                     }
                 }
                 None => match init.source {
@@ -425,26 +553,32 @@ fn integrate(
                                 input.display()
                             )));
                         }
+                        // The given attitude is the ship's when the turntable angle is known.
+                        let q_given = q_of_euler(
+                            init.roll_deg.to_radians(),
+                            init.pitch_deg.to_radians(),
+                            init.heading_deg.to_radians(),
+                        );
+                        let q_np = match track.as_deref_mut() {
+                            Some(tr) => q_given * tr.imu_from_body(t0)?.inverse(),
+                            None => q_given,
+                        };
                         let pva = Pva {
                             t_ns: t0,
                             lat: lat0,
                             lon: lon0,
                             h: init.height_m,
                             v_n: Vector3::from(init.v_enu_mps),
-                            q_nb: q_of_euler(
-                                init.roll_deg.to_radians(),
-                                init.pitch_deg.to_radians(),
-                                init.heading_deg.to_radians(),
-                            ),
+                            q_nb: q_np,
                         };
                         let mut mm = Mechanizer::new(mech, pva);
                         if at_epoch(t0) {
-                            sink.push(NavRow::of(&mm.pva))?;
+                            sink.push(row(&mm.pva, &mut track)?)?;
                         }
                         if t > t0 {
                             mm.step(t, dth, dv)?;
                             if at_epoch(t) {
-                                sink.push(NavRow::of(&mm.pva))?;
+                                sink.push(row(&mm.pva, &mut track)?)?;
                             }
                         } else if dt > 0.0 {
                             mm.seed(dth, dv, dt);
@@ -470,7 +604,7 @@ fn integrate(
                             let mut mm = Mechanizer::new(mech, pva);
                             mm.seed(dth, dv, dt);
                             if at_epoch(t) {
-                                sink.push(NavRow::of(&mm.pva))?;
+                                sink.push(row(&mm.pva, &mut track)?)?;
                             }
                             m = Some(mm);
                         }
@@ -496,6 +630,7 @@ fn finish(
     sink: NavSink,
     st: PassStats,
     sha256: String,
+    ship_attitude: bool,
 ) -> Result<ReplayReport, ReplayError> {
     let prov = serde_json::json!({
         "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
@@ -507,7 +642,11 @@ fn finish(
         "time_scale": time_scale.name(),
         "frames": {
             "navigation": "ENU",
-            "attitude": "of the mechanized IMU frame (right-forward-up) w.r.t. local level; aerospace ZYX Euler angles, heading clockwise from true north",
+            "attitude": if ship_attitude {
+                "of the ship body (right-forward-up): the mechanized IMU frame composed with the turntable encoder angle and the base mounting; aerospace ZYX Euler angles, heading clockwise from true north"
+            } else {
+                "of the mechanized IMU frame (right-forward-up) w.r.t. local level; aerospace ZYX Euler angles, heading clockwise from true north"
+            },
         },
         "units": NAV_TABLE.columns.iter().filter(|c| !c.unit.is_empty()).map(|c| (c.name.to_string(), serde_json::Value::from(c.unit))).collect::<serde_json::Map<_, _>>(),
         "inputs": [{"path": input.display().to_string(), "sha256": sha256}],

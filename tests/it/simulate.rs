@@ -117,3 +117,53 @@ fn the_simulate_verb_writes_the_scenario() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("systems.c"), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+#[test]
+fn simulate_ingest_replay_reproduces_the_truth_with_the_turntable_turning() {
+    use rinspipe::nav::mech::Vertical;
+    use rinspipe::replay::{self, InitialSource, InitialState, OutputEpochs, ReplayConfig};
+    use rinspipe::sim::errors::ImuErrors;
+    // Perfect sensors and reference, sailing with sway and a turn, both turntables on the joint
+    // schedule: the single-system replay of A (on the reference point) must give the truth, and
+    // its ship attitude (IMU attitude composed with the interpolated encoder angle) the truth's.
+    let d = tempfile::tempdir().unwrap();
+    let mut s = sample_scenario();
+    s.duration_s = 150.0;
+    s.reference.horizontal_noise_m = 0.0;
+    s.reference.vertical_noise_m = 0.0;
+    s.motion.legs.push(rinspipe::sim::motion::Leg { start_s: 60.0, speed_kn: 12.0, heading_deg: 90.0 });
+    for sys in s.systems.values_mut() {
+        sys.errors = ImuErrors::default();
+    }
+    let p = d.path().join("s.mcap");
+    write(&s, &p);
+    let (r, ds) = ingest_with(&[p], &IngestOptions::default());
+    assert_eq!(r.unwrap().exit_code, 0);
+    let cfg = ReplayConfig {
+        initial: InitialState { source: InitialSource::Reference, ..Default::default() },
+        vertical: Vertical::Damp { height_m: 0.0, omega_n: 0.1, xi: 0.707 },
+        output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
+        ..Default::default()
+    };
+    let out = ds.path().join("nav_single_a.parquet");
+    replay::run(ds.path(), &cfg, &out).unwrap();
+    let nav = read_table(&out);
+    let truth = read_table(&ds.path().join("truth.parquet"));
+    assert_eq!(col_i64(&nav, "t_ns"), col_i64(&truth, "t_ns"));
+    let (mut max_h, mut max_a) = (0.0f64, 0.0f64);
+    let g = |b: &[arrow_array::RecordBatch], c: &str| col_f64(b, c);
+    let (nl, nlo, tl, tlo) = (g(&nav, "lat_deg"), g(&nav, "lon_deg"), g(&truth, "lat_deg"), g(&truth, "lon_deg"));
+    for i in 0..nl.len() {
+        let dn = (nl[i] - tl[i]).to_radians() * 6.35e6;
+        let de = (nlo[i] - tlo[i]).to_radians() * 6.38e6 * 0.866;
+        max_h = max_h.max(dn.hypot(de));
+        for c in ["roll_deg", "pitch_deg", "heading_deg"] {
+            let d = (g(&nav, c)[i] - g(&truth, c)[i] + 540.0).rem_euclid(360.0) - 180.0;
+            max_a = max_a.max(d.abs() * 3600.0);
+        }
+    }
+    eprintln!("simulate → ingest → replay single-a, 150 s with turntable moves and a turn: max horizontal {max_h:.4} m, max ship-attitude error {max_a:.3}″");
+    assert!(max_h < 0.5, "{max_h} m");
+    // Encoder quantum 0.62″ and linear interpolation at 50 Hz during accelerations (≤ 0.6″).
+    assert!(max_a < 2.0, "{max_a}″");
+}
