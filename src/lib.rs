@@ -5,6 +5,7 @@
 //! The numerical core (`nav`, `qc` detectors) does no I/O.
 
 pub mod dataset;
+pub mod fusion;
 pub mod ingest;
 pub mod inspect;
 pub mod log;

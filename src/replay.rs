@@ -717,3 +717,261 @@ fn reference_initial(dataset: &Path, init: &InitialState) -> Result<InitialState
 pub fn initial_q(init: &InitialState) -> UnitQuaternion<f64> {
     q_of_euler(init.roll_deg.to_radians(), init.pitch_deg.to_radians(), init.heading_deg.to_radians())
 }
+
+/// Samples of one table in time order, batch by batch (IMU or encoder).
+struct Samples<T> {
+    next: Box<dyn FnMut() -> Result<Option<Vec<T>>, ReplayError>>,
+    buf: std::collections::VecDeque<T>,
+    done: bool,
+}
+
+impl<T> Samples<T> {
+    fn peek(&mut self) -> Result<Option<&T>, ReplayError> {
+        while self.buf.is_empty() && !self.done {
+            match (self.next)()? {
+                Some(v) => self.buf.extend(v),
+                None => self.done = true,
+            }
+        }
+        Ok(self.buf.front())
+    }
+    fn pop(&mut self) -> Result<Option<T>, ReplayError> {
+        self.peek()?;
+        Ok(self.buf.pop_front())
+    }
+}
+
+type ImuSample = (i64, [f64; 3], [f64; 3], u32);
+
+fn imu_samples(path: &Path) -> Result<Samples<ImuSample>, ReplayError> {
+    let mut rd = ImuReader::open(path)?;
+    Ok(Samples {
+        next: Box::new(move || {
+            Ok(rd.next_batch()?.map(|b| {
+                let (t, f) = (b.t_ns.values(), b.flags.values());
+                let (g, a) = (&b.dtheta, &b.dv);
+                (0..t.len())
+                    .map(|i| {
+                        let v = |x: &[Float64Array; 3]| [x[0].value(i), x[1].value(i), x[2].value(i)];
+                        (t[i], v(g), v(a), f[i])
+                    })
+                    .collect()
+            }))
+        }),
+        buf: Default::default(),
+        done: false,
+    })
+}
+
+fn encoder_samples(path: &Path) -> Result<Samples<(i64, f64)>, ReplayError> {
+    let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
+    let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+    let b = ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| bad(e.to_string()))?;
+    let schema = b.parquet_schema();
+    let idx: Vec<usize> = ["t_ns", "turntable_angle_rad"]
+        .iter()
+        .map(|n| {
+            (0..schema.num_columns())
+                .find(|&i| schema.column(i).name() == *n)
+                .ok_or_else(|| bad(format!("column {n} missing")))
+        })
+        .collect::<Result<_, _>>()?;
+    let mask = ProjectionMask::leaves(schema, idx);
+    let mut rd = b.with_projection(mask).build().map_err(|e| bad(e.to_string()))?;
+    let p = path.display().to_string();
+    Ok(Samples {
+        next: Box::new(move || {
+            let Some(b) = rd.next() else { return Ok(None) };
+            let b = b.map_err(|e| ReplayError::Input { path: p.clone(), what: e.to_string() })?;
+            let t = b.column(0).as_any().downcast_ref::<Int64Array>().cloned();
+            let a = b.column(1).as_any().downcast_ref::<Float64Array>().cloned();
+            let (Some(t), Some(a)) = (t, a) else {
+                return Err(ReplayError::Input {
+                    path: p.clone(),
+                    what: "turntable columns have unexpected types".into(),
+                });
+            };
+            Ok(Some(t.values().iter().copied().zip(a.values().iter().copied()).collect()))
+        }),
+        buf: Default::default(),
+        done: false,
+    })
+}
+
+/// What a joint replay did.
+#[derive(Debug, Clone, Serialize)]
+pub struct JointReport {
+    pub samples_integrated: u64,
+    pub from_a: u64,
+    pub from_b: u64,
+    pub fallback_epochs: u64,
+    pub handovers: Vec<crate::fusion::Handover>,
+    pub output: TableOutput,
+}
+
+/// Joint stationary-only replay (first version, see `fusion`): A's sample epochs are the grid.
+pub fn run_joint(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    joint: &crate::fusion::JointConfig,
+    out: &Path,
+) -> Result<JointReport, ReplayError> {
+    use crate::fusion::{choose, to_body, Cumulative, Handover, Stationarity};
+    let (time_scale, meta) = dataset_meta(dataset);
+    let from_ref;
+    let init = if cfg.initial.source == InitialSource::Reference {
+        from_ref = reference_initial(dataset, &cfg.initial)?;
+        &from_ref
+    } else {
+        &cfg.initial
+    };
+    let mount = |sys: &str| {
+        let m = meta["log_metadata"][format!("mounting_rad.{sys}")]
+            .as_str()
+            .map(|v| v.split(',').filter_map(|x| x.trim().parse::<f64>().ok()).collect::<Vec<_>>())
+            .filter(|v| v.len() == 3)
+            .unwrap_or_else(|| vec![0.0; 3]);
+        UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]))
+    };
+    let mounts = [mount("a"), mount("b")];
+    let mut imu_a = imu_samples(&dataset.join("imu_a.parquet"))?;
+    let mut imu_b = imu_samples(&dataset.join("imu_b.parquet"))?;
+    let mut enc = [
+        encoder_samples(&dataset.join("turntable_a.parquet"))?,
+        encoder_samples(&dataset.join("turntable_b.parquet"))?,
+    ];
+    let off = [0i64, joint.clock_offset_b_ns];
+    let mut still = [Stationarity::new(joint), Stationarity::new(joint)];
+    let mut angle = [f64::NAN; 2];
+    // Encoder samples fed to the stationarity test ahead of the current epoch.
+    let mut ahead: [std::collections::VecDeque<(i64, f64)>; 2] = Default::default();
+    let look_ns = (joint.lookahead_s * 1e9).round() as i64;
+    let mut cum_b = Cumulative::default();
+    let mech = cfg.mech();
+    let period = (cfg.output.period_s * 1e9).round() as i64;
+    let phase = (cfg.output.phase_s * 1e9).round() as i64;
+    let at_epoch = |t: i64| period == 0 || (t - phase).rem_euclid(period) == 0;
+    let mut sink = NavSink::create(out, time_scale)?;
+    let t0 = init.t_ns.ok_or_else(|| {
+        ReplayError::Config("joint replay needs replay.initial.t_ns or source = \"reference\"".into())
+    })?;
+    let q0 = q_of_euler(init.roll_deg.to_radians(), init.pitch_deg.to_radians(), init.heading_deg.to_radians());
+    let pva = Pva {
+        t_ns: t0,
+        lat: init.lat_deg.to_radians(),
+        lon: init.lon_deg.to_radians(),
+        h: init.height_m,
+        v_n: Vector3::from(init.v_enu_mps),
+        q_nb: q0,
+    };
+    let mut m = Mechanizer::new(mech, pva);
+    if at_epoch(t0) {
+        sink.push(NavRow::of(&m.pva))?;
+    }
+    let mut active = 0usize;
+    let (mut from, mut fallbacks) = ([0u64; 2], 0u64);
+    let mut handovers = Vec::new();
+    let mut prev_t: Option<i64> = None;
+    let names = ["a", "b"];
+    while let Some((t, dth_a, dv_a, fl)) = imu_a.pop()? {
+        if fl & flags::DUPLICATE != 0 {
+            continue;
+        }
+        // Encoders up to t + look-ahead into the stationarity test (B's stamps moved onto A's
+        // clock); the angle used is the last sample at or before t.
+        for k in 0..2 {
+            while let Some(&(te, a)) = enc[k].peek()? {
+                let te = te - off[k];
+                if te > t + look_ns {
+                    break;
+                }
+                still[k].push(te, a);
+                ahead[k].push_back((te, a));
+                enc[k].pop()?;
+            }
+            while ahead[k].front().is_some_and(|x| x.0 <= t) {
+                angle[k] = ahead[k].pop_front().map(|x| x.1).unwrap_or(angle[k]);
+            }
+        }
+        // B's increments up to t.
+        while cum_b.last_t().is_none_or(|lt| lt < t) {
+            match imu_b.pop()? {
+                Some((tb, g, a, f)) if f & flags::DUPLICATE == 0 => {
+                    let tb = tb - off[1];
+                    if cum_b.last_t().is_none() && tb > t0 && tb - t0 <= mech.max_dt_ns {
+                        // B's first sample follows the initial time: its interval starts there.
+                        cum_b.anchor(t0);
+                    }
+                    cum_b.push(tb, g, a)
+                }
+                Some(_) => {}
+                None => break,
+            }
+        }
+        // The interval of A's sample: (previous sample, t], starting at t0 for the first sample
+        // after the initial time (as in the single-system replay).
+        let tp = prev_t.replace(t).unwrap_or(t0);
+        if t <= t0 {
+            continue;
+        }
+        let tp = tp.max(t0);
+        let st = [still[0].stationary(t), still[1].stationary(t)];
+        let (next, fallback) = choose(active, st, [still[0].still_for(t), still[1].still_for(t)]);
+        if next != active {
+            handovers.push(Handover {
+                t_ns: t,
+                from: names[active],
+                to: names[next],
+                angle_from_rad: angle[active],
+                angle_to_rad: angle[next],
+                fallback,
+            });
+            active = next;
+        }
+        fallbacks += fallback as u64;
+        let (dth, dv) = if active == 0 {
+            (dth_a, dv_a)
+        } else {
+            match cum_b.between(tp, t) {
+                Some(x) => x,
+                None => {
+                    // B does not cover this interval (its first sample, a gap): use A.
+                    active = 0;
+                    (dth_a, dv_a)
+                }
+            }
+        };
+        from[active] += 1;
+        let (bth, bdv) = to_body(&mounts[active], angle[active], dth, dv);
+        m.step(t, bth, bdv)?;
+        if at_epoch(t) {
+            sink.push(NavRow::of(&m.pva))?;
+        }
+    }
+    let prov = serde_json::json!({
+        "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
+        "producer": "rinspipe",
+        "producer_version": env!("CARGO_PKG_VERSION"),
+        "stage": "replay",
+        "mode": "joint",
+        "rule": "alternate",
+        "table": "nav",
+        "time_scale": time_scale.name(),
+        "frames": {"navigation": "ENU", "attitude": "of the ship body (right-forward-up); aerospace ZYX Euler angles, heading clockwise from true north"},
+        "config": serde_json::to_value(cfg).unwrap_or_default(),
+        "joint": serde_json::to_value(joint).unwrap_or_default(),
+        "samples_from_a": from[0],
+        "samples_from_b": from[1],
+        "handovers": handovers.len(),
+        "fallback_epochs": fallbacks,
+    });
+    let output = sink.finish(serde_json::to_string(&prov).unwrap_or_default())?;
+    Ok(JointReport {
+        samples_integrated: m.steps,
+        from_a: from[0],
+        from_b: from[1],
+        fallback_epochs: fallbacks,
+        handovers,
+        output,
+    })
+}

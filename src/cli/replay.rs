@@ -35,6 +35,13 @@ pub struct Args {
     /// What to do when the output exists.
     #[arg(long, value_parser = ["error", "skip", "overwrite"], default_value = "error")]
     if_exists: String,
+    /// `single` (the --system's IMU, with its rotation), or `joint` (stationary-only splice of
+    /// A and B; first version: no lever-arm compensation, alternate rule).
+    #[arg(long, value_parser = ["single", "joint"], default_value = "single")]
+    mode: String,
+    /// B's clock minus A's, ns (joint).
+    #[arg(long, default_value_t = 0)]
+    clock_offset_b_ns: i64,
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
@@ -60,6 +67,26 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
             "overwrite" => {}
             _ => return Err(usage(format!("{} exists; pass --if-exists overwrite or skip", a.out.display()))),
         }
+    }
+    if a.mode == "joint" {
+        let joint = rinspipe::fusion::JointConfig { clock_offset_b_ns: a.clock_offset_b_ns, ..Default::default() };
+        let r = replay::run_joint(&a.dataset, &cfg, &joint, &a.out).map_err(|e| match e {
+            replay::ReplayError::Config(m) => usage(m),
+            other => Failure::from(other),
+        })?;
+        if !quiet {
+            eprintln!(
+                "replay joint: {} samples integrated ({} from A, {} from B, {} fallback epochs), {} handovers, {} output rows → {}",
+                r.samples_integrated,
+                r.from_a,
+                r.from_b,
+                r.fallback_epochs,
+                r.handovers.len(),
+                r.output.rows,
+                r.output.path
+            );
+        }
+        return Ok(EXIT_OK);
     }
     let r = replay::run(&a.dataset, &cfg, &a.out).map_err(|e| match e {
         replay::ReplayError::Config(m) => usage(m),

@@ -6,6 +6,7 @@ mod corpus;
 mod determinism;
 mod fixtures;
 mod interop;
+mod joint;
 mod nav_golden;
 mod psins;
 mod replay;

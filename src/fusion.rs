@@ -1,0 +1,230 @@
+//! Joint stationary-only fusion of two RINS (first version): per-system stationarity from the
+//! encoder, B's increments put on A's sample grid by interpolating its cumulative sums, the
+//! stationary system's increments rotated into the ship body frame with its encoder angle and
+//! base mounting, handovers at grid epochs with the coning/sculling history carried across
+//! (the history is in the body frame), one mechanization of the spliced stream.
+//!
+//! Not yet here (the joint-fusion issue): lever-arm compensation to the reference point, the
+//! `average` rule, clock-offset and mounting estimation, several modes in one pass.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Default stationarity threshold: 0.01 °/s (domain.md §5.5).
+pub const DEFAULT_STATIONARY_RATE_DPS: f64 = 0.01;
+/// Default guard time after a stop before its data is used, s (domain.md §5.5: 5–10 s).
+pub const DEFAULT_GUARD_S: f64 = 5.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct JointConfig {
+    pub stationary_rate_dps: f64,
+    pub guard_s: f64,
+    /// System B's clock minus A's, ns, removed from B's time stamps.
+    pub clock_offset_b_ns: i64,
+    /// Look-ahead of the offline stationarity test, s: an IMU is used at t only if its encoder
+    /// shows no motion up to t + look-ahead, so the samples between the start of a move and the
+    /// first encoder sample that shows it are never used (measured: without it each handover
+    /// leaked ½θ̈·(20 ms)² ≈ 1–2″ of turntable rotation into the heading).
+    pub lookahead_s: f64,
+}
+
+impl Default for JointConfig {
+    fn default() -> Self {
+        Self {
+            stationary_rate_dps: DEFAULT_STATIONARY_RATE_DPS,
+            guard_s: DEFAULT_GUARD_S,
+            clock_offset_b_ns: 0,
+            lookahead_s: DEFAULT_LOOKAHEAD_S,
+        }
+    }
+}
+
+/// Default look-ahead: two encoder intervals at 50 Hz plus margin, s.
+pub const DEFAULT_LOOKAHEAD_S: f64 = 0.05;
+
+/// Stationarity of one turntable from successive encoder samples.
+#[derive(Debug, Clone)]
+pub struct Stationarity {
+    thr: f64,
+    guard_ns: i64,
+    prev: Option<(i64, f64)>,
+    /// Time of the last sample that showed motion.
+    last_motion_ns: Option<i64>,
+}
+
+impl Stationarity {
+    pub fn new(cfg: &JointConfig) -> Self {
+        Self {
+            thr: cfg.stationary_rate_dps.to_radians(),
+            guard_ns: (cfg.guard_s * 1e9) as i64,
+            prev: None,
+            last_motion_ns: None,
+        }
+    }
+
+    /// Feeds an encoder sample (time order).
+    pub fn push(&mut self, t_ns: i64, angle: f64) {
+        if let Some((pt, pa)) = self.prev {
+            let dt = (t_ns - pt) as f64 * 1e-9;
+            if dt > 0.0 && ((angle - pa) / dt).abs() > self.thr {
+                self.last_motion_ns = Some(t_ns);
+            }
+        } else {
+            // Unknown history: treat the start as motion so the guard applies.
+            self.last_motion_ns = Some(t_ns);
+        }
+        self.prev = Some((t_ns, angle));
+    }
+
+    /// Stationary for the guard time at `t_ns`, and no motion in the samples already fed
+    /// beyond `t_ns` (the look-ahead).
+    pub fn stationary(&self, t_ns: i64) -> bool {
+        self.last_motion_ns.is_some_and(|m| t_ns - m >= self.guard_ns)
+    }
+
+    /// Time since the last motion, ns (for the fallback rule).
+    pub fn still_for(&self, t_ns: i64) -> i64 {
+        self.last_motion_ns.map(|m| t_ns - m).unwrap_or(0)
+    }
+}
+
+/// Interpolation of cumulative increments: the increment of a stream over any interval.
+#[derive(Debug, Clone, Default)]
+pub struct Cumulative {
+    /// (t_ns, Σdθ, Σdv) at sample times, oldest first; a short window is kept.
+    pts: std::collections::VecDeque<(i64, [f64; 3], [f64; 3])>,
+    sum: ([f64; 3], [f64; 3]),
+}
+
+impl Cumulative {
+    /// Adds a sample covering (previous t, t].
+    pub fn push(&mut self, t_ns: i64, dth: [f64; 3], dv: [f64; 3]) {
+        if self.pts.is_empty() {
+            // The interval of the first sample starts one sample before it: its start is unknown,
+            // so the first sample only anchors the sums.
+            self.pts.push_back((t_ns, self.sum.0, self.sum.1));
+            return;
+        }
+        for i in 0..3 {
+            self.sum.0[i] += dth[i];
+            self.sum.1[i] += dv[i];
+        }
+        self.pts.push_back((t_ns, self.sum.0, self.sum.1));
+        while self.pts.len() > 64 {
+            self.pts.pop_front();
+        }
+    }
+
+    /// Declares that the next sample's interval starts at `t_ns` (the initial time, when the
+    /// stream's first sample follows it by at most one interval).
+    pub fn anchor(&mut self, t_ns: i64) {
+        if self.pts.is_empty() {
+            self.pts.push_back((t_ns, self.sum.0, self.sum.1));
+        }
+    }
+
+    pub fn last_t(&self) -> Option<i64> {
+        self.pts.back().map(|p| p.0)
+    }
+
+    fn at(&self, t: i64) -> Option<([f64; 3], [f64; 3])> {
+        let n = self.pts.len();
+        if n < 2 || t < self.pts[0].0 || t > self.pts[n - 1].0 {
+            return None;
+        }
+        let i = self.pts.iter().rposition(|p| p.0 <= t)?;
+        let a = self.pts[i];
+        if a.0 == t || i + 1 == n {
+            return Some((a.1, a.2));
+        }
+        let b = self.pts[i + 1];
+        let w = (t - a.0) as f64 / (b.0 - a.0) as f64;
+        let mut th = [0.0; 3];
+        let mut v = [0.0; 3];
+        for k in 0..3 {
+            th[k] = a.1[k] + w * (b.1[k] - a.1[k]);
+            v[k] = a.2[k] + w * (b.2[k] - a.2[k]);
+        }
+        Some((th, v))
+    }
+
+    /// Increments over (t1, t2], or `None` when the samples do not cover it yet.
+    pub fn between(&self, t1: i64, t2: i64) -> Option<([f64; 3], [f64; 3])> {
+        let (a, b) = (self.at(t1)?, self.at(t2)?);
+        Some(([b.0[0] - a.0[0], b.0[1] - a.0[1], b.0[2] - a.0[2]], [b.1[0] - a.1[0], b.1[1] - a.1[1], b.1[2] - a.1[2]]))
+    }
+}
+
+/// A handover between the systems.
+#[derive(Debug, Clone, Serialize)]
+pub struct Handover {
+    pub t_ns: i64,
+    pub from: &'static str,
+    pub to: &'static str,
+    pub angle_from_rad: f64,
+    pub angle_to_rad: f64,
+    /// Neither system was stationary: the one stopped most recently was taken.
+    pub fallback: bool,
+}
+
+/// The alternate rule: keep the active system while it is stationary, else hand over to the
+/// other if it is; if neither is, the one still for longer (flagged).
+pub fn choose(active: usize, still: [bool; 2], still_for: [i64; 2]) -> (usize, bool) {
+    if still[active] {
+        (active, false)
+    } else if still[1 - active] {
+        (1 - active, false)
+    } else {
+        (if still_for[0] >= still_for[1] { 0 } else { 1 }, true)
+    }
+}
+
+/// Body-frame increments of a system at encoder angle `theta` on base `mount` (body ← base).
+#[inline]
+pub fn to_body(mount: &UnitQuaternion<f64>, theta: f64, dth: [f64; 3], dv: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+    let q = mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
+    let (a, b) = (q * Vector3::from(dth), q * Vector3::from(dv));
+    ([a.x, a.y, a.z], [b.x, b.y, b.z])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stationarity_needs_the_guard_time() {
+        let mut s = Stationarity::new(&JointConfig::default());
+        let dt = 20_000_000i64;
+        // Moving for 1 s at 6°/s, then stopped.
+        for k in 0..50 {
+            s.push(k * dt, (k as f64 * 0.12).to_radians());
+        }
+        assert!(!s.stationary(50 * dt));
+        for k in 50..400 {
+            s.push(k * dt, 6f64.to_radians());
+        }
+        // The step to 6° at sample 50 is the last motion.
+        assert!(!s.stationary(50 * dt + 4_990_000_000));
+        assert!(s.stationary(50 * dt + 5_000_000_000));
+    }
+
+    #[test]
+    fn cumulative_interpolation_resamples_a_constant_rate_exactly() {
+        let mut c = Cumulative::default();
+        // B at 1.7 ms phase, 5 ms samples, constant rate 1e-3 per sample.
+        for k in 0..40 {
+            c.push(1_700_000 + k * 5_000_000, [1e-3, 0.0, 0.0], [0.0, 0.0, 0.049]);
+        }
+        let (th, dv) = c.between(10_000_000, 15_000_000).unwrap();
+        assert!((th[0] - 1e-3).abs() < 1e-15 && (dv[2] - 0.049).abs() < 1e-15);
+        assert!(c.between(0, 5_000_000).is_none(), "before the first sample: not covered");
+    }
+
+    #[test]
+    fn the_alternate_rule() {
+        assert_eq!(choose(0, [true, true], [1, 2]), (0, false));
+        assert_eq!(choose(0, [false, true], [0, 2]), (1, false));
+        assert_eq!(choose(1, [false, false], [5, 2]), (0, true));
+    }
+}
