@@ -216,22 +216,9 @@ pub struct ImuBatch {
 
 impl ImuReader {
     pub fn open(path: &Path) -> Result<Self, ReplayError> {
-        let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
-        let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
-        let b = ParquetRecordBatchReaderBuilder::try_new(f)
-            .map_err(|e| bad(format!("not a readable Parquet file: {e}")))?;
         let names =
             ["t_ns", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps", "qc_flags"];
-        let schema = b.parquet_schema();
-        let mut idx = Vec::new();
-        for n in names {
-            let i = (0..schema.num_columns())
-                .find(|&i| schema.column(i).name() == n)
-                .ok_or_else(|| bad(format!("column {n} missing: not an IMU table of rinspipe")))?;
-            idx.push(i);
-        }
-        let mask = ProjectionMask::leaves(schema, idx);
-        let inner = b.with_projection(mask).with_batch_size(1 << 16).build().map_err(|e| bad(e.to_string()))?;
+        let inner = open_columns(path, &names, Some(1 << 16))?;
         Ok(Self { path: path.to_path_buf(), inner })
     }
 
@@ -262,6 +249,34 @@ impl ImuReader {
     }
 }
 
+/// A batch reader of the named columns of a Parquet table.
+fn open_columns(
+    path: &Path,
+    names: &[&str],
+    batch_rows: Option<usize>,
+) -> Result<parquet::arrow::arrow_reader::ParquetRecordBatchReader, ReplayError> {
+    let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
+    let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+    let b =
+        ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| bad(format!("not a readable Parquet file: {e}")))?;
+    let schema = b.parquet_schema();
+    let idx: Vec<usize> = names
+        .iter()
+        .map(|n| {
+            (0..schema.num_columns())
+                .find(|&i| schema.column(i).name() == *n)
+                .ok_or_else(|| bad(format!("column {n} missing: not a rinspipe table of this kind")))
+        })
+        .collect::<Result<_, _>>()?;
+    let mask = ProjectionMask::leaves(schema, idx);
+    let b = b.with_projection(mask);
+    let b = match batch_rows {
+        Some(n) => b.with_batch_size(n),
+        None => b,
+    };
+    b.build().map_err(|e| bad(e.to_string()))
+}
+
 /// The encoder angle of one system, interpolated at increasing times, streamed from its
 /// turntable table; with the base mounting it relates the IMU frame to the ship body.
 pub struct TurntableTrack {
@@ -276,20 +291,7 @@ pub struct TurntableTrack {
 
 impl TurntableTrack {
     pub fn open(path: &Path, mount: UnitQuaternion<f64>) -> Result<Self, ReplayError> {
-        let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
-        let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
-        let b = ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| bad(e.to_string()))?;
-        let schema = b.parquet_schema();
-        let idx: Vec<usize> = ["t_ns", "turntable_angle_rad"]
-            .iter()
-            .map(|n| {
-                (0..schema.num_columns())
-                    .find(|&i| schema.column(i).name() == *n)
-                    .ok_or_else(|| bad(format!("column {n} missing")))
-            })
-            .collect::<Result<_, _>>()?;
-        let mask = ProjectionMask::leaves(schema, idx);
-        let inner = b.with_projection(mask).build().map_err(|e| bad(e.to_string()))?;
+        let inner = open_columns(path, &["t_ns", "turntable_angle_rad"], None)?;
         Ok(Self { path: path.to_path_buf(), inner, t: Vec::new(), a: Vec::new(), i: 0, mount })
     }
 
@@ -764,20 +766,7 @@ fn imu_samples(path: &Path) -> Result<Samples<ImuSample>, ReplayError> {
 }
 
 fn encoder_samples(path: &Path) -> Result<Samples<(i64, f64)>, ReplayError> {
-    let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
-    let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
-    let b = ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| bad(e.to_string()))?;
-    let schema = b.parquet_schema();
-    let idx: Vec<usize> = ["t_ns", "turntable_angle_rad"]
-        .iter()
-        .map(|n| {
-            (0..schema.num_columns())
-                .find(|&i| schema.column(i).name() == *n)
-                .ok_or_else(|| bad(format!("column {n} missing")))
-        })
-        .collect::<Result<_, _>>()?;
-    let mask = ProjectionMask::leaves(schema, idx);
-    let mut rd = b.with_projection(mask).build().map_err(|e| bad(e.to_string()))?;
+    let mut rd = open_columns(path, &["t_ns", "turntable_angle_rad"], None)?;
     let p = path.display().to_string();
     Ok(Samples {
         next: Box::new(move || {
