@@ -796,6 +796,8 @@ pub struct JointReport {
     pub fallback_epochs: u64,
     pub handovers: Vec<crate::fusion::Handover>,
     pub output: TableOutput,
+    /// `<nav stem>.handovers.parquet`.
+    pub handovers_output: TableOutput,
 }
 
 /// Joint stationary-only replay (first version, see `fusion`): A's sample epochs are the grid.
@@ -954,7 +956,29 @@ pub fn run_joint(
         "handovers": handovers.len(),
         "fallback_epochs": fallbacks,
     });
-    let output = sink.finish(serde_json::to_string(&prov).unwrap_or_default())?;
+    let prov_text = serde_json::to_string(&prov).unwrap_or_default();
+    let output = sink.finish(prov_text.clone())?;
+    // `<nav stem>.handovers.parquet` beside the nav table.
+    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
+    let ho_path = out.with_file_name(format!("{stem}.handovers.parquet"));
+    let mut w = TableWriter::create(&ho_path, &crate::schema::tables::HANDOVERS_TABLE, "handovers")?;
+    {
+        use arrow_array::StringArray;
+        let h = &handovers;
+        let finite = |x: f64| x.is_finite().then_some(x);
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(Int64Array::from_iter_values(h.iter().map(|x| x.t_ns))),
+            Arc::new(StringArray::from_iter_values(h.iter().map(|x| x.from))),
+            Arc::new(StringArray::from_iter_values(h.iter().map(|x| x.to))),
+            Arc::new(Float64Array::from_iter(h.iter().map(|x| finite(x.angle_from_rad)))),
+            Arc::new(Float64Array::from_iter(h.iter().map(|x| finite(x.angle_to_rad)))),
+            Arc::new(UInt32Array::from_iter_values(h.iter().map(|x| x.fallback as u32))),
+        ];
+        let b = RecordBatch::try_new(crate::schema::tables::HANDOVERS_TABLE.arrow_schema(), cols)
+            .expect("handover columns match their schema");
+        w.write(b)?;
+    }
+    let handovers_output = w.finish(prov_text.replace("\"table\":\"nav\"", "\"table\":\"handovers\""))?;
     Ok(JointReport {
         samples_integrated: m.steps,
         from_a: from[0],
@@ -962,5 +986,6 @@ pub fn run_joint(
         fallback_epochs: fallbacks,
         handovers,
         output,
+        handovers_output,
     })
 }

@@ -76,12 +76,13 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
         })?;
         if !quiet {
             eprintln!(
-                "replay joint: {} samples integrated ({} from A, {} from B, {} fallback epochs), {} handovers, {} output rows → {}",
+                "replay joint: {} samples integrated ({} from A, {} from B, {} fallback epochs), {} handovers (→ {}), {} output rows → {}",
                 r.samples_integrated,
                 r.from_a,
                 r.from_b,
                 r.fallback_epochs,
                 r.handovers.len(),
+                r.handovers_output.path,
                 r.output.rows,
                 r.output.path
             );

@@ -272,8 +272,39 @@ pub const NAV_TABLE: TableDef = TableDef {
     columns: NAV_COLUMNS,
 };
 
-pub const ALL_TABLES: &[TableDef] =
-    &[IMU_TABLE, TURNTABLE_TABLE, REFERENCE_TABLE, TRUTH_TABLE, QC_EVENTS_TABLE, REJECTED_TABLE, NAV_TABLE];
+pub const HANDOVER_COLUMNS: &[Column] = &[
+    col("t_ns", Int64, false, "ns", "", "grid epoch (A's clock) from which the new system's increments are used"),
+    col("from_system", Utf8, false, "", "", "system handing over (a or b)"),
+    col("to_system", Utf8, false, "", "", "system taking over"),
+    col("angle_from_rad", Float64, true, "rad", "body_from_imu_z", "encoder angle of the system handing over"),
+    col("angle_to_rad", Float64, true, "rad", "body_from_imu_z", "encoder angle of the system taking over"),
+    col(
+        "fallback",
+        UInt32,
+        false,
+        "",
+        "",
+        "1 when neither system was stationary and the one still for longer was taken",
+    ),
+];
+
+pub const HANDOVERS_TABLE: TableDef = TableDef {
+    name: "handovers",
+    description: "every handover of a joint replay",
+    sorted_by: &["t_ns"],
+    columns: HANDOVER_COLUMNS,
+};
+
+pub const ALL_TABLES: &[TableDef] = &[
+    IMU_TABLE,
+    TURNTABLE_TABLE,
+    REFERENCE_TABLE,
+    TRUTH_TABLE,
+    QC_EVENTS_TABLE,
+    REJECTED_TABLE,
+    NAV_TABLE,
+    HANDOVERS_TABLE,
+];
 
 impl TableDef {
     /// Arrow schema with units, frames and descriptions in field metadata.

@@ -94,6 +94,12 @@ fn joint_replay_of_perfect_sensors_follows_the_truth_across_handovers() {
     );
     assert!(h < 0.05, "{h} m");
     assert!(a < 0.2, "{a}″");
+    // The handovers table lists them all, alternating between the systems.
+    let ho = read_table(&ds.join("nav_joint.handovers.parquet"));
+    assert_eq!(rows(&ho), rep.handovers.len());
+    let (from, to) = (col_str(&ho, "from_system"), col_str(&ho, "to_system"));
+    assert!(from.iter().zip(&to).all(|(f, t)| f != t));
+    assert!(to.windows(2).all(|w| w[0] != w[1]));
 }
 
 #[test]
