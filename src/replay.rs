@@ -421,24 +421,11 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
     }
     let input = dataset.join(format!("imu_{sys}.parquet"));
     let (time_scale, meta) = dataset_meta(dataset);
-    let from_ref;
-    let init = if cfg.initial.source == InitialSource::Reference {
-        from_ref = reference_initial(dataset, &cfg.initial)?;
-        &from_ref
-    } else {
-        &cfg.initial
-    };
+    let init = &resolve_initial(dataset, &cfg.initial)?;
     let rd = ImuReader::open(&input)?;
     let tt_path = dataset.join(format!("turntable_{sys}.parquet"));
     let mut track = match cfg.turntable {
-        TurntableUse::Auto if tt_path.exists() => {
-            let m = meta["log_metadata"][format!("mounting_rad.{sys}")]
-                .as_str()
-                .map(|v| v.split(',').filter_map(|x| x.trim().parse::<f64>().ok()).collect::<Vec<_>>())
-                .filter(|v| v.len() == 3)
-                .unwrap_or_else(|| vec![0.0; 3]);
-            Some(TurntableTrack::open(&tt_path, UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2])))?)
-        }
+        TurntableUse::Auto if tt_path.exists() => Some(TurntableTrack::open(&tt_path, base_mount(&meta, sys))?),
         _ => None,
     };
     let ship_attitude = track.is_some();
@@ -669,6 +656,25 @@ fn finish(
     })
 }
 
+/// The initial state as configured, with `source = "reference"` resolved from the dataset.
+fn resolve_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, ReplayError> {
+    match init.source {
+        InitialSource::Reference => reference_initial(dataset, init),
+        _ => Ok(init.clone()),
+    }
+}
+
+/// body ← base mounting of a system from the log metadata (`mounting_rad.<sys>`, a small
+/// rotation vector); identity when the log does not say.
+fn base_mount(meta: &serde_json::Value, sys: &str) -> UnitQuaternion<f64> {
+    let m = meta["log_metadata"][format!("mounting_rad.{sys}")]
+        .as_str()
+        .map(|v| v.split(',').filter_map(|x| x.trim().parse::<f64>().ok()).collect::<Vec<_>>())
+        .filter(|v| v.len() == 3)
+        .unwrap_or_else(|| vec![0.0; 3]);
+    UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]))
+}
+
 /// The initial state from the first usable reference fix at or after `init.t_ns`.
 fn reference_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, ReplayError> {
     let path = dataset.join("reference.parquet");
@@ -809,22 +815,8 @@ pub fn run_joint(
 ) -> Result<JointReport, ReplayError> {
     use crate::fusion::{choose, to_body, Cumulative, Handover, Stationarity};
     let (time_scale, meta) = dataset_meta(dataset);
-    let from_ref;
-    let init = if cfg.initial.source == InitialSource::Reference {
-        from_ref = reference_initial(dataset, &cfg.initial)?;
-        &from_ref
-    } else {
-        &cfg.initial
-    };
-    let mount = |sys: &str| {
-        let m = meta["log_metadata"][format!("mounting_rad.{sys}")]
-            .as_str()
-            .map(|v| v.split(',').filter_map(|x| x.trim().parse::<f64>().ok()).collect::<Vec<_>>())
-            .filter(|v| v.len() == 3)
-            .unwrap_or_else(|| vec![0.0; 3]);
-        UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]))
-    };
-    let mounts = [mount("a"), mount("b")];
+    let init = &resolve_initial(dataset, &cfg.initial)?;
+    let mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
     let mut imu_a = imu_samples(&dataset.join("imu_a.parquet"))?;
     let mut imu_b = imu_samples(&dataset.join("imu_b.parquet"))?;
     let mut enc = [
