@@ -15,9 +15,22 @@ pub const DEFAULT_STATIONARY_RATE_DPS: f64 = 0.01;
 /// Default guard time after a stop before its data is used, s (domain.md §5.5: 5–10 s).
 pub const DEFAULT_GUARD_S: f64 = 5.0;
 
+/// How the stationary systems' increments are combined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Rule {
+    /// One system at a time: the active one while it is stationary (domain.md §1.3 F1).
+    #[default]
+    Alternate,
+    /// The equal-weight mean of both body-frame increments while both are stationary, else as
+    /// `alternate` (F2: white noise down by up to √2 in the overlaps).
+    Average,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct JointConfig {
+    pub rule: Rule,
     pub stationary_rate_dps: f64,
     pub guard_s: f64,
     /// System B's clock minus A's, ns, removed from B's time stamps.
@@ -32,6 +45,7 @@ pub struct JointConfig {
 impl Default for JointConfig {
     fn default() -> Self {
         Self {
+            rule: Rule::Alternate,
             stationary_rate_dps: DEFAULT_STATIONARY_RATE_DPS,
             guard_s: DEFAULT_GUARD_S,
             clock_offset_b_ns: 0,

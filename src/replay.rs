@@ -800,6 +800,8 @@ pub struct JointReport {
     pub from_a: u64,
     pub from_b: u64,
     pub fallback_epochs: u64,
+    /// Epochs where both systems were averaged (`average` rule).
+    pub averaged_epochs: u64,
     pub handovers: Vec<crate::fusion::Handover>,
     pub output: TableOutput,
     /// `<nav stem>.handovers.parquet`.
@@ -852,7 +854,7 @@ pub fn run_joint(
         sink.push(NavRow::of(&m.pva))?;
     }
     let mut active = 0usize;
-    let (mut from, mut fallbacks) = ([0u64; 2], 0u64);
+    let (mut from, mut fallbacks, mut averaged) = ([0u64; 2], 0u64, 0u64);
     let mut handovers = Vec::new();
     let mut prev_t: Option<i64> = None;
     let names = ["a", "b"];
@@ -925,7 +927,20 @@ pub fn run_joint(
             }
         };
         from[active] += 1;
-        let (bth, bdv) = to_body(&mounts[active], angle[active], dth, dv);
+        let (mut bth, mut bdv) = to_body(&mounts[active], angle[active], dth, dv);
+        if joint.rule == crate::fusion::Rule::Average && st[0] && st[1] {
+            // Both stationary: the mean of the two body-frame increments.
+            let other = 1 - active;
+            let o = if other == 0 { Some((dth_a, dv_a)) } else { cum_b.between(tp, t) };
+            if let Some((oth, odv)) = o {
+                let (b2, v2) = to_body(&mounts[other], angle[other], oth, odv);
+                for i in 0..3 {
+                    bth[i] = 0.5 * (bth[i] + b2[i]);
+                    bdv[i] = 0.5 * (bdv[i] + v2[i]);
+                }
+                averaged += 1;
+            }
+        }
         m.step(t, bth, bdv)?;
         if at_epoch(t) {
             sink.push(NavRow::of(&m.pva))?;
@@ -937,7 +952,8 @@ pub fn run_joint(
         "producer_version": env!("CARGO_PKG_VERSION"),
         "stage": "replay",
         "mode": "joint",
-        "rule": "alternate",
+        "rule": joint.rule,
+        "averaged_epochs": averaged,
         "table": "nav",
         "time_scale": time_scale.name(),
         "frames": {"navigation": "ENU", "attitude": "of the ship body (right-forward-up); aerospace ZYX Euler angles, heading clockwise from true north"},
@@ -976,6 +992,7 @@ pub fn run_joint(
         from_a: from[0],
         from_b: from[1],
         fallback_epochs: fallbacks,
+        averaged_epochs: averaged,
         handovers,
         output,
         handovers_output,

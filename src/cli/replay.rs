@@ -42,6 +42,9 @@ pub struct Args {
     /// B's clock minus A's, ns (joint).
     #[arg(long, default_value_t = 0)]
     clock_offset_b_ns: i64,
+    /// Joint rule: one stationary system at a time, or the mean of both while both are stationary.
+    #[arg(long, value_parser = ["alternate", "average"], default_value = "alternate")]
+    rule: String,
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
@@ -69,7 +72,10 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
         }
     }
     if a.mode == "joint" {
-        let joint = rinspipe::fusion::JointConfig { clock_offset_b_ns: a.clock_offset_b_ns, ..Default::default() };
+        let rule =
+            if a.rule == "average" { rinspipe::fusion::Rule::Average } else { rinspipe::fusion::Rule::Alternate };
+        let joint =
+            rinspipe::fusion::JointConfig { clock_offset_b_ns: a.clock_offset_b_ns, rule, ..Default::default() };
         let r = replay::run_joint(&a.dataset, &cfg, &joint, &a.out).map_err(|e| match e {
             replay::ReplayError::Config(m) => usage(m),
             other => Failure::from(other),

@@ -79,6 +79,13 @@ fn joint_replay_of_perfect_sensors_follows_the_truth_across_handovers() {
     let (d, rep) = run(&scenario(300.0));
     let ds = d.path().join("ds");
     let (h, a, _) = errors(&ds, "nav_joint.parquet");
+    // The average rule, on the same log: as exact, with both systems used in the overlaps.
+    let avg = rinspipe::fusion::JointConfig { rule: rinspipe::fusion::Rule::Average, ..Default::default() };
+    let r2 = replay::run_joint(&ds, &cfg(), &avg, &ds.join("nav_joint_avg.parquet")).unwrap();
+    let (h2, a2, _) = errors(&ds, "nav_joint_avg.parquet");
+    eprintln!("average rule: {} averaged epochs; max horizontal {h2:.3} m, max attitude {a2:.2}″", r2.averaged_epochs);
+    assert!(r2.averaged_epochs > 20_000, "both stationary most of the time: {}", r2.averaged_epochs);
+    assert!(h2 < 0.05 && a2 < 0.2, "{h2} m {a2}″");
     eprintln!(
         "joint, perfect sensors, 300 s sailing: {} handovers, {} / {} samples from A / B, {} fallback epochs; max horizontal {h:.3} m, max attitude {a:.2}″",
         rep.handovers.len(),
