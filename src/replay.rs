@@ -721,11 +721,6 @@ fn reference_initial(dataset: &Path, init: &InitialState) -> Result<InitialState
     Err(bad(format!("no fix with attitude at or after t_ns {:?}", init.t_ns)))
 }
 
-/// Initial attitude quaternion of a config (for tests and callers).
-pub fn initial_q(init: &InitialState) -> UnitQuaternion<f64> {
-    q_of_euler(init.roll_deg.to_radians(), init.pitch_deg.to_radians(), init.heading_deg.to_radians())
-}
-
 /// Samples of one table in time order, batch by batch (IMU or encoder).
 struct Samples<T> {
     next: Box<dyn FnMut() -> Result<Option<Vec<T>>, ReplayError>>,

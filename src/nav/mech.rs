@@ -131,11 +131,6 @@ impl Mechanizer {
         }
     }
 
-    /// Forgets the previous sample (after a gap or a handover to another IMU that has no history).
-    pub fn reset_history(&mut self) {
-        self.prev = None;
-    }
-
     /// Integrates one sample whose interval is (pva.t_ns, t_ns].
     #[inline]
     pub fn step(&mut self, t_ns: i64, dtheta: [f64; 3], dv: [f64; 3]) -> Result<(), MechError> {
