@@ -637,8 +637,13 @@ pub fn run(
         }
         files.push((p.clone(), fmt, size));
     }
-    // Several logs of one trial: in order of their first message.
-    files.sort_by_key(|(p, f, _)| (if *f == InputFormat::Mcap { first_log_time(p) } else { None }, p.clone()));
+    // Several logs of one trial: in order of their first message (peeked once per file; a
+    // single input needs no peek).
+    if files.len() > 1 {
+        files.sort_by_cached_key(|(p, f, _)| {
+            (if *f == InputFormat::Mcap { first_log_time(p) } else { None }, p.clone())
+        });
+    }
     std::fs::create_dir_all(out_dir)
         .map_err(|source| IngestError::Io { path: out_dir.display().to_string(), source })?;
     let bytes_total: u64 = files.iter().map(|f| f.2).sum();

@@ -16,9 +16,6 @@ use crate::log::{Stream, System};
 use crate::nav::earth;
 use crate::schema::messages::{nav_status, turntable_status, ImuIncrement, NavState, TurntableAngle};
 
-/// The 8-order sequence of single-axis moves, degrees (domain.md §1.3).
-pub const EIGHT_ORDER_DEG: [f64; 8] = [180.0, 90.0, -180.0, -90.0, -180.0, -90.0, 180.0, 90.0];
-
 #[derive(Debug, Clone)]
 pub struct DemoSpec {
     pub duration_s: f64,
@@ -73,22 +70,23 @@ impl Default for DemoSpec {
     }
 }
 
-pub use super::schedule::trapezoid;
-
 /// Turntable angle and rate of system `k` (0 = A, 1 = B) on the joint schedule at time `t` (s).
 pub fn joint_schedule(spec: &DemoSpec, k: usize, t: f64) -> (f64, f64, bool) {
-    let slot = (t / spec.slot_s).floor() as i64;
-    let (rate, acc) = (spec.table_rate_dps.to_radians(), spec.table_acc_dps2.to_radians());
-    // System k moves at the start of slots with slot % 2 == k.
-    let own = if slot.rem_euclid(2) as usize == k { slot } else { slot - 1 };
-    let moves_done = (own - k as i64).div_euclid(2); // index of the move started at `own`
-    if own < 0 || moves_done < 0 {
-        return (0.0, 0.0, false);
-    }
-    let before: f64 = (0..moves_done).map(|m| EIGHT_ORDER_DEG[(m % 8) as usize].to_radians()).sum();
-    let angle = EIGHT_ORDER_DEG[(moves_done % 8) as usize].to_radians();
-    let (p, v, dur) = trapezoid(angle, rate, acc, t - own as f64 * spec.slot_s);
-    (before + p, v, t - (own as f64 * spec.slot_s) < dur)
+    schedule(spec, k).at(t)
+}
+
+/// System k's (0 = A, 1 = B) joint schedule of the demo.
+fn schedule(spec: &DemoSpec, k: usize) -> super::schedule::Schedule {
+    let s = super::schedule::ScheduleSpec {
+        preset: super::schedule::Preset::Joint,
+        rate_dps: spec.table_rate_dps,
+        acc_dps2: spec.table_acc_dps2,
+        slot_s: spec.slot_s,
+        slot_offset: k as u32,
+        ..Default::default()
+    };
+    // The demo's slots always fit its moves (180° at 6°/s take 32 s of a 60 s slot).
+    super::schedule::Schedule::new(&s).expect("demo joint schedule")
 }
 
 struct Rng(u64);
@@ -119,10 +117,10 @@ fn ship(spec: &DemoSpec, t: f64) -> ([f64; 3], [f64; 3]) {
 }
 
 /// IMU-frame increments of system k over (t - dt, t].
-fn increment(spec: &DemoSpec, k: usize, t: f64, dt: f64) -> ([f64; 3], [f64; 3]) {
+fn increment(spec: &DemoSpec, sched: &super::schedule::Schedule, t: f64, dt: f64) -> ([f64; 3], [f64; 3]) {
     let tm = t - 0.5 * dt;
     let ([roll, pitch, heading], wb) = ship(spec, tm);
-    let (theta, theta_dot, _) = joint_schedule(spec, k, tm);
+    let (theta, theta_dot, _) = sched.at(tm);
     let lat = spec.lat_deg.to_radians();
     let g = earth::normal_gravity_somigliana(lat, 0.0);
     // nav (ENU) → body (RFU), small-angle roll/pitch, heading clockwise from north.
@@ -186,6 +184,7 @@ enum Ev {
 /// Writes a demo log; returns the number of messages written.
 pub fn write_demo<W: Write + Seek>(w: W, spec: &DemoSpec, opts: &LogWriterOptions) -> mcap::McapResult<(W, u64)> {
     let mut lw = LogWriter::new(w, opts)?;
+    let scheds = [schedule(spec, 0), schedule(spec, 1)];
     lw.write_log_metadata(&metadata(spec))?;
     for s in &spec.systems {
         lw.declare(Stream::Imu(*s))?;
@@ -217,7 +216,7 @@ pub fn write_demo<W: Write + Seek>(w: W, spec: &DemoSpec, opts: &LogWriterOption
                 }
                 let sys = spec.systems[k];
                 let (mut dth, mut dv) =
-                    increment(spec, if sys == System::B { 1 } else { 0 }, t_s, imu_dt as f64 * 1e-9);
+                    increment(spec, &scheds[if sys == System::B { 1 } else { 0 }], t_s, imu_dt as f64 * 1e-9);
                 for x in &mut dth {
                     *x += spec.gyro_noise_rad * rng.next();
                 }
@@ -235,7 +234,7 @@ pub fn write_demo<W: Write + Seek>(w: W, spec: &DemoSpec, opts: &LogWriterOption
                     continue;
                 }
                 let sys = spec.systems[k];
-                let (a, r, moving) = joint_schedule(spec, if sys == System::B { 1 } else { 0 }, t_s);
+                let (a, r, moving) = scheds[if sys == System::B { 1 } else { 0 }].at(t_s);
                 let stamp = spec.t0_ns + t_rel + if sys == System::B { spec.clock_offset_b_ns } else { 0 };
                 let status = turntable_status::RATE_VALID
                     | if moving { turntable_status::MOVING } else { turntable_status::STOPPED };
