@@ -9,7 +9,6 @@ use serde::Serialize;
 use crate::ingest::{detect_format, IngestError, InputFormat};
 use crate::log::mcap_read::{self, ChannelInfo, DamagedRange, RawMessage, Visitor};
 use crate::log::Stream;
-use crate::schema::messages::CdrMessage;
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ChannelSummary {
@@ -58,12 +57,8 @@ struct Collect {
 }
 
 fn sensor_time(topic: &str, data: &[u8]) -> Option<(i64, u64)> {
-    use crate::schema::messages::{ImuIncrement, NavState, TurntableAngle};
-    Some(match Stream::from_topic(topic)? {
-        Stream::Imu(_) => ImuIncrement::decode(data).map(|m| (m.t_ns, m.seq)).ok()?,
-        Stream::Turntable(_) => TurntableAngle::decode(data).map(|m| (m.t_ns, m.seq)).ok()?,
-        Stream::Reference | Stream::Truth => NavState::decode(data).map(|m| (m.t_ns, m.seq)).ok()?,
-    })
+    let m = crate::ingest::AnyMsg::decode(Stream::from_topic(topic)?, data).ok()?;
+    Some((m.t_ns(), m.seq()))
 }
 
 impl Visitor for Collect {

@@ -332,22 +332,30 @@ impl<'o> Ingest<'o> {
     }
 }
 
+/// A decoded message of any of our streams.
 #[derive(Clone, Copy)]
-enum AnyMsg {
+pub(crate) enum AnyMsg {
     Imu(ImuIncrement),
     Turntable(TurntableAngle),
     Nav(NavState),
 }
 
 impl AnyMsg {
-    fn t_ns(&self) -> i64 {
+    pub(crate) fn t_ns(&self) -> i64 {
         match self {
             AnyMsg::Imu(m) => m.t_ns,
             AnyMsg::Turntable(m) => m.t_ns,
             AnyMsg::Nav(m) => m.t_ns,
         }
     }
-    fn decode(s: Stream, data: &[u8]) -> Result<AnyMsg, DecodeError> {
+    pub(crate) fn seq(&self) -> u64 {
+        match self {
+            AnyMsg::Imu(m) => m.seq,
+            AnyMsg::Turntable(m) => m.seq,
+            AnyMsg::Nav(m) => m.seq,
+        }
+    }
+    pub(crate) fn decode(s: Stream, data: &[u8]) -> Result<AnyMsg, DecodeError> {
         Ok(match s {
             Stream::Imu(_) => AnyMsg::Imu(ImuIncrement::decode(data)?),
             Stream::Turntable(_) => AnyMsg::Turntable(TurntableAngle::decode(data)?),
