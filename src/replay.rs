@@ -44,6 +44,8 @@ pub enum InitialSource {
     /// The first fix of the dataset's reference table at or after `t_ns` with attitude (its
     /// velocity when logged, else zero); the IMU must have a sample at that fix's time.
     Reference,
+    /// The same from the simulated truth table (`truth.parquet`): a simulation's exact start.
+    Truth,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -93,6 +95,48 @@ pub struct OutputEpochs {
 impl Default for OutputEpochs {
     fn default() -> Self {
         Self { period_s: 1.0, phase_s: 0.0 }
+    }
+}
+
+/// Decides which samples are output: the first sample at or after each epoch of the grid
+/// `phase + k·period`. A system whose samples never fall on the grid (another sample phase, a
+/// clock offset) still gets one row per period, stamped with its own sample time.
+struct OutputClock {
+    period: i64,
+    phase: i64,
+    next: Option<i64>,
+}
+
+impl OutputClock {
+    fn new(o: &OutputEpochs) -> Self {
+        Self { period: (o.period_s * 1e9).round() as i64, phase: (o.phase_s * 1e9).round() as i64, next: None }
+    }
+
+    /// The grid epoch at or after `t`.
+    fn ceil(&self, t: i64) -> i64 {
+        let r = (t - self.phase).rem_euclid(self.period);
+        if r == 0 {
+            t
+        } else {
+            t + (self.period - r)
+        }
+    }
+
+    /// Call once per sample, in time order.
+    fn due(&mut self, t: i64) -> bool {
+        if self.period <= 0 {
+            return true;
+        }
+        let next = match self.next {
+            Some(n) => n,
+            None => self.ceil(t),
+        };
+        if t >= next {
+            self.next = Some(self.ceil(t + 1));
+            true
+        } else {
+            false
+        }
     }
 }
 
@@ -402,6 +446,24 @@ impl NavSink {
     }
 }
 
+/// The logs a dataset was ingested from (path, sha256), as nav provenance records them: the
+/// report matches nav tables to datasets by these hashes.
+fn dataset_inputs(meta: &serde_json::Value) -> serde_json::Value {
+    meta["inputs"]
+        .as_array()
+        .map(|a| a.iter().map(|i| serde_json::json!({"path": i["path"], "sha256": i["sha256"]})).collect::<Vec<_>>())
+        .into()
+}
+
+fn nav_units() -> serde_json::Map<String, serde_json::Value> {
+    NAV_TABLE
+        .columns
+        .iter()
+        .filter(|c| !c.unit.is_empty())
+        .map(|c| (c.name.to_string(), serde_json::Value::from(c.unit)))
+        .collect()
+}
+
 /// The time scale and provenance of a dataset, from its `ingest.json`.
 fn dataset_meta(dir: &Path) -> (TimeScale, serde_json::Value) {
     let v: serde_json::Value =
@@ -488,9 +550,8 @@ fn integrate(
     };
     let mech = cfg.mech();
     let comp = Compensator::new(&cfg.calibration);
-    let period = (cfg.output.period_s * 1e9).round() as i64;
-    let phase = (cfg.output.phase_s * 1e9).round() as i64;
-    let at_epoch = |t: i64| period == 0 || (t - phase).rem_euclid(period) == 0;
+    let mut epochs = OutputClock::new(&cfg.output);
+    let mut at_epoch = |t: i64| epochs.due(t);
     let (lat0, lon0) = (init.lat_deg.to_radians(), init.lon_deg.to_radians());
     let mut m: Option<Mechanizer> = None;
     let mut prev_t: Option<i64> = None;
@@ -527,7 +588,7 @@ fn integrate(
                     }
                 }
                 None => match init.source {
-                    InitialSource::Explicit | InitialSource::Reference => {
+                    InitialSource::Explicit | InitialSource::Reference | InitialSource::Truth => {
                         let t0 = init.t_ns.unwrap_or(t);
                         if t < t0 {
                             continue;
@@ -637,9 +698,9 @@ fn finish(
                 "of the mechanized IMU frame (right-forward-up) w.r.t. local level; aerospace ZYX Euler angles, heading clockwise from true north"
             },
         },
-        "units": NAV_TABLE.columns.iter().filter(|c| !c.unit.is_empty()).map(|c| (c.name.to_string(), serde_json::Value::from(c.unit))).collect::<serde_json::Map<_, _>>(),
+        "units": nav_units(),
         "inputs": [{"path": input.display().to_string(), "sha256": sha256}],
-        "dataset_inputs": meta["inputs"].as_array().map(|a| a.iter().map(|i| serde_json::json!({"path": i["path"], "sha256": i["sha256"]})).collect::<Vec<_>>()),
+        "dataset_inputs": dataset_inputs(meta),
         "config": serde_json::to_value(cfg).unwrap_or_default(),
         "samples_integrated": m.steps,
         "duplicates_skipped": st.dups,
@@ -659,7 +720,8 @@ fn finish(
 /// The initial state as configured, with `source = "reference"` resolved from the dataset.
 fn resolve_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, ReplayError> {
     match init.source {
-        InitialSource::Reference => reference_initial(dataset, init),
+        InitialSource::Reference => reference_initial(dataset, init, "reference"),
+        InitialSource::Truth => reference_initial(dataset, init, "truth"),
         _ => Ok(init.clone()),
     }
 }
@@ -676,11 +738,11 @@ fn base_mount(meta: &serde_json::Value, sys: &str) -> UnitQuaternion<f64> {
 }
 
 /// The initial state from the first usable reference fix at or after `init.t_ns`.
-fn reference_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, ReplayError> {
-    let path = dataset.join("reference.parquet");
+fn reference_initial(dataset: &Path, init: &InitialState, table: &str) -> Result<InitialState, ReplayError> {
+    let path = dataset.join(format!("{table}.parquet"));
     let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
     let f = std::fs::File::open(&path)
-        .map_err(|e| bad(format!("{e} (replay.initial.source = \"reference\" needs the reference table)")))?;
+        .map_err(|e| bad(format!("{e} (replay.initial.source = \"{table}\" needs the {table} table)")))?;
     let rd = ParquetRecordBatchReaderBuilder::try_new(f)
         .map_err(|e| bad(e.to_string()))?
         .build()
@@ -828,9 +890,8 @@ pub fn run_joint(
     let look_ns = (joint.lookahead_s * 1e9).round() as i64;
     let mut cum_b = Cumulative::default();
     let mech = cfg.mech();
-    let period = (cfg.output.period_s * 1e9).round() as i64;
-    let phase = (cfg.output.phase_s * 1e9).round() as i64;
-    let at_epoch = |t: i64| period == 0 || (t - phase).rem_euclid(period) == 0;
+    let mut epochs = OutputClock::new(&cfg.output);
+    let mut at_epoch = |t: i64| epochs.due(t);
     let mut sink = NavSink::create(out, time_scale)?;
     let t0 = init.t_ns.ok_or_else(|| {
         ReplayError::Config("joint replay needs replay.initial.t_ns or source = \"reference\"".into())
@@ -941,6 +1002,10 @@ pub fn run_joint(
             sink.push(NavRow::of(&m.pva))?;
         }
     }
+    let joint_inputs: Vec<serde_json::Value> = ["imu_a", "imu_b", "turntable_a", "turntable_b"]
+        .iter()
+        .map(|f| serde_json::json!({"path": dataset.join(format!("{f}.parquet")).display().to_string()}))
+        .collect();
     let prov = serde_json::json!({
         "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
         "producer": "rinspipe",
@@ -952,6 +1017,9 @@ pub fn run_joint(
         "table": "nav",
         "time_scale": time_scale.name(),
         "frames": {"navigation": "ENU", "attitude": "of the ship body (right-forward-up); aerospace ZYX Euler angles, heading clockwise from true north"},
+        "units": nav_units(),
+        "inputs": joint_inputs,
+        "dataset_inputs": dataset_inputs(&meta),
         "config": serde_json::to_value(cfg).unwrap_or_default(),
         "joint": serde_json::to_value(joint).unwrap_or_default(),
         "samples_from_a": from[0],

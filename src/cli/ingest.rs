@@ -56,7 +56,7 @@ pub struct Args {
 }
 
 pub fn options(a: &Args) -> Result<IngestOptions, Failure> {
-    let mut o = super::config::load(a.config.as_deref())?.ingest.unwrap_or_default();
+    let mut o = super::config::load(a.config.as_deref())?.config.ingest;
     if let Some(f) = &a.format {
         o.format = InputFormat::parse(f);
     }

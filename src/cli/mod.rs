@@ -6,6 +6,8 @@ mod ingest;
 mod inspect;
 mod progress;
 mod replay;
+mod report;
+mod run;
 mod simulate;
 
 use clap::{Parser, Subcommand};
@@ -51,6 +53,20 @@ enum Cmd {
     /// Write a dual-RINS MCAP log with exact truth from a scenario (motion, turntables, sensor errors).
     #[command(after_help = AFTER_HELP)]
     Simulate(simulate::Args),
+    /// Error statistics of nav tables against their dataset's truth or reference: Parquet
+    /// time series, summary, windows, ensembles, report.md and PNG/SVG plots.
+    #[command(after_help = AFTER_HELP)]
+    Report(report::Args),
+    /// The whole pipeline from one config: simulate or logs → ingest → replays → report, with
+    /// run.json. No argument: the bundled sample.
+    #[command(after_help = AFTER_HELP)]
+    Run(run::RunArgs),
+    /// Monte Carlo over seeds of a scenario (parallel), then the ensemble report.
+    #[command(after_help = AFTER_HELP)]
+    Study(run::StudyArgs),
+    /// Show the resolved config (defaults < file < RINSPIPE_<SECTION>__<KEY> environment).
+    #[command(after_help = AFTER_HELP)]
+    Config(config::Args),
 }
 
 /// A failure with its exit code.
@@ -62,10 +78,13 @@ pub struct Failure {
 impl<E: Into<anyhow::Error>> From<E> for Failure {
     fn from(e: E) -> Self {
         let err = e.into();
-        let code = match err.downcast_ref::<rinspipe::ingest::IngestError>() {
-            Some(rinspipe::ingest::IngestError::Usage(_)) => EXIT_USAGE,
-            _ => EXIT_FAILURE,
-        };
+        use rinspipe::report::ReportError;
+        let usage = matches!(
+            err.downcast_ref::<rinspipe::ingest::IngestError>(),
+            Some(rinspipe::ingest::IngestError::Usage(_))
+        ) || err.downcast_ref::<rinspipe::pipeline::PipelineError>().is_some_and(|e| e.is_usage())
+            || matches!(err.downcast_ref::<ReportError>(), Some(ReportError::Config(_) | ReportError::Mismatch(_)));
+        let code = if usage { EXIT_USAGE } else { EXIT_FAILURE };
         Failure { code, err }
     }
 }
@@ -98,6 +117,10 @@ pub fn main() -> i32 {
         Cmd::Inspect(a) => inspect::run(a),
         Cmd::Replay(a) => replay::run(*a, common.quiet),
         Cmd::Simulate(a) => simulate::run(a, common.quiet),
+        Cmd::Report(a) => report::run(a, common.quiet),
+        Cmd::Run(a) => run::run(a, &common),
+        Cmd::Study(a) => run::study(a, &common),
+        Cmd::Config(a) => config::run(a),
     };
     match r {
         Ok(code) => code,

@@ -39,16 +39,17 @@ pub struct Args {
     /// A and B; first version: no lever-arm compensation, alternate rule).
     #[arg(long, value_parser = ["single", "joint"], default_value = "single")]
     mode: String,
-    /// B's clock minus A's, ns (joint).
-    #[arg(long, default_value_t = 0)]
-    clock_offset_b_ns: i64,
+    /// B's clock minus A's, ns (joint; default from [joint], else 0).
+    #[arg(long)]
+    clock_offset_b_ns: Option<i64>,
     /// Joint rule: one stationary system at a time, or the mean of both while both are stationary.
-    #[arg(long, value_parser = ["alternate", "average"], default_value = "alternate")]
-    rule: String,
+    #[arg(long, value_parser = ["alternate", "average"])]
+    rule: Option<String>,
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
-    let mut cfg = super::config::load(a.config.as_deref())?.replay.unwrap_or_default();
+    let resolved = super::config::load(a.config.as_deref())?;
+    let mut cfg = resolved.config.replay.clone();
     if let Some(s) = a.system {
         cfg.system = s;
     }
@@ -72,10 +73,15 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
         }
     }
     if a.mode == "joint" {
-        let rule =
-            if a.rule == "average" { rinspipe::fusion::Rule::Average } else { rinspipe::fusion::Rule::Alternate };
-        let joint =
-            rinspipe::fusion::JointConfig { clock_offset_b_ns: a.clock_offset_b_ns, rule, ..Default::default() };
+        let mut joint = resolved.config.joint;
+        match a.rule.as_deref() {
+            Some("average") => joint.rule = rinspipe::fusion::Rule::Average,
+            Some(_) => joint.rule = rinspipe::fusion::Rule::Alternate,
+            None => {}
+        }
+        if let Some(c) = a.clock_offset_b_ns {
+            joint.clock_offset_b_ns = c;
+        }
         let r = replay::run_joint(&a.dataset, &cfg, &joint, &a.out).map_err(|e| match e {
             replay::ReplayError::Config(m) => usage(m),
             other => Failure::from(other),

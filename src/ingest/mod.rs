@@ -76,7 +76,7 @@ impl InputFormat {
 }
 
 /// Ingest settings: the `[ingest]` section of the config, overridden by flags.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IngestOptions {
     /// Rows per stream that may arrive out of order and still be put in place.

@@ -30,7 +30,7 @@ pub const DEFAULT_TURNTABLE_RATE_LIMIT_RADPS: f64 = 20.0 * std::f64::consts::PI 
 /// A single-sample turntable step above this (and above the rate limit) is an encoder jump.
 pub const DEFAULT_TURNTABLE_JUMP_RAD: f64 = 1.0 * std::f64::consts::PI / 180.0;
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ImuLimits {
     pub gyro_limit_radps: f64,
@@ -330,7 +330,7 @@ impl ImuChecks {
 
 const AXES: [&str; 6] = ["gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z"];
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TurntableLimits {
     pub rate_limit_radps: f64,

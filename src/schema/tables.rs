@@ -295,6 +295,180 @@ pub const HANDOVERS_TABLE: TableDef = TableDef {
     columns: HANDOVER_COLUMNS,
 };
 
+const RUN: Column =
+    col("run", Utf8, false, "", "", "run label (seed=N for a study, else the dataset's directory name)");
+const MODE: Column = col("mode", Utf8, false, "", "", "replay mode (single-a, single-b, joint)");
+
+pub const REPORT_TIMESERIES_COLUMNS: &[Column] = &[
+    RUN,
+    MODE,
+    col("t_ns", Int64, false, "ns", "", "navigation epoch, on the dataset's time scale"),
+    col("elapsed_s", Float64, false, "s", "", "time since the mode's first navigation epoch"),
+    col("radial_err_nmi", Float64, false, "n mile", "enu", "horizontal position error (1 n mile = 1852 m)"),
+    col("north_err_m", Float64, false, "m", "enu", "north position error, navigation minus reference"),
+    col("east_err_m", Float64, false, "m", "enu", "east position error"),
+    col("up_err_m", Float64, false, "m", "enu", "height error"),
+    col("v_east_err_mps", Float64, true, "m/s", "enu", "east velocity error; null when the reference has no velocity"),
+    col("v_north_err_mps", Float64, true, "m/s", "enu", "north velocity error"),
+    col("v_up_err_mps", Float64, true, "m/s", "enu", "up velocity error"),
+    col(
+        "roll_err_arcsec",
+        Float64,
+        true,
+        "arcsec",
+        "ship_body_rfu",
+        "roll error; null when the reference has no attitude",
+    ),
+    col("pitch_err_arcsec", Float64, true, "arcsec", "ship_body_rfu", "pitch error"),
+    col("heading_err_arcmin", Float64, true, "arcmin", "ship_body_rfu", "heading error, wrapped to (-10800, 10800]"),
+];
+
+pub const REPORT_TIMESERIES_TABLE: TableDef = TableDef {
+    name: "timeseries",
+    description: "error time series of every mode of every run of a report",
+    sorted_by: &[],
+    columns: REPORT_TIMESERIES_COLUMNS,
+};
+
+pub const REPORT_SUMMARY_COLUMNS: &[Column] = &[
+    RUN,
+    MODE,
+    col("epochs", Int64, false, "", "", "navigation epochs with a reference"),
+    col(
+        "epochs_without_reference",
+        Int64,
+        false,
+        "",
+        "",
+        "navigation epochs outside the reference or in its outages (not evaluated)",
+    ),
+    col("duration_h", Float64, false, "h", "", "evaluated span"),
+    col(
+        "max_radial_nmi",
+        Float64,
+        false,
+        "n mile",
+        "enu",
+        "maximum radial error over the run (n mile per run length; the paper's n mile/72 h for 72 h)",
+    ),
+    col("t_max_radial_h", Float64, false, "h", "", "elapsed time of the maximum"),
+    col("radial_24h_nmi", Float64, true, "n mile", "enu", "radial error at 24 h; null when the run is shorter"),
+    col("radial_48h_nmi", Float64, true, "n mile", "enu", "radial error at 48 h"),
+    col("radial_72h_nmi", Float64, true, "n mile", "enu", "radial error at 72 h"),
+    col("final_radial_nmi", Float64, false, "n mile", "enu", "radial error at the last epoch"),
+    col(
+        "drift_rate_nmi_per_h",
+        Float64,
+        false,
+        "n mile/h",
+        "enu",
+        "least-squares slope of the radial error through the origin",
+    ),
+    col("lat_rmse_m", Float64, false, "m", "enu", "RMS north (latitude) error"),
+    col("lon_rmse_m", Float64, false, "m", "enu", "RMS east (longitude) error"),
+    col("cep50_nmi", Float64, false, "n mile", "enu", "median radial error over the run"),
+    col(
+        "heading_max_abs_arcmin",
+        Float64,
+        true,
+        "arcmin",
+        "ship_body_rfu",
+        "largest absolute heading error; null without reference attitude",
+    ),
+    col("heading_rms_arcmin", Float64, true, "arcmin", "ship_body_rfu", "RMS heading error"),
+    col("roll_rms_arcsec", Float64, true, "arcsec", "ship_body_rfu", "RMS roll error"),
+    col("pitch_rms_arcsec", Float64, true, "arcsec", "ship_body_rfu", "RMS pitch error"),
+    col(
+        "improvement_ratio",
+        Float64,
+        true,
+        "",
+        "",
+        "max radial error of the baseline mode (metadata baseline_mode) over this mode's, same run",
+    ),
+];
+
+pub const REPORT_SUMMARY_TABLE: TableDef = TableDef {
+    name: "summary",
+    description: "summary figures per run and mode",
+    sorted_by: &[],
+    columns: REPORT_SUMMARY_COLUMNS,
+};
+
+pub const REPORT_WINDOWS_COLUMNS: &[Column] = &[
+    RUN,
+    MODE,
+    col(
+        "window_start_h",
+        Float64,
+        false,
+        "h",
+        "",
+        "window start, elapsed time (windows are (start, start + window_h])",
+    ),
+    col("window_end_h", Float64, false, "h", "", "window end"),
+    col("epochs", Int64, false, "", "", "epochs in the window"),
+    col("max_radial_nmi", Float64, false, "n mile", "enu", "maximum radial error in the window"),
+    col("cep50_nmi", Float64, false, "n mile", "enu", "median radial error in the window"),
+    col("north_rmse_m", Float64, false, "m", "enu", "RMS north error in the window"),
+    col("east_rmse_m", Float64, false, "m", "enu", "RMS east error in the window"),
+    col(
+        "heading_max_abs_arcmin",
+        Float64,
+        true,
+        "arcmin",
+        "ship_body_rfu",
+        "largest absolute heading error in the window",
+    ),
+    col("heading_rms_arcmin", Float64, true, "arcmin", "ship_body_rfu", "RMS heading error in the window"),
+];
+
+pub const REPORT_WINDOWS_TABLE: TableDef = TableDef {
+    name: "windows",
+    description: "figures per run, mode and time window",
+    sorted_by: &[],
+    columns: REPORT_WINDOWS_COLUMNS,
+};
+
+pub const REPORT_ENSEMBLE_COLUMNS: &[Column] = &[
+    MODE,
+    col("metric", Utf8, false, "", "", "summary column the statistics are of (max_radial_nmi, radial_72h_nmi, ...)"),
+    col("runs", Int64, false, "", "", "runs with a value"),
+    col("mean", Float64, true, "", "", "mean over runs (unit of the metric)"),
+    col("std", Float64, true, "", "", "sample standard deviation over runs (n - 1)"),
+    col("p95", Float64, true, "", "", "95th percentile over runs (linear interpolation)"),
+    col("cep50", Float64, true, "", "", "median over runs: for a radial error at a horizon, the ensemble CEP50"),
+    col("min", Float64, true, "", "", "smallest value"),
+    col("max", Float64, true, "", "", "largest value"),
+    col("improvement_ratio", Float64, true, "", "", "baseline mode's mean over this mode's mean"),
+];
+
+pub const REPORT_ENSEMBLE_TABLE: TableDef = TableDef {
+    name: "ensemble",
+    description: "statistics over the runs of a report, per mode and metric",
+    sorted_by: &[],
+    columns: REPORT_ENSEMBLE_COLUMNS,
+};
+
+pub const REPORT_ENSEMBLE_TIMESERIES_COLUMNS: &[Column] = &[
+    MODE,
+    col("elapsed_s", Float64, false, "s", "", "elapsed time (each run sampled at the ensemble period)"),
+    col("runs", Int64, false, "", "", "runs with a value at this time"),
+    col("radial_mean_nmi", Float64, false, "n mile", "enu", "mean radial error over runs"),
+    col("radial_std_nmi", Float64, true, "n mile", "enu", "sample standard deviation; null for one run"),
+    col("radial_min_nmi", Float64, false, "n mile", "enu", "smallest radial error"),
+    col("radial_max_nmi", Float64, false, "n mile", "enu", "largest radial error"),
+    col("radial_cep50_nmi", Float64, false, "n mile", "enu", "median radial error over runs (ensemble CEP50)"),
+    col("radial_p95_nmi", Float64, false, "n mile", "enu", "95th percentile over runs"),
+];
+
+pub const REPORT_ENSEMBLE_TIMESERIES_TABLE: TableDef = TableDef {
+    name: "ensemble_timeseries",
+    description: "radial error statistics over the runs at each elapsed time",
+    sorted_by: &[],
+    columns: REPORT_ENSEMBLE_TIMESERIES_COLUMNS,
+};
+
 pub const ALL_TABLES: &[TableDef] = &[
     IMU_TABLE,
     TURNTABLE_TABLE,
@@ -304,6 +478,11 @@ pub const ALL_TABLES: &[TableDef] = &[
     REJECTED_TABLE,
     NAV_TABLE,
     HANDOVERS_TABLE,
+    REPORT_TIMESERIES_TABLE,
+    REPORT_SUMMARY_TABLE,
+    REPORT_WINDOWS_TABLE,
+    REPORT_ENSEMBLE_TABLE,
+    REPORT_ENSEMBLE_TIMESERIES_TABLE,
 ];
 
 impl TableDef {

@@ -10,6 +10,7 @@ mod joint;
 mod nav_golden;
 mod psins;
 mod replay;
+mod report;
 mod simulate;
 mod tables;
 mod util;

@@ -1,0 +1,136 @@
+//! `rinspipe run [CONFIG]` and `rinspipe study CONFIG`: thin over `rinspipe::pipeline`.
+
+use std::path::PathBuf;
+
+use rinspipe::pipeline::{self, ExecOptions, IfExists};
+
+use super::{progress::Progress, Common, Failure, EXIT_OK};
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Config (TOML; may be a scenario with pipeline sections). Default: the bundled
+    /// sample-data/sample-run.toml on the bundled sample log.
+    config: Option<PathBuf>,
+    /// Output directory (default: [run] out, else out/<name>).
+    #[arg(long, short)]
+    out: Option<PathBuf>,
+    /// Seed of the simulated log (overrides the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Replay modes (comma-separated: single-a,single-b,joint).
+    #[arg(long, value_delimiter = ',')]
+    modes: Vec<String>,
+    /// Validate and print the plan; write nothing.
+    #[arg(long)]
+    dry_run: bool,
+    /// When the output directory already holds a run: error, skip (same fingerprint only), overwrite.
+    #[arg(long, value_parser = ["error", "skip", "overwrite"], default_value = "error")]
+    if_exists: String,
+}
+
+#[derive(clap::Args)]
+pub struct StudyArgs {
+    /// Config with a scenario (e.g. sample-data/paper-typical-static.toml) and a [study] section.
+    config: PathBuf,
+    /// Output directory (default: [run] out, else out/<name>-study).
+    #[arg(long, short)]
+    out: Option<PathBuf>,
+    /// Number of seeds (overrides study.seeds).
+    #[arg(long)]
+    seeds: Option<u64>,
+    #[arg(long)]
+    first_seed: Option<u64>,
+    /// Seeds run at once (overrides study.jobs; 0 = one per core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Override the scenario's duration, s (for a quick look at a long study).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    #[arg(long)]
+    dry_run: bool,
+    #[arg(long, value_parser = ["error", "skip", "overwrite"], default_value = "error")]
+    if_exists: String,
+}
+
+fn if_exists(s: &str) -> IfExists {
+    match s {
+        "skip" => IfExists::Skip,
+        "overwrite" => IfExists::Overwrite,
+        _ => IfExists::Error,
+    }
+}
+
+pub fn run(a: RunArgs, common: &Common) -> Result<i32, Failure> {
+    let mut r = super::config::load_job(a.config.as_deref())?;
+    if !a.modes.is_empty() {
+        // Re-validate through the parser's rules by round-tripping the one override.
+        r.config.run.modes = a.modes.clone();
+        pipeline::parse(&r.to_toml(), &r.source, &r.base_dir, &[])?;
+    }
+    let plan = pipeline::plan(&r, a.out.as_deref(), a.seed, None)?;
+    let opts = ExecOptions { dry_run: a.dry_run, if_exists: if_exists(&a.if_exists) };
+    let mut prog = Progress::new(common.progress && !a.dry_run, "ingest");
+    let o = pipeline::execute_run(&r, &plan, opts, &mut |d, t, n| prog.update(d, t, n))?;
+    prog.finish();
+    if a.dry_run {
+        println!("{}", serde_json::to_string_pretty(&plan).unwrap_or_default());
+        if !common.quiet {
+            eprintln!("run {}: dry run, config valid, nothing written ({})", plan.name, o.exit_reason);
+        }
+        return Ok(EXIT_OK);
+    }
+    if o.skipped {
+        if !common.quiet {
+            eprintln!("run {}: {}", plan.name, o.exit_reason);
+        }
+        return Ok(EXIT_OK);
+    }
+    print!("{}", o.comparison);
+    if !common.quiet {
+        for s in &o.stages {
+            eprintln!("  {:<16} {:>7.1} s", s.stage, s.wall_s);
+        }
+        eprintln!(
+            "run {}: {} → {} (run.json, report/report.md, report/plots/)",
+            plan.name,
+            o.exit_reason,
+            plan.out.display()
+        );
+    }
+    Ok(o.exit_code)
+}
+
+pub fn study(a: StudyArgs, common: &Common) -> Result<i32, Failure> {
+    let mut r = super::config::load_job(Some(&a.config))?;
+    if let Some(n) = a.seeds {
+        r.config.study.seeds = n;
+    }
+    if let Some(s) = a.first_seed {
+        r.config.study.first_seed = s;
+    }
+    if let Some(j) = a.jobs {
+        r.config.study.jobs = j;
+    }
+    if let (Some(d), Some(s)) = (a.duration_s, r.scenario.as_mut()) {
+        s.duration_s = d;
+    }
+    pipeline::parse(&r.to_toml(), &r.source, &r.base_dir, &[])?;
+    let opts = ExecOptions { dry_run: a.dry_run, if_exists: if_exists(&a.if_exists) };
+    let o = pipeline::execute_study(&r, a.out.as_deref(), opts)?;
+    if a.dry_run {
+        if !common.quiet {
+            eprintln!(
+                "study {}: dry run, config valid, {} seeds → {} (nothing written)",
+                r.name(),
+                r.config.study.seeds,
+                o.out.display()
+            );
+        }
+        return Ok(EXIT_OK);
+    }
+    print!("{}", o.ensemble_table);
+    if !common.quiet {
+        eprintln!("study {}: {} seeds → {} (study.json, report/)", r.name(), o.seeds.len(), o.out.display());
+    }
+    Ok(o.exit_code)
+}

@@ -1,0 +1,461 @@
+//! Running the stages: the plan (what will be written), its execution, and `run.json`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
+
+use super::{PipelineError, Resolved};
+use crate::dataset::{self, atomic::AtomicFile};
+use crate::report::{self, ReportOutputs, RunInput};
+
+/// What to do when a run's outputs exist.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IfExists {
+    Error,
+    /// Skip when the existing `run.json` has the same fingerprint; refuse when it differs.
+    Skip,
+    Overwrite,
+}
+
+#[derive(Clone, Copy)]
+pub struct ExecOptions {
+    pub dry_run: bool,
+    pub if_exists: IfExists,
+}
+
+/// Version of the `run.json` / `study.json` layout.
+pub const RUN_SUMMARY_VERSION: u32 = 1;
+
+/// Everything a run will read and write.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunPlan {
+    pub name: String,
+    pub out: PathBuf,
+    /// Simulated into `log`, when the config has a scenario.
+    pub simulate: Option<u64>,
+    pub logs: Vec<PathBuf>,
+    pub dataset: PathBuf,
+    pub navs: Vec<(String, PathBuf)>,
+    pub report: PathBuf,
+    pub run_json: PathBuf,
+    pub keep_log: bool,
+    /// sha256 of the resolved config JSON and the inputs' paths and sizes: equal fingerprints
+    /// mean the same job, which `--if-exists skip` may skip.
+    pub fingerprint: String,
+}
+
+fn sha256_hex(b: &[u8]) -> String {
+    use sha2::Digest;
+    dataset::hex(&sha2::Sha256::digest(b))
+}
+
+/// The plan of a run into `out` (the study passes each seed's directory and seed).
+pub fn plan(
+    r: &Resolved,
+    out: Option<&Path>,
+    seed: Option<u64>,
+    keep_log: Option<bool>,
+) -> Result<RunPlan, PipelineError> {
+    let c = &r.config;
+    let name = r.name();
+    let out =
+        out.map(Path::to_path_buf).or_else(|| c.run.out.clone()).unwrap_or_else(|| PathBuf::from("out").join(&name));
+    let seed = seed.or(c.run.seed);
+    let (simulate, logs) = match &r.scenario {
+        Some(s) => (Some(seed.unwrap_or(s.seed)), vec![out.join("log.mcap")]),
+        None if c.run.logs.is_empty() => {
+            return Err(PipelineError::Config(format!(
+                "{}: nothing to run: give a scenario (inline or run.scenario) or run.logs",
+                r.source
+            )))
+        }
+        None => (None, c.run.logs.iter().map(|l| r.base_dir.join(l)).collect()),
+    };
+    let navs: Vec<(String, PathBuf)> =
+        c.run.modes.iter().map(|m| (m.clone(), out.join(format!("nav_{m}.parquet")))).collect();
+    let mut fp = serde_json::json!({"config": r.to_json(), "seed": simulate});
+    if simulate.is_none() {
+        let mut inputs = Vec::new();
+        for l in &logs {
+            let md =
+                std::fs::metadata(l).map_err(|e| PipelineError::Config(format!("run.logs: {}: {e}", l.display())))?;
+            inputs.push(serde_json::json!({"path": l.display().to_string(), "bytes": md.len()}));
+        }
+        fp["inputs"] = inputs.into();
+    }
+    let plan = RunPlan {
+        name,
+        dataset: out.join("dataset"),
+        report: out.join("report"),
+        run_json: out.join("run.json"),
+        navs,
+        simulate,
+        logs,
+        keep_log: keep_log.unwrap_or(c.run.keep_log),
+        fingerprint: sha256_hex(fp.to_string().as_bytes()),
+        out,
+    };
+    // Never write over an input.
+    if plan.simulate.is_none() {
+        let outputs: Vec<PathBuf> = [plan.dataset.clone(), plan.report.clone(), plan.run_json.clone()]
+            .into_iter()
+            .chain(plan.navs.iter().map(|n| n.1.clone()))
+            .collect();
+        for l in &plan.logs {
+            let lc = l.canonicalize().unwrap_or_else(|_| l.clone());
+            for o in &outputs {
+                let oc = o.canonicalize().unwrap_or_else(|_| o.clone());
+                if lc == oc || lc.starts_with(&oc) {
+                    return Err(PipelineError::Config(format!(
+                        "input {} lies in the output {}: choose another run.out",
+                        l.display(),
+                        o.display()
+                    )));
+                }
+            }
+        }
+    }
+    Ok(plan)
+}
+
+/// A stage's record in `run.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageRecord {
+    pub stage: String,
+    pub wall_s: f64,
+    pub outputs: Vec<dataset::TableOutput>,
+    pub detail: serde_json::Value,
+}
+
+/// The result of a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct Outcome {
+    pub plan: RunPlan,
+    pub skipped: bool,
+    pub exit_code: i32,
+    pub exit_reason: String,
+    pub stages: Vec<StageRecord>,
+    /// The comparison table (markdown) of the run's modes.
+    pub comparison: String,
+    #[serde(skip)]
+    pub report: Option<ReportOutputs>,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
+    move |source| PipelineError::Io { path: path.display().to_string(), source }
+}
+
+/// Checks `--if-exists` against an existing `run.json`; `Ok(true)` means skip.
+fn check_existing(plan: &RunPlan, if_exists: IfExists) -> Result<bool, PipelineError> {
+    if !plan.run_json.exists() {
+        return Ok(false);
+    }
+    let old: serde_json::Value =
+        std::fs::read(&plan.run_json).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    let same = old["fingerprint"].as_str() == Some(plan.fingerprint.as_str());
+    match if_exists {
+        IfExists::Overwrite => Ok(false),
+        IfExists::Skip if same && old["exit_code"].as_i64().is_some_and(|c| c == 0 || c == 3) => Ok(true),
+        IfExists::Skip => Err(PipelineError::Exists(format!(
+            "{} exists from {} (fingerprint {}); not skipped: pass --if-exists overwrite or another output directory",
+            plan.run_json.display(),
+            if same { "the same job, which failed" } else { "another config or input" },
+            old["fingerprint"].as_str().unwrap_or("none")
+        ))),
+        IfExists::Error => Err(PipelineError::Exists(format!(
+            "{} exists; pass --if-exists skip (same job) or overwrite",
+            plan.run_json.display()
+        ))),
+    }
+}
+
+fn replay_cfg(r: &Resolved, system: &str) -> crate::replay::ReplayConfig {
+    let mut c = r.config.replay.clone();
+    c.system = system.to_string();
+    c
+}
+
+/// Runs one job: simulate or the given logs → ingest → the replays → report → `run.json`.
+/// `progress` gets ingest's (done, total, records) figures.
+pub fn execute_run(
+    r: &Resolved,
+    plan: &RunPlan,
+    opts: ExecOptions,
+    progress: crate::ingest::Progress<'_>,
+) -> Result<Outcome, PipelineError> {
+    let mut out = Outcome {
+        plan: plan.clone(),
+        skipped: false,
+        exit_code: 0,
+        exit_reason: "ok".into(),
+        stages: Vec::new(),
+        comparison: String::new(),
+        report: None,
+    };
+    if check_existing(plan, opts.if_exists)? {
+        out.skipped = true;
+        out.exit_reason = format!("skipped: {} exists with the same fingerprint", plan.run_json.display());
+        return Ok(out);
+    }
+    if opts.dry_run {
+        for l in plan.logs.iter().filter(|_| plan.simulate.is_none()) {
+            std::fs::File::open(l).map_err(|e| PipelineError::Config(format!("run.logs: {}: {e}", l.display())))?;
+        }
+        out.exit_reason = "dry run: nothing written".into();
+        return Ok(out);
+    }
+    let started_unix = unix_now();
+    std::fs::create_dir_all(&plan.out).map_err(io(&plan.out))?;
+    // A stale run.json must not describe the new outputs while they are being written.
+    if plan.run_json.exists() {
+        std::fs::remove_file(&plan.run_json).map_err(io(&plan.run_json))?;
+    }
+    let c = &r.config;
+    // simulate
+    if let (Some(seed), Some(s)) = (plan.simulate, &r.scenario) {
+        let t = Instant::now();
+        let mut s = s.clone();
+        s.seed = seed;
+        let log = &plan.logs[0];
+        let mut f = AtomicFile::create(log).map_err(io(log))?;
+        let (w, rep) = crate::sim::scenario::simulate(&s, std::io::BufWriter::with_capacity(1 << 20, f.file_mut()))?;
+        w.into_inner().map_err(|e| PipelineError::Io { path: log.display().to_string(), source: e.into_error() })?;
+        f.commit().map_err(io(log))?;
+        tracing::info!(
+            "{}: simulated {} messages in {:.1} s → {}",
+            plan.name,
+            rep.messages,
+            t.elapsed().as_secs_f64(),
+            log.display()
+        );
+        out.stages.push(StageRecord {
+            stage: "simulate".into(),
+            wall_s: t.elapsed().as_secs_f64(),
+            outputs: Vec::new(),
+            detail: serde_json::json!({"seed": seed, "log": log.display().to_string(), "report": rep}),
+        });
+    }
+    // ingest
+    let t = Instant::now();
+    let ing = crate::ingest::run(&plan.logs, &plan.dataset, &c.ingest, progress)?;
+    tracing::info!(
+        "{}: ingested {} tables in {:.1} s{}",
+        plan.name,
+        ing.outputs.len(),
+        t.elapsed().as_secs_f64(),
+        if ing.losses.is_empty() { String::new() } else { format!(" — {} losses", ing.losses.len()) }
+    );
+    if !ing.losses.is_empty() {
+        out.exit_code = 3;
+        out.exit_reason = format!("records were lost in ingest: {}", ing.losses.join("; "));
+    }
+    out.stages.push(StageRecord {
+        stage: "ingest".into(),
+        wall_s: t.elapsed().as_secs_f64(),
+        outputs: ing.outputs.clone(),
+        detail: serde_json::json!({
+            "inputs": ing.inputs.iter().map(|i| serde_json::json!({"path": i.path, "bytes": i.bytes, "sha256": i.sha256})).collect::<Vec<_>>(),
+            "losses": ing.losses,
+            "rejected_total": ing.rejected_total,
+            "clock_offset_b_vs_a": ing.clock_offset_b_vs_a,
+            "summary": plan.dataset.join("ingest.json").display().to_string(),
+        }),
+    });
+    // replays
+    for (mode, nav) in &plan.navs {
+        let t = Instant::now();
+        let rerr = |source| PipelineError::Replay { mode: mode.clone(), source };
+        let (outputs, detail) = match mode.as_str() {
+            "joint" => {
+                let j = crate::replay::run_joint(&plan.dataset, &replay_cfg(r, "a"), &c.joint, nav).map_err(rerr)?;
+                (
+                    vec![j.output.clone(), j.handovers_output.clone()],
+                    serde_json::json!({"samples_integrated": j.samples_integrated, "from_a": j.from_a, "from_b": j.from_b, "fallback_epochs": j.fallback_epochs, "averaged_epochs": j.averaged_epochs, "handovers": j.handovers.len()}),
+                )
+            }
+            m => {
+                let sys = m.trim_start_matches("single-");
+                let s = crate::replay::run(&plan.dataset, &replay_cfg(r, sys), nav).map_err(rerr)?;
+                (
+                    vec![s.output.clone()],
+                    serde_json::json!({"samples_integrated": s.samples_integrated, "duplicates_skipped": s.duplicates_skipped}),
+                )
+            }
+        };
+        tracing::info!("{}: replay {mode} in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), nav.display());
+        out.stages.push(StageRecord {
+            stage: format!("replay {mode}"),
+            wall_s: t.elapsed().as_secs_f64(),
+            outputs,
+            detail,
+        });
+    }
+    // report
+    let t = Instant::now();
+    let run_input = RunInput {
+        label: plan.name.clone(),
+        dataset: plan.dataset.clone(),
+        navs: plan.navs.iter().map(|n| n.1.clone()).collect(),
+    };
+    let rep = report::report(&[run_input], &c.report, &plan.report, &r.to_json())?;
+    out.comparison = report::comparison_table(&rep.runs[0], &c.report.baseline_mode);
+    out.stages.push(StageRecord {
+        stage: "report".into(),
+        wall_s: t.elapsed().as_secs_f64(),
+        outputs: rep.tables.clone(),
+        detail: serde_json::json!({"files": rep.files}),
+    });
+    tracing::info!("{}: report in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), plan.report.display());
+    out.report = Some(rep);
+    if plan.simulate.is_some() && !plan.keep_log {
+        std::fs::remove_file(&plan.logs[0]).map_err(io(&plan.logs[0]))?;
+    }
+    write_summary(&plan.run_json, "run", r, &out, started_unix)?;
+    Ok(out)
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+}
+
+fn summary_rows(rep: &Option<ReportOutputs>) -> serde_json::Value {
+    let Some(rep) = rep else { return serde_json::Value::Null };
+    rep.runs
+        .iter()
+        .flat_map(|r| {
+            r.modes.iter().map(move |m| serde_json::json!({"run": r.label, "mode": m.mode, "summary": m.summary, "improvement_ratio": m.improvement}))
+        })
+        .collect::<Vec<_>>()
+        .into()
+}
+
+/// `run.json`: written last, atomically; wall-clock times live here and nowhere else.
+fn write_summary(
+    path: &Path,
+    command: &str,
+    r: &Resolved,
+    o: &Outcome,
+    started_unix: f64,
+) -> Result<(), PipelineError> {
+    let v = serde_json::json!({
+        "run_summary_version": RUN_SUMMARY_VERSION,
+        "producer": "rinspipe",
+        "producer_version": env!("CARGO_PKG_VERSION"),
+        "command": command,
+        "name": o.plan.name,
+        "fingerprint": o.plan.fingerprint,
+        "config_source": r.source,
+        "env_overrides": r.env_overrides,
+        "config": r.to_json(),
+        "config_sha256": sha256_hex(r.to_json().to_string().as_bytes()),
+        "plan": o.plan,
+        "stages": o.stages,
+        "summary": summary_rows(&o.report),
+        "exit_code": o.exit_code,
+        "exit_reason": o.exit_reason,
+        "started_unix_s": started_unix,
+        "finished_unix_s": unix_now(),
+    });
+    let text = serde_json::to_string_pretty(&v).unwrap_or_default();
+    crate::dataset::atomic::write_atomic(path, text.as_bytes()).map_err(io(path))
+}
+
+/// The result of a study.
+#[derive(Debug, Clone)]
+pub struct StudyOutcome {
+    pub out: PathBuf,
+    pub seeds: Vec<Outcome>,
+    pub report: Option<ReportOutputs>,
+    pub exit_code: i32,
+    pub ensemble_table: String,
+}
+
+/// Monte Carlo over seeds: each seed a full run into `<out>/seed=N/` (in parallel, rayon, at
+/// most `study.jobs` at a time), then the ensemble report into `<out>/report/` and
+/// `<out>/study.json` last.
+pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Result<StudyOutcome, PipelineError> {
+    let c = &r.config;
+    if r.scenario.is_none() {
+        return Err(PipelineError::Config(format!("{}: a study needs a scenario (inline or run.scenario)", r.source)));
+    }
+    let name = r.name();
+    let root = out
+        .map(Path::to_path_buf)
+        .or_else(|| c.run.out.clone())
+        .unwrap_or_else(|| PathBuf::from("out").join(format!("{name}-study")));
+    let seeds: Vec<u64> = (0..c.study.seeds).map(|k| c.study.first_seed + k).collect();
+    let plans: Vec<RunPlan> = seeds
+        .iter()
+        .map(|s| plan(r, Some(&root.join(format!("seed={s}"))), Some(*s), Some(c.study.keep_logs)))
+        .collect::<Result<_, _>>()?;
+    let study_json = root.join("study.json");
+    if opts.dry_run {
+        for p in &plans {
+            check_existing(p, opts.if_exists)?;
+        }
+        return Ok(StudyOutcome {
+            out: root,
+            seeds: Vec::new(),
+            report: None,
+            exit_code: 0,
+            ensemble_table: String::new(),
+        });
+    }
+    std::fs::create_dir_all(&root).map_err(io(&root))?;
+    if study_json.exists() {
+        std::fs::remove_file(&study_json).map_err(io(&study_json))?;
+    }
+    let started_unix = unix_now();
+    let jobs = if c.study.jobs == 0 {
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    } else {
+        c.study.jobs
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .thread_name(|i| format!("study-{i}"))
+        .build()
+        .map_err(|e| PipelineError::Config(format!("study.jobs = {jobs}: {e}")))?;
+    let results: Vec<Result<Outcome, PipelineError>> = pool.install(|| {
+        use rayon::prelude::*;
+        plans.par_iter().map(|p| execute_run(r, p, opts, &mut |_, _, _| {})).collect()
+    });
+    let mut seeds_out = Vec::new();
+    for res in results {
+        seeds_out.push(res?);
+    }
+    let runs: Vec<RunInput> = seeds_out
+        .iter()
+        .zip(&seeds)
+        .map(|(o, s)| RunInput {
+            label: format!("seed={s}"),
+            dataset: o.plan.dataset.clone(),
+            navs: o.plan.navs.iter().map(|n| n.1.clone()).collect(),
+        })
+        .collect();
+    let rep = report::report(&runs, &c.report, &root.join("report"), &r.to_json())?;
+    let ensemble_table = report::ensemble_table(&rep.ensemble, &c.report.baseline_mode);
+    let exit_code = seeds_out.iter().map(|o| o.exit_code).max().unwrap_or(0);
+    let v = serde_json::json!({
+        "run_summary_version": RUN_SUMMARY_VERSION,
+        "producer": "rinspipe",
+        "producer_version": env!("CARGO_PKG_VERSION"),
+        "command": "study",
+        "name": name,
+        "config_source": r.source,
+        "env_overrides": r.env_overrides,
+        "config": r.to_json(),
+        "config_sha256": sha256_hex(r.to_json().to_string().as_bytes()),
+        "seeds": seeds_out.iter().zip(&seeds).map(|(o, s)| serde_json::json!({"seed": s, "out": o.plan.out, "skipped": o.skipped, "exit_code": o.exit_code, "wall_s": o.stages.iter().map(|x| x.wall_s).sum::<f64>()})).collect::<Vec<_>>(),
+        "ensemble": rep.ensemble,
+        "report": {"tables": rep.tables, "files": rep.files},
+        "jobs": jobs,
+        "exit_code": exit_code,
+        "started_unix_s": started_unix,
+        "finished_unix_s": unix_now(),
+    });
+    crate::dataset::atomic::write_atomic(&study_json, serde_json::to_string_pretty(&v).unwrap_or_default().as_bytes())
+        .map_err(io(&study_json))?;
+    Ok(StudyOutcome { out: root, seeds: seeds_out, report: Some(rep), exit_code, ensemble_table })
+}

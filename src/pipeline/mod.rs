@@ -1,0 +1,373 @@
+//! The whole pipeline from one config: simulate (when the config has a scenario) or take
+//! logs → ingest → replay (every configured mode) → report, into one output directory with a
+//! `run.json` written last; and the Monte Carlo `study` over seeds.
+//!
+//! Config: one TOML file. It may itself be a scenario (the top-level keys of `sim::scenario`)
+//! with pipeline sections `[run]`, `[study]`, `[ingest]`, `[replay]`, `[joint]`, `[report]`, so
+//! `rinspipe study sample-data/paper-typical-static.toml` needs no second file. Precedence:
+//! command line > environment (`RINSPIPE_<SECTION>__<KEY>=<TOML value>`, nested keys joined by
+//! `__`) > file > defaults. Unknown keys and bad values are errors naming the key's path.
+
+mod exec;
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::fusion::JointConfig;
+use crate::ingest::IngestOptions;
+use crate::replay::ReplayConfig;
+use crate::report::ReportOptions;
+use crate::sim::scenario::Scenario;
+
+pub use exec::{execute_run, execute_study, plan, ExecOptions, IfExists, Outcome, RunPlan, StudyOutcome};
+
+/// Replay modes a run performs by default: the paper's comparison.
+pub const DEFAULT_MODES: [&str; 3] = ["single-a", "single-b", "joint"];
+/// Sections that belong to the pipeline; every other top-level key is the inline scenario.
+const SECTIONS: [&str; 6] = ["run", "study", "ingest", "replay", "joint", "report"];
+/// The bundled sample config that `rinspipe run` uses with no argument.
+pub const SAMPLE_CONFIG: &str = "sample-data/sample-run.toml";
+
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// A bad or inconsistent config (exit 2).
+    #[error("{0}")]
+    Config(String),
+    /// Outputs exist and `--if-exists` says not to touch them (exit 2).
+    #[error("{0}")]
+    Exists(String),
+    #[error(transparent)]
+    Sim(#[from] crate::sim::scenario::SimError),
+    #[error(transparent)]
+    Ingest(#[from] crate::ingest::IngestError),
+    /// (Display names the mode; the cause follows in the error chain.)
+    #[error("replay {mode}")]
+    Replay { mode: String, source: crate::replay::ReplayError },
+    #[error(transparent)]
+    Report(#[from] crate::report::ReportError),
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+impl PipelineError {
+    /// True for errors of configuration or usage (exit 2) rather than of data or I/O (exit 1).
+    pub fn is_usage(&self) -> bool {
+        use crate::report::ReportError as R;
+        matches!(
+            self,
+            PipelineError::Config(_)
+                | PipelineError::Exists(_)
+                | PipelineError::Sim(crate::sim::scenario::SimError::Scenario(_))
+                | PipelineError::Ingest(crate::ingest::IngestError::Usage(_))
+                | PipelineError::Replay { source: crate::replay::ReplayError::Config(_), .. }
+                | PipelineError::Report(R::Config(_) | R::Mismatch(_))
+        )
+    }
+}
+
+/// `[run]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunSection {
+    /// Output directory (relative to the working directory); default `out/<name>`.
+    pub out: Option<PathBuf>,
+    /// Scenario file to simulate, relative to the config file (instead of an inline scenario).
+    pub scenario: Option<PathBuf>,
+    /// Logs to ingest instead of simulating, relative to the config file.
+    pub logs: Vec<PathBuf>,
+    /// Replay modes, in order.
+    pub modes: Vec<String>,
+    /// Keep the simulated log in the output directory (a 72 h log is about 8.7 GB).
+    pub keep_log: bool,
+    /// Overrides the scenario's seed.
+    pub seed: Option<u64>,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            out: None,
+            scenario: None,
+            logs: Vec::new(),
+            modes: DEFAULT_MODES.iter().map(|m| m.to_string()).collect(),
+            keep_log: true,
+            seed: None,
+        }
+    }
+}
+
+/// `[study]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StudySection {
+    /// Number of seeds.
+    pub seeds: u64,
+    pub first_seed: u64,
+    /// Seeds run in parallel (0: one per core).
+    pub jobs: usize,
+    /// Keep each seed's simulated log.
+    pub keep_logs: bool,
+}
+
+impl Default for StudySection {
+    fn default() -> Self {
+        Self { seeds: 8, first_seed: 1, jobs: 0, keep_logs: false }
+    }
+}
+
+/// Every stage's options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct PipelineConfig {
+    pub run: RunSection,
+    pub study: StudySection,
+    pub ingest: IngestOptions,
+    pub replay: ReplayConfig,
+    pub joint: JointConfig,
+    pub report: ReportOptions,
+}
+
+/// A loaded config: the stages' options, the scenario (inline or from `run.scenario`) and
+/// where it all came from.
+#[derive(Debug, Clone)]
+pub struct Resolved {
+    pub config: PipelineConfig,
+    pub scenario: Option<Scenario>,
+    /// Where `run.scenario`, `run.logs` are relative to.
+    pub base_dir: PathBuf,
+    /// The config file, or "defaults".
+    pub source: String,
+    /// Environment overrides applied, as `section.key` paths.
+    pub env_overrides: Vec<String>,
+}
+
+impl Resolved {
+    /// Name of the run: the scenario's, else the first log's stem, else the config's stem.
+    pub fn name(&self) -> String {
+        if let Some(s) = &self.scenario {
+            return s.name.clone();
+        }
+        if let Some(l) = self.config.run.logs.first() {
+            return l.file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string();
+        }
+        Path::new(&self.source).file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string()
+    }
+
+    /// The resolved config as one JSON value (what every output embeds and `config show` prints).
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut v = serde_json::to_value(&self.config).unwrap_or_default();
+        if let (Some(o), Some(s)) = (v.as_object_mut(), &self.scenario) {
+            o.insert("scenario".into(), serde_json::to_value(s).unwrap_or_default());
+        }
+        v
+    }
+
+    /// The resolved config as TOML: the scenario's keys at the top, then the sections.
+    pub fn to_toml(&self) -> String {
+        let mut out = String::new();
+        if let Some(s) = &self.scenario {
+            out.push_str(&toml::to_string(s).unwrap_or_default());
+            out.push('\n');
+        }
+        out.push_str(
+            &toml::to_string(&self.config).unwrap_or_else(|e| format!("# (not representable as TOML: {e})\n")),
+        );
+        out
+    }
+}
+
+/// Applies `RINSPIPE_<SECTION>__<KEY>[__<SUBKEY>...]=<value>` overrides to a parsed config
+/// table. Values are TOML (`3`, `true`, `"a"`, `[1, 2]`); a value that is not TOML is a string.
+/// Variables without `__` (RINSPIPE_LOG, …) are not config.
+fn apply_env(table: &mut toml::Table, env: &[(String, String)]) -> Result<Vec<String>, PipelineError> {
+    let mut applied = Vec::new();
+    for (k, v) in env {
+        let Some(rest) = k.strip_prefix("RINSPIPE_") else { continue };
+        if !rest.contains("__") {
+            continue;
+        }
+        let path: Vec<String> = rest.split("__").map(|p| p.to_ascii_lowercase()).collect();
+        if path.iter().any(|p| p.is_empty()) {
+            return Err(PipelineError::Config(format!("environment {k}: empty key segment")));
+        }
+        let value = toml::from_str::<toml::Table>(&format!("v = {v}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(v.clone()));
+        let mut t = &mut *table;
+        for p in &path[..path.len() - 1] {
+            let e = t.entry(p.clone()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            t = e
+                .as_table_mut()
+                .ok_or_else(|| PipelineError::Config(format!("environment {k}: `{p}` is not a table in the config")))?;
+        }
+        t.insert(path[path.len() - 1].clone(), value);
+        applied.push(path.join("."));
+    }
+    Ok(applied)
+}
+
+fn from_value<T: serde::de::DeserializeOwned>(v: toml::Value, what: &str) -> Result<T, PipelineError> {
+    serde_path_to_error::deserialize(v).map_err(|e| {
+        let p = e.path().to_string();
+        let key = if p == "." || p.is_empty() { what.to_string() } else { format!("{what}.{p}") };
+        PipelineError::Config(format!("{key}: {}", e.inner()))
+    })
+}
+
+/// Parses a config text (`source` names it in errors; `base_dir` resolves its relative paths).
+pub fn parse(text: &str, source: &str, base_dir: &Path, env: &[(String, String)]) -> Result<Resolved, PipelineError> {
+    let mut table: toml::Table = toml::from_str(text).map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
+    let env_overrides = apply_env(&mut table, env)?;
+    let mut sections = toml::Table::new();
+    for s in SECTIONS {
+        if let Some(v) = table.remove(s) {
+            if !v.is_table() {
+                return Err(PipelineError::Config(format!("{source}: `{s}` must be a table ([{s}])")));
+            }
+            sections.insert(s.to_string(), v);
+        }
+    }
+    let config: PipelineConfig = from_value(toml::Value::Table(sections), "")
+        .map_err(|e| PipelineError::Config(format!("{source}: {}", e.to_string().trim_start_matches('.'))))?;
+    let inline = if table.is_empty() {
+        None
+    } else {
+        let s: Scenario = from_value(toml::Value::Table(table), "scenario")
+            .map_err(|e| PipelineError::Config(format!("{source}: {e} (top-level keys are the scenario's)")))?;
+        Some(s)
+    };
+    let scenario = match (&inline, &config.run.scenario) {
+        (Some(_), Some(p)) => {
+            return Err(PipelineError::Config(format!(
+                "{source}: both an inline scenario and run.scenario = {:?}; keep one",
+                p.display()
+            )))
+        }
+        (Some(s), None) => Some(s.clone()),
+        (None, Some(p)) => {
+            let path = base_dir.join(p);
+            let t = std::fs::read_to_string(&path)
+                .map_err(|e| PipelineError::Config(format!("{source}: run.scenario {}: {e}", path.display())))?;
+            Some(Scenario::from_toml(&t).map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))?)
+        }
+        (None, None) => None,
+    };
+    if scenario.is_some() && !config.run.logs.is_empty() {
+        return Err(PipelineError::Config(format!(
+            "{source}: both a scenario and run.logs; a run either simulates or ingests logs"
+        )));
+    }
+    if let Some(s) = &scenario {
+        s.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
+    }
+    for m in &config.run.modes {
+        if !matches!(m.as_str(), "single-a" | "single-b" | "joint") {
+            return Err(PipelineError::Config(format!(
+                "{source}: run.modes: unknown mode {m:?} (single-a, single-b, joint)"
+            )));
+        }
+    }
+    if config.run.modes.is_empty() {
+        return Err(PipelineError::Config(format!("{source}: run.modes is empty")));
+    }
+    config.report.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
+    if config.study.seeds == 0 {
+        return Err(PipelineError::Config(format!("{source}: study.seeds must be at least 1")));
+    }
+    Ok(Resolved { config, scenario, base_dir: base_dir.to_path_buf(), source: source.to_string(), env_overrides })
+}
+
+/// Loads a config file, or the bundled sample config when `path` is none (looked up in the
+/// working directory, then beside the crate's sources, so `cargo run -- run` works anywhere in
+/// a clone).
+pub fn load(path: Option<&Path>, env: &[(String, String)]) -> Result<Resolved, PipelineError> {
+    let p = match path {
+        Some(p) => p.to_path_buf(),
+        None => {
+            let here = PathBuf::from(SAMPLE_CONFIG);
+            let crate_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE_CONFIG);
+            if here.exists() {
+                here
+            } else if crate_dir.exists() {
+                crate_dir
+            } else {
+                return Err(PipelineError::Config(format!(
+                    "no config given and the bundled {SAMPLE_CONFIG} is not here or at {}",
+                    crate_dir.display()
+                )));
+            }
+        }
+    };
+    let text =
+        std::fs::read_to_string(&p).map_err(|e| PipelineError::Config(format!("config {}: {e}", p.display())))?;
+    let base = p.parent().map(Path::to_path_buf).unwrap_or_default();
+    parse(&text, &p.display().to_string(), &base, env)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SCENARIO: &str = r#"
+name = "t"
+duration_s = 10.0
+[systems.a]
+turntable = { preset = "none" }
+"#;
+
+    #[test]
+    fn a_scenario_file_with_sections_is_a_pipeline_config() {
+        let text = format!(
+            "{SCENARIO}\n[run]\nmodes = [\"single-a\"]\n[study]\nseeds = 3\n[replay.output]\nperiod_s = 60.0\n"
+        );
+        let r = parse(&text, "x.toml", Path::new("."), &[]).unwrap();
+        assert_eq!(r.scenario.as_ref().unwrap().name, "t");
+        assert_eq!(r.config.run.modes, vec!["single-a"]);
+        assert_eq!(r.config.study.seeds, 3);
+        assert_eq!(r.config.replay.output.period_s, 60.0);
+        assert_eq!(r.name(), "t");
+    }
+
+    #[test]
+    fn unknown_keys_name_their_path() {
+        let e = parse("[replay.initial]\nsourc = \"truth\"\n", "c.toml", Path::new("."), &[]).unwrap_err();
+        let m = e.to_string();
+        assert!(m.contains("replay.initial") && m.contains("sourc"), "{m}");
+        assert!(e.is_usage());
+        let e = parse(&format!("{SCENARIO}\nbogus = 1\n"), "c.toml", Path::new("."), &[]).unwrap_err();
+        assert!(e.to_string().contains("bogus"), "{e}");
+        let e = parse("[run]\nmodes = [\"joint\", \"single-c\"]\n", "c.toml", Path::new("."), &[]).unwrap_err();
+        assert!(e.to_string().contains("single-c"), "{e}");
+    }
+
+    #[test]
+    fn environment_overrides_the_file_and_is_typed() {
+        let env = vec![
+            ("RINSPIPE_REPLAY__OUTPUT__PERIOD_S".to_string(), "5".to_string()),
+            ("RINSPIPE_REPORT__BASELINE_MODE".to_string(), "single-b".to_string()),
+            ("RINSPIPE_LOG".to_string(), "debug".to_string()),
+        ];
+        let r = parse("[replay.output]\nperiod_s = 60.0\n", "c.toml", Path::new("."), &env).unwrap();
+        assert_eq!(r.config.replay.output.period_s, 5.0);
+        assert_eq!(r.config.report.baseline_mode, "single-b");
+        assert_eq!(r.env_overrides, vec!["replay.output.period_s", "report.baseline_mode"]);
+        let bad = vec![("RINSPIPE_REPLAY__NOPE".to_string(), "1".to_string())];
+        assert!(parse("", "c.toml", Path::new("."), &bad).unwrap_err().to_string().contains("nope"));
+    }
+
+    #[test]
+    fn show_round_trips() {
+        let r = parse(&format!("{SCENARIO}\n[run]\nmodes = [\"joint\"]\n"), "c.toml", Path::new("."), &[]).unwrap();
+        let again = parse(&r.to_toml(), "shown", Path::new("."), &[]).unwrap();
+        assert_eq!(again.config, r.config);
+        assert_eq!(again.scenario, r.scenario);
+    }
+
+    #[test]
+    fn scenario_and_logs_exclude_each_other() {
+        let e = parse(&format!("{SCENARIO}\n[run]\nlogs = [\"a.mcap\"]\n"), "c.toml", Path::new("."), &[]).unwrap_err();
+        assert!(e.to_string().contains("both"), "{e}");
+    }
+}

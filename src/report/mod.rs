@@ -1,0 +1,436 @@
+//! `report`: navigation tables of one or more runs against their reference → error time
+//! series, summaries, 24 h windows, ensemble statistics (Parquet), `report.md` and plots.
+//!
+//! The error arithmetic is `stats` (pure); this module is the I/O and the aggregation: polars
+//! (lazy scans with projection and predicate push-down, dynamic windows, group-bys) does the
+//! tabular work, our `dataset` writer writes the tables so they carry the same provenance,
+//! schema metadata and atomic-write guarantees as every other rinspipe table.
+//!
+//! Runs are processed one after the other and only their summaries, windows and a decimated
+//! radial-error series are kept, so memory grows with the number of runs, not their length.
+
+mod frames;
+mod markdown;
+mod plots;
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{self, DatasetError, TableOutput};
+use crate::nav::earth::EarthModel;
+use crate::stats::{self, ErrorSeries, NavColumns, StatsError, Summary};
+
+pub use frames::{mean_of, EnsembleRow, WindowRow};
+pub use markdown::{comparison_table, ensemble_table};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{path}: {what}")]
+    Input { path: String, what: String },
+    /// Inputs that do not belong together (a nav table of another dataset, no common time).
+    #[error("{0}")]
+    Mismatch(String),
+    #[error("{0}")]
+    Config(String),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("polars: {0}")]
+    Polars(#[from] polars::error::PolarsError),
+    #[error("plot {path}: {what}")]
+    Plot { path: String, what: String },
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+/// Which table of the reference dataset is the reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReferenceTable {
+    /// `truth.parquet` when the dataset has it (simulated logs), else `reference.parquet`.
+    #[default]
+    Auto,
+    Truth,
+    Reference,
+}
+
+/// `[report]` options. Defaults are what the paper's comparison needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReportOptions {
+    pub reference_table: ReferenceTable,
+    /// Largest reference gap bridged by interpolation, s.
+    pub max_reference_gap_s: f64,
+    /// Length of the summary windows, h (the paper's figure of merit is per 72 h; days are the
+    /// usual sub-windows).
+    pub window_h: f64,
+    /// Mode the improvement ratios are relative to.
+    pub baseline_mode: String,
+    /// Write PNG and SVG plots.
+    pub plots: bool,
+    /// Span of the turntable-schedule plot from the start, s (the slots are invisible on 72 h).
+    pub schedule_window_s: f64,
+    /// Period of the ensemble error series (each run's series is sampled at this period), s.
+    pub ensemble_period_s: f64,
+}
+
+impl Default for ReportOptions {
+    fn default() -> Self {
+        Self {
+            reference_table: ReferenceTable::Auto,
+            max_reference_gap_s: stats::DEFAULT_MAX_REFERENCE_GAP_S,
+            window_h: 24.0,
+            baseline_mode: "single-a".into(),
+            plots: true,
+            schedule_window_s: 1200.0,
+            ensemble_period_s: 60.0,
+        }
+    }
+}
+
+impl ReportOptions {
+    pub fn validate(&self) -> Result<(), ReportError> {
+        let pos = |x: f64| x.is_finite() && x > 0.0;
+        if !pos(self.max_reference_gap_s)
+            || !pos(self.window_h)
+            || !pos(self.schedule_window_s)
+            || !pos(self.ensemble_period_s)
+        {
+            return Err(ReportError::Config(
+                "report.max_reference_gap_s, window_h, schedule_window_s and ensemble_period_s must be > 0".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One run: navigation tables of one or more modes over one dataset.
+#[derive(Debug, Clone)]
+pub struct RunInput {
+    /// Label in the tables (`seed=3`, a trial name).
+    pub label: String,
+    /// The ingested dataset the navigation tables were computed from (holds the reference).
+    pub dataset: PathBuf,
+    pub navs: Vec<PathBuf>,
+}
+
+/// One mode of one run, evaluated.
+#[derive(Debug, Clone)]
+pub struct ModeResult {
+    pub mode: String,
+    pub nav: PathBuf,
+    pub summary: Summary,
+    /// Baseline's max radial error / this mode's, within the run.
+    pub improvement: Option<f64>,
+    pub epochs_without_reference: u64,
+}
+
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    pub label: String,
+    pub dataset: PathBuf,
+    pub reference: PathBuf,
+    pub modes: Vec<ModeResult>,
+}
+
+/// What a report wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReportOutputs {
+    pub tables: Vec<TableOutput>,
+    pub files: Vec<String>,
+    #[serde(skip)]
+    pub runs: Vec<RunResult>,
+    #[serde(skip)]
+    pub ensemble: Vec<EnsembleRow>,
+}
+
+/// Reads the sha256 of every input of a dataset (its `ingest.json`).
+fn dataset_input_hashes(dataset: &Path) -> Result<BTreeSet<String>, ReportError> {
+    let p = dataset.join("ingest.json");
+    let bytes = std::fs::read(&p).map_err(|e| ReportError::Input {
+        path: p.display().to_string(),
+        what: format!("{e} (is {} an ingested dataset?)", dataset.display()),
+    })?;
+    let v: serde_json::Value = serde_json::from_slice(&bytes)
+        .map_err(|e| ReportError::Input { path: p.display().to_string(), what: e.to_string() })?;
+    Ok(v["inputs"].as_array().into_iter().flatten().filter_map(|i| i["sha256"].as_str().map(String::from)).collect())
+}
+
+fn reference_path(dataset: &Path, which: ReferenceTable) -> Result<PathBuf, ReportError> {
+    let truth = dataset.join("truth.parquet");
+    let fixes = dataset.join("reference.parquet");
+    let p = match which {
+        ReferenceTable::Truth => truth,
+        ReferenceTable::Reference => fixes,
+        ReferenceTable::Auto if truth.exists() => truth,
+        ReferenceTable::Auto => fixes,
+    };
+    if !p.exists() {
+        return Err(ReportError::Input {
+            path: p.display().to_string(),
+            what: "missing: the dataset has no reference table (report.reference_table)".into(),
+        });
+    }
+    Ok(p)
+}
+
+/// The mode of a nav table and a check that it was computed from `dataset`.
+fn nav_mode(nav: &Path, dataset: &Path, hashes: &BTreeSet<String>) -> Result<String, ReportError> {
+    let prov = dataset::read_provenance(nav)?.ok_or_else(|| {
+        ReportError::Mismatch(format!(
+            "{}: no rinspipe provenance, so it cannot be checked against dataset {}",
+            nav.display(),
+            dataset.display()
+        ))
+    })?;
+    if prov["table"].as_str() != Some("nav") {
+        return Err(ReportError::Mismatch(format!(
+            "{}: a {} table, not a nav table",
+            nav.display(),
+            prov["table"].as_str().unwrap_or("?")
+        )));
+    }
+    let from: BTreeSet<String> = prov["dataset_inputs"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|i| i["sha256"].as_str().map(String::from))
+        .collect();
+    if from != *hashes {
+        let short =
+            |s: &BTreeSet<String>| s.iter().map(|h| h.get(..12).unwrap_or(h).to_string()).collect::<Vec<_>>().join(",");
+        return Err(ReportError::Mismatch(format!(
+            "{} was computed from log(s) sha256 {} but dataset {} holds log(s) sha256 {}: a nav table of another dataset",
+            nav.display(),
+            short(&from),
+            dataset.display(),
+            short(hashes)
+        )));
+    }
+    Ok(prov["mode"].as_str().unwrap_or("unknown").to_string())
+}
+
+/// Evaluates one run, handing its error series to `sink` mode by mode (so the caller can
+/// stream them out) and returning the summaries.
+pub fn evaluate_run(
+    run: &RunInput,
+    opts: &ReportOptions,
+    mut sink: impl FnMut(&str, &ErrorSeries) -> Result<(), ReportError>,
+) -> Result<RunResult, ReportError> {
+    if run.navs.is_empty() {
+        return Err(ReportError::Config(format!("run {}: no nav tables given", run.label)));
+    }
+    let hashes = dataset_input_hashes(&run.dataset)?;
+    let ref_path = reference_path(&run.dataset, opts.reference_table)?;
+    let reference = frames::load_nav_columns(&ref_path)?;
+    let earth = EarthModel::default();
+    let mut modes: Vec<ModeResult> = Vec::new();
+    for nav_path in &run.navs {
+        let mode = nav_mode(nav_path, &run.dataset, &hashes)?;
+        if modes.iter().any(|m| m.mode == mode) {
+            return Err(ReportError::Mismatch(format!(
+                "run {}: two nav tables of mode {mode} ({} and {})",
+                run.label,
+                modes.iter().find(|m| m.mode == mode).map(|m| m.nav.display().to_string()).unwrap_or_default(),
+                nav_path.display()
+            )));
+        }
+        let nav = frames::load_nav_columns(nav_path)?;
+        let e = stats::errors(&nav, &reference, &earth, opts.max_reference_gap_s).map_err(|err| match err {
+            StatsError::NoOverlap { .. } => {
+                ReportError::Mismatch(format!("{} against {}: {err}", nav_path.display(), ref_path.display()))
+            }
+            other => ReportError::Input { path: nav_path.display().to_string(), what: other.to_string() },
+        })?;
+        let period = median_step_s(&nav);
+        let summary = stats::summarize(&e, period).ok_or_else(|| ReportError::Input {
+            path: nav_path.display().to_string(),
+            what: "no epoch with a reference".into(),
+        })?;
+        sink(&mode, &e)?;
+        modes.push(ModeResult {
+            mode,
+            nav: nav_path.clone(),
+            summary,
+            improvement: None,
+            epochs_without_reference: e.epochs_without_reference,
+        });
+    }
+    let base = modes.iter().find(|m| m.mode == opts.baseline_mode).map(|m| m.summary.max_radial_nmi);
+    for m in &mut modes {
+        m.improvement = base.filter(|_| m.summary.max_radial_nmi > 0.0).map(|b| b / m.summary.max_radial_nmi);
+    }
+    Ok(RunResult { label: run.label.clone(), dataset: run.dataset.clone(), reference: ref_path, modes })
+}
+
+fn median_step_s(nav: &NavColumns) -> f64 {
+    let d: Vec<f64> = nav.t_ns.windows(2).map(|w| (w[1] - w[0]) as f64 * 1e-9).collect();
+    stats::quantile(&d, 0.5).unwrap_or(1.0)
+}
+
+/// Runs the report over `runs` into `out_dir` (created). One run: its time series, summary,
+/// windows and plots. Several: the same for all (with a `run` column) plus the ensemble tables
+/// and the spread plot.
+pub fn report(
+    runs: &[RunInput],
+    opts: &ReportOptions,
+    out_dir: &Path,
+    config_json: &serde_json::Value,
+) -> Result<ReportOutputs, ReportError> {
+    opts.validate()?;
+    if runs.is_empty() {
+        return Err(ReportError::Config("report: no runs".into()));
+    }
+    let mut labels = BTreeSet::new();
+    for r in runs {
+        if !labels.insert(r.label.as_str()) {
+            return Err(ReportError::Config(format!("report: two runs labelled {:?}", r.label)));
+        }
+    }
+    std::fs::create_dir_all(out_dir)
+        .map_err(|source| ReportError::Io { path: out_dir.display().to_string(), source })?;
+    let prov = |table: &str, extra: serde_json::Value| -> String {
+        let mut v = serde_json::json!({
+            "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
+            "producer": "rinspipe",
+            "producer_version": env!("CARGO_PKG_VERSION"),
+            "stage": "report",
+            "table": table,
+            "frames": {"errors": "navigation minus reference; north/east/up in the local ENU frame of the reference position; heading clockwise from true north"},
+            "units": {"radial": "n mile (1852 m)", "north/east/up": "m", "velocity": "m/s", "roll/pitch": "arcsec", "heading": "arcmin"},
+            "runs": runs.iter().map(|r| serde_json::json!({"label": r.label, "dataset": r.dataset.display().to_string(), "navs": r.navs.iter().map(|n| n.display().to_string()).collect::<Vec<_>>()})).collect::<Vec<_>>(),
+            "config": config_json,
+        });
+        if let (Some(o), serde_json::Value::Object(e)) = (v.as_object_mut(), extra) {
+            o.extend(e);
+        }
+        serde_json::to_string(&v).unwrap_or_default()
+    };
+    let mut ts = frames::TimeseriesWriter::create(&out_dir.join("timeseries.parquet"))?;
+    let mut windows: Vec<WindowRow> = Vec::new();
+    let mut sampled = frames::SampledRadial::default();
+    let mut results = Vec::new();
+    let mut plot_series: Vec<plots::ModeSeries> = Vec::new();
+    for run in runs {
+        let r = evaluate_run(run, opts, |mode, e| {
+            ts.push(&run.label, mode, e)?;
+            windows.extend(frames::windows(&run.label, mode, e, opts.window_h)?);
+            sampled.push(&run.label, mode, e, opts.ensemble_period_s);
+            if runs.len() == 1 {
+                plot_series.push(plots::ModeSeries::of(mode, e));
+            }
+            Ok(())
+        })?;
+        results.push(r);
+    }
+    let mut tables = vec![ts.finish(prov("timeseries", serde_json::json!({})))?];
+    tables.push(frames::write_summary(
+        &out_dir.join("summary.parquet"),
+        &results,
+        &opts.baseline_mode,
+        prov("summary", serde_json::json!({"baseline_mode": opts.baseline_mode})),
+    )?);
+    tables.push(frames::write_windows(
+        &out_dir.join("windows.parquet"),
+        &windows,
+        prov("windows", serde_json::json!({"window_h": opts.window_h})),
+    )?);
+    let mut ensemble = Vec::new();
+    let mut band = Vec::new();
+    if runs.len() > 1 {
+        ensemble = frames::ensemble(&results, &opts.baseline_mode)?;
+        tables.push(frames::write_ensemble(
+            &out_dir.join("ensemble.parquet"),
+            &ensemble,
+            prov("ensemble", serde_json::json!({"baseline_mode": opts.baseline_mode})),
+        )?);
+        let (t, rows) = frames::ensemble_timeseries(
+            &out_dir.join("ensemble_timeseries.parquet"),
+            &sampled,
+            prov("ensemble_timeseries", serde_json::json!({"period_s": opts.ensemble_period_s})),
+        )?;
+        tables.push(t);
+        band = rows;
+    }
+    let mut files = Vec::new();
+    if opts.plots {
+        let pdir = out_dir.join("plots");
+        std::fs::create_dir_all(&pdir)
+            .map_err(|source| ReportError::Io { path: pdir.display().to_string(), source })?;
+        if runs.len() == 1 {
+            files.extend(plots::single_run(&pdir, &plot_series)?);
+            if let Some(f) = plots::schedules(&pdir, &runs[0], &results[0], opts.schedule_window_s)? {
+                files.extend(f);
+            }
+        } else {
+            files.extend(plots::ensemble_band(&pdir, &band)?);
+        }
+    }
+    let md = markdown::render(&results, &ensemble, &windows, opts, &files, out_dir);
+    let md_path = out_dir.join("report.md");
+    crate::dataset::atomic::write_atomic(&md_path, md.as_bytes())
+        .map_err(|source| ReportError::Io { path: md_path.display().to_string(), source })?;
+    files.push(md_path.display().to_string());
+    Ok(ReportOutputs { tables, files, runs: results, ensemble })
+}
+
+/// Groups nav tables into runs by the dataset each was computed from (matched on the sha256 of
+/// the dataset's input logs); a nav table of none of the `datasets` is an error naming it.
+/// Runs are labelled with their dataset directory's name.
+pub fn runs_by_dataset(navs: &[PathBuf], datasets: &[PathBuf]) -> Result<Vec<RunInput>, ReportError> {
+    let hashes: Vec<BTreeSet<String>> = datasets.iter().map(|d| dataset_input_hashes(d)).collect::<Result<_, _>>()?;
+    let mut runs: Vec<RunInput> = datasets
+        .iter()
+        .map(|d| RunInput {
+            label: d
+                .canonicalize()
+                .ok()
+                .as_deref()
+                .unwrap_or(d)
+                .file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or("run")
+                .to_string(),
+            dataset: d.clone(),
+            navs: Vec::new(),
+        })
+        .collect();
+    for nav in navs {
+        let from: BTreeSet<String> = dataset::read_provenance(nav)?
+            .map(|p| {
+                p["dataset_inputs"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|i| i["sha256"].as_str().map(String::from))
+                    .collect()
+            })
+            .unwrap_or_default();
+        match hashes.iter().position(|h| *h == from) {
+            Some(i) => runs[i].navs.push(nav.clone()),
+            // Let nav_mode name the mismatch against the (first) dataset precisely.
+            None => {
+                nav_mode(nav, &datasets[0], &hashes[0])?;
+                return Err(ReportError::Mismatch(format!(
+                    "{}: belongs to none of the reference datasets",
+                    nav.display()
+                )));
+            }
+        }
+    }
+    if let Some(r) = runs.iter().find(|r| r.navs.is_empty()) {
+        return Err(ReportError::Mismatch(format!(
+            "reference dataset {} has no nav table among the inputs",
+            r.dataset.display()
+        )));
+    }
+    // Distinct labels: add the position when two dataset directories share a name.
+    let names: Vec<String> = runs.iter().map(|r| r.label.clone()).collect();
+    for (i, r) in runs.iter_mut().enumerate() {
+        if names.iter().filter(|n| **n == r.label).count() > 1 {
+            r.label = format!("{}#{}", r.label, i + 1);
+        }
+    }
+    Ok(runs)
+}

@@ -1,0 +1,370 @@
+//! `run`, `report`, `study` and `config show` through the binary: the README's main job on the
+//! bundled sample, report tables against the spec, plots, run.json, re-runs, bad inputs, the
+//! ensemble of a small study, and the report files in pyarrow, polars and DuckDB.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use crate::tables::check_against_spec;
+use crate::util::*;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rinspipe"));
+    c.env("NO_COLOR", "1").arg("--no-progress");
+    c
+}
+
+fn run_env(args: &[&str], env: &[(&str, &str)]) -> (i32, String, String) {
+    let mut c = bin();
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    let o = c.args(args).output().unwrap();
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stdout).into(),
+        String::from_utf8_lossy(&o.stderr).into(),
+    )
+}
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    run_env(args, &[])
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// `rinspipe run` with no config (the bundled sample) into `out`.
+fn sample_run(out: &Path) {
+    let (code, stdout, err) = run(&["run", "--out", s(out)]);
+    assert_eq!(code, 0, "{err}");
+    for m in ["single-a", "single-b", "joint"] {
+        assert!(stdout.contains(&format!("| {m} |")), "{stdout}");
+    }
+}
+
+fn sha(p: &Path) -> String {
+    rinspipe::dataset::file_sha256(p).unwrap().1
+}
+
+#[test]
+fn run_on_the_bundled_sample_writes_tables_plots_and_run_json_last() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("run");
+    sample_run(&out);
+    let rj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("run.json")).unwrap()).unwrap();
+    assert_eq!(rj["exit_code"], 0);
+    let stages: Vec<&str> = rj["stages"].as_array().unwrap().iter().map(|s| s["stage"].as_str().unwrap()).collect();
+    assert_eq!(stages, ["ingest", "replay single-a", "replay single-b", "replay joint", "report"]);
+    assert_eq!(rj["summary"].as_array().unwrap().len(), 3);
+    // run.json is the newest file of the run.
+    let newest = |dir: &Path| -> std::time::SystemTime {
+        let mut t = std::time::UNIX_EPOCH;
+        let mut stack = vec![dir.to_path_buf()];
+        while let Some(p) = stack.pop() {
+            for e in std::fs::read_dir(&p).unwrap() {
+                let e = e.unwrap();
+                if e.file_type().unwrap().is_dir() {
+                    stack.push(e.path());
+                } else if e.file_name() != "run.json" {
+                    t = t.max(e.metadata().unwrap().modified().unwrap());
+                }
+            }
+        }
+        t
+    };
+    assert!(std::fs::metadata(out.join("run.json")).unwrap().modified().unwrap() >= newest(&out));
+
+    let rep = out.join("report");
+    for t in ["timeseries", "summary", "windows"] {
+        let prov = check_against_spec(&rep.join(format!("{t}.parquet")), "report");
+        assert_eq!(prov["table"], t);
+    }
+    for n in ["nav_single-a", "nav_single-b", "nav_joint"] {
+        let prov = check_against_spec(&out.join(format!("{n}.parquet")), "replay");
+        assert_eq!(prov["dataset_inputs"][0]["sha256"].as_str().unwrap().len(), 64, "{n}");
+    }
+    // The summary agrees with the time series it summarises.
+    let ts = read_table(&rep.join("timeseries.parquet"));
+    let sm = read_table(&rep.join("summary.parquet"));
+    let (modes, radial) = (col_str(&ts, "mode"), col_f64(&ts, "radial_err_nmi"));
+    let (smodes, smax) = (col_str(&sm, "mode"), col_f64(&sm, "max_radial_nmi"));
+    assert_eq!(smodes, ["single-a", "single-b", "joint"]);
+    for (m, mx) in smodes.iter().zip(&smax) {
+        let rows: Vec<f64> = modes.iter().zip(&radial).filter(|(a, _)| *a == m).map(|(_, r)| *r).collect();
+        // 2 min at 1 Hz, both ends; B samples 2.2 ms after A's grid, so its last epoch has no sample.
+        assert_eq!(rows.len(), if m == "single-b" { 120 } else { 121 }, "{m}");
+        assert_eq!(rows.iter().cloned().fold(0.0, f64::max), *mx, "{m}");
+        // A 2-minute run with typical sensor errors: metres, not zero and not miles.
+        assert!(*mx > 1e-4 && *mx < 0.05, "{m}: {mx}");
+    }
+    let imp = col_f64(&sm, "improvement_ratio");
+    assert_eq!(imp[0], 1.0);
+    // Plots.
+    for p in ["radial_error", "north_east_error", "heading_error", "turntable_schedules"] {
+        let png = std::fs::read(rep.join("plots").join(format!("{p}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{p}");
+        assert!(png.len() > 20_000, "{p}: {} bytes", png.len());
+        let svg = std::fs::read_to_string(rep.join("plots").join(format!("{p}.svg"))).unwrap();
+        assert!(svg.contains("<svg") && svg.contains("joint"), "{p}");
+    }
+    let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
+    assert!(md.contains("| joint |") && md.contains("plots/radial_error.png"), "{md}");
+
+    // Re-runs: error by default, skip with the same fingerprint, overwrite gives identical bytes.
+    let (code, _, err) = run(&["run", "--out", s(&out)]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--if-exists"), "{err}");
+    let (code, _, err) = run(&["run", "--out", s(&out), "--if-exists", "skip"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("skipped"), "{err}");
+    let (code, _, err) = run(&["run", "--out", s(&out), "--if-exists", "skip", "--modes", "joint"]);
+    assert_eq!(code, 2, "another config is not skipped: {err}");
+    let files: Vec<PathBuf> = [
+        "report/timeseries.parquet",
+        "report/summary.parquet",
+        "report/windows.parquet",
+        "report/report.md",
+        "report/plots/radial_error.svg",
+        "report/plots/radial_error.png",
+        "nav_joint.parquet",
+        "nav_single-b.parquet",
+        "dataset/imu_b.parquet",
+    ]
+    .iter()
+    .map(|f| out.join(f))
+    .collect();
+    let before: Vec<String> = files.iter().map(|f| sha(f)).collect();
+    let (code, _, err) = run(&["run", "--out", s(&out), "--if-exists", "overwrite"]);
+    assert_eq!(code, 0, "{err}");
+    let after: Vec<String> = files.iter().map(|f| sha(f)).collect();
+    assert_eq!(before, after, "identical inputs and config give byte-identical outputs");
+}
+
+#[test]
+fn dry_run_validates_and_writes_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("never");
+    let (code, stdout, err) = run(&["run", "--out", s(&out), "--dry-run"]);
+    assert_eq!(code, 0, "{err}");
+    let plan: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(plan["navs"].as_array().unwrap().len(), 3);
+    assert!(!out.exists());
+    let cfg = d.path().join("bad.toml");
+    std::fs::write(&cfg, "[run]\nlogs = [\"missing.mcap\"]\n").unwrap();
+    let (code, _, err) = run(&["run", s(&cfg), "--out", s(&out), "--dry-run"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("missing.mcap"), "{err}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn report_refuses_inputs_that_do_not_belong_together() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("run");
+    sample_run(&out);
+    let nav = out.join("nav_single-a.parquet");
+    // A nav table of another dataset.
+    let other = d.path().join("other");
+    let good = crate::fixtures::path("good.mcap");
+    assert_eq!(run(&["ingest", s(&good), "--out", s(&other)]).0, 0);
+    let (code, _, err) = run(&["report", s(&nav), "--reference", s(&other), "--out", s(&d.path().join("r1"))]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("another dataset"), "{err}");
+    // A reference with no overlap in time: the same log, ingested as two disjoint time ranges.
+    let t0 = col_i64(&read_table(&out.join("dataset/truth.parquet")), "t_ns")[0];
+    let (first, last) = (d.path().join("first"), d.path().join("last"));
+    let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.mcap");
+    let end = (t0 + 30_000_000_000).to_string();
+    let start = (t0 + 60_000_000_000).to_string();
+    assert_eq!(run(&["ingest", s(&log), "--out", s(&first), "--end-ns", &end]).0, 0);
+    assert_eq!(run(&["ingest", s(&log), "--out", s(&last), "--start-ns", &start]).0, 0);
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/sample-run.toml");
+    let nav_first = d.path().join("nav_first.parquet");
+    let (code, _, err) = run(&["replay", s(&first), "--config", s(&cfg), "--out", s(&nav_first)]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run(&["report", s(&nav_first), "--reference", s(&last), "--out", s(&d.path().join("r2"))]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("no overlap in time"), "{err}");
+    // The matching pair works.
+    let (code, stdout, err) =
+        run(&["report", s(&nav_first), "--reference", s(&first), "--out", s(&d.path().join("r3"))]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("| single-a |"), "{stdout}");
+    // A config with an unknown key.
+    let bad = d.path().join("bad.toml");
+    std::fs::write(&bad, "[report]\nwindow = 3\n").unwrap();
+    let (code, _, err) = run(&[
+        "report",
+        s(&nav),
+        "--reference",
+        s(&out.join("dataset")),
+        "--out",
+        s(&d.path().join("r4")),
+        "--config",
+        s(&bad),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("report.window") && err.contains("unknown field"), "{err}");
+    for r in ["r1", "r2", "r4"] {
+        assert!(!d.path().join(r).join("summary.parquet").exists(), "{r}: nothing written on error");
+    }
+}
+
+#[test]
+fn config_show_prints_the_layered_config() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = d.path().join("c.toml");
+    std::fs::write(&cfg, "[report]\nwindow_h = 6.0\n[replay.output]\nperiod_s = 60.0\n").unwrap();
+    let (code, stdout, err) = run_env(&["config", "show", s(&cfg)], &[("RINSPIPE_REPLAY__OUTPUT__PERIOD_S", "10")]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("window_h = 6.0"), "{stdout}");
+    assert!(stdout.contains("period_s = 10.0"), "environment beats file: {stdout}");
+    assert!(stdout.contains("environment: replay.output.period_s"), "{stdout}");
+    let (code, _, err) = run_env(&["config", "show", s(&cfg)], &[("RINSPIPE_REPORT__NO_SUCH_KEY", "1")]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("no_such_key"), "{err}");
+    // The shown config is itself a valid config.
+    let shown = d.path().join("shown.toml");
+    let (_, stdout, _) = run(&["config", "show"]);
+    std::fs::write(&shown, stdout).unwrap();
+    assert_eq!(run(&["config", "show", s(&shown)]).0, 0);
+}
+
+/// A short study: the sample scenario for 20 s, three seeds, two at a time.
+fn small_study(dir: &Path) -> PathBuf {
+    let scenario =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml"))
+            .unwrap();
+    let cfg = dir.join("study.toml");
+    let text = scenario.replace("duration_s = 120.0", "duration_s = 20.0")
+        + "\n[study]\nseeds = 3\njobs = 2\n[replay]\nvertical = { mode = \"hold\", height_m = 0.0 }\n[replay.initial]\nsource = \"truth\"\n[report]\nensemble_period_s = 5.0\n";
+    std::fs::write(&cfg, text).unwrap();
+    cfg
+}
+
+#[test]
+fn study_runs_seeds_in_parallel_and_reports_the_ensemble() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_study(d.path());
+    let out = d.path().join("study");
+    let (code, stdout, err) = run(&["study", s(&cfg), "--out", s(&out)]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("| joint | max_radial_nmi | 3 |"), "{stdout}");
+    let sj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
+    assert_eq!(sj["seeds"].as_array().unwrap().len(), 3);
+    for k in 1..=3 {
+        let seed = out.join(format!("seed={k}"));
+        assert!(seed.join("run.json").exists() && seed.join("nav_joint.parquet").exists());
+        assert!(!seed.join("log.mcap").exists(), "study.keep_logs = false removes the logs");
+    }
+    let rep = out.join("report");
+    for t in ["summary", "windows", "ensemble", "ensemble_timeseries", "timeseries"] {
+        check_against_spec(&rep.join(format!("{t}.parquet")), "report");
+    }
+    // The ensemble statistics are those of the per-seed summaries.
+    let sm = read_table(&rep.join("summary.parquet"));
+    let (runs, modes, mx) = (col_str(&sm, "run"), col_str(&sm, "mode"), col_f64(&sm, "max_radial_nmi"));
+    assert_eq!(runs.iter().filter(|r| *r == "seed=2").count(), 3);
+    let en = read_table(&rep.join("ensemble.parquet"));
+    let (em, metric, mean, std, n) =
+        (col_str(&en, "mode"), col_str(&en, "metric"), col_f64(&en, "mean"), col_f64(&en, "std"), col_i64(&en, "runs"));
+    for mode in ["single-a", "single-b", "joint"] {
+        let v: Vec<f64> = modes.iter().zip(&mx).filter(|(m, _)| *m == mode).map(|(_, x)| *x).collect();
+        let (m, sd) = rinspipe::stats::mean_std(&v).unwrap();
+        let i = (0..em.len()).find(|&i| em[i] == mode && metric[i] == "max_radial_nmi").unwrap();
+        assert_eq!(n[i], 3);
+        assert!(
+            (mean[i] - m).abs() < 1e-12 && (std[i] - sd).abs() < 1e-12,
+            "{mode}: {} {} vs {m} {sd}",
+            mean[i],
+            std[i]
+        );
+    }
+    // Different seeds, different errors.
+    let a: Vec<f64> = modes.iter().zip(&mx).filter(|(m, _)| *m == "single-a").map(|(_, x)| *x).collect();
+    assert!(a[0] != a[1] && a[1] != a[2], "{a:?}");
+    let et = read_table(&rep.join("ensemble_timeseries.parquet"));
+    assert_eq!(col_i64(&et, "runs").iter().max(), Some(&3));
+    for p in ["ensemble_radial_error.png", "ensemble_cep50.svg"] {
+        assert!(rep.join("plots").join(p).exists(), "{p}");
+    }
+    // Re-running with skip keeps every seed and rebuilds the ensemble from the existing tables.
+    let (code, stdout2, err) = run(&["study", s(&cfg), "--out", s(&out), "--if-exists", "skip"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(stdout, stdout2);
+}
+
+fn python_with(modules: &str) -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !ok {
+        assert!(
+            std::env::var_os("RINSPIPE_REQUIRE_PYTHON").is_none(),
+            "RINSPIPE_REQUIRE_PYTHON is set but python3 cannot import {modules}"
+        );
+        eprintln!("SKIPPED: python3 cannot import {modules} (pip install pyarrow polars duckdb)");
+    }
+    ok
+}
+
+const PY_READ_REPORT: &str = r#"
+import sys, json, pyarrow.parquet as pq, polars as pl, duckdb
+d = sys.argv[1]
+out = {}
+t = pq.read_table(f"{d}/summary.parquet")
+out["pyarrow_types"] = {f.name: str(f.type) for f in t.schema}
+out["pyarrow_max"] = t.column("max_radial_nmi").to_pylist()
+out["pyarrow_md"] = json.loads(t.schema.metadata[b"rinspipe"])["stage"]
+s = pl.read_parquet(f"{d}/summary.parquet")
+out["polars_types"] = {k: str(v) for k, v in s.schema.items()}
+out["polars_max"] = s["max_radial_nmi"].to_list()
+ts = pl.scan_parquet(f"{d}/timeseries.parquet").group_by("mode").agg(pl.col("radial_err_nmi").max()).sort("mode").collect()
+out["polars_ts_max"] = dict(zip(ts["mode"].to_list(), ts["radial_err_nmi"].to_list()))
+con = duckdb.connect()
+q = con.execute(f"SELECT mode, max(radial_err_nmi), count(*), count(heading_err_arcmin) FROM read_parquet('{d}/timeseries.parquet') GROUP BY mode ORDER BY mode").fetchall()
+out["duckdb"] = [[r[0], r[1], r[2], r[3]] for r in q]
+w = con.execute(f"SELECT typeof(window_start_h), typeof(epochs), typeof(mode) FROM read_parquet('{d}/windows.parquet') LIMIT 1").fetchall()
+out["duckdb_window_types"] = list(w[0])
+print(json.dumps(out))
+"#;
+
+#[test]
+fn report_tables_load_in_pyarrow_polars_and_duckdb() {
+    if !python_with("pyarrow, polars, duckdb") {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("run");
+    sample_run(&out);
+    let rep = out.join("report");
+    let o = Command::new("python3").arg("-c").arg(PY_READ_REPORT).arg(s(&rep)).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let ours = col_f64(&read_table(&rep.join("summary.parquet")), "max_radial_nmi");
+    let as_f = |x: &serde_json::Value| x.as_array().unwrap().iter().map(|y| y.as_f64().unwrap()).collect::<Vec<_>>();
+    assert_eq!(as_f(&v["pyarrow_max"]), ours);
+    assert_eq!(as_f(&v["polars_max"]), ours);
+    assert_eq!(v["pyarrow_md"], "report");
+    assert_eq!(v["pyarrow_types"]["mode"], "string");
+    assert_eq!(v["pyarrow_types"]["epochs"], "int64");
+    assert_eq!(v["pyarrow_types"]["radial_72h_nmi"], "double");
+    assert_eq!(v["polars_types"]["max_radial_nmi"], "Float64");
+    assert_eq!(v["polars_types"]["mode"], "String");
+    assert_eq!(v["polars_types"]["epochs"], "Int64");
+    let modes = ["joint", "single-a", "single-b"];
+    for (row, m) in v["duckdb"].as_array().unwrap().iter().zip(modes) {
+        assert_eq!(row[0], m);
+        let n = if m == "single-b" { 120 } else { 121 };
+        assert_eq!(row[2], n);
+        assert_eq!(row[3], n, "heading errors present (truth has attitude)");
+        let i = ["single-a", "single-b", "joint"].iter().position(|x| *x == m).unwrap();
+        assert_eq!(row[1].as_f64().unwrap(), ours[i]);
+        assert_eq!(v["polars_ts_max"][m].as_f64().unwrap(), ours[i]);
+    }
+    assert_eq!(v["duckdb_window_types"], serde_json::json!(["DOUBLE", "BIGINT", "VARCHAR"]));
+}
