@@ -4,8 +4,8 @@
 //! base mounting, handovers at grid epochs with the coning/sculling history carried across
 //! (the history is in the body frame), one mechanization of the spliced stream.
 //!
-//! Not yet here (the joint-fusion issue): lever-arm compensation to the reference point, the
-//! `average` rule, clock-offset and mounting estimation, several modes in one pass.
+//! The spliced body-frame increments are moved to the ship reference point by the lever-arm
+//! compensator ([`LeverArm`]), with the ship rate estimated from the stationary gyros.
 
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -33,13 +33,20 @@ pub struct JointConfig {
     pub rule: Rule,
     pub stationary_rate_dps: f64,
     pub guard_s: f64,
-    /// System B's clock minus A's, ns, removed from B's time stamps.
-    pub clock_offset_b_ns: i64,
+    /// System B's clock minus A's, ns, removed from B's time stamps. None: the estimate ingest
+    /// made from the common ship motion (`ingest.json`), or 0 when it has none.
+    pub clock_offset_b_ns: Option<i64>,
     /// Look-ahead of the offline stationarity test, s: an IMU is used at t only if its encoder
     /// shows no motion up to t + look-ahead, so the samples between the start of a move and the
     /// first encoder sample that shows it are never used (measured: without it each handover
     /// leaked ½θ̈·(20 ms)² ≈ 1–2″ of turntable rotation into the heading).
     pub lookahead_s: f64,
+    pub lever_arm: LeverArmMode,
+    /// Lever arms of A and B from the ship reference point, body frame (right, forward, up), m;
+    /// overrides the log's.
+    pub lever_arm_m: Option<[[f64; 3]; 2]>,
+    pub lever_arm_window_s: f64,
+    pub estimate: EstimateUse,
 }
 
 impl Default for JointConfig {
@@ -48,10 +55,44 @@ impl Default for JointConfig {
             rule: Rule::Alternate,
             stationary_rate_dps: DEFAULT_STATIONARY_RATE_DPS,
             guard_s: DEFAULT_GUARD_S,
-            clock_offset_b_ns: 0,
+            clock_offset_b_ns: None,
             lookahead_s: DEFAULT_LOOKAHEAD_S,
+            lever_arm: LeverArmMode::Compensate,
+            lever_arm_m: None,
+            lever_arm_window_s: DEFAULT_LEVER_ARM_WINDOW_S,
+            estimate: EstimateUse::None,
         }
     }
+}
+
+/// Default half-width of the centred moving average that estimates the ship rate for the
+/// lever-arm terms, s: removes gyro noise and quantization above ~10 Hz, no phase lag, and an
+/// amplitude loss below 0.1 % for ship motion (periods ≥ 4 s).
+pub const DEFAULT_LEVER_ARM_WINDOW_S: f64 = 0.05;
+
+/// Lever-arm compensation of the joint splice.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum LeverArmMode {
+    /// The lever arms of the log metadata (`lever_arm_m.a`, `.b`), or `lever_arm_m` when set.
+    #[default]
+    Compensate,
+    /// No compensation: each IMU's increments are used as if it sat at the reference point.
+    Off,
+}
+
+/// Estimating B's mounting and clock offset relative to A from the log (one extra pass over
+/// both systems, `replay::estimate_alignment`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimateUse {
+    /// No estimate: the log's mounting, the configured or ingest's clock offset.
+    #[default]
+    None,
+    /// Estimate and report, navigate with the log's mounting and the configured offset.
+    Report,
+    /// Estimate, report and navigate with the estimates.
+    Apply,
 }
 
 /// Default look-ahead: two encoder intervals at 50 Hz plus margin, s.
@@ -202,9 +243,163 @@ pub fn to_body(mount: &UnitQuaternion<f64>, theta: f64, dth: [f64; 3], dv: [f64;
     ([a.x, a.y, a.z], [b.x, b.y, b.z])
 }
 
+/// One body-frame interval of the splice on its way to the mechanization.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BodyStep<T> {
+    pub t_ns: i64,
+    pub dt_s: f64,
+    pub dth: [f64; 3],
+    pub dv: [f64; 3],
+    /// System whose increments these are (index into the lever arms).
+    pub sys: usize,
+    pub tag: T,
+}
+
+/// Moves body-frame increments of an IMU at lever arm r (body frame, from the reference
+/// point) to the reference point.
+///
+/// The IMU moves relative to the reference point with δv_n = C_nb (ω × r), so its velocity
+/// increment over (t_{k−1}, t_k], expressed at the interval's mid-attitude, exceeds the
+/// reference point's by (u_k − u_{k−1}) + θ_k × (u_k + u_{k−1})/2, u = ω × r (second order in
+/// the interval; the second term is the centripetal ω×(ω×r)·dt, the first the tangential
+/// ω̇×r·dt). The tangential part telescopes, so noise in the ω estimate never accumulates into
+/// velocity. ω at each epoch is a centred moving average of the body-frame angle increments
+/// (offline: `half` intervals of look-ahead), so steps leave the compensator `half` intervals
+/// late; `flush` releases the rest at the end.
+pub struct LeverArm<T> {
+    r: Vec<Vector3<f64>>,
+    half: usize,
+    buf: std::collections::VecDeque<BodyStep<T>>,
+    /// Index in `buf` of the next step to release.
+    next: usize,
+    /// ω at the end of the previous released step, rad/s.
+    omega_prev: Option<Vector3<f64>>,
+}
+
+impl<T: Copy> LeverArm<T> {
+    /// `lever_arms_m[sys]` for each `BodyStep::sys`; `half`: intervals each side of an epoch in
+    /// the rate estimate (≥ 1).
+    pub fn new(lever_arms_m: &[[f64; 3]], half: usize) -> Self {
+        Self {
+            r: lever_arms_m.iter().map(|r| Vector3::from(*r)).collect(),
+            half: half.max(1),
+            buf: Default::default(),
+            next: 0,
+            omega_prev: None,
+        }
+    }
+
+    /// ω at the end of `buf[i]`: mean rate over intervals i−half+1 ..= i+half present.
+    fn omega_at(&self, i: usize) -> Vector3<f64> {
+        let lo = (i + 1).saturating_sub(self.half);
+        let hi = (i + self.half).min(self.buf.len() - 1);
+        let (mut th, mut dt) = (Vector3::zeros(), 0.0);
+        for s in self.buf.range(lo..=hi) {
+            th += Vector3::from(s.dth);
+            dt += s.dt_s;
+        }
+        if dt > 0.0 {
+            th / dt
+        } else {
+            Vector3::zeros()
+        }
+    }
+
+    fn release(&mut self) -> BodyStep<T> {
+        let i = self.next;
+        let w = self.omega_at(i);
+        // Before the first step: the rate over the first `half` intervals.
+        let w_prev = self.omega_prev.unwrap_or_else(|| {
+            let hi = (self.half - 1).min(self.buf.len() - 1);
+            let (th, dt) = self
+                .buf
+                .range(0..=hi)
+                .fold((Vector3::zeros(), 0.0), |(a, b), s| (a + Vector3::from(s.dth), b + s.dt_s));
+            if dt > 0.0 {
+                th / dt
+            } else {
+                Vector3::zeros()
+            }
+        });
+        let mut s = self.buf[i];
+        let r = self.r[s.sys];
+        let (u1, u0) = (w.cross(&r), w_prev.cross(&r));
+        let corr = (u1 - u0) + Vector3::from(s.dth).cross(&(0.5 * (u1 + u0)));
+        for k in 0..3 {
+            s.dv[k] -= corr[k];
+        }
+        self.omega_prev = Some(w);
+        self.next += 1;
+        if self.next >= self.half {
+            self.buf.pop_front();
+            self.next -= 1;
+        }
+        s
+    }
+
+    /// Adds a step; returns the steps that now have their look-ahead.
+    pub fn push(&mut self, s: BodyStep<T>, out: &mut Vec<BodyStep<T>>) {
+        self.buf.push_back(s);
+        while self.next + self.half < self.buf.len() {
+            out.push(self.release());
+        }
+    }
+
+    /// Releases the remaining steps (rate windows truncated at the end).
+    pub fn flush(&mut self, out: &mut Vec<BodyStep<T>>) {
+        while self.next < self.buf.len() {
+            out.push(self.release());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lever_arm_turns_the_imu_velocity_into_the_reference_points() {
+        // A ship yawing sinusoidally about z (body frame), IMU at r = (2, −3, 0.5) m. Integrate
+        // the IMU's body-frame specific-force increments in a frame-free way (planar, exact)
+        // and compare the compensated sum with the reference point's (zero) velocity change.
+        let r = Vector3::new(2.0, -3.0, 0.5);
+        let (amp, w0) = (2f64.to_radians(), 2.0 * std::f64::consts::PI / 12.0);
+        let psi = |t: f64| amp * (w0 * t).sin();
+        let rate = |t: f64| amp * w0 * (w0 * t).cos();
+        let dt = 0.005;
+        let n = 12_000usize; // 60 s
+                             // Nav-frame velocity of the IMU: C(ψ)(ω × r) with ω = (0, 0, ψ̇); the reference point is
+                             // still. Body-frame increments: dv_body = C(ψ_mid)ᵀ Δv_n (exact for this planar case).
+        let c = |a: f64| nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), a);
+        let v_imu = |t: f64| c(psi(t)) * Vector3::new(0.0, 0.0, rate(t)).cross(&r);
+        let mut la = LeverArm::new(&[[0.0; 3], [r.x, r.y, r.z]], 10);
+        let mut out = Vec::new();
+        for k in 1..=n {
+            let (t0, t1) = ((k - 1) as f64 * dt, k as f64 * dt);
+            let dv_n = v_imu(t1) - v_imu(t0);
+            let dv_b = c(psi(0.5 * (t0 + t1))).inverse() * dv_n;
+            let dth = [0.0, 0.0, psi(t1) - psi(t0)];
+            la.push(
+                BodyStep { t_ns: (t1 * 1e9) as i64, dt_s: dt, dth, dv: [dv_b.x, dv_b.y, dv_b.z], sys: 1, tag: () },
+                &mut out,
+            );
+        }
+        la.flush(&mut out);
+        assert_eq!(out.len(), n);
+        let (mut raw, mut comp) = (Vector3::zeros(), Vector3::zeros());
+        let (mut raw_max, mut comp_max) = (0.0f64, 0.0f64);
+        for (k, s) in out.iter().enumerate() {
+            let tm = (k as f64 + 0.5) * dt;
+            comp += c(psi(tm)) * Vector3::from(s.dv);
+            comp_max = comp_max.max(comp.norm());
+            raw += v_imu((k + 1) as f64 * dt) - v_imu(k as f64 * dt);
+            raw_max = raw_max.max(raw.norm());
+        }
+        // Uncompensated, the IMU's velocity swings by |ω|·|r| ≈ 3.9 cm/s; compensated, the
+        // reference point stays still to the rate estimate's accuracy.
+        assert!(raw_max > 0.035, "{raw_max}");
+        assert!(comp_max < 5e-5, "compensated velocity error {comp_max} m/s");
+    }
 
     #[test]
     fn stationarity_needs_the_guard_time() {

@@ -39,12 +39,18 @@ pub struct Args {
     /// A and B; first version: no lever-arm compensation, alternate rule).
     #[arg(long, value_parser = ["single", "joint"], default_value = "single")]
     mode: String,
-    /// B's clock minus A's, ns (joint; default from [joint], else 0).
+    /// B's clock minus A's, ns (joint; default from [joint], else ingest's estimate).
     #[arg(long)]
     clock_offset_b_ns: Option<i64>,
     /// Joint rule: one stationary system at a time, or the mean of both while both are stationary.
     #[arg(long, value_parser = ["alternate", "average"])]
     rule: Option<String>,
+    /// Joint: estimate B's mounting and clock offset from the log (report, or apply them).
+    #[arg(long, value_parser = ["none", "report", "apply"])]
+    estimate: Option<String>,
+    /// Joint: lever-arm compensation to the reference point.
+    #[arg(long, value_parser = ["compensate", "off"])]
+    lever_arm: Option<String>,
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
@@ -79,8 +85,19 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
             Some(_) => joint.rule = rinspipe::fusion::Rule::Alternate,
             None => {}
         }
+        match a.estimate.as_deref() {
+            Some("report") => joint.estimate = rinspipe::fusion::EstimateUse::Report,
+            Some("apply") => joint.estimate = rinspipe::fusion::EstimateUse::Apply,
+            Some(_) => joint.estimate = rinspipe::fusion::EstimateUse::None,
+            None => {}
+        }
+        match a.lever_arm.as_deref() {
+            Some("off") => joint.lever_arm = rinspipe::fusion::LeverArmMode::Off,
+            Some(_) => joint.lever_arm = rinspipe::fusion::LeverArmMode::Compensate,
+            None => {}
+        }
         if let Some(c) = a.clock_offset_b_ns {
-            joint.clock_offset_b_ns = c;
+            joint.clock_offset_b_ns = Some(c);
         }
         let r = replay::run_joint(&a.dataset, &cfg, &joint, &a.out).map_err(|e| match e {
             replay::ReplayError::Config(m) => usage(m),

@@ -40,6 +40,9 @@ pub struct SystemSpec {
     pub lever_arm_m: [f64; 3],
     /// Small rotation of this system's base relative to the ship body, arcsec (about x, y, z).
     pub mounting_arcsec: [f64; 3],
+    /// A further small rotation of the base (arcsec, about body x, y, z) that is *not* written
+    /// to the log metadata: the unknown misalignment that `replay` estimates.
+    pub unrecorded_mounting_arcsec: [f64; 3],
     /// Sensor clock minus true time at the start, ns, and its drift, ppm.
     pub clock_offset_ns: i64,
     pub clock_drift_ppm: f64,
@@ -61,6 +64,7 @@ impl Default for SystemSpec {
             errors: ImuErrors::default(),
             lever_arm_m: [0.0; 3],
             mounting_arcsec: [0.0; 3],
+            unrecorded_mounting_arcsec: [0.0; 3],
             clock_offset_ns: 0,
             clock_drift_ppm: 0.0,
             phase_ns: 0,
@@ -253,7 +257,9 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
         let sys = System::parse(k).ok_or_else(|| SimError::Scenario(format!("system {k}")))?;
         let sched = Schedule::new(&sp.turntable).map_err(SimError::Scenario)?;
         let m = sp.mounting_arcsec.map(|x| x.to_radians() / 3600.0);
-        let mount = UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]));
+        let u = sp.unrecorded_mounting_arcsec.map(|x| x.to_radians() / 3600.0);
+        let mount = UnitQuaternion::from_scaled_axis(Vector3::new(u[0], u[1], u[2]))
+            * UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]));
         let truth = ImuTruth::new(&start, s.motion.clone(), Vector3::from(sp.lever_arm_m), mount, Some(sched));
         let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1);
         lw.declare(Stream::Imu(sys))?;

@@ -1,6 +1,7 @@
-//! Joint stationary-only fusion (first version) on simulated logs: it reproduces the truth with
-//! perfect sensors, and it removes the heading ratchet of an asymmetric z-gyro scale factor
-//! that a single rotating RINS suffers (domain.md §2.2, the paper's mechanism).
+//! Joint stationary-only fusion on simulated logs: it reproduces the truth with perfect sensors,
+//! it removes the heading ratchet of an asymmetric z-gyro scale factor that a single rotating
+//! RINS suffers (domain.md §2.2, the paper's mechanism), its lever-arm compensation moves both
+//! IMUs to the reference point, and it estimates B's mounting and clock offset from the log.
 
 use std::path::Path;
 
@@ -131,4 +132,98 @@ fn joint_fusion_removes_the_asymmetric_scale_factor_heading_ratchet() {
     eprintln!("asymmetric z SF 1 ppm, 32 min static: single-a heading error {single:.2}″ (theory {want:.2}″), joint {joint:.3}″");
     assert!((single / want - 1.0).abs() < 0.1, "single {single} vs {want}");
     assert!(joint.abs() < 0.05 * want.abs(), "joint {joint}");
+}
+
+/// The sailing paper scenario (typical errors, sway, 10 kn), shortened, with pipeline sections.
+fn sailing(seconds: f64, extra_scenario: &str, joint: &str) -> String {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-typical-sailing.toml");
+    let s = std::fs::read_to_string(p).unwrap().replace("duration_s = 259200.0", &format!("duration_s = {seconds}"));
+    format!(
+        "{s}\n{extra_scenario}\n[run]\nmodes = [\"joint\"]\nkeep_log = false\n[joint]\n{joint}\n[replay]\nvertical = {{ mode = \"hold\", height_m = 0.0 }}\n[replay.initial]\nsource = \"truth\"\n[report]\nplots = false\n"
+    )
+}
+
+/// Runs a pipeline config; returns the joint max radial error (m) and the joint report.
+fn pipeline_joint(text: &str) -> (f64, serde_json::Value) {
+    let d = tempfile::tempdir().unwrap();
+    let r = rinspipe::pipeline::parse(text, "test", Path::new("."), &[]).unwrap();
+    let plan = rinspipe::pipeline::plan(&r, Some(&d.path().join("run")), None, None).unwrap();
+    let opts = rinspipe::pipeline::ExecOptions { dry_run: false, if_exists: rinspipe::pipeline::IfExists::Error };
+    let o = rinspipe::pipeline::execute_run(&r, &plan, opts, &mut |_, _, _| {}).unwrap();
+    let m = &o.report.as_ref().unwrap().runs[0].modes[0];
+    assert_eq!(m.mode, "joint");
+    let prov = rinspipe::dataset::read_provenance(&plan.navs[0].1).unwrap().unwrap();
+    (m.summary.max_radial_nmi * 1852.0, prov)
+}
+
+/// Puts A several metres from the reference point too (B already is, A is not in the scenario).
+fn with_lever_arms(text: String) -> String {
+    text.replacen("[systems.a]\nlever_arm_m = [0.0, 0.0, 0.0]", "[systems.a]\nlever_arm_m = [-1.5, 4.0, -0.5]", 1)
+}
+
+#[test]
+fn lever_arm_compensation_moves_both_imus_to_the_reference_point() {
+    // Perfect sensors, sailing with sway, A and B several metres from the reference point.
+    let strip = |t: String| {
+        let mut out = String::new();
+        let mut skip = false;
+        for l in t.lines() {
+            if l.starts_with('[') {
+                skip = l.contains(".errors.");
+            }
+            if !skip {
+                out.push_str(l);
+                out.push('\n');
+            }
+        }
+        out
+    };
+    let on = strip(with_lever_arms(sailing(300.0, "", "lever_arm = \"compensate\"")));
+    let off = strip(with_lever_arms(sailing(300.0, "", "lever_arm = \"off\"")));
+    assert!(!on.contains("random_walk"));
+    let (e_on, prov) = pipeline_joint(&on);
+    let (e_off, _) = pipeline_joint(&off);
+    eprintln!("perfect sensors, 5 min sailing, lever arms: compensated {e_on:.3} m, off {e_off:.1} m");
+    assert_eq!(prov["lever_arms_m"]["b"], serde_json::json!([2.0, -3.0, 0.5]));
+    assert!(e_on < 1.0, "compensated {e_on} m");
+    assert!(e_off > 20.0 * e_on.max(0.05), "without compensation visibly worse: {e_off} m vs {e_on} m");
+}
+
+#[test]
+fn mounting_and_clock_offset_of_b_are_estimated_from_the_log() {
+    // Typical biases, noise and scale factors (installation errors removed: their rotation about
+    // the turntable axis cannot be told from a mounting rotation), 10 min sailing, lever arms,
+    // B's clock 1 ms ahead and its base turned by an unrecorded (6, −5, 6)″ (|φ| = 9.8″).
+    let no_inst =
+        |t: String| t.lines().filter(|l| !l.starts_with("misalignment_arcsec")).collect::<Vec<_>>().join("\n");
+    let case = |mount: bool, estimate: &str| {
+        let t = sailing(600.0, "", &format!("estimate = \"{estimate}\""))
+            .replace("clock_offset_ns = 500_000", "clock_offset_ns = 1_000_000")
+            .replace(
+                "clock_offset_ns = 1_000_000",
+                if mount {
+                    "clock_offset_ns = 1_000_000\nunrecorded_mounting_arcsec = [6.0, -5.0, 6.0]"
+                } else {
+                    "clock_offset_ns = 1_000_000"
+                },
+            );
+        no_inst(with_lever_arms(t))
+    };
+    let (r0, _) = pipeline_joint(&case(false, "apply"));
+    let (r1, prov) = pipeline_joint(&case(true, "apply"));
+    let (r2, _) = pipeline_joint(&case(true, "none"));
+    let est = &prov["estimate"]["alignment"];
+    eprintln!("estimate {est}");
+    let phi: Vec<f64> = est["phi_arcsec"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    for (p, truth) in phi.iter().zip([6.0, -5.0, 6.0]) {
+        assert!((p - truth).abs() < 2.0, "mounting {phi:?}″ vs (6, −5, 6)″");
+    }
+    let clock = est["clock_offset_b_ns"].as_i64().unwrap();
+    assert!((clock - 1_000_000).abs() < 50_000, "clock offset {clock} ns");
+    // What it does in practice: microseconds, well inside the 50 µs asked for.
+    assert!((clock - 1_000_000).abs() < 5_000, "clock offset {clock} ns");
+    assert_eq!(prov["clock_offset_b_ns"]["value"].as_i64().unwrap(), clock, "applied");
+    eprintln!("max radial: no misalignment {r0:.2} m, misaligned + estimates applied {r1:.2} m, misaligned as logged {r2:.2} m");
+    assert!((r1 - r0).abs() <= 0.1 * r0, "applying the estimate recovers the no-misalignment result: {r1} vs {r0}");
+    assert!(r2 > 2.0 * r0, "the misalignment matters: {r2} vs {r0}");
 }

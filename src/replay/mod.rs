@@ -19,6 +19,9 @@ use crate::qc::flags;
 use crate::schema::tables::NAV_TABLE;
 use crate::time::TimeScale;
 
+mod joint;
+pub use joint::{estimate_alignment, run_joint, AlignmentEstimate, JointReport};
+
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
     #[error("{path}: {what}")]
@@ -726,6 +729,17 @@ fn resolve_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, 
     }
 }
 
+/// Lever arm of a system from the ship reference point (body frame, m) from the log metadata
+/// (`lever_arm_m.<sys>`, `x,y,z`); zero when the log does not say.
+fn lever_arm(meta: &serde_json::Value, sys: &str) -> [f64; 3] {
+    meta["log_metadata"][format!("lever_arm_m.{sys}")]
+        .as_str()
+        .map(|v| v.split(',').filter_map(|x| x.trim().parse::<f64>().ok()).collect::<Vec<_>>())
+        .filter(|v| v.len() == 3)
+        .map(|v| [v[0], v[1], v[2]])
+        .unwrap_or([0.0; 3])
+}
+
 /// body ← base mounting of a system from the log metadata (`mounting_rad.<sys>`, a small
 /// rotation vector); identity when the log does not say.
 fn base_mount(meta: &serde_json::Value, sys: &str) -> UnitQuaternion<f64> {
@@ -847,217 +861,5 @@ fn encoder_samples(path: &Path) -> Result<Samples<(i64, f64)>, ReplayError> {
         }),
         buf: Default::default(),
         done: false,
-    })
-}
-
-/// What a joint replay did.
-#[derive(Debug, Clone, Serialize)]
-pub struct JointReport {
-    pub samples_integrated: u64,
-    pub from_a: u64,
-    pub from_b: u64,
-    pub fallback_epochs: u64,
-    /// Epochs where both systems were averaged (`average` rule).
-    pub averaged_epochs: u64,
-    pub handovers: Vec<crate::fusion::Handover>,
-    pub output: TableOutput,
-    /// `<nav stem>.handovers.parquet`.
-    pub handovers_output: TableOutput,
-}
-
-/// Joint stationary-only replay (first version, see `fusion`): A's sample epochs are the grid.
-pub fn run_joint(
-    dataset: &Path,
-    cfg: &ReplayConfig,
-    joint: &crate::fusion::JointConfig,
-    out: &Path,
-) -> Result<JointReport, ReplayError> {
-    use crate::fusion::{choose, to_body, Cumulative, Handover, Stationarity};
-    let (time_scale, meta) = dataset_meta(dataset);
-    let init = &resolve_initial(dataset, &cfg.initial)?;
-    let mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
-    let mut imu_a = imu_samples(&dataset.join("imu_a.parquet"))?;
-    let mut imu_b = imu_samples(&dataset.join("imu_b.parquet"))?;
-    let mut enc = [
-        encoder_samples(&dataset.join("turntable_a.parquet"))?,
-        encoder_samples(&dataset.join("turntable_b.parquet"))?,
-    ];
-    let off = [0i64, joint.clock_offset_b_ns];
-    let mut still = [Stationarity::new(joint), Stationarity::new(joint)];
-    let mut angle = [f64::NAN; 2];
-    // Encoder samples fed to the stationarity test ahead of the current epoch.
-    let mut ahead: [std::collections::VecDeque<(i64, f64)>; 2] = Default::default();
-    let look_ns = (joint.lookahead_s * 1e9).round() as i64;
-    let mut cum_b = Cumulative::default();
-    let mech = cfg.mech();
-    let mut epochs = OutputClock::new(&cfg.output);
-    let mut at_epoch = |t: i64| epochs.due(t);
-    let mut sink = NavSink::create(out, time_scale)?;
-    let t0 = init.t_ns.ok_or_else(|| {
-        ReplayError::Config("joint replay needs replay.initial.t_ns or source = \"reference\"".into())
-    })?;
-    let q0 = q_of_euler(init.roll_deg.to_radians(), init.pitch_deg.to_radians(), init.heading_deg.to_radians());
-    let pva = Pva {
-        t_ns: t0,
-        lat: init.lat_deg.to_radians(),
-        lon: init.lon_deg.to_radians(),
-        h: init.height_m,
-        v_n: Vector3::from(init.v_enu_mps),
-        q_nb: q0,
-    };
-    let mut m = Mechanizer::new(mech, pva);
-    if at_epoch(t0) {
-        sink.push(NavRow::of(&m.pva))?;
-    }
-    let mut active = 0usize;
-    let (mut from, mut fallbacks, mut averaged) = ([0u64; 2], 0u64, 0u64);
-    let mut handovers = Vec::new();
-    let mut prev_t: Option<i64> = None;
-    let names = ["a", "b"];
-    while let Some((t, dth_a, dv_a, fl)) = imu_a.pop()? {
-        if fl & flags::DUPLICATE != 0 {
-            continue;
-        }
-        // Encoders up to t + look-ahead into the stationarity test (B's stamps moved onto A's
-        // clock); the angle used is the last sample at or before t.
-        for k in 0..2 {
-            while let Some(&(te, a)) = enc[k].peek()? {
-                let te = te - off[k];
-                if te > t + look_ns {
-                    break;
-                }
-                still[k].push(te, a);
-                ahead[k].push_back((te, a));
-                enc[k].pop()?;
-            }
-            while ahead[k].front().is_some_and(|x| x.0 <= t) {
-                angle[k] = ahead[k].pop_front().map(|x| x.1).unwrap_or(angle[k]);
-            }
-        }
-        // B's increments up to t.
-        while cum_b.last_t().is_none_or(|lt| lt < t) {
-            match imu_b.pop()? {
-                Some((tb, g, a, f)) if f & flags::DUPLICATE == 0 => {
-                    let tb = tb - off[1];
-                    if cum_b.last_t().is_none() && tb > t0 && tb - t0 <= mech.max_dt_ns {
-                        // B's first sample follows the initial time: its interval starts there.
-                        cum_b.anchor(t0);
-                    }
-                    cum_b.push(tb, g, a)
-                }
-                Some(_) => {}
-                None => break,
-            }
-        }
-        // The interval of A's sample: (previous sample, t], starting at t0 for the first sample
-        // after the initial time (as in the single-system replay).
-        let tp = prev_t.replace(t).unwrap_or(t0);
-        if t <= t0 {
-            continue;
-        }
-        let tp = tp.max(t0);
-        let st = [still[0].stationary(t), still[1].stationary(t)];
-        let (next, fallback) = choose(active, st, [still[0].still_for(t), still[1].still_for(t)]);
-        if next != active {
-            handovers.push(Handover {
-                t_ns: t,
-                from: names[active],
-                to: names[next],
-                angle_from_rad: angle[active],
-                angle_to_rad: angle[next],
-                fallback,
-            });
-            active = next;
-        }
-        fallbacks += fallback as u64;
-        let (dth, dv) = if active == 0 {
-            (dth_a, dv_a)
-        } else {
-            match cum_b.between(tp, t) {
-                Some(x) => x,
-                None => {
-                    // B does not cover this interval (its first sample, a gap): use A.
-                    active = 0;
-                    (dth_a, dv_a)
-                }
-            }
-        };
-        from[active] += 1;
-        let (mut bth, mut bdv) = to_body(&mounts[active], angle[active], dth, dv);
-        if joint.rule == crate::fusion::Rule::Average && st[0] && st[1] {
-            // Both stationary: the mean of the two body-frame increments.
-            let other = 1 - active;
-            let o = if other == 0 { Some((dth_a, dv_a)) } else { cum_b.between(tp, t) };
-            if let Some((oth, odv)) = o {
-                let (b2, v2) = to_body(&mounts[other], angle[other], oth, odv);
-                for i in 0..3 {
-                    bth[i] = 0.5 * (bth[i] + b2[i]);
-                    bdv[i] = 0.5 * (bdv[i] + v2[i]);
-                }
-                averaged += 1;
-            }
-        }
-        m.step(t, bth, bdv)?;
-        if at_epoch(t) {
-            sink.push(NavRow::of(&m.pva))?;
-        }
-    }
-    let joint_inputs: Vec<serde_json::Value> = ["imu_a", "imu_b", "turntable_a", "turntable_b"]
-        .iter()
-        .map(|f| serde_json::json!({"path": dataset.join(format!("{f}.parquet")).display().to_string()}))
-        .collect();
-    let prov = serde_json::json!({
-        "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
-        "producer": "rinspipe",
-        "producer_version": env!("CARGO_PKG_VERSION"),
-        "stage": "replay",
-        "mode": "joint",
-        "rule": joint.rule,
-        "averaged_epochs": averaged,
-        "table": "nav",
-        "time_scale": time_scale.name(),
-        "frames": {"navigation": "ENU", "attitude": "of the ship body (right-forward-up); aerospace ZYX Euler angles, heading clockwise from true north"},
-        "units": nav_units(),
-        "inputs": joint_inputs,
-        "dataset_inputs": dataset_inputs(&meta),
-        "config": serde_json::to_value(cfg).unwrap_or_default(),
-        "joint": serde_json::to_value(joint).unwrap_or_default(),
-        "samples_from_a": from[0],
-        "samples_from_b": from[1],
-        "handovers": handovers.len(),
-        "fallback_epochs": fallbacks,
-    });
-    let prov_text = serde_json::to_string(&prov).unwrap_or_default();
-    let output = sink.finish(prov_text.clone())?;
-    // `<nav stem>.handovers.parquet` beside the nav table.
-    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
-    let ho_path = out.with_file_name(format!("{stem}.handovers.parquet"));
-    let mut w = TableWriter::create(&ho_path, &crate::schema::tables::HANDOVERS_TABLE, "handovers")?;
-    {
-        use arrow_array::StringArray;
-        let h = &handovers;
-        let finite = |x: f64| x.is_finite().then_some(x);
-        let cols: Vec<ArrayRef> = vec![
-            Arc::new(Int64Array::from_iter_values(h.iter().map(|x| x.t_ns))),
-            Arc::new(StringArray::from_iter_values(h.iter().map(|x| x.from))),
-            Arc::new(StringArray::from_iter_values(h.iter().map(|x| x.to))),
-            Arc::new(Float64Array::from_iter(h.iter().map(|x| finite(x.angle_from_rad)))),
-            Arc::new(Float64Array::from_iter(h.iter().map(|x| finite(x.angle_to_rad)))),
-            Arc::new(UInt32Array::from_iter_values(h.iter().map(|x| x.fallback as u32))),
-        ];
-        let b = RecordBatch::try_new(crate::schema::tables::HANDOVERS_TABLE.arrow_schema(), cols)
-            .expect("handover columns match their schema");
-        w.write(b)?;
-    }
-    let handovers_output = w.finish(prov_text.replace("\"table\":\"nav\"", "\"table\":\"handovers\""))?;
-    Ok(JointReport {
-        samples_integrated: m.steps,
-        from_a: from[0],
-        from_b: from[1],
-        fallback_epochs: fallbacks,
-        averaged_epochs: averaged,
-        handovers,
-        output,
-        handovers_output,
     })
 }
