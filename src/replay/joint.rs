@@ -10,7 +10,8 @@ use serde::Serialize;
 
 use super::{
     base_mount, dataset_inputs, dataset_meta, encoder_samples, imu_samples, lever_arm, nav_units, resolve_initial,
-    ImuSample, NavRow, NavSink, OutputClock, ReplayConfig, ReplayError, Samples,
+    ImuSample, NavRow, NavSink, OutputClock, ReplayConfig, ReplayError, Samples, NAV_FLAG_AVERAGED, NAV_FLAG_B_MISSING,
+    NAV_FLAG_FALLBACK,
 };
 use crate::dataset::{TableOutput, TableWriter};
 use crate::fusion::{
@@ -133,6 +134,30 @@ impl Feed {
         }
         Ok(None)
     }
+}
+
+/// Mechanizes the released steps; at output epochs writes a row naming the system of the last
+/// step and the flags of every step since the previous row.
+fn step_out(
+    m: &mut Mechanizer,
+    ready: &mut Vec<BodyStep<u32>>,
+    sink: &mut NavSink,
+    at_epoch: &mut impl FnMut(i64) -> bool,
+    since: &mut u32,
+) -> Result<(), ReplayError> {
+    const NAMES: [&str; 3] = ["a", "b", "a+b"];
+    for s in ready.drain(..) {
+        m.step(s.t_ns, s.dth, s.dv)?;
+        *since |= s.tag;
+        if at_epoch(s.t_ns) {
+            let mut row = NavRow::of(&m.pva);
+            row.system = NAMES[s.sys.min(2)];
+            row.flags = *since;
+            sink.push(row)?;
+            *since = 0;
+        }
+    }
+    Ok(())
 }
 
 /// B's clock offset: as configured, else ingest's estimate from the common motion.
@@ -358,7 +383,7 @@ pub fn run_joint(
     let mut feed = Feed::open(dataset, joint, t0, clock_offset, mech.max_dt_ns)?;
     let mut epochs = OutputClock::new(&cfg.output);
     let mut at_epoch = |t: i64| epochs.due(t);
-    let mut sink = NavSink::create(out, time_scale)?;
+    let mut sink = NavSink::create(out, time_scale, "a")?;
     let q0 = q_of_euler(init.roll_deg.to_radians(), init.pitch_deg.to_radians(), init.heading_deg.to_radians());
     let pva = Pva {
         t_ns: t0,
@@ -373,11 +398,13 @@ pub fn run_joint(
         sink.push(NavRow::of(&m.pva))?;
     }
     let mut active = 0usize;
+    let mut since_output = 0u32;
     let (mut from, mut fallbacks, mut averaged) = ([0u64; 2], 0u64, 0u64);
     let mut handovers = Vec::new();
     let names = ["a", "b"];
     while let Some(e) = feed.next()? {
         let GridEpoch { t, tp, a: (dth_a, dv_a), b: inc_b, still: st, still_for, angle } = e;
+        let mut row_flags = 0u32;
         let (next, fallback) = choose(active, st, still_for);
         if next != active {
             handovers.push(Handover {
@@ -399,11 +426,15 @@ pub fn run_joint(
                 None => {
                     // B does not cover this interval (its first sample, a gap): use A.
                     active = 0;
+                    row_flags |= NAV_FLAG_B_MISSING;
                     (dth_a, dv_a)
                 }
             }
         };
         from[active] += 1;
+        if fallback {
+            row_flags |= NAV_FLAG_FALLBACK;
+        }
         let (mut bth, mut bdv) = to_body(&mounts[active], angle[active], dth, dv);
         let mut averaged_now = false;
         if joint.rule == crate::fusion::Rule::Average && st[0] && st[1] {
@@ -418,24 +449,18 @@ pub fn run_joint(
                 }
                 averaged += 1;
                 averaged_now = true;
+                row_flags |= NAV_FLAG_AVERAGED;
             }
         }
         let sys = if averaged_now { 2 } else { active };
-        lever.push(BodyStep { t_ns: t, dt_s: (t - tp) as f64 * 1e-9, dth: bth, dv: bdv, sys, tag: () }, &mut ready);
-        for s in ready.drain(..) {
-            m.step(s.t_ns, s.dth, s.dv)?;
-            if at_epoch(s.t_ns) {
-                sink.push(NavRow::of(&m.pva))?;
-            }
-        }
+        lever.push(
+            BodyStep { t_ns: t, dt_s: (t - tp) as f64 * 1e-9, dth: bth, dv: bdv, sys, tag: row_flags },
+            &mut ready,
+        );
+        step_out(&mut m, &mut ready, &mut sink, &mut at_epoch, &mut since_output)?;
     }
     lever.flush(&mut ready);
-    for s in ready.drain(..) {
-        m.step(s.t_ns, s.dth, s.dv)?;
-        if at_epoch(s.t_ns) {
-            sink.push(NavRow::of(&m.pva))?;
-        }
-    }
+    step_out(&mut m, &mut ready, &mut sink, &mut at_epoch, &mut since_output)?;
     let joint_inputs: Vec<serde_json::Value> = ["imu_a", "imu_b", "turntable_a", "turntable_b"]
         .iter()
         .map(|f| serde_json::json!({"path": dataset.join(format!("{f}.parquet")).display().to_string()}))

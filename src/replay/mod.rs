@@ -224,7 +224,17 @@ pub struct NavRow {
     pub roll_deg: f64,
     pub pitch_deg: f64,
     pub heading_deg: f64,
+    /// System whose increments led to this epoch ("a", "b", "a+b" when averaged); empty: the
+    /// sink's default (the replayed system of a single mode).
+    pub system: &'static str,
+    /// `NAV_FLAG_*` bits.
+    pub flags: u32,
 }
+
+/// Nav row flags (the `nav_flags` column).
+pub const NAV_FLAG_FALLBACK: u32 = 1;
+pub const NAV_FLAG_AVERAGED: u32 = 2;
+pub const NAV_FLAG_B_MISSING: u32 = 4;
 
 impl NavRow {
     pub fn of(p: &Pva) -> Self {
@@ -243,6 +253,8 @@ impl NavRow {
             roll_deg: r.to_degrees(),
             pitch_deg: pi.to_degrees(),
             heading_deg: h.to_degrees(),
+            system: "",
+            flags: 0,
         }
     }
 }
@@ -404,11 +416,13 @@ pub struct NavSink {
     rows: Vec<NavRow>,
     writer: TableWriter,
     time_scale: TimeScale,
+    system: &'static str,
 }
 
 impl NavSink {
-    pub fn create(path: &Path, time_scale: TimeScale) -> Result<Self, ReplayError> {
-        Ok(Self { rows: Vec::new(), writer: TableWriter::create(path, &NAV_TABLE, "nav")?, time_scale })
+    /// `system`: the `active_system` of rows that do not name one.
+    pub fn create(path: &Path, time_scale: TimeScale, system: &'static str) -> Result<Self, ReplayError> {
+        Ok(Self { rows: Vec::new(), writer: TableWriter::create(path, &NAV_TABLE, "nav")?, time_scale, system })
     }
 
     pub fn push(&mut self, r: NavRow) -> Result<(), ReplayError> {
@@ -437,6 +451,14 @@ impl NavSink {
             f(|r| r.roll_deg),
             f(|r| r.pitch_deg),
             f(|r| r.heading_deg),
+            Arc::new(arrow_array::StringArray::from_iter_values(rows.iter().map(|r| {
+                if r.system.is_empty() {
+                    self.system
+                } else {
+                    r.system
+                }
+            }))),
+            Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.flags))),
         ];
         let b = RecordBatch::try_new(NAV_TABLE.arrow_schema(), cols).expect("nav columns match their schema");
         self.writer.write(b)?;
@@ -520,7 +542,14 @@ pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayRepor
                 }
             }
         });
-        let r = integrate(&input, init, cfg, &rx, NavSink::create(out, time_scale)?, track.as_mut());
+        let r = integrate(
+            &input,
+            init,
+            cfg,
+            &rx,
+            NavSink::create(out, time_scale, if sys == "a" { "a" } else { "b" })?,
+            track.as_mut(),
+        );
         drop(rx);
         let sha = hasher.join().map_err(|_| ReplayError::Config("hashing thread panicked".into()))??;
         let (m, sink, stats) = r?;

@@ -263,6 +263,15 @@ pub const NAV_COLUMNS: &[Column] = &[
     ),
     col("pitch_deg", Float64, false, "deg", "imu_rfu", "pitch, nose up positive"),
     col("heading_deg", Float64, false, "deg", "imu_rfu", "heading clockwise from true north, [0, 360)"),
+    col("active_system", Utf8, false, "", "", "system whose increments were integrated up to this epoch: a, b, or a+b (averaged)"),
+    col(
+        "nav_flags",
+        UInt32,
+        false,
+        "",
+        "",
+        "bit 0: neither system stationary (the one still for longer was used); bit 1: both averaged; bit 2: B had no data for the interval, A used",
+    ),
 ];
 
 pub const NAV_TABLE: TableDef = TableDef {
