@@ -12,9 +12,12 @@ use super::{usage, Failure, EXIT_OK};
 pub struct Args {
     /// An ingested dataset directory.
     dataset: PathBuf,
-    /// Output nav table (Parquet).
+    /// Output nav table (Parquet); with --modes, the directory for `nav_<mode>.parquet`.
     #[arg(long, short)]
     out: PathBuf,
+    /// Several modes in one invocation, run concurrently (single-a, single-b, joint).
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["system"])]
+    modes: Vec<String>,
     /// Config file (TOML); its [replay] section sets everything below.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -56,11 +59,11 @@ pub struct Args {
 pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
     let resolved = super::config::load(a.config.as_deref())?;
     let mut cfg = resolved.config.replay.clone();
-    if let Some(s) = a.system {
-        cfg.system = s;
+    if let Some(s) = &a.system {
+        cfg.system = s.clone();
     }
-    if let Some(g) = a.gravity {
-        cfg.gravity = serde_json::from_value(serde_json::Value::String(g)).map_err(|e| usage(e.to_string()))?;
+    if let Some(g) = &a.gravity {
+        cfg.gravity = serde_json::from_value(serde_json::Value::String(g.clone())).map_err(|e| usage(e.to_string()))?;
     }
     match a.vertical.as_deref() {
         Some("free") => cfg.vertical = Vertical::Free,
@@ -71,6 +74,10 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
         cfg.output.period_s = p;
     }
     let _: GravityModel = cfg.gravity;
+    let joint_cfg = joint_config(&resolved, &a);
+    if !a.modes.is_empty() {
+        return run_modes(&a, &cfg, &joint_cfg, quiet);
+    }
     if a.out.exists() {
         match a.if_exists.as_str() {
             "skip" => return Ok(EXIT_OK),
@@ -79,26 +86,7 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
         }
     }
     if a.mode == "joint" {
-        let mut joint = resolved.config.joint;
-        match a.rule.as_deref() {
-            Some("average") => joint.rule = rinspipe::fusion::Rule::Average,
-            Some(_) => joint.rule = rinspipe::fusion::Rule::Alternate,
-            None => {}
-        }
-        match a.estimate.as_deref() {
-            Some("report") => joint.estimate = rinspipe::fusion::EstimateUse::Report,
-            Some("apply") => joint.estimate = rinspipe::fusion::EstimateUse::Apply,
-            Some(_) => joint.estimate = rinspipe::fusion::EstimateUse::None,
-            None => {}
-        }
-        match a.lever_arm.as_deref() {
-            Some("off") => joint.lever_arm = rinspipe::fusion::LeverArmMode::Off,
-            Some(_) => joint.lever_arm = rinspipe::fusion::LeverArmMode::Compensate,
-            None => {}
-        }
-        if let Some(c) = a.clock_offset_b_ns {
-            joint.clock_offset_b_ns = Some(c);
-        }
+        let joint = joint_cfg;
         let r = replay::run_joint(&a.dataset, &cfg, &joint, &a.out).map_err(|e| match e {
             replay::ReplayError::Config(m) => usage(m),
             other => Failure::from(other),
@@ -127,6 +115,67 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
             "replay single-{}: {} samples integrated ({} duplicates skipped), {} output rows → {}",
             cfg.system, r.samples_integrated, r.duplicates_skipped, r.output.rows, r.output.path
         );
+    }
+    Ok(EXIT_OK)
+}
+
+/// The [joint] section with the command-line overrides.
+fn joint_config(resolved: &rinspipe::pipeline::Resolved, a: &Args) -> rinspipe::fusion::JointConfig {
+    let mut joint = resolved.config.joint;
+    match a.rule.as_deref() {
+        Some("average") => joint.rule = rinspipe::fusion::Rule::Average,
+        Some(_) => joint.rule = rinspipe::fusion::Rule::Alternate,
+        None => {}
+    }
+    match a.estimate.as_deref() {
+        Some("report") => joint.estimate = rinspipe::fusion::EstimateUse::Report,
+        Some("apply") => joint.estimate = rinspipe::fusion::EstimateUse::Apply,
+        Some(_) => joint.estimate = rinspipe::fusion::EstimateUse::None,
+        None => {}
+    }
+    match a.lever_arm.as_deref() {
+        Some("off") => joint.lever_arm = rinspipe::fusion::LeverArmMode::Off,
+        Some(_) => joint.lever_arm = rinspipe::fusion::LeverArmMode::Compensate,
+        None => {}
+    }
+    if let Some(c) = a.clock_offset_b_ns {
+        joint.clock_offset_b_ns = Some(c);
+    }
+    joint
+}
+
+fn run_modes(
+    a: &Args,
+    cfg: &replay::ReplayConfig,
+    joint: &rinspipe::fusion::JointConfig,
+    quiet: bool,
+) -> Result<i32, Failure> {
+    let mut modes = Vec::new();
+    for m in &a.modes {
+        if !matches!(m.as_str(), "single-a" | "single-b" | "joint") {
+            return Err(usage(format!("--modes: unknown mode {m:?} (single-a, single-b, joint)")));
+        }
+        modes.push((m.clone(), a.out.join(format!("nav_{m}.parquet"))));
+    }
+    for (_, p) in &modes {
+        if p.exists() && a.if_exists != "overwrite" {
+            if a.if_exists == "skip" {
+                return Ok(EXIT_OK);
+            }
+            return Err(usage(format!("{} exists; pass --if-exists overwrite or skip", p.display())));
+        }
+    }
+    std::fs::create_dir_all(&a.out).map_err(|e| anyhow::anyhow!("creating {}: {e}", a.out.display()))?;
+    for ((m, _), (r, wall)) in modes.iter().zip(replay::run_modes(&a.dataset, cfg, joint, &modes)) {
+        let r = r.map_err(|e| match e {
+            replay::ReplayError::Config(msg) => usage(format!("{m}: {msg}")),
+            other => Failure::from(anyhow::Error::from(other).context(format!("replay {m}"))),
+        })?;
+        if !quiet {
+            for o in r.outputs() {
+                eprintln!("replay {m}: {} rows → {} ({wall:.1} s)", o.rows, o.path);
+            }
+        }
     }
     Ok(EXIT_OK)
 }

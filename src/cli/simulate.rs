@@ -27,8 +27,15 @@ pub struct Args {
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
-    let text = std::fs::read_to_string(&a.scenario).with_context(|| format!("reading {}", a.scenario.display()))?;
-    let mut s = Scenario::from_toml(&text).map_err(|e| usage(format!("{}: {e}", a.scenario.display())))?;
+    // A scenario file may carry pipeline sections ([run], [study], ...): the pipeline loader
+    // separates them (and applies RINSPIPE_* overrides).
+    let resolved = super::config::load_job(Some(&a.scenario))?;
+    let mut s: Scenario = resolved.scenario.ok_or_else(|| {
+        usage(format!(
+            "{}: no scenario in this file (top-level keys name, duration_s, systems, ...)",
+            a.scenario.display()
+        ))
+    })?;
     if let Some(seed) = a.seed {
         s.seed = seed;
     }

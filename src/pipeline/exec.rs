@@ -170,12 +170,6 @@ fn check_existing(plan: &RunPlan, if_exists: IfExists) -> Result<bool, PipelineE
     }
 }
 
-fn replay_cfg(r: &Resolved, system: &str) -> crate::replay::ReplayConfig {
-    let mut c = r.config.replay.clone();
-    c.system = system.to_string();
-    c
-}
-
 /// Runs one job: simulate or the given logs → ingest → the replays → report → `run.json`.
 /// `progress` gets ingest's (done, total, records) figures.
 pub fn execute_run(
@@ -262,34 +256,20 @@ pub fn execute_run(
             "summary": plan.dataset.join("ingest.json").display().to_string(),
         }),
     });
-    // replays
-    for (mode, nav) in &plan.navs {
-        let t = Instant::now();
-        let rerr = |source| PipelineError::Replay { mode: mode.clone(), source };
-        let (outputs, detail) = match mode.as_str() {
-            "joint" => {
-                let j = crate::replay::run_joint(&plan.dataset, &replay_cfg(r, "a"), &c.joint, nav).map_err(rerr)?;
-                (
-                    vec![j.output.clone(), j.handovers_output.clone()],
-                    serde_json::json!({"samples_integrated": j.samples_integrated, "from_a": j.from_a, "from_b": j.from_b, "fallback_epochs": j.fallback_epochs, "averaged_epochs": j.averaged_epochs, "handovers": j.handovers.len()}),
-                )
+    // replays: all modes at once (each streams its own tables)
+    let results = crate::replay::run_modes(&plan.dataset, &c.replay, &c.joint, &plan.navs);
+    for ((mode, nav), (res, wall)) in plan.navs.iter().zip(results) {
+        let rep = res.map_err(|source| PipelineError::Replay { mode: mode.clone(), source })?;
+        let detail = match &rep {
+            crate::replay::ModeReport::Joint(j) => {
+                serde_json::json!({"samples_integrated": j.samples_integrated, "from_a": j.from_a, "from_b": j.from_b, "fallback_epochs": j.fallback_epochs, "averaged_epochs": j.averaged_epochs, "handovers": j.handovers.len(), "clock_offset_b_ns": j.clock_offset_b_ns, "clock_offset_source": j.clock_offset_source, "alignment": j.alignment})
             }
-            m => {
-                let sys = m.trim_start_matches("single-");
-                let s = crate::replay::run(&plan.dataset, &replay_cfg(r, sys), nav).map_err(rerr)?;
-                (
-                    vec![s.output.clone()],
-                    serde_json::json!({"samples_integrated": s.samples_integrated, "duplicates_skipped": s.duplicates_skipped}),
-                )
+            crate::replay::ModeReport::Single(s) => {
+                serde_json::json!({"samples_integrated": s.samples_integrated, "duplicates_skipped": s.duplicates_skipped})
             }
         };
-        tracing::info!("{}: replay {mode} in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), nav.display());
-        out.stages.push(StageRecord {
-            stage: format!("replay {mode}"),
-            wall_s: t.elapsed().as_secs_f64(),
-            outputs,
-            detail,
-        });
+        tracing::info!("{}: replay {mode} in {wall:.1} s → {}", plan.name, nav.display());
+        out.stages.push(StageRecord { stage: format!("replay {mode}"), wall_s: wall, outputs: rep.outputs(), detail });
     }
     // report
     let t = Instant::now();
@@ -419,7 +399,21 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
         .map_err(|e| PipelineError::Config(format!("study.jobs = {jobs}: {e}")))?;
     let results: Vec<Result<Outcome, PipelineError>> = pool.install(|| {
         use rayon::prelude::*;
-        plans.par_iter().map(|p| execute_run(r, p, opts, &mut |_, _, _| {})).collect()
+        plans
+            .par_iter()
+            .map(|p| {
+                let o = execute_run(r, p, opts, &mut |_, _, _| {})?;
+                if !c.study.keep_sensor_tables && !o.skipped {
+                    for t in ["imu_a", "imu_b", "turntable_a", "turntable_b"] {
+                        let f = p.dataset.join(format!("{t}.parquet"));
+                        if f.exists() {
+                            std::fs::remove_file(&f).map_err(io(&f))?;
+                        }
+                    }
+                }
+                Ok(o)
+            })
+            .collect()
     });
     let mut seeds_out = Vec::new();
     for res in results {
@@ -451,6 +445,7 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
         "ensemble": rep.ensemble,
         "report": {"tables": rep.tables, "files": rep.files},
         "jobs": jobs,
+        "removed_after_each_seed": if c.study.keep_sensor_tables { vec![] } else { vec!["dataset/imu_a.parquet", "dataset/imu_b.parquet", "dataset/turntable_a.parquet", "dataset/turntable_b.parquet"] },
         "exit_code": exit_code,
         "started_unix_s": started_unix,
         "finished_unix_s": unix_now(),

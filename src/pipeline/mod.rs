@@ -108,11 +108,14 @@ pub struct StudySection {
     pub jobs: usize,
     /// Keep each seed's simulated log.
     pub keep_logs: bool,
+    /// Keep each seed's IMU and turntable tables (a 72 h seed's are ~5 GB); the nav tables,
+    /// reference/truth tables, `ingest.json` and reports are always kept.
+    pub keep_sensor_tables: bool,
 }
 
 impl Default for StudySection {
     fn default() -> Self {
-        Self { seeds: 8, first_seed: 1, jobs: 0, keep_logs: false }
+        Self { seeds: 8, first_seed: 1, jobs: 0, keep_logs: false, keep_sensor_tables: false }
     }
 }
 

@@ -892,3 +892,60 @@ fn encoder_samples(path: &Path) -> Result<Samples<(i64, f64)>, ReplayError> {
         done: false,
     })
 }
+
+/// What one mode of [`run_modes`] did.
+#[derive(Debug, Clone, Serialize)]
+#[serde(untagged)]
+pub enum ModeReport {
+    Single(ReplayReport),
+    Joint(Box<JointReport>),
+}
+
+impl ModeReport {
+    /// The tables written (nav, and the handovers of a joint replay).
+    pub fn outputs(&self) -> Vec<TableOutput> {
+        match self {
+            ModeReport::Single(r) => vec![r.output.clone()],
+            ModeReport::Joint(j) => vec![j.output.clone(), j.handovers_output.clone()],
+        }
+    }
+}
+
+/// Runs several modes (`single-a`, `single-b`, `joint`) of one dataset into their nav tables,
+/// concurrently: each mode streams its own tables, so two modes keep both cores busy and the
+/// invocation takes about as long as its slowest mode. Returns the reports in input order
+/// with the wall time of each.
+pub fn run_modes(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    joint: &crate::fusion::JointConfig,
+    modes: &[(String, PathBuf)],
+) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
+    let one = |mode: &str, out: &Path| -> Result<ModeReport, ReplayError> {
+        match mode {
+            "joint" => Ok(ModeReport::Joint(Box::new(run_joint(dataset, cfg, joint, out)?))),
+            "single-a" | "single-b" => {
+                let mut c = cfg.clone();
+                c.system = mode.trim_start_matches("single-").to_string();
+                Ok(ModeReport::Single(run(dataset, &c, out)?))
+            }
+            m => Err(ReplayError::Config(format!("unknown replay mode {m:?} (single-a, single-b, joint)"))),
+        }
+    };
+    std::thread::scope(|sc| {
+        let handles: Vec<_> = modes
+            .iter()
+            .map(|(m, out)| {
+                sc.spawn(move || {
+                    let t = std::time::Instant::now();
+                    let r = one(m, out);
+                    (r, t.elapsed().as_secs_f64())
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| (Err(ReplayError::Config("replay thread panicked".into())), 0.0)))
+            .collect()
+    })
+}

@@ -137,7 +137,10 @@ fn joint_fusion_removes_the_asymmetric_scale_factor_heading_ratchet() {
 /// The sailing paper scenario (typical errors, sway, 10 kn), shortened, with pipeline sections.
 fn sailing(seconds: f64, extra_scenario: &str, joint: &str) -> String {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-typical-sailing.toml");
-    let s = std::fs::read_to_string(p).unwrap().replace("duration_s = 259200.0", &format!("duration_s = {seconds}"));
+    let text = std::fs::read_to_string(p).unwrap();
+    // The scenario part only: the file's own pipeline sections are replaced by the test's.
+    let scenario = text.split("\n# The pipeline sections").next().unwrap();
+    let s = scenario.replace("duration_s = 259200.0", &format!("duration_s = {seconds}"));
     format!(
         "{s}\n{extra_scenario}\n[run]\nmodes = [\"joint\"]\nkeep_log = false\n[joint]\n{joint}\n[replay]\nvertical = {{ mode = \"hold\", height_m = 0.0 }}\n[replay.initial]\nsource = \"truth\"\n[report]\nplots = false\n"
     )
