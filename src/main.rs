@@ -3,5 +3,6 @@
 mod cli;
 
 fn main() {
+    rinspipe::dataset::atomic::remove_temporaries_on_interrupt();
     std::process::exit(cli::main());
 }

@@ -35,6 +35,9 @@ pub struct Cli {
     /// Hide progress bars.
     #[arg(long, global = true)]
     no_progress: bool,
+    /// Also write every log event at debug level, as JSON lines, to this file.
+    #[arg(long, global = true)]
+    log_file: Option<std::path::PathBuf>,
     #[command(subcommand)]
     cmd: Cmd,
 }
@@ -132,7 +135,9 @@ pub fn main() -> i32 {
 }
 
 fn init_logging(cli: &Cli) {
-    use tracing_subscriber::EnvFilter;
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::{EnvFilter, Layer};
     let level = if cli.quiet {
         "error"
     } else {
@@ -144,10 +149,26 @@ fn init_logging(cli: &Cli) {
     };
     let filter = EnvFilter::try_from_env("RINSPIPE_LOG").unwrap_or_else(|_| EnvFilter::new(level));
     let no_color = std::env::var_os("NO_COLOR").is_some() || !std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let b = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false);
-    if cli.log_format == "json" {
-        b.json().init();
+    let json = cli.log_format == "json";
+    let stderr_layer = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false);
+    let stderr_layer = if json {
+        stderr_layer.json().with_filter(filter).boxed()
     } else {
-        b.with_ansi(!no_color).init();
-    }
+        stderr_layer.with_ansi(!no_color).with_filter(filter).boxed()
+    };
+    // --log-file: full detail (debug) in JSON lines, whatever stderr shows.
+    let file_layer = cli.log_file.as_ref().and_then(|p| match std::fs::File::create(p) {
+        Ok(f) => Some(
+            tracing_subscriber::fmt::layer()
+                .json()
+                .with_writer(std::sync::Mutex::new(f))
+                .with_filter(EnvFilter::new("debug"))
+                .boxed(),
+        ),
+        Err(e) => {
+            eprintln!("rinspipe: warning: --log-file {}: {e}", p.display());
+            None
+        }
+    });
+    tracing_subscriber::registry().with(stderr_layer).with(file_layer).init();
 }

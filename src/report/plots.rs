@@ -205,12 +205,15 @@ fn render(dir: &Path, name: &str, panels: &[Panel]) -> Result<Vec<String>, Repor
     let png = dir.join(format!("{name}.png"));
     let tmp = dir.join(format!(".{name}.tmp-{}.png", std::process::id()));
     let perr = |p: &Path, what: String| ReportError::Plot { path: p.display().to_string(), what };
-    let r = draw_all(BitMapBackend::new(&tmp, size).into_drawing_area(), panels);
+    crate::dataset::atomic::register_temporary(&tmp);
+    let r = draw_all(BitMapBackend::new(&tmp, size).into_drawing_area(), panels)
+        .and_then(|_| std::fs::rename(&tmp, &png).map_err(|e| e.to_string()));
     if let Err(e) = r {
         let _ = std::fs::remove_file(&tmp);
+        crate::dataset::atomic::unregister_temporary(&tmp);
         return Err(perr(&png, e));
     }
-    std::fs::rename(&tmp, &png).map_err(|e| perr(&png, e.to_string()))?;
+    crate::dataset::atomic::unregister_temporary(&tmp);
     let svg = dir.join(format!("{name}.svg"));
     let mut text = String::new();
     draw_all(SVGBackend::with_string(&mut text, size).into_drawing_area(), panels).map_err(|e| perr(&svg, e))?;

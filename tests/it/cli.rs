@@ -101,3 +101,45 @@ fn inspect_summarises_logs_and_datasets() {
     assert_eq!(code, 0);
     assert!(out.contains("imu_a.parquet") && out.contains("200 rows"), "{out}");
 }
+
+#[test]
+fn ctrl_c_leaves_no_file_behind() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("long.mcap");
+    let scenario = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-typical-static.toml");
+    let mut child = bin()
+        .args(["simulate", scenario.to_str().unwrap(), "--duration-s", "36000", "--out", out.to_str().unwrap()])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until the temporary is being written, then interrupt.
+    let t = std::time::Instant::now();
+    while std::fs::read_dir(d.path()).unwrap().count() == 0 && t.elapsed().as_secs() < 30 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 1, "the temporary exists while writing");
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    // SAFETY: plain kill(2) of our own child.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGINT);
+    }
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{status:?}");
+    let left: Vec<_> = std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
+fn log_file_keeps_json_lines_at_debug_level() {
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("run.jsonl");
+    let out = d.path().join("run");
+    let (code, _, err) = run(&["-q", "--log-file", log.to_str().unwrap(), "run", "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&log).unwrap();
+    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert!(!lines.is_empty(), "quiet on stderr, full detail in the file");
+    assert!(lines.iter().all(|l| l["level"].is_string() && l["fields"]["message"].is_string()));
+    assert!(lines.iter().any(|l| l["fields"]["message"].as_str().unwrap().contains("replay joint")));
+    assert!(err.is_empty(), "-q: {err}");
+}
