@@ -230,3 +230,42 @@ fn mounting_and_clock_offset_of_b_are_estimated_from_the_log() {
     assert!((r1 - r0).abs() <= 0.1 * r0, "applying the estimate recovers the no-misalignment result: {r1} vs {r0}");
     assert!(r2 > 2.0 * r0, "the misalignment matters: {r2} vs {r0}");
 }
+
+/// Static base, 32 min, both IMUs with the same error; returns (single-a, joint) errors.
+fn static_ablation(imu: ImuErrors) -> ((f64, f64, f64), (f64, f64, f64)) {
+    let mut s = scenario(1920.0);
+    s.motion = MotionSpec::default();
+    for sys in s.systems.values_mut() {
+        sys.errors = imu.clone();
+    }
+    let (d, _) = run(&s);
+    let ds = d.path().join("ds");
+    (errors(&ds, "nav_single_a.parquet"), errors(&ds, "nav_joint.parquet"))
+}
+
+#[test]
+fn installation_errors_are_much_reduced_by_the_joint_splice() {
+    // The paper's 10″ gyro installation (non-orthogonality) errors alone: on a rotating IMU the
+    // turntable rate leaks into the horizontal axes at each move and tilts the platform; the
+    // joint stream never integrates a moving IMU.
+    let m = [[0.0, 10.0, -10.0], [-10.0, 0.0, 10.0], [10.0, -10.0, 0.0]];
+    let e = ImuErrors { gyro: TriadErrors { misalignment_arcsec: m, ..Default::default() }, ..Default::default() };
+    let ((h1, a1, _), (h2, a2, _)) = static_ablation(e);
+    eprintln!(
+        "gyro installation errors only, 32 min static: single-a {h1:.1} m / {a1:.2}″, joint {h2:.2} m / {a2:.3}″"
+    );
+    assert!(h1 > 50.0, "the single RINS suffers: {h1} m");
+    assert!(h2 < 0.05 * h1 && a2 < 0.1 * a1, "joint {h2} m {a2}″ vs single {h1} m {a1}″");
+}
+
+#[test]
+fn an_up_gyro_bias_is_not_reduced_by_either_mode() {
+    // 0.003 °/h on z of both IMUs: the turntable turns about z, so neither rotation nor the
+    // joint splice modulates it; the heading drifts alike in both modes.
+    let e = ImuErrors { gyro: TriadErrors { bias: [0.0, 0.0, 0.003], ..Default::default() }, ..Default::default() };
+    let ((_, _, hs), (_, _, hj)) = static_ablation(e);
+    let drift = 0.003 * 1920.0; // ″ of z rotation over the run (°/h × s = ″)
+    eprintln!("z-gyro bias 0.003 °/h, 32 min static: final heading error single-a {hs:.2}″, joint {hj:.2}″ (ε·t = {drift:.2}″)");
+    assert!(hs.abs() > 0.5 * drift && hj.abs() > 0.5 * drift, "both drift: {hs} {hj}");
+    assert!((hs / hj - 1.0).abs() < 0.15, "alike: {hs} vs {hj}");
+}
