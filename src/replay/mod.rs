@@ -833,6 +833,36 @@ struct Samples<T> {
     done: bool,
 }
 
+impl<T: Send + 'static> Samples<T> {
+    /// Batches from `next`, decoded on a thread of their own two batches ahead (Parquet
+    /// decoding overlaps the mechanization, as in the single-system replay).
+    fn prefetched(
+        what: &str,
+        mut next: impl FnMut() -> Result<Option<Vec<T>>, ReplayError> + Send + 'static,
+    ) -> Result<Self, ReplayError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Option<Vec<T>>, ReplayError>>(2);
+        std::thread::Builder::new()
+            .name(format!("decode-{what}"))
+            .spawn(move || loop {
+                let r = next();
+                let end = !matches!(r, Ok(Some(_)));
+                if tx.send(r).is_err() || end {
+                    break;
+                }
+            })
+            .map_err(|e| ReplayError::Input { path: what.to_string(), what: format!("starting its decoder: {e}") })?;
+        let name = what.to_string();
+        Ok(Samples {
+            next: Box::new(move || {
+                rx.recv()
+                    .unwrap_or_else(|_| Err(ReplayError::Input { path: name.clone(), what: "decoder ended".into() }))
+            }),
+            buf: Default::default(),
+            done: false,
+        })
+    }
+}
+
 impl<T> Samples<T> {
     fn peek(&mut self) -> Result<Option<&T>, ReplayError> {
         while self.buf.is_empty() && !self.done {
@@ -853,43 +883,32 @@ type ImuSample = (i64, [f64; 3], [f64; 3], u32);
 
 fn imu_samples(path: &Path) -> Result<Samples<ImuSample>, ReplayError> {
     let mut rd = ImuReader::open(path)?;
-    Ok(Samples {
-        next: Box::new(move || {
-            Ok(rd.next_batch()?.map(|b| {
-                let (t, f) = (b.t_ns.values(), b.flags.values());
-                let (g, a) = (&b.dtheta, &b.dv);
-                (0..t.len())
-                    .map(|i| {
-                        let v = |x: &[Float64Array; 3]| [x[0].value(i), x[1].value(i), x[2].value(i)];
-                        (t[i], v(g), v(a), f[i])
-                    })
-                    .collect()
-            }))
-        }),
-        buf: Default::default(),
-        done: false,
+    Samples::prefetched(&path.display().to_string(), move || {
+        Ok(rd.next_batch()?.map(|b| {
+            let (t, f) = (b.t_ns.values(), b.flags.values());
+            let (g, a) = (&b.dtheta, &b.dv);
+            (0..t.len())
+                .map(|i| {
+                    let v = |x: &[Float64Array; 3]| [x[0].value(i), x[1].value(i), x[2].value(i)];
+                    (t[i], v(g), v(a), f[i])
+                })
+                .collect()
+        }))
     })
 }
 
 fn encoder_samples(path: &Path) -> Result<Samples<(i64, f64)>, ReplayError> {
     let mut rd = open_columns(path, &["t_ns", "turntable_angle_rad"], None)?;
     let p = path.display().to_string();
-    Ok(Samples {
-        next: Box::new(move || {
-            let Some(b) = rd.next() else { return Ok(None) };
-            let b = b.map_err(|e| ReplayError::Input { path: p.clone(), what: e.to_string() })?;
-            let t = b.column(0).as_any().downcast_ref::<Int64Array>().cloned();
-            let a = b.column(1).as_any().downcast_ref::<Float64Array>().cloned();
-            let (Some(t), Some(a)) = (t, a) else {
-                return Err(ReplayError::Input {
-                    path: p.clone(),
-                    what: "turntable columns have unexpected types".into(),
-                });
-            };
-            Ok(Some(t.values().iter().copied().zip(a.values().iter().copied()).collect()))
-        }),
-        buf: Default::default(),
-        done: false,
+    Samples::prefetched(&p.clone(), move || {
+        let Some(b) = rd.next() else { return Ok(None) };
+        let b = b.map_err(|e| ReplayError::Input { path: p.clone(), what: e.to_string() })?;
+        let t = b.column(0).as_any().downcast_ref::<Int64Array>().cloned();
+        let a = b.column(1).as_any().downcast_ref::<Float64Array>().cloned();
+        let (Some(t), Some(a)) = (t, a) else {
+            return Err(ReplayError::Input { path: p.clone(), what: "turntable columns have unexpected types".into() });
+        };
+        Ok(Some(t.values().iter().copied().zip(a.values().iter().copied()).collect()))
     })
 }
 
