@@ -29,11 +29,15 @@ pub struct LogWriterOptions {
     pub summary: bool,
     /// Codec level (0: the codec's default; zstd 1 is about twice as fast as its default 3).
     pub level: u32,
+    /// zstd worker threads (0: compress on the writing thread). With one worker the chunks are
+    /// compressed on another core while the caller keeps writing messages; zstd's output does
+    /// not depend on the timing, so the log stays byte-identical for identical input.
+    pub compression_threads: u32,
 }
 
 impl Default for LogWriterOptions {
     fn default() -> Self {
-        Self { compression: LogCompression::Zstd, chunk_size: 1 << 20, summary: true, level: 0 }
+        Self { compression: LogCompression::Zstd, chunk_size: 1 << 20, summary: true, level: 0, compression_threads: 0 }
     }
 }
 
@@ -56,7 +60,7 @@ impl<W: Write + Seek> LogWriter<W> {
             .compression(compression)
             .chunk_size(Some(opts.chunk_size))
             // Measured on 2 cores: multithreaded zstd is slower than one thread (stack.md §4).
-            .compression_threads(0)
+            .compression_threads(opts.compression_threads)
             .compression_level(opts.level)
             .profile(PROFILE)
             .library(concat!("rinspipe ", env!("CARGO_PKG_VERSION")));

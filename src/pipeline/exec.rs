@@ -351,8 +351,8 @@ pub struct StudyOutcome {
     pub ensemble_table: String,
 }
 
-/// Monte Carlo over seeds: each seed a full run into `<out>/seed=N/` (in parallel, rayon, at
-/// most `study.jobs` at a time), then the ensemble report into `<out>/report/` and
+/// Monte Carlo over seeds: each seed a full run into `<out>/seed=N/` (in parallel, at most
+/// `study.jobs` at a time), then the ensemble report into `<out>/report/` and
 /// `<out>/study.json` last.
 pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Result<StudyOutcome, PipelineError> {
     let c = &r.config;
@@ -392,29 +392,48 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
     } else {
         c.study.jobs
     };
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .thread_name(|i| format!("study-{i}"))
-        .build()
-        .map_err(|e| PipelineError::Config(format!("study.jobs = {jobs}: {e}")))?;
-    let results: Vec<Result<Outcome, PipelineError>> = pool.install(|| {
-        use rayon::prelude::*;
-        plans
-            .par_iter()
-            .map(|p| {
-                let o = execute_run(r, p, opts, &mut |_, _, _| {})?;
-                if !c.study.keep_sensor_tables && !o.skipped {
-                    for t in ["imu_a", "imu_b", "turntable_a", "turntable_b"] {
-                        let f = p.dataset.join(format!("{t}.parquet"));
-                        if f.exists() {
-                            std::fs::remove_file(&f).map_err(io(&f))?;
+    // Seeds on `jobs` plain threads taking the next seed from a counter. Not a rayon pool: a
+    // rayon worker that waits for another pool (polars' in the report) runs queued jobs of its
+    // own pool meanwhile, so a seed's report waited for a whole other seed (measured: a 1.5 s
+    // report took 677 s).
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let slots: Vec<std::sync::Mutex<Option<Result<Outcome, PipelineError>>>> =
+        plans.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|sc| {
+        for w in 0..jobs.min(plans.len()) {
+            let (next, slots, plans) = (&next, &slots, &plans);
+            let spawned = std::thread::Builder::new().name(format!("study-{w}")).spawn_scoped(sc, move || loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                let Some(p) = plans.get(i) else { break };
+                let r = execute_run(r, p, opts, &mut |_, _, _| {}).and_then(|o| {
+                    if !c.study.keep_sensor_tables && !o.skipped {
+                        for t in ["imu_a", "imu_b", "turntable_a", "turntable_b"] {
+                            let f = p.dataset.join(format!("{t}.parquet"));
+                            if f.exists() {
+                                std::fs::remove_file(&f).map_err(io(&f))?;
+                            }
                         }
                     }
+                    Ok(o)
+                });
+                if let Ok(mut s) = slots[i].lock() {
+                    *s = Some(r);
                 }
-                Ok(o)
-            })
-            .collect()
+            });
+            if spawned.is_err() {
+                tracing::warn!("study: could not start worker {w}; running with fewer");
+            }
+        }
     });
+    let results: Vec<Result<Outcome, PipelineError>> = slots
+        .into_iter()
+        .map(|m| {
+            m.into_inner()
+                .ok()
+                .flatten()
+                .unwrap_or_else(|| Err(PipelineError::Config("study: a seed did not run (no worker thread)".into())))
+        })
+        .collect();
     let mut seeds_out = Vec::new();
     for res in results {
         seeds_out.push(res?);

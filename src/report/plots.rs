@@ -162,7 +162,7 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
             .map_err(|e| e.to_string())?;
     }
     if let Some((name, xs)) = &p.markers {
-        let c = RGBColor(120, 120, 120);
+        let c = RGBColor(214, 39, 40);
         chart
             .draw_series(xs.iter().map(|x| PathElement::new(vec![(*x, y0), (*x, y1)], c.mix(0.6))))
             .map_err(|e| e.to_string())?

@@ -245,7 +245,11 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
         _ => LogCompression::Zstd,
     };
     // zstd level 1: noisy sensor floats hardly compress better at higher levels.
-    let mut lw = LogWriter::new(w, &LogWriterOptions { compression, level: 1, ..Default::default() })?;
+    // One zstd worker: compression runs beside the generator (measured below in BENCHMARKS.md);
+    // 4 MiB chunks give the worker jobs to overlap with.
+    let opts =
+        LogWriterOptions { compression, level: 1, compression_threads: 1, chunk_size: 4 << 20, ..Default::default() };
+    let mut lw = LogWriter::new(w, &opts)?;
     lw.write_log_metadata(&metadata(s))?;
     let (lat, lon) = (s.lat_deg.to_radians(), s.lon_deg.to_radians());
     let t0 = s.t0_ns;
