@@ -262,7 +262,7 @@ pub fn execute_run(
         let rep = res.map_err(|source| PipelineError::Replay { mode: mode.clone(), source })?;
         let detail = match &rep {
             crate::replay::ModeReport::Joint(j) => {
-                serde_json::json!({"samples_integrated": j.samples_integrated, "from_a": j.from_a, "from_b": j.from_b, "fallback_epochs": j.fallback_epochs, "averaged_epochs": j.averaged_epochs, "handovers": j.handovers.len(), "clock_offset_b_ns": j.clock_offset_b_ns, "clock_offset_source": j.clock_offset_source, "alignment": j.alignment})
+                serde_json::json!({"samples_integrated": j.samples_integrated, "from_a": j.from_a, "from_b": j.from_b, "fallback_epochs": j.fallback_epochs, "averaged_epochs": j.averaged_epochs, "handovers": j.handovers.len(), "clock_offset_b_ns": j.clock_offset_b_ns, "clock_offset_source": j.clock_offset_source, "alignment": j.alignment, "estimates": j.estimates_output})
             }
             crate::replay::ModeReport::Single(s) => {
                 serde_json::json!({"samples_integrated": s.samples_integrated, "duplicates_skipped": s.duplicates_skipped})

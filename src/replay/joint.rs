@@ -347,6 +347,8 @@ pub struct JointReport {
     pub clock_offset_source: String,
     /// The mounting and clock estimate (`joint.estimate = "report"` or `"apply"`).
     pub alignment: Option<AlignmentEstimate>,
+    /// `<nav stem>.estimates.json`, when estimated.
+    pub estimates_output: Option<String>,
 }
 
 /// Joint stationary-only replay: the splice of the stationary system's increments, in the
@@ -512,7 +514,30 @@ pub fn run_joint(
         w.write(b)?;
     }
     let handovers_output = w.finish(prov_text.replace("\"table\":\"nav\"", "\"table\":\"handovers\""))?;
+    // `<nav stem>.estimates.json`: the estimates with what they were computed from and whether
+    // they were applied.
+    let estimates_output = match &alignment {
+        Some(a) => {
+            let p = out.with_file_name(format!("{stem}.estimates.json"));
+            let v = serde_json::json!({
+                "producer": "rinspipe",
+                "producer_version": env!("CARGO_PKG_VERSION"),
+                "stage": "replay",
+                "table": "estimates",
+                "dataset_inputs": dataset_inputs(&meta),
+                "applied": joint.estimate == EstimateUse::Apply,
+                "frames": {"phi": "small rotation of B's base, ship body frame (right, forward, up): true mounting = exp([phi x]) * log mounting"},
+                "units": {"phi_arcsec": "arcsec", "sigma_arcsec": "arcsec", "clock_offset_b_ns": "ns (B's clock minus A's)", "clock_sigma_ns": "ns"},
+                "alignment": a,
+            });
+            crate::dataset::atomic::write_atomic(&p, serde_json::to_string_pretty(&v).unwrap_or_default().as_bytes())
+                .map_err(|e| ReplayError::Input { path: p.display().to_string(), what: e.to_string() })?;
+            Some(p.display().to_string())
+        }
+        None => None,
+    };
     Ok(JointReport {
+        estimates_output,
         samples_integrated: m.steps,
         from_a: from[0],
         from_b: from[1],

@@ -156,6 +156,13 @@ fn pipeline_joint(text: &str) -> (f64, serde_json::Value) {
     let m = &o.report.as_ref().unwrap().runs[0].modes[0];
     assert_eq!(m.mode, "joint");
     let prov = rinspipe::dataset::read_provenance(&plan.navs[0].1).unwrap().unwrap();
+    let est = plan.navs[0].1.with_file_name("nav_joint.estimates.json");
+    if !prov["estimate"]["alignment"].is_null() {
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&est).unwrap()).unwrap();
+        assert_eq!(v["alignment"], prov["estimate"]["alignment"], "the estimates file says what the nav table used");
+    } else {
+        assert!(!est.exists());
+    }
     (m.summary.max_radial_nmi * 1852.0, prov)
 }
 
