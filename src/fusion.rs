@@ -235,12 +235,34 @@ pub fn choose(active: usize, still: [bool; 2], still_for: [i64; 2]) -> (usize, b
     }
 }
 
-/// Body-frame increments of a system at encoder angle `theta` on base `mount` (body ← base).
-#[inline]
-pub fn to_body(mount: &UnitQuaternion<f64>, theta: f64, dth: [f64; 3], dv: [f64; 3]) -> ([f64; 3], [f64; 3]) {
-    let q = mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
-    let (a, b) = (q * Vector3::from(dth), q * Vector3::from(dv));
-    ([a.x, a.y, a.z], [b.x, b.y, b.z])
+/// Body-frame increments of a system at encoder angle `theta` on base `mount` (body ← base),
+/// the rotation kept while the encoder angle does not change (it changes only at encoder
+/// samples, and not at all while the turntable stands).
+pub struct BodyFrame {
+    mount: UnitQuaternion<f64>,
+    theta: f64,
+    m: nalgebra::Matrix3<f64>,
+}
+
+impl BodyFrame {
+    pub fn new(mount: UnitQuaternion<f64>) -> Self {
+        Self { mount, theta: f64::NAN, m: nalgebra::Matrix3::identity() }
+    }
+
+    pub fn mount(&self) -> &UnitQuaternion<f64> {
+        &self.mount
+    }
+
+    /// body ← IMU increments at encoder angle `theta`.
+    pub fn apply(&mut self, theta: f64, dth: [f64; 3], dv: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+        if theta.to_bits() != self.theta.to_bits() {
+            let q = self.mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
+            self.m = *q.to_rotation_matrix().matrix();
+            self.theta = theta;
+        }
+        let (a, b) = (self.m * Vector3::from(dth), self.m * Vector3::from(dv));
+        ([a.x, a.y, a.z], [b.x, b.y, b.z])
+    }
 }
 
 /// One body-frame interval of the splice on its way to the mechanization.
@@ -274,6 +296,12 @@ pub struct LeverArm<T> {
     next: usize,
     /// ω at the end of the previous released step, rad/s.
     omega_prev: Option<Vector3<f64>>,
+    /// Running sums of dθ and dt over buf[0 .. added): the rate window is O(1) per step
+    /// (items leave the sum when they leave the buffer, which is exactly when they leave the
+    /// window).
+    sum_th: Vector3<f64>,
+    sum_dt: f64,
+    added: usize,
 }
 
 impl<T: Copy> LeverArm<T> {
@@ -286,20 +314,24 @@ impl<T: Copy> LeverArm<T> {
             buf: Default::default(),
             next: 0,
             omega_prev: None,
+            sum_th: Vector3::zeros(),
+            sum_dt: 0.0,
+            added: 0,
         }
     }
 
-    /// ω at the end of `buf[i]`: mean rate over intervals i−half+1 ..= i+half present.
-    fn omega_at(&self, i: usize) -> Vector3<f64> {
-        let lo = (i + 1).saturating_sub(self.half);
+    /// ω at the end of `buf[i]`: mean rate over intervals i−half+1 ..= i+half present (the
+    /// buffer holds exactly the intervals from i−half+1 on).
+    fn omega_at(&mut self, i: usize) -> Vector3<f64> {
         let hi = (i + self.half).min(self.buf.len() - 1);
-        let (mut th, mut dt) = (Vector3::zeros(), 0.0);
-        for s in self.buf.range(lo..=hi) {
-            th += Vector3::from(s.dth);
-            dt += s.dt_s;
+        while self.added <= hi {
+            let s = &self.buf[self.added];
+            self.sum_th += Vector3::from(s.dth);
+            self.sum_dt += s.dt_s;
+            self.added += 1;
         }
-        if dt > 0.0 {
-            th / dt
+        if self.sum_dt > 0.0 {
+            self.sum_th / self.sum_dt
         } else {
             Vector3::zeros()
         }
@@ -331,7 +363,11 @@ impl<T: Copy> LeverArm<T> {
         self.omega_prev = Some(w);
         self.next += 1;
         if self.next >= self.half {
-            self.buf.pop_front();
+            if let Some(old) = self.buf.pop_front() {
+                self.sum_th -= Vector3::from(old.dth);
+                self.sum_dt -= old.dt_s;
+                self.added -= 1;
+            }
             self.next -= 1;
         }
         s

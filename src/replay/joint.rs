@@ -15,7 +15,7 @@ use super::{
 };
 use crate::dataset::{TableOutput, TableWriter};
 use crate::fusion::{
-    choose, to_body, BodyStep, Cumulative, EstimateUse, Handover, JointConfig, LeverArm, LeverArmMode, Stationarity,
+    choose, BodyFrame, BodyStep, Cumulative, EstimateUse, Handover, JointConfig, LeverArm, LeverArmMode, Stationarity,
 };
 use crate::nav::attitude::q_of_euler;
 use crate::nav::mech::{Mechanizer, Pva};
@@ -285,6 +285,7 @@ pub fn estimate_alignment(
     let (_, meta) = dataset_meta(dataset);
     let (_, t0) = initial_time(cfg, dataset)?;
     let mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
+    let mut frames = mounts.map(BodyFrame::new);
     let arms = lever_arms(joint, &meta);
     let half = lever_half(joint, &meta);
     let mut la = [LeverArm::new(&[arms[0]], half), LeverArm::new(&[arms[1]], half)];
@@ -297,7 +298,7 @@ pub fn estimate_alignment(
         let both = e.still[0] && e.still[1];
         let dt = (e.t - e.tp) as f64 * 1e-9;
         for (k, inc) in [(0usize, e.a), (1, b)] {
-            let (th, dv) = to_body(&mounts[k], e.angle[k], inc.0, inc.1);
+            let (th, dv) = frames[k].apply(e.angle[k], inc.0, inc.1);
             let out = if k == 0 { &mut ra } else { &mut rb };
             la[k].push(BodyStep { t_ns: e.t, dt_s: dt, dth: th, dv, sys: 0, tag: both }, out);
         }
@@ -376,6 +377,7 @@ pub fn run_joint(
             Some(est)
         }
     };
+    let mut frames = mounts.map(BodyFrame::new);
     let arms = lever_arms(joint, &meta);
     let mean_arm = [0, 1, 2].map(|k| 0.5 * (arms[0][k] + arms[1][k]));
     let half = lever_half(joint, &meta);
@@ -437,14 +439,14 @@ pub fn run_joint(
         if fallback {
             row_flags |= NAV_FLAG_FALLBACK;
         }
-        let (mut bth, mut bdv) = to_body(&mounts[active], angle[active], dth, dv);
+        let (mut bth, mut bdv) = frames[active].apply(angle[active], dth, dv);
         let mut averaged_now = false;
         if joint.rule == crate::fusion::Rule::Average && st[0] && st[1] {
             // Both stationary: the mean of the two body-frame increments.
             let other = 1 - active;
             let o = if other == 0 { Some((dth_a, dv_a)) } else { inc_b };
             if let Some((oth, odv)) = o {
-                let (b2, v2) = to_body(&mounts[other], angle[other], oth, odv);
+                let (b2, v2) = frames[other].apply(angle[other], oth, odv);
                 for i in 0..3 {
                     bth[i] = 0.5 * (bth[i] + b2[i]);
                     bdv[i] = 0.5 * (bdv[i] + v2[i]);
