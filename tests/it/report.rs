@@ -109,6 +109,31 @@ fn run_on_the_bundled_sample_writes_tables_plots_and_run_json_last() {
         let svg = std::fs::read_to_string(rep.join("plots").join(format!("{p}.svg"))).unwrap();
         assert!(svg.contains("<svg") && svg.contains("joint"), "{p}");
     }
+    // `replay --modes` gives the same navigation as the run's replays.
+    let modes_out = d.path().join("modes");
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/sample-run.toml");
+    let (code, _, err) = run(&[
+        "replay",
+        s(&out.join("dataset")),
+        "--config",
+        s(&cfg),
+        "--modes",
+        "single-b,joint",
+        "--out",
+        s(&modes_out),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    for m in ["single-b", "joint"] {
+        let (a, b) = (
+            read_table(&out.join(format!("nav_{m}.parquet"))),
+            read_table(&modes_out.join(format!("nav_{m}.parquet"))),
+        );
+        for c in ["lat_deg", "lon_deg", "heading_deg"] {
+            assert_eq!(col_f64(&a, c), col_f64(&b, c), "{m} {c}");
+        }
+        assert_eq!(col_str(&a, "active_system"), col_str(&b, "active_system"));
+    }
+    assert!(modes_out.join("nav_joint.handovers.parquet").exists());
     let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
     assert!(md.contains("| joint |") && md.contains("plots/radial_error.png"), "{md}");
 
