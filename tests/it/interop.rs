@@ -11,19 +11,7 @@ use crate::fixtures;
 use crate::util::*;
 
 fn python_ready() -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", "import mcap, mcap_ros2, pyarrow, duckdb"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    if !ok {
-        assert!(
-            std::env::var_os("RINSPIPE_REQUIRE_PYTHON").is_none(),
-            "RINSPIPE_REQUIRE_PYTHON is set but python3 cannot import mcap, mcap_ros2, pyarrow, duckdb"
-        );
-        eprintln!("SKIPPED: python3 with mcap, mcap-ros2-support, pyarrow and duckdb is not available (pip install mcap mcap-ros2-support pyarrow duckdb)");
-    }
-    ok
+    python_with("mcap, mcap_ros2, pyarrow, duckdb", "mcap mcap-ros2-support pyarrow duckdb")
 }
 
 fn python(script: &str, args: &[&str]) -> String {

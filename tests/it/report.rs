@@ -321,22 +321,6 @@ fn study_runs_seeds_in_parallel_and_reports_the_ensemble() {
     assert_eq!(stdout, stdout2);
 }
 
-fn python_with(modules: &str) -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", &format!("import {modules}")])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    if !ok {
-        assert!(
-            std::env::var_os("RINSPIPE_REQUIRE_PYTHON").is_none(),
-            "RINSPIPE_REQUIRE_PYTHON is set but python3 cannot import {modules}"
-        );
-        eprintln!("SKIPPED: python3 cannot import {modules} (pip install pyarrow polars duckdb)");
-    }
-    ok
-}
-
 const PY_READ_REPORT: &str = r#"
 import sys, json, pyarrow.parquet as pq, polars as pl, duckdb
 d = sys.argv[1]
@@ -360,7 +344,7 @@ print(json.dumps(out))
 
 #[test]
 fn report_tables_load_in_pyarrow_polars_and_duckdb() {
-    if !python_with("pyarrow, polars, duckdb") {
+    if !python_with("pyarrow, polars, duckdb", "pyarrow polars duckdb") {
         return;
     }
     let d = tempfile::tempdir().unwrap();

@@ -68,3 +68,22 @@ pub fn rows(b: &[RecordBatch]) -> usize {
 pub fn flagged(b: &[RecordBatch], flag: u32) -> usize {
     col_u32(b, "qc_flags").iter().filter(|f| *f & flag != 0).count()
 }
+
+/// True when python3 can import `modules` (comma-separated); otherwise prints SKIPPED with the
+/// pip command for `packages`, or fails when RINSPIPE_REQUIRE_PYTHON is set (`.ci/run` sets it
+/// after installing them).
+pub fn python_with(modules: &str, packages: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !ok {
+        assert!(
+            std::env::var_os("RINSPIPE_REQUIRE_PYTHON").is_none(),
+            "RINSPIPE_REQUIRE_PYTHON is set but python3 cannot import {modules}"
+        );
+        eprintln!("SKIPPED: python3 cannot import {modules} (pip install {packages})");
+    }
+    ok
+}
