@@ -118,6 +118,7 @@ pub fn study(a: StudyArgs, common: &Common) -> Result<i32, Failure> {
     let opts = ExecOptions { dry_run: a.dry_run, if_exists: if_exists(&a.if_exists) };
     let o = pipeline::execute_study(&r, a.out.as_deref(), opts)?;
     if a.dry_run {
+        println!("{}", serde_json::to_string_pretty(&o.plans).unwrap_or_default());
         if !common.quiet {
             eprintln!(
                 "study {}: dry run, config valid, {} seeds → {} (nothing written)",

@@ -349,6 +349,8 @@ pub struct StudyOutcome {
     pub report: Option<ReportOutputs>,
     pub exit_code: i32,
     pub ensemble_table: String,
+    /// Every seed's plan (what `--dry-run` prints).
+    pub plans: Vec<RunPlan>,
 }
 
 /// Monte Carlo over seeds: each seed a full run into `<out>/seed=N/` (in parallel, at most
@@ -380,6 +382,7 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
             report: None,
             exit_code: 0,
             ensemble_table: String::new(),
+            plans,
         });
     }
     std::fs::create_dir_all(&root).map_err(io(&root))?;
@@ -471,5 +474,5 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
     });
     crate::dataset::atomic::write_atomic(&study_json, serde_json::to_string_pretty(&v).unwrap_or_default().as_bytes())
         .map_err(io(&study_json))?;
-    Ok(StudyOutcome { out: root, seeds: seeds_out, report: Some(rep), exit_code, ensemble_table })
+    Ok(StudyOutcome { out: root, seeds: seeds_out, report: Some(rep), exit_code, ensemble_table, plans })
 }

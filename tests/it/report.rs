@@ -274,6 +274,12 @@ fn study_runs_seeds_in_parallel_and_reports_the_ensemble() {
     let d = tempfile::tempdir().unwrap();
     let cfg = small_study(d.path());
     let out = d.path().join("study");
+    let (code, plans, err) = run(&["study", s(&cfg), "--out", s(&out), "--dry-run"]);
+    assert_eq!(code, 0, "{err}");
+    let plans: serde_json::Value = serde_json::from_str(&plans).unwrap();
+    assert_eq!(plans.as_array().unwrap().len(), 3);
+    assert!(plans[2]["out"].as_str().unwrap().ends_with("seed=3"));
+    assert!(!out.exists(), "a dry run writes nothing");
     let (code, stdout, err) = run(&["study", s(&cfg), "--out", s(&out)]);
     assert_eq!(code, 0, "{err}");
     assert!(stdout.contains("| joint | max_radial_nmi | 3 |"), "{stdout}");
