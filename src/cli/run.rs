@@ -63,9 +63,8 @@ fn if_exists(s: &str) -> IfExists {
 pub fn run(a: RunArgs, common: &Common) -> Result<i32, Failure> {
     let mut r = super::config::load_job(a.config.as_deref())?;
     if !a.modes.is_empty() {
-        // Re-validate through the parser's rules by round-tripping the one override.
         r.config.run.modes = a.modes.clone();
-        pipeline::parse(&r.to_toml(), &r.source, &r.base_dir, &[])?;
+        r.validate()?;
     }
     let plan = pipeline::plan(&r, a.out.as_deref(), a.seed, None)?;
     let opts = ExecOptions { dry_run: a.dry_run, if_exists: if_exists(&a.if_exists) };
@@ -114,7 +113,7 @@ pub fn study(a: StudyArgs, common: &Common) -> Result<i32, Failure> {
     if let (Some(d), Some(s)) = (a.duration_s, r.scenario.as_mut()) {
         s.duration_s = d;
     }
-    pipeline::parse(&r.to_toml(), &r.source, &r.base_dir, &[])?;
+    r.validate()?;
     let opts = ExecOptions { dry_run: a.dry_run, if_exists: if_exists(&a.if_exists) };
     let o = pipeline::execute_study(&r, a.out.as_deref(), opts)?;
     if a.dry_run {

@@ -341,6 +341,10 @@ fn write_summary(
     crate::dataset::atomic::write_atomic(path, text.as_bytes()).map_err(io(path))
 }
 
+/// The tables of a seed's dataset that a study removes after the seed's run unless
+/// `study.keep_sensor_tables` (a 72 h seed's are ~5 GB).
+const SENSOR_TABLES: [&str; 4] = ["imu_a.parquet", "imu_b.parquet", "turntable_a.parquet", "turntable_b.parquet"];
+
 /// The result of a study.
 #[derive(Debug, Clone)]
 pub struct StudyOutcome {
@@ -410,8 +414,8 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
                 let Some(p) = plans.get(i) else { break };
                 let r = execute_run(r, p, opts, &mut |_, _, _| {}).and_then(|o| {
                     if !c.study.keep_sensor_tables && !o.skipped {
-                        for t in ["imu_a", "imu_b", "turntable_a", "turntable_b"] {
-                            let f = p.dataset.join(format!("{t}.parquet"));
+                        for t in SENSOR_TABLES {
+                            let f = p.dataset.join(t);
                             if f.exists() {
                                 std::fs::remove_file(&f).map_err(io(&f))?;
                             }
@@ -467,7 +471,7 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
         "ensemble": rep.ensemble,
         "report": {"tables": rep.tables, "files": rep.files},
         "jobs": jobs,
-        "removed_after_each_seed": if c.study.keep_sensor_tables { vec![] } else { vec!["dataset/imu_a.parquet", "dataset/imu_b.parquet", "dataset/turntable_a.parquet", "dataset/turntable_b.parquet"] },
+        "removed_after_each_seed": if c.study.keep_sensor_tables { vec![] } else { SENSOR_TABLES.map(|t| format!("dataset/{t}")).to_vec() },
         "exit_code": exit_code,
         "started_unix_s": started_unix,
         "finished_unix_s": unix_now(),

@@ -146,6 +146,35 @@ pub struct Resolved {
 }
 
 impl Resolved {
+    /// The checks across sections (also after command-line overrides): a scenario or logs, not
+    /// both; a valid scenario; known, non-empty modes; report options; at least one seed.
+    pub fn validate(&self) -> Result<(), PipelineError> {
+        let source = &self.source;
+        if self.scenario.is_some() && !self.config.run.logs.is_empty() {
+            return Err(PipelineError::Config(format!(
+                "{source}: both a scenario and run.logs; a run either simulates or ingests logs"
+            )));
+        }
+        if let Some(s) = &self.scenario {
+            s.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
+        }
+        for m in &self.config.run.modes {
+            if !matches!(m.as_str(), "single-a" | "single-b" | "joint") {
+                return Err(PipelineError::Config(format!(
+                    "{source}: run.modes: unknown mode {m:?} (single-a, single-b, joint)"
+                )));
+            }
+        }
+        if self.config.run.modes.is_empty() {
+            return Err(PipelineError::Config(format!("{source}: run.modes is empty")));
+        }
+        self.config.report.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
+        if self.config.study.seeds == 0 {
+            return Err(PipelineError::Config(format!("{source}: study.seeds must be at least 1")));
+        }
+        Ok(())
+    }
+
     /// Name of the run: the scenario's, else the first log's stem, else the config's stem.
     pub fn name(&self) -> String {
         if let Some(s) = &self.scenario {
@@ -257,29 +286,9 @@ pub fn parse(text: &str, source: &str, base_dir: &Path, env: &[(String, String)]
         }
         (None, None) => None,
     };
-    if scenario.is_some() && !config.run.logs.is_empty() {
-        return Err(PipelineError::Config(format!(
-            "{source}: both a scenario and run.logs; a run either simulates or ingests logs"
-        )));
-    }
-    if let Some(s) = &scenario {
-        s.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
-    }
-    for m in &config.run.modes {
-        if !matches!(m.as_str(), "single-a" | "single-b" | "joint") {
-            return Err(PipelineError::Config(format!(
-                "{source}: run.modes: unknown mode {m:?} (single-a, single-b, joint)"
-            )));
-        }
-    }
-    if config.run.modes.is_empty() {
-        return Err(PipelineError::Config(format!("{source}: run.modes is empty")));
-    }
-    config.report.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
-    if config.study.seeds == 0 {
-        return Err(PipelineError::Config(format!("{source}: study.seeds must be at least 1")));
-    }
-    Ok(Resolved { config, scenario, base_dir: base_dir.to_path_buf(), source: source.to_string(), env_overrides })
+    let r = Resolved { config, scenario, base_dir: base_dir.to_path_buf(), source: source.to_string(), env_overrides };
+    r.validate()?;
+    Ok(r)
 }
 
 /// Loads a config file, or the bundled sample config when `path` is none (looked up in the

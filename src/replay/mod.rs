@@ -758,26 +758,25 @@ fn resolve_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, 
     }
 }
 
-/// Lever arm of a system from the ship reference point (body frame, m) from the log metadata
-/// (`lever_arm_m.<sys>`, `x,y,z`); zero when the log does not say.
-fn lever_arm(meta: &serde_json::Value, sys: &str) -> [f64; 3] {
-    meta["log_metadata"][format!("lever_arm_m.{sys}")]
+/// A `x,y,z` vector of the log metadata (`<key>.<sys>`); None when the log does not say.
+fn metadata_vec3(meta: &serde_json::Value, key: &str, sys: &str) -> Option<[f64; 3]> {
+    meta["log_metadata"][format!("{key}.{sys}")]
         .as_str()
         .map(|v| v.split(',').filter_map(|x| x.trim().parse::<f64>().ok()).collect::<Vec<_>>())
         .filter(|v| v.len() == 3)
         .map(|v| [v[0], v[1], v[2]])
-        .unwrap_or([0.0; 3])
+}
+
+/// Lever arm of a system from the ship reference point (body frame, m) from the log metadata
+/// (`lever_arm_m.<sys>`); zero when the log does not say.
+fn lever_arm(meta: &serde_json::Value, sys: &str) -> [f64; 3] {
+    metadata_vec3(meta, "lever_arm_m", sys).unwrap_or([0.0; 3])
 }
 
 /// body ← base mounting of a system from the log metadata (`mounting_rad.<sys>`, a small
 /// rotation vector); identity when the log does not say.
 fn base_mount(meta: &serde_json::Value, sys: &str) -> UnitQuaternion<f64> {
-    let m = meta["log_metadata"][format!("mounting_rad.{sys}")]
-        .as_str()
-        .map(|v| v.split(',').filter_map(|x| x.trim().parse::<f64>().ok()).collect::<Vec<_>>())
-        .filter(|v| v.len() == 3)
-        .unwrap_or_else(|| vec![0.0; 3]);
-    UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]))
+    UnitQuaternion::from_scaled_axis(Vector3::from(metadata_vec3(meta, "mounting_rad", sys).unwrap_or([0.0; 3])))
 }
 
 /// The initial state from the first usable reference fix at or after `init.t_ns`.

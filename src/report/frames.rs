@@ -644,6 +644,7 @@ mod tests {
                     summary: summary(*x),
                     improvement: None,
                     epochs_without_reference: 0,
+                    first_t_ns: 0,
                 })
                 .collect(),
         }

@@ -124,6 +124,8 @@ pub struct ModeResult {
     /// Baseline's max radial error / this mode's, within the run.
     pub improvement: Option<f64>,
     pub epochs_without_reference: u64,
+    /// The nav table's first epoch (the start of elapsed time), ns.
+    pub first_t_ns: i64,
 }
 
 #[derive(Debug, Clone)]
@@ -154,7 +156,12 @@ fn dataset_input_hashes(dataset: &Path) -> Result<BTreeSet<String>, ReportError>
     })?;
     let v: serde_json::Value = serde_json::from_slice(&bytes)
         .map_err(|e| ReportError::Input { path: p.display().to_string(), what: e.to_string() })?;
-    Ok(v["inputs"].as_array().into_iter().flatten().filter_map(|i| i["sha256"].as_str().map(String::from)).collect())
+    Ok(sha256s(&v["inputs"]))
+}
+
+/// The `sha256` of each entry of an inputs list (`ingest.json` inputs, nav `dataset_inputs`).
+fn sha256s(inputs: &serde_json::Value) -> BTreeSet<String> {
+    inputs.as_array().into_iter().flatten().filter_map(|i| i["sha256"].as_str().map(String::from)).collect()
 }
 
 fn reference_path(dataset: &Path, which: ReferenceTable) -> Result<PathBuf, ReportError> {
@@ -191,12 +198,7 @@ fn nav_mode(nav: &Path, dataset: &Path, hashes: &BTreeSet<String>) -> Result<Str
             prov["table"].as_str().unwrap_or("?")
         )));
     }
-    let from: BTreeSet<String> = prov["dataset_inputs"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .filter_map(|i| i["sha256"].as_str().map(String::from))
-        .collect();
+    let from = sha256s(&prov["dataset_inputs"]);
     if from != *hashes {
         let short =
             |s: &BTreeSet<String>| s.iter().map(|h| h.get(..12).unwrap_or(h).to_string()).collect::<Vec<_>>().join(",");
@@ -255,6 +257,7 @@ pub fn evaluate_run(
             summary,
             improvement: None,
             epochs_without_reference: e.epochs_without_reference,
+            first_t_ns: nav.t_ns[0],
         });
     }
     let base = modes.iter().find(|m| m.mode == opts.baseline_mode).map(|m| m.summary.max_radial_nmi);
@@ -397,16 +400,7 @@ pub fn runs_by_dataset(navs: &[PathBuf], datasets: &[PathBuf]) -> Result<Vec<Run
         })
         .collect();
     for nav in navs {
-        let from: BTreeSet<String> = dataset::read_provenance(nav)?
-            .map(|p| {
-                p["dataset_inputs"]
-                    .as_array()
-                    .into_iter()
-                    .flatten()
-                    .filter_map(|i| i["sha256"].as_str().map(String::from))
-                    .collect()
-            })
-            .unwrap_or_default();
+        let from = dataset::read_provenance(nav)?.map(|p| sha256s(&p["dataset_inputs"])).unwrap_or_default();
         match hashes.iter().position(|h| *h == from) {
             Some(i) => runs[i].navs.push(nav.clone()),
             // Let nav_mode name the mismatch against the (first) dataset precisely.

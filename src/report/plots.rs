@@ -277,7 +277,7 @@ pub fn schedules(dir: &Path, run: &RunInput, res: &RunResult, span_s: f64) -> Re
     if !paths.iter().any(|p| p.exists()) {
         return Ok(None);
     }
-    let t0 = frames::load_nav_columns(&res.modes[0].nav)?.t_ns.first().copied().unwrap_or(0);
+    let t0 = res.modes[0].first_t_ns;
     let handovers = match res.modes.iter().find(|m| m.mode == "joint") {
         Some(m) => {
             let stem = m.nav.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
