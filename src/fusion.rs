@@ -1,4 +1,4 @@
-//! Joint stationary-only fusion of two RINS (first version): per-system stationarity from the
+//! Joint stationary-only fusion of two RINS: per-system stationarity from the
 //! encoder, B's increments put on A's sample grid by interpolating its cumulative sums, the
 //! stationary system's increments rotated into the ship body frame with its encoder angle and
 //! base mounting, handovers at grid epochs with the coning/sculling history carried across

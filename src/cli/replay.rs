@@ -15,7 +15,7 @@ pub struct Args {
     /// Output nav table (Parquet); with --modes, the directory for `nav_<mode>.parquet`.
     #[arg(long, short)]
     out: PathBuf,
-    /// Several modes in one invocation, run concurrently (single-a, single-b, joint).
+    /// Several modes in one invocation, sharing one pass over the input (single-a, single-b, joint).
     #[arg(long, value_delimiter = ',', conflicts_with_all = ["system"])]
     modes: Vec<String>,
     /// Config file (TOML); its [replay] section sets everything below.
@@ -39,7 +39,7 @@ pub struct Args {
     #[arg(long, value_parser = ["error", "skip", "overwrite"], default_value = "error")]
     if_exists: String,
     /// `single` (the --system's IMU, with its rotation), or `joint` (stationary-only splice of
-    /// A and B; first version: no lever-arm compensation, alternate rule).
+    /// A and B in the ship body frame, lever arms compensated to the reference point; see --rule).
     #[arg(long, value_parser = ["single", "joint"], default_value = "single")]
     mode: String,
     /// B's clock minus A's, ns (joint; default from [joint], else ingest's estimate).

@@ -8,10 +8,10 @@ use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, UInt32Array};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 
+use super::pass::{Cursor, EncoderBatch, ImuBatch, ModeInputs, Pass};
 use super::{
-    base_mount, dataset_inputs, dataset_meta, encoder_samples, imu_samples, lever_arm, nav_units, resolve_initial,
-    ImuSample, NavRow, NavSink, OutputClock, ReplayConfig, ReplayError, Samples, NAV_FLAG_AVERAGED, NAV_FLAG_B_MISSING,
-    NAV_FLAG_FALLBACK,
+    base_mount, dataset_inputs, dataset_meta, lever_arm, nav_units, resolve_initial, NavRow, NavSink, OutputClock,
+    ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_B_MISSING, NAV_FLAG_FALLBACK,
 };
 use crate::dataset::{TableOutput, TableWriter};
 use crate::fusion::{
@@ -35,12 +35,36 @@ struct GridEpoch {
     angle: [f64; 2],
 }
 
+/// The tables of a joint replay, in the order of [`ModeInputs`]: IMU a, b; turntable a, b.
+const JOINT_TABLES: [&str; 4] = ["imu_a", "imu_b", "turntable_a", "turntable_b"];
+
+/// Subscribes a joint replay (or estimate) to both systems' IMU and turntable tables.
+pub(super) fn subscribe(pass: &mut Pass) -> ModeInputs {
+    pass.subscribe([true, true], [true, true])
+}
+
+/// The next IMU sample of a cursor, read in place: (t_ns, dθ, dv, qc_flags).
+#[inline]
+fn pop_imu(c: &mut Cursor<ImuBatch>) -> Result<Option<(i64, Inc, u32)>, ReplayError> {
+    let Some((b, i)) = c.current()? else { return Ok(None) };
+    let v = |x: &[Float64Array; 3]| [x[0].values()[i], x[1].values()[i], x[2].values()[i]];
+    let s = (b.t_ns.values()[i], (v(&b.dtheta), v(&b.dv)), b.flags.values()[i]);
+    c.advance();
+    Ok(Some(s))
+}
+
+/// The next encoder sample of a cursor without moving past it.
+#[inline]
+fn peek_encoder(c: &mut Cursor<EncoderBatch>) -> Result<Option<(i64, f64)>, ReplayError> {
+    Ok(c.current()?.map(|(b, i)| (b.t_ns.values()[i], b.angle_rad.values()[i])))
+}
+
 /// Both systems' tables, read in step: encoders (with look-ahead) into the stationarity
 /// tests, B's increments into the cumulative resampler, one [`GridEpoch`] per A interval.
 struct Feed {
-    imu_a: Samples<ImuSample>,
-    imu_b: Samples<ImuSample>,
-    enc: [Samples<(i64, f64)>; 2],
+    imu_a: Cursor<ImuBatch>,
+    imu_b: Cursor<ImuBatch>,
+    enc: [Cursor<EncoderBatch>; 2],
     off: [i64; 2],
     still: [Stationarity; 2],
     angle: [f64; 2],
@@ -53,20 +77,22 @@ struct Feed {
 }
 
 impl Feed {
-    fn open(
+    fn new(
         dataset: &Path,
+        inputs: &mut ModeInputs,
         joint: &JointConfig,
         t0: i64,
         clock_offset_b_ns: i64,
         max_dt_ns: i64,
     ) -> Result<Self, ReplayError> {
+        let path = |k: usize| dataset.join(format!("{}.parquet", JOINT_TABLES[k]));
+        let missing = || ReplayError::Config("joint replay: tables not subscribed".into());
+        let [ia, ib] = [inputs.imu[0].take(), inputs.imu[1].take()];
+        let [ea, eb] = [inputs.encoder[0].take(), inputs.encoder[1].take()];
         Ok(Self {
-            imu_a: imu_samples(&dataset.join("imu_a.parquet"))?,
-            imu_b: imu_samples(&dataset.join("imu_b.parquet"))?,
-            enc: [
-                encoder_samples(&dataset.join("turntable_a.parquet"))?,
-                encoder_samples(&dataset.join("turntable_b.parquet"))?,
-            ],
+            imu_a: Cursor::new(ia.ok_or_else(missing)?, &path(0)),
+            imu_b: Cursor::new(ib.ok_or_else(missing)?, &path(1)),
+            enc: [Cursor::new(ea.ok_or_else(missing)?, &path(2)), Cursor::new(eb.ok_or_else(missing)?, &path(3))],
             off: [0, clock_offset_b_ns],
             still: [Stationarity::new(joint), Stationarity::new(joint)],
             angle: [f64::NAN; 2],
@@ -80,21 +106,21 @@ impl Feed {
     }
 
     fn next(&mut self) -> Result<Option<GridEpoch>, ReplayError> {
-        while let Some((t, dth_a, dv_a, fl)) = self.imu_a.pop()? {
+        while let Some((t, (dth_a, dv_a), fl)) = pop_imu(&mut self.imu_a)? {
             if fl & flags::DUPLICATE != 0 {
                 continue;
             }
             // Encoders up to t + look-ahead into the stationarity test (B's stamps moved onto
             // A's clock); the angle used is the last sample at or before t.
             for k in 0..2 {
-                while let Some(&(te, a)) = self.enc[k].peek()? {
+                while let Some((te, a)) = peek_encoder(&mut self.enc[k])? {
                     let te = te - self.off[k];
                     if te > t + self.look_ns {
                         break;
                     }
                     self.still[k].push(te, a);
                     self.ahead[k].push_back((te, a));
-                    self.enc[k].pop()?;
+                    self.enc[k].advance();
                 }
                 while self.ahead[k].front().is_some_and(|x| x.0 <= t) {
                     self.angle[k] = self.ahead[k].pop_front().map(|x| x.1).unwrap_or(self.angle[k]);
@@ -102,8 +128,8 @@ impl Feed {
             }
             // B's increments up to t.
             while self.cum_b.last_t().is_none_or(|lt| lt < t) {
-                match self.imu_b.pop()? {
-                    Some((tb, g, a, f)) if f & flags::DUPLICATE == 0 => {
+                match pop_imu(&mut self.imu_b)? {
+                    Some((tb, (g, a), f)) if f & flags::DUPLICATE == 0 => {
                         let tb = tb - self.off[1];
                         if self.cum_b.last_t().is_none() && tb > self.t0 && tb - self.t0 <= self.max_dt_ns {
                             // B's first sample follows the initial time: its interval starts there.
@@ -290,7 +316,10 @@ pub fn estimate_alignment(
     let half = lever_half(joint, &meta);
     let mut la = [LeverArm::new(&[arms[0]], half), LeverArm::new(&[arms[1]], half)];
     let offset = clock_offset(joint, &meta).0;
-    let mut feed = Feed::open(dataset, joint, t0, offset, cfg.mech().max_dt_ns)?;
+    let mut pass = Pass::new(dataset);
+    let mut inputs = subscribe(&mut pass);
+    pass.start()?;
+    let mut feed = Feed::new(dataset, &mut inputs, joint, t0, offset, cfg.mech().max_dt_ns)?;
     let mut ls = AlignmentLs::default();
     let (mut ra, mut rb) = (Vec::new(), Vec::new());
     while let Some(e) = feed.next()? {
@@ -352,6 +381,19 @@ pub struct JointReport {
     pub estimates_output: Option<String>,
 }
 
+/// The mounting and clock estimate when `joint.estimate` asks for one (its own pass over both
+/// systems, before the replay's).
+pub(super) fn estimate_if_configured(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    joint: &JointConfig,
+) -> Result<Option<AlignmentEstimate>, ReplayError> {
+    match joint.estimate {
+        EstimateUse::None => Ok(None),
+        EstimateUse::Report | EstimateUse::Apply => estimate_alignment(dataset, cfg, joint).map(Some),
+    }
+}
+
 /// Joint stationary-only replay: the splice of the stationary system's increments, in the
 /// ship body frame, moved to the reference point, mechanized once.
 pub fn run_joint(
@@ -360,23 +402,32 @@ pub fn run_joint(
     joint: &JointConfig,
     out: &Path,
 ) -> Result<JointReport, ReplayError> {
+    let alignment = estimate_if_configured(dataset, cfg, joint)?;
+    let mut pass = Pass::new(dataset);
+    let inputs = subscribe(&mut pass);
+    pass.start()?;
+    run_with(dataset, cfg, joint, out, inputs, alignment)
+}
+
+/// The joint replay on the tables of `inputs`, with the estimate made beforehand (if any).
+pub(super) fn run_with(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    joint: &JointConfig,
+    out: &Path,
+    mut inputs: ModeInputs,
+    alignment: Option<AlignmentEstimate>,
+) -> Result<JointReport, ReplayError> {
     let (time_scale, meta) = dataset_meta(dataset);
     let (init, t0) = initial_time(cfg, dataset)?;
     let mut mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
     let (mut clock_offset, mut clock_source) = clock_offset(joint, &meta);
-    let alignment = match joint.estimate {
-        EstimateUse::None => None,
-        EstimateUse::Report | EstimateUse::Apply => {
-            let est = estimate_alignment(dataset, cfg, joint)?;
-            if joint.estimate == EstimateUse::Apply {
-                let p = est.phi_arcsec.map(|x| x * ARCSEC);
-                mounts[1] = UnitQuaternion::from_scaled_axis(Vector3::new(p[0], p[1], p[2])) * mounts[1];
-                clock_offset = est.clock_offset_b_ns;
-                clock_source = "estimated from the both-stationary intervals";
-            }
-            Some(est)
-        }
-    };
+    if let (Some(est), EstimateUse::Apply) = (&alignment, joint.estimate) {
+        let p = est.phi_arcsec.map(|x| x * ARCSEC);
+        mounts[1] = UnitQuaternion::from_scaled_axis(Vector3::new(p[0], p[1], p[2])) * mounts[1];
+        clock_offset = est.clock_offset_b_ns;
+        clock_source = "estimated from the both-stationary intervals";
+    }
     let mut frames = mounts.map(BodyFrame::new);
     let arms = lever_arms(joint, &meta);
     let mean_arm = [0, 1, 2].map(|k| 0.5 * (arms[0][k] + arms[1][k]));
@@ -384,7 +435,7 @@ pub fn run_joint(
     let mut lever = LeverArm::new(&[arms[0], arms[1], mean_arm], half);
     let mut ready = Vec::new();
     let mech = cfg.mech();
-    let mut feed = Feed::open(dataset, joint, t0, clock_offset, mech.max_dt_ns)?;
+    let mut feed = Feed::new(dataset, &mut inputs, joint, t0, clock_offset, mech.max_dt_ns)?;
     let mut epochs = OutputClock::new(&cfg.output);
     let mut at_epoch = |t: i64| epochs.due(t);
     let mut sink = NavSink::create(out, time_scale, "a")?;
@@ -465,10 +516,14 @@ pub fn run_joint(
     }
     lever.flush(&mut ready);
     step_out(&mut m, &mut ready, &mut sink, &mut at_epoch, &mut since_output)?;
-    let joint_inputs: Vec<serde_json::Value> = ["imu_a", "imu_b", "turntable_a", "turntable_b"]
+    drop(feed);
+    let joint_inputs = JOINT_TABLES
         .iter()
-        .map(|f| serde_json::json!({"path": dataset.join(format!("{f}.parquet")).display().to_string()}))
-        .collect();
+        .map(|f| {
+            let p = dataset.join(format!("{f}.parquet"));
+            Ok(serde_json::json!({"path": p.display().to_string(), "sha256": inputs.sha256(&p)?}))
+        })
+        .collect::<Result<Vec<_>, ReplayError>>()?;
     let prov = serde_json::json!({
         "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
         "producer": "rinspipe",

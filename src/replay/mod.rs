@@ -7,10 +7,9 @@ use std::sync::Arc;
 use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, TimestampMicrosecondArray, UInt32Array};
 use nalgebra::{UnitQuaternion, Vector3};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::ProjectionMask;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::{self, DatasetError, TableOutput, TableWriter};
+use crate::dataset::{DatasetError, TableOutput, TableWriter};
 use crate::nav::attitude::{coarse_align, euler_of_q, q_of_euler};
 use crate::nav::compensate::{Compensator, ImuCalibration};
 use crate::nav::earth::{EarthModel, GravityModel};
@@ -20,7 +19,10 @@ use crate::schema::tables::NAV_TABLE;
 use crate::time::TimeScale;
 
 mod joint;
+mod pass;
 pub use joint::{estimate_alignment, run_joint, AlignmentEstimate, JointReport};
+use pass::{next_batch, BatchRx, ModeInputs, Pass};
+pub use pass::{EncoderBatch, ImuBatch, ImuReader};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
@@ -259,88 +261,11 @@ impl NavRow {
     }
 }
 
-/// IMU samples of a dataset table, in batches: (t_ns, dθ, dv, qc_flags).
-pub struct ImuReader {
-    path: PathBuf,
-    inner: parquet::arrow::arrow_reader::ParquetRecordBatchReader,
-}
-
-/// One batch of IMU columns (Arrow arrays: no copy out of the decoded pages).
-pub struct ImuBatch {
-    pub t_ns: Int64Array,
-    pub dtheta: [Float64Array; 3],
-    pub dv: [Float64Array; 3],
-    pub flags: UInt32Array,
-}
-
-impl ImuReader {
-    pub fn open(path: &Path) -> Result<Self, ReplayError> {
-        let names =
-            ["t_ns", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps", "qc_flags"];
-        let inner = open_columns(path, &names, Some(1 << 16))?;
-        Ok(Self { path: path.to_path_buf(), inner })
-    }
-
-    pub fn next_batch(&mut self) -> Result<Option<ImuBatch>, ReplayError> {
-        let bad = |what: String| ReplayError::Input { path: self.path.display().to_string(), what };
-        let Some(b) = self.inner.next() else { return Ok(None) };
-        let b = b.map_err(|e| bad(e.to_string()))?;
-        let f64s = |n: &str| -> Result<Float64Array, ReplayError> {
-            let c = b.column_by_name(n).ok_or_else(|| bad(format!("column {n} missing")))?;
-            let a =
-                c.as_any().downcast_ref::<Float64Array>().ok_or_else(|| bad(format!("column {n} is not float64")))?;
-            Ok(a.clone())
-        };
-        let t = b
-            .column_by_name("t_ns")
-            .and_then(|c| c.as_any().downcast_ref::<Int64Array>())
-            .ok_or_else(|| bad("t_ns is not int64".into()))?;
-        let fl = b
-            .column_by_name("qc_flags")
-            .and_then(|c| c.as_any().downcast_ref::<UInt32Array>())
-            .ok_or_else(|| bad("qc_flags is not uint32".into()))?;
-        Ok(Some(ImuBatch {
-            t_ns: t.clone(),
-            dtheta: [f64s("dtheta_x_rad")?, f64s("dtheta_y_rad")?, f64s("dtheta_z_rad")?],
-            dv: [f64s("dv_x_mps")?, f64s("dv_y_mps")?, f64s("dv_z_mps")?],
-            flags: fl.clone(),
-        }))
-    }
-}
-
-/// A batch reader of the named columns of a Parquet table.
-fn open_columns(
-    path: &Path,
-    names: &[&str],
-    batch_rows: Option<usize>,
-) -> Result<parquet::arrow::arrow_reader::ParquetRecordBatchReader, ReplayError> {
-    let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
-    let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
-    let b =
-        ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| bad(format!("not a readable Parquet file: {e}")))?;
-    let schema = b.parquet_schema();
-    let idx: Vec<usize> = names
-        .iter()
-        .map(|n| {
-            (0..schema.num_columns())
-                .find(|&i| schema.column(i).name() == *n)
-                .ok_or_else(|| bad(format!("column {n} missing: not a rinspipe table of this kind")))
-        })
-        .collect::<Result<_, _>>()?;
-    let mask = ProjectionMask::leaves(schema, idx);
-    let b = b.with_projection(mask);
-    let b = match batch_rows {
-        Some(n) => b.with_batch_size(n),
-        None => b,
-    };
-    b.build().map_err(|e| bad(e.to_string()))
-}
-
 /// The encoder angle of one system, interpolated at increasing times, streamed from its
 /// turntable table; with the base mounting it relates the IMU frame to the ship body.
 pub struct TurntableTrack {
     path: PathBuf,
-    inner: parquet::arrow::arrow_reader::ParquetRecordBatchReader,
+    rx: BatchRx<EncoderBatch>,
     t: Vec<i64>,
     a: Vec<f64>,
     i: usize,
@@ -349,17 +274,14 @@ pub struct TurntableTrack {
 }
 
 impl TurntableTrack {
-    pub fn open(path: &Path, mount: UnitQuaternion<f64>) -> Result<Self, ReplayError> {
-        let inner = open_columns(path, &["t_ns", "turntable_angle_rad"], None)?;
-        Ok(Self { path: path.to_path_buf(), inner, t: Vec::new(), a: Vec::new(), i: 0, mount })
+    /// The track of the turntable table `path`, read from its queue `rx`.
+    pub fn new(path: &Path, rx: BatchRx<EncoderBatch>, mount: UnitQuaternion<f64>) -> Self {
+        Self { path: path.to_path_buf(), rx, t: Vec::new(), a: Vec::new(), i: 0, mount }
     }
 
     fn refill(&mut self) -> Result<bool, ReplayError> {
-        let bad = |what: String| ReplayError::Input { path: self.path.display().to_string(), what };
-        let Some(b) = self.inner.next() else { return Ok(false) };
-        let b = b.map_err(|e| bad(e.to_string()))?;
-        let t = b.column(0).as_any().downcast_ref::<Int64Array>().ok_or_else(|| bad("t_ns".into()))?;
-        let a = b.column(1).as_any().downcast_ref::<Float64Array>().ok_or_else(|| bad("angle".into()))?;
+        let Some(b) = next_batch(&self.rx, &self.path.display().to_string())? else { return Ok(false) };
+        let (t, a) = (&b.t_ns, &b.angle_rad);
         // Keep the last sample for interpolation across the batch boundary.
         let keep = self.t.len().saturating_sub(1).min(self.i);
         self.t.drain(..keep);
@@ -497,64 +419,60 @@ fn dataset_meta(dir: &Path) -> (TimeScale, serde_json::Value) {
     (ts, v)
 }
 
+/// The system of a single-mode config, checked.
+fn single_system(cfg: &ReplayConfig) -> Result<&'static str, ReplayError> {
+    match cfg.system.as_str() {
+        "a" => Ok("a"),
+        "b" => Ok("b"),
+        s => Err(ReplayError::Config(format!("replay.system must be \"a\" or \"b\", not {s:?}"))),
+    }
+}
+
+/// Subscribes a single-system replay to its tables: the IMU, and the turntable when the
+/// attitude output uses it.
+fn subscribe_single(pass: &mut Pass, dataset: &Path, cfg: &ReplayConfig) -> Result<ModeInputs, ReplayError> {
+    let k = usize::from(single_system(cfg)? == "b");
+    let tt = cfg.turntable == TurntableUse::Auto && dataset.join(format!("turntable_{}.parquet", cfg.system)).exists();
+    let mut imu = [false; 2];
+    let mut enc = [false; 2];
+    imu[k] = true;
+    enc[k] = tt;
+    Ok(pass.subscribe(imu, enc))
+}
+
 /// Runs a single-system replay of `dataset` into `out`.
 pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayReport, ReplayError> {
-    let sys = match cfg.system.as_str() {
-        "a" | "b" => cfg.system.as_str(),
-        s => return Err(ReplayError::Config(format!("replay.system must be \"a\" or \"b\", not {s:?}"))),
-    };
+    let mut pass = Pass::new(dataset);
+    let inputs = subscribe_single(&mut pass, dataset, cfg)?;
+    pass.start()?;
+    run_single(dataset, cfg, out, inputs)
+}
+
+/// A single-system replay reading its tables from `inputs` (Parquet decoding and hashing run
+/// on the pass's threads, overlapping the mechanization; BENCHMARKS.md has the figures).
+fn run_single(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    out: &Path,
+    mut inputs: ModeInputs,
+) -> Result<ReplayReport, ReplayError> {
+    let sys = single_system(cfg)?;
     if cfg.output.period_s.is_nan() || cfg.output.period_s < 0.0 || cfg.max_dt_s.is_nan() || cfg.max_dt_s <= 0.0 {
         return Err(ReplayError::Config("replay.output.period_s must be ≥ 0 and replay.max_dt_s > 0".into()));
     }
+    let k = usize::from(sys == "b");
     let input = dataset.join(format!("imu_{sys}.parquet"));
     let (time_scale, meta) = dataset_meta(dataset);
     let init = &resolve_initial(dataset, &cfg.initial)?;
-    let rd = ImuReader::open(&input)?;
     let tt_path = dataset.join(format!("turntable_{sys}.parquet"));
-    let mut track = match cfg.turntable {
-        TurntableUse::Auto if tt_path.exists() => Some(TurntableTrack::open(&tt_path, base_mount(&meta, sys))?),
-        _ => None,
-    };
+    let mut track = inputs.encoder[k].take().map(|rx| TurntableTrack::new(&tt_path, rx, base_mount(&meta, sys)));
     let ship_attitude = track.is_some();
-    // Parquet decoding and the input's sha256 run on other threads, overlapping the
-    // mechanization (BENCHMARKS.md has the figures).
-    std::thread::scope(|sc| {
-        let hasher = sc.spawn(|| {
-            dataset::file_sha256(&input)
-                .map(|x| x.1)
-                .map_err(|e| ReplayError::Input { path: input.display().to_string(), what: format!("hashing: {e}") })
-        });
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<ImuBatch, ReplayError>>(2);
-        sc.spawn(move || {
-            let mut rd = rd;
-            loop {
-                match rd.next_batch() {
-                    Ok(Some(b)) => {
-                        if tx.send(Ok(b)).is_err() {
-                            return;
-                        }
-                    }
-                    Ok(None) => return,
-                    Err(e) => {
-                        let _ = tx.send(Err(e));
-                        return;
-                    }
-                }
-            }
-        });
-        let r = integrate(
-            &input,
-            init,
-            cfg,
-            &rx,
-            NavSink::create(out, time_scale, if sys == "a" { "a" } else { "b" })?,
-            track.as_mut(),
-        );
-        drop(rx);
-        let sha = hasher.join().map_err(|_| ReplayError::Config("hashing thread panicked".into()))??;
-        let (m, sink, stats) = r?;
-        finish(&input, cfg, sys, time_scale, &meta, m, sink, stats, sha, ship_attitude)
-    })
+    let rx = inputs.imu[k].take().ok_or_else(|| ReplayError::Config(format!("{}: not subscribed", input.display())))?;
+    let sink = NavSink::create(out, time_scale, sys)?;
+    let (m, sink, stats) = integrate(&input, init, cfg, &rx, sink, track.as_mut())?;
+    drop(rx);
+    let sha = inputs.sha256(&input)?;
+    finish(&input, cfg, sys, time_scale, &meta, m, sink, stats, sha, ship_attitude)
 }
 
 /// Counters of one replay pass.
@@ -569,7 +487,7 @@ fn integrate(
     input: &Path,
     init: &InitialState,
     cfg: &ReplayConfig,
-    rx: &std::sync::mpsc::Receiver<Result<ImuBatch, ReplayError>>,
+    rx: &BatchRx<ImuBatch>,
     mut sink: NavSink,
     mut track: Option<&mut TurntableTrack>,
 ) -> Result<(Mechanizer, NavSink, PassStats), ReplayError> {
@@ -592,8 +510,8 @@ fn integrate(
     // Coarse alignment accumulators.
     let (mut sum_f, mut sum_w, mut sum_t) = (Vector3::zeros(), Vector3::zeros(), 0.0f64);
     let mut align_start = init.t_ns;
-    for b in rx.iter() {
-        let b = b?;
+    let table = input.display().to_string();
+    while let Some(b) = next_batch(rx, &table)? {
         let (tv, fl) = (b.t_ns.values(), b.flags.values());
         let (gx, gy, gz) = (b.dtheta[0].values(), b.dtheta[1].values(), b.dtheta[2].values());
         let (ax, ay, az) = (b.dv[0].values(), b.dv[1].values(), b.dv[2].values());
@@ -825,92 +743,6 @@ fn reference_initial(dataset: &Path, init: &InitialState, table: &str) -> Result
     Err(bad(format!("no fix with attitude at or after t_ns {:?}", init.t_ns)))
 }
 
-/// Samples of one table in time order, batch by batch (IMU or encoder).
-struct Samples<T> {
-    next: Box<dyn FnMut() -> Result<Option<Vec<T>>, ReplayError>>,
-    buf: std::collections::VecDeque<T>,
-    done: bool,
-}
-
-impl<T: Send + 'static> Samples<T> {
-    /// Batches from `next`, decoded on a thread of their own two batches ahead (Parquet
-    /// decoding overlaps the mechanization, as in the single-system replay).
-    fn prefetched(
-        what: &str,
-        mut next: impl FnMut() -> Result<Option<Vec<T>>, ReplayError> + Send + 'static,
-    ) -> Result<Self, ReplayError> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Option<Vec<T>>, ReplayError>>(2);
-        std::thread::Builder::new()
-            .name(format!("decode-{what}"))
-            .spawn(move || loop {
-                let r = next();
-                let end = !matches!(r, Ok(Some(_)));
-                if tx.send(r).is_err() || end {
-                    break;
-                }
-            })
-            .map_err(|e| ReplayError::Input { path: what.to_string(), what: format!("starting its decoder: {e}") })?;
-        let name = what.to_string();
-        Ok(Samples {
-            next: Box::new(move || {
-                rx.recv()
-                    .unwrap_or_else(|_| Err(ReplayError::Input { path: name.clone(), what: "decoder ended".into() }))
-            }),
-            buf: Default::default(),
-            done: false,
-        })
-    }
-}
-
-impl<T> Samples<T> {
-    fn peek(&mut self) -> Result<Option<&T>, ReplayError> {
-        while self.buf.is_empty() && !self.done {
-            match (self.next)()? {
-                Some(v) => self.buf.extend(v),
-                None => self.done = true,
-            }
-        }
-        Ok(self.buf.front())
-    }
-    fn pop(&mut self) -> Result<Option<T>, ReplayError> {
-        self.peek()?;
-        Ok(self.buf.pop_front())
-    }
-}
-
-type ImuSample = (i64, [f64; 3], [f64; 3], u32);
-
-fn imu_samples(path: &Path) -> Result<Samples<ImuSample>, ReplayError> {
-    let mut rd = ImuReader::open(path)?;
-    Samples::prefetched(&path.display().to_string(), move || {
-        Ok(rd.next_batch()?.map(|b| {
-            let (t, f) = (b.t_ns.values(), b.flags.values());
-            let (g, a) = (&b.dtheta, &b.dv);
-            (0..t.len())
-                .map(|i| {
-                    let v = |x: &[Float64Array; 3]| [x[0].value(i), x[1].value(i), x[2].value(i)];
-                    (t[i], v(g), v(a), f[i])
-                })
-                .collect()
-        }))
-    })
-}
-
-fn encoder_samples(path: &Path) -> Result<Samples<(i64, f64)>, ReplayError> {
-    let mut rd = open_columns(path, &["t_ns", "turntable_angle_rad"], None)?;
-    let p = path.display().to_string();
-    Samples::prefetched(&p.clone(), move || {
-        let Some(b) = rd.next() else { return Ok(None) };
-        let b = b.map_err(|e| ReplayError::Input { path: p.clone(), what: e.to_string() })?;
-        let t = b.column(0).as_any().downcast_ref::<Int64Array>().cloned();
-        let a = b.column(1).as_any().downcast_ref::<Float64Array>().cloned();
-        let (Some(t), Some(a)) = (t, a) else {
-            return Err(ReplayError::Input { path: p.clone(), what: "turntable columns have unexpected types".into() });
-        };
-        Ok(Some(t.values().iter().copied().zip(a.values().iter().copied()).collect()))
-    })
-}
-
 /// What one mode of [`run_modes`] did.
 #[derive(Debug, Clone, Serialize)]
 #[serde(untagged)]
@@ -929,35 +761,57 @@ impl ModeReport {
     }
 }
 
-/// Runs several modes (`single-a`, `single-b`, `joint`) of one dataset into their nav tables,
-/// concurrently: each mode streams its own tables, so two modes keep both cores busy and the
-/// invocation takes about as long as its slowest mode. Returns the reports in input order
-/// with the wall time of each.
+/// Runs several modes (`single-a`, `single-b`, `joint`) of one dataset into their nav tables
+/// in one pass over the input: each table is decoded (and hashed) once for all modes, and the
+/// modes run concurrently on threads of their own, so the invocation takes about as long as
+/// its slowest mode. A joint mode with `estimate` first makes its estimation pass. Returns the
+/// reports in input order with the wall time of each.
 pub fn run_modes(
     dataset: &Path,
     cfg: &ReplayConfig,
     joint: &crate::fusion::JointConfig,
     modes: &[(String, PathBuf)],
 ) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
-    let one = |mode: &str, out: &Path| -> Result<ModeReport, ReplayError> {
-        match mode {
-            "joint" => Ok(ModeReport::Joint(Box::new(run_joint(dataset, cfg, joint, out)?))),
+    enum Planned {
+        Single(Box<ReplayConfig>, ModeInputs),
+        Joint(ModeInputs, Option<AlignmentEstimate>),
+    }
+    let t_start = std::time::Instant::now();
+    let mut pass = Pass::new(dataset);
+    let planned: Vec<Result<Planned, ReplayError>> = modes
+        .iter()
+        .map(|(mode, _)| match mode.as_str() {
+            "joint" => {
+                let est = joint::estimate_if_configured(dataset, cfg, joint)?;
+                Ok(Planned::Joint(joint::subscribe(&mut pass), est))
+            }
             "single-a" | "single-b" => {
                 let mut c = cfg.clone();
                 c.system = mode.trim_start_matches("single-").to_string();
-                Ok(ModeReport::Single(run(dataset, &c, out)?))
+                let inputs = subscribe_single(&mut pass, dataset, &c)?;
+                Ok(Planned::Single(Box::new(c), inputs))
             }
             m => Err(ReplayError::Config(format!("unknown replay mode {m:?} (single-a, single-b, joint)"))),
-        }
-    };
+        })
+        .collect();
+    let setup_s = t_start.elapsed().as_secs_f64();
+    if let Err(e) = pass.start() {
+        let msg = e.to_string();
+        return modes.iter().map(|_| (Err(ReplayError::Config(msg.clone())), setup_s)).collect();
+    }
     std::thread::scope(|sc| {
-        let handles: Vec<_> = modes
-            .iter()
-            .map(|(m, out)| {
+        let handles: Vec<_> = planned
+            .into_iter()
+            .zip(modes)
+            .map(|(p, (_, out))| {
                 sc.spawn(move || {
                     let t = std::time::Instant::now();
-                    let r = one(m, out);
-                    (r, t.elapsed().as_secs_f64())
+                    let r = p.and_then(|p| match p {
+                        Planned::Single(c, inputs) => run_single(dataset, &c, out, inputs).map(ModeReport::Single),
+                        Planned::Joint(inputs, est) => joint::run_with(dataset, cfg, joint, out, inputs, est)
+                            .map(|j| ModeReport::Joint(Box::new(j))),
+                    });
+                    (r, setup_s + t.elapsed().as_secs_f64())
                 })
             })
             .collect();

@@ -276,3 +276,57 @@ fn an_up_gyro_bias_is_not_reduced_by_either_mode() {
     assert!(hs.abs() > 0.5 * drift && hj.abs() > 0.5 * drift, "both drift: {hs} {hj}");
     assert!((hs / hj - 1.0).abs() < 0.15, "alike: {hs} vs {hj}");
 }
+
+#[test]
+fn modes_sharing_one_pass_equal_each_mode_alone() {
+    // The sample scenario with its sensor errors, lever arms and B's clock offset: three modes
+    // in one pass (each table decoded and hashed once) write what each mode writes alone.
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml");
+    let mut s = Scenario::from_toml(&std::fs::read_to_string(p).unwrap()).unwrap();
+    s.duration_s = 90.0;
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("s.mcap");
+    let (w, _) = simulate(&s, std::io::BufWriter::new(std::fs::File::create(&log).unwrap())).unwrap();
+    drop(w);
+    let ds = d.path().join("ds");
+    let r = rinspipe::ingest::run(&[log], &ds, &IngestOptions::default(), &mut |_, _, _| {}).unwrap();
+    assert_eq!(r.exit_code, 0);
+    let cfg = cfg();
+    let joint = JointConfig::default();
+    let alone = d.path().join("alone");
+    std::fs::create_dir_all(&alone).unwrap();
+    for sys in ["a", "b"] {
+        let c = ReplayConfig { system: sys.into(), ..cfg.clone() };
+        replay::run(&ds, &c, &alone.join(format!("nav_single-{sys}.parquet"))).unwrap();
+    }
+    replay::run_joint(&ds, &cfg, &joint, &alone.join("nav_joint.parquet")).unwrap();
+    let shared = d.path().join("shared");
+    std::fs::create_dir_all(&shared).unwrap();
+    let modes: Vec<(String, std::path::PathBuf)> = ["joint", "single-a", "single-b"]
+        .iter()
+        .map(|m| (m.to_string(), shared.join(format!("nav_{m}.parquet"))))
+        .collect();
+    for (r, _) in replay::run_modes(&ds, &cfg, &joint, &modes) {
+        r.unwrap();
+    }
+    for (m, path) in &modes {
+        let (a, b) = (read_table(&alone.join(format!("nav_{m}.parquet"))), read_table(path));
+        assert!(rows(&a) > 80, "{m}");
+        for c in ["lat_deg", "lon_deg", "height_m", "v_east_mps", "v_north_mps", "roll_deg", "pitch_deg", "heading_deg"]
+        {
+            assert_eq!(col_f64(&a, c), col_f64(&b, c), "{m} {c}");
+        }
+        assert_eq!(col_i64(&a, "t_ns"), col_i64(&b, "t_ns"), "{m}");
+        assert_eq!(col_str(&a, "active_system"), col_str(&b, "active_system"), "{m}");
+        assert_eq!(col_u32(&a, "nav_flags"), col_u32(&b, "nav_flags"), "{m}");
+        // Every input named with its sha256, the same as ingest recorded.
+        let prov = rinspipe::dataset::read_provenance(path).unwrap().unwrap();
+        let inputs = prov["inputs"].as_array().unwrap();
+        assert_eq!(inputs.len(), if m == "joint" { 4 } else { 1 }, "{m}");
+        for i in inputs {
+            let file = Path::new(i["path"].as_str().unwrap()).file_name().unwrap().to_str().unwrap().to_string();
+            let recorded = r.outputs.iter().find(|o| o.path.ends_with(&file)).unwrap();
+            assert_eq!(i["sha256"].as_str(), Some(recorded.sha256.as_str()), "{m} {file}");
+        }
+    }
+}

@@ -1,0 +1,465 @@
+//! The input side of a replay: one decoding pass over a dataset's tables, shared by every mode
+//! of the invocation. Each table is decoded on a thread of its own and every batch goes to each
+//! mode that reads the table (a batch's Arrow arrays are reference-counted, so a mode's copy is
+//! a few pointer increments, not the data): three modes decode each IMU table once. The input
+//! tables are hashed once, on one more thread, for the provenance of every mode.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+
+use arrow_array::{Array, Float64Array, Int64Array, UInt32Array};
+use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::ProjectionMask;
+
+use super::ReplayError;
+use crate::dataset;
+
+/// IMU table batch length, rows (at 200 Hz: 328 s).
+pub const IMU_BATCH_ROWS: usize = 1 << 16;
+
+/// Batches queued per mode ahead of its reader. A mode reads all its tables in time order and
+/// every table is read in batches of about the same time span (encoder batches are scaled by the
+/// encoder-to-IMU rate ratio), so a mode is never more than about a batch ahead on one table
+/// and behind on another. A decoder blocked on a full queue therefore always waits for a mode
+/// that is behind on every table and can still make progress: the queues bound memory (a few
+/// batches per mode and table, whatever the log length) and cannot deadlock.
+const QUEUE_BATCHES: usize = 3;
+
+/// One batch of IMU columns (Arrow arrays: no copy out of the decoded pages).
+#[derive(Clone)]
+pub struct ImuBatch {
+    pub t_ns: Int64Array,
+    pub dtheta: [Float64Array; 3],
+    pub dv: [Float64Array; 3],
+    pub flags: UInt32Array,
+}
+
+/// One batch of a turntable table: encoder time and angle.
+#[derive(Clone)]
+pub struct EncoderBatch {
+    pub t_ns: Int64Array,
+    pub angle_rad: Float64Array,
+}
+
+/// Rows of a batch.
+pub trait Rows {
+    fn rows(&self) -> usize;
+}
+
+impl Rows for ImuBatch {
+    fn rows(&self) -> usize {
+        self.t_ns.len()
+    }
+}
+
+impl Rows for EncoderBatch {
+    fn rows(&self) -> usize {
+        self.t_ns.len()
+    }
+}
+
+/// A mode's queue of one table's batches; `Ok(None)` marks the table's end, so a decoder that
+/// vanished without it is an error, never a silently short table.
+pub type BatchRx<B> = Receiver<Result<Option<B>, ReplayError>>;
+
+/// The next batch of a queue, None at the table's end.
+pub fn next_batch<B>(rx: &BatchRx<B>, table: &str) -> Result<Option<B>, ReplayError> {
+    rx.recv().unwrap_or_else(|_| {
+        Err(ReplayError::Input {
+            path: table.to_string(),
+            what: "its decoder ended before the end of the table".into(),
+        })
+    })
+}
+
+/// A batch reader of the named columns of a Parquet table.
+pub fn open_columns(path: &Path, names: &[&str], batch_rows: usize) -> Result<ParquetRecordBatchReader, ReplayError> {
+    let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
+    let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+    let b =
+        ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| bad(format!("not a readable Parquet file: {e}")))?;
+    let schema = b.parquet_schema();
+    let idx: Vec<usize> = names
+        .iter()
+        .map(|n| {
+            (0..schema.num_columns())
+                .find(|&i| schema.column(i).name() == *n)
+                .ok_or_else(|| bad(format!("column {n} missing: not a rinspipe table of this kind")))
+        })
+        .collect::<Result<_, _>>()?;
+    let mask = ProjectionMask::leaves(schema, idx);
+    b.with_projection(mask).with_batch_size(batch_rows).build().map_err(|e| bad(e.to_string()))
+}
+
+/// A column of a batch as its Arrow type, or an error naming the table and column.
+fn column<A: Array + Clone + 'static>(
+    b: &arrow_array::RecordBatch,
+    path: &Path,
+    name: &str,
+    ty: &str,
+) -> Result<A, ReplayError> {
+    b.column_by_name(name).and_then(|c| c.as_any().downcast_ref::<A>().cloned()).ok_or_else(|| ReplayError::Input {
+        path: path.display().to_string(),
+        what: format!("column {name} missing or not {ty}"),
+    })
+}
+
+/// IMU samples of a dataset table, in batches: (t_ns, dθ, dv, qc_flags).
+pub struct ImuReader {
+    path: PathBuf,
+    inner: ParquetRecordBatchReader,
+}
+
+impl ImuReader {
+    pub fn open(path: &Path) -> Result<Self, ReplayError> {
+        let names =
+            ["t_ns", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps", "qc_flags"];
+        Ok(Self { path: path.to_path_buf(), inner: open_columns(path, &names, IMU_BATCH_ROWS)? })
+    }
+
+    pub fn next_batch(&mut self) -> Result<Option<ImuBatch>, ReplayError> {
+        let Some(b) = self.inner.next() else { return Ok(None) };
+        let b = b.map_err(|e| ReplayError::Input { path: self.path.display().to_string(), what: e.to_string() })?;
+        let p = &self.path;
+        let f = |n: &str| column::<Float64Array>(&b, p, n, "float64");
+        Ok(Some(ImuBatch {
+            t_ns: column(&b, p, "t_ns", "int64")?,
+            dtheta: [f("dtheta_x_rad")?, f("dtheta_y_rad")?, f("dtheta_z_rad")?],
+            dv: [f("dv_x_mps")?, f("dv_y_mps")?, f("dv_z_mps")?],
+            flags: column(&b, p, "qc_flags", "uint32")?,
+        }))
+    }
+}
+
+/// Encoder samples of a turntable table, in batches of `batch_rows`.
+pub struct EncoderReader {
+    path: PathBuf,
+    inner: ParquetRecordBatchReader,
+}
+
+impl EncoderReader {
+    pub fn open(path: &Path, batch_rows: usize) -> Result<Self, ReplayError> {
+        Ok(Self { path: path.to_path_buf(), inner: open_columns(path, &["t_ns", "turntable_angle_rad"], batch_rows)? })
+    }
+
+    pub fn next_batch(&mut self) -> Result<Option<EncoderBatch>, ReplayError> {
+        let Some(b) = self.inner.next() else { return Ok(None) };
+        let b = b.map_err(|e| ReplayError::Input { path: self.path.display().to_string(), what: e.to_string() })?;
+        Ok(Some(EncoderBatch {
+            t_ns: column(&b, &self.path, "t_ns", "int64")?,
+            angle_rad: column(&b, &self.path, "turntable_angle_rad", "float64")?,
+        }))
+    }
+}
+
+/// The subscribers of one table.
+struct Fanout<B> {
+    txs: Vec<SyncSender<Result<Option<B>, ReplayError>>>,
+}
+
+impl<B> Default for Fanout<B> {
+    fn default() -> Self {
+        Self { txs: Vec::new() }
+    }
+}
+
+impl<B: Clone + Send + 'static> Fanout<B> {
+    fn subscribe(&mut self) -> BatchRx<B> {
+        let (tx, rx) = sync_channel(QUEUE_BATCHES);
+        self.txs.push(tx);
+        rx
+    }
+
+    /// Decodes `open()`'s batches on a thread of their own and sends each to every subscriber
+    /// still listening (a mode that failed has dropped its queue). A failure to open or decode
+    /// the table goes to every subscriber as its error.
+    fn start<R: Send + 'static>(
+        self,
+        table: PathBuf,
+        open: impl FnOnce() -> Result<R, ReplayError> + Send + 'static,
+        next: impl Fn(&mut R) -> Result<Option<B>, ReplayError> + Send + 'static,
+    ) -> Result<(), ReplayError> {
+        let mut txs = self.txs;
+        if txs.is_empty() {
+            return Ok(());
+        }
+        let name = table.file_stem().and_then(|s| s.to_str()).unwrap_or("table").to_string();
+        let table = table.display().to_string();
+        let spawned = std::thread::Builder::new().name(format!("decode-{name}")).spawn(move || {
+            let fail = |txs: &[SyncSender<_>], e: ReplayError| {
+                let (path, what) = match e {
+                    ReplayError::Input { path, what } => (path, what),
+                    other => (table.clone(), other.to_string()),
+                };
+                for tx in txs {
+                    let _ = tx.send(Err(ReplayError::Input { path: path.clone(), what: what.clone() }));
+                }
+            };
+            let mut rd = match open() {
+                Ok(r) => r,
+                Err(e) => return fail(&txs, e),
+            };
+            loop {
+                match next(&mut rd) {
+                    Ok(Some(b)) => {
+                        txs.retain(|tx| tx.send(Ok(Some(b.clone()))).is_ok());
+                        if txs.is_empty() {
+                            return;
+                        }
+                    }
+                    Ok(None) => {
+                        for tx in &txs {
+                            let _ = tx.send(Ok(None));
+                        }
+                        return;
+                    }
+                    Err(e) => return fail(&txs, e),
+                }
+            }
+        });
+        spawned.map(|_| ()).map_err(|e| ReplayError::Config(format!("starting a decoder thread: {e}")))
+    }
+}
+
+/// sha256 of each input table (file name → hex), or why hashing failed.
+pub type Hashes = Result<BTreeMap<String, String>, String>;
+
+/// What one mode reads: its queues (None for tables it does not read) and the input hashes.
+pub struct ModeInputs {
+    pub imu: [Option<BatchRx<ImuBatch>>; 2],
+    pub encoder: [Option<BatchRx<EncoderBatch>>; 2],
+    hashes: Receiver<Hashes>,
+    got: std::cell::OnceCell<Hashes>,
+}
+
+impl ModeInputs {
+    /// The sha256 of `table` (a file of the dataset), when the hashing thread is done.
+    pub fn sha256(&self, table: &Path) -> Result<String, ReplayError> {
+        let name = table.file_name().and_then(|s| s.to_str()).unwrap_or_default();
+        let bad = |what: String| ReplayError::Input { path: table.display().to_string(), what };
+        let h = self
+            .got
+            .get_or_init(|| self.hashes.recv().unwrap_or_else(|_| Err("the hashing thread ended early".into())));
+        let h = h.as_ref().map_err(|e| bad(format!("hashing: {e}")))?;
+        h.get(name).cloned().ok_or_else(|| bad("not hashed".into()))
+    }
+}
+
+/// Builder of a shared pass: modes subscribe to the tables they read, then `start` decodes each
+/// subscribed table once.
+pub struct Pass {
+    dataset: PathBuf,
+    imu: [Fanout<ImuBatch>; 2],
+    encoder: [Fanout<EncoderBatch>; 2],
+    hashes: Vec<SyncSender<Hashes>>,
+    hash: [bool; 4],
+}
+
+/// IMU, then turntable tables of systems a and b.
+const TABLES: [&str; 4] = ["imu_a.parquet", "imu_b.parquet", "turntable_a.parquet", "turntable_b.parquet"];
+
+impl Pass {
+    pub fn new(dataset: &Path) -> Self {
+        Self {
+            dataset: dataset.to_path_buf(),
+            imu: Default::default(),
+            encoder: Default::default(),
+            hashes: Vec::new(),
+            hash: [false; 4],
+        }
+    }
+
+    /// A mode reading the IMU tables `imu` and turntable tables `encoder` of systems [a, b].
+    pub fn subscribe(&mut self, imu: [bool; 2], encoder: [bool; 2]) -> ModeInputs {
+        let (htx, hrx) = sync_channel(1);
+        self.hashes.push(htx);
+        for k in 0..2 {
+            self.hash[k] |= imu[k];
+            self.hash[2 + k] |= encoder[k];
+        }
+        ModeInputs {
+            imu: [0, 1].map(|k| imu[k].then(|| self.imu[k].subscribe())),
+            encoder: [0, 1].map(|k| encoder[k].then(|| self.encoder[k].subscribe())),
+            hashes: hrx,
+            got: Default::default(),
+        }
+    }
+
+    /// Starts the decoders and the hashing thread.
+    pub fn start(self) -> Result<(), ReplayError> {
+        let meta = super::dataset_meta(&self.dataset).1;
+        let [ia, ib] = self.imu;
+        for (k, fan) in [ia, ib].into_iter().enumerate() {
+            let p = self.dataset.join(TABLES[k]);
+            let q = p.clone();
+            fan.start(p, move || ImuReader::open(&q), ImuReader::next_batch)?;
+        }
+        let [ea, eb] = self.encoder;
+        for (k, fan) in [ea, eb].into_iter().enumerate() {
+            let p = self.dataset.join(TABLES[2 + k]);
+            let q = p.clone();
+            let rows = encoder_batch_rows(&meta, ["a", "b"][k]);
+            fan.start(p, move || EncoderReader::open(&q, rows), EncoderReader::next_batch)?;
+        }
+        let files: Vec<PathBuf> = (0..4).filter(|&i| self.hash[i]).map(|i| self.dataset.join(TABLES[i])).collect();
+        let txs = self.hashes;
+        std::thread::Builder::new()
+            .name("hash-inputs".into())
+            .spawn(move || {
+                let h: Hashes = files
+                    .iter()
+                    .map(|p| {
+                        let name = p.file_name().and_then(|s| s.to_str()).unwrap_or_default().to_string();
+                        dataset::file_sha256(p).map(|x| (name, x.1)).map_err(|e| format!("{}: {e}", p.display()))
+                    })
+                    .collect();
+                for tx in txs {
+                    let _ = tx.send(h.clone());
+                }
+            })
+            .map(|_| ())
+            .map_err(|e| ReplayError::Config(format!("starting the hashing thread: {e}")))
+    }
+}
+
+/// Encoder batch length giving the time span of an IMU batch (rates from the log metadata;
+/// a quarter of the IMU batch, the 50 Hz / 200 Hz of the RINS logs, when not stated).
+fn encoder_batch_rows(meta: &serde_json::Value, sys: &str) -> usize {
+    let rate = |k: &str| meta["log_metadata"][format!("{k}.{sys}")].as_str().and_then(|r| r.parse::<f64>().ok());
+    match (rate("imu_rate_hz"), rate("turntable_rate_hz")) {
+        (Some(i), Some(e)) if i > 0.0 && e > 0.0 => ((IMU_BATCH_ROWS as f64 * e / i).round() as usize).max(256),
+        _ => IMU_BATCH_ROWS / 4,
+    }
+}
+
+/// Row-at-a-time reading of a queue of batches, in place (no copy of the samples).
+pub struct Cursor<B> {
+    rx: BatchRx<B>,
+    table: String,
+    batch: Option<B>,
+    i: usize,
+    done: bool,
+}
+
+impl<B: Rows> Cursor<B> {
+    pub fn new(rx: BatchRx<B>, table: &Path) -> Self {
+        Self { rx, table: table.display().to_string(), batch: None, i: 0, done: false }
+    }
+
+    /// The batch holding the current row and its index; None at the table's end.
+    #[inline]
+    pub fn current(&mut self) -> Result<Option<(&B, usize)>, ReplayError> {
+        while !self.done && self.batch.as_ref().is_none_or(|b| self.i >= b.rows()) {
+            match next_batch(&self.rx, &self.table)? {
+                Some(b) => {
+                    self.batch = Some(b);
+                    self.i = 0;
+                }
+                None => {
+                    self.batch = None;
+                    self.done = true;
+                }
+            }
+        }
+        Ok(self.batch.as_ref().map(|b| (b, self.i)))
+    }
+
+    /// Moves past the current row.
+    #[inline]
+    pub fn advance(&mut self) {
+        self.i += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Arc;
+
+    /// A fan-out over `n` batches of `k` rows counting the decoder's calls.
+    fn counted(n: usize, subscribers: usize) -> (Vec<BatchRx<EncoderBatch>>, Arc<AtomicUsize>) {
+        let mut fan = Fanout::<EncoderBatch>::default();
+        let rxs = (0..subscribers).map(|_| fan.subscribe()).collect();
+        let calls = Arc::new(AtomicUsize::new(0));
+        let c = calls.clone();
+        fan.start(
+            PathBuf::from("turntable_a.parquet"),
+            || Ok(0usize),
+            move |i: &mut usize| {
+                c.fetch_add(1, Ordering::SeqCst);
+                *i += 1;
+                Ok((*i <= n).then(|| EncoderBatch {
+                    t_ns: Int64Array::from_iter_values([*i as i64]),
+                    angle_rad: Float64Array::from_iter_values([*i as f64]),
+                }))
+            },
+        )
+        .unwrap();
+        (rxs, calls)
+    }
+
+    #[test]
+    fn every_subscriber_gets_every_batch_from_one_decode() {
+        let (rxs, calls) = counted(20, 3);
+        // Readers in lock step on their own threads, as the modes are.
+        let got: Vec<Vec<i64>> = std::thread::scope(|sc| {
+            let hs: Vec<_> = rxs
+                .into_iter()
+                .map(|rx| {
+                    sc.spawn(move || {
+                        let mut v = Vec::new();
+                        while let Some(b) = next_batch(&rx, "t").unwrap() {
+                            v.push(b.t_ns.value(0));
+                        }
+                        v
+                    })
+                })
+                .collect();
+            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        let want: Vec<i64> = (1..=20).collect();
+        assert!(got.iter().all(|g| *g == want), "{got:?}");
+        // 20 batches and the end: decoded once for all three.
+        assert_eq!(calls.load(Ordering::SeqCst), 21);
+    }
+
+    #[test]
+    fn a_mode_that_stops_reading_does_not_block_the_others() {
+        let (mut rxs, _) = counted(50, 2);
+        drop(rxs.remove(0));
+        let mut n = 0;
+        while next_batch(&rxs[0], "t").unwrap().is_some() {
+            n += 1;
+        }
+        assert_eq!(n, 50);
+    }
+
+    #[test]
+    fn a_missing_table_is_each_subscribers_error_and_a_lost_decoder_is_not_an_end() {
+        let mut fan = Fanout::<ImuBatch>::default();
+        let (a, b) = (fan.subscribe(), fan.subscribe());
+        let p = PathBuf::from("/nonexistent/imu_b.parquet");
+        let q = p.clone();
+        fan.start(p, move || ImuReader::open(&q), ImuReader::next_batch).unwrap();
+        for rx in [a, b] {
+            let e = next_batch(&rx, "imu_b").err().expect("an error").to_string();
+            assert!(e.contains("/nonexistent/imu_b.parquet"), "{e}");
+        }
+        // A queue whose sender is gone without the end marker.
+        let (tx, rx) = sync_channel::<Result<Option<ImuBatch>, ReplayError>>(1);
+        drop(tx);
+        let e = next_batch(&rx, "imu_a.parquet").err().expect("an error").to_string();
+        assert!(e.contains("imu_a.parquet") && e.contains("ended before the end"), "{e}");
+    }
+
+    #[test]
+    fn encoder_batches_span_the_imu_batches_time() {
+        let meta = serde_json::json!({"log_metadata": {"imu_rate_hz.a": "200", "turntable_rate_hz.a": "50"}});
+        assert_eq!(encoder_batch_rows(&meta, "a"), IMU_BATCH_ROWS / 4);
+        let meta = serde_json::json!({"log_metadata": {"imu_rate_hz.b": "100", "turntable_rate_hz.b": "100"}});
+        assert_eq!(encoder_batch_rows(&meta, "b"), IMU_BATCH_ROWS);
+        assert_eq!(encoder_batch_rows(&serde_json::Value::Null, "a"), IMU_BATCH_ROWS / 4);
+    }
+}
