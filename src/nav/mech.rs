@@ -145,7 +145,8 @@ impl Mechanizer {
             return Err(MechError::NonFinite { t_ns });
         }
         let t = dt_ns as f64 * 1e-9;
-        self.step_dt(t, dtheta, dv);
+        let mid = self.midpoint(t);
+        self.step_dt(t, mid, dtheta, dv);
         self.pva.t_ns = t_ns;
         Ok(())
     }
@@ -183,9 +184,10 @@ impl Mechanizer {
         Mid { e, zeta, pth, pdv, c, dv_g }
     }
 
+    /// The step over `t` s with this state's midpoint quantities `mid`.
     #[inline]
-    fn step_dt(&mut self, t: f64, dth: [f64; 3], dv: [f64; 3]) {
-        let Mid { e, zeta, pth, pdv, c, dv_g } = self.midpoint(t);
+    fn step_dt(&mut self, t: f64, mid: Mid, dth: [f64; 3], dv: [f64; 3]) {
+        let Mid { e, zeta, pth, pdv, c, dv_g } = mid;
         let p = &mut self.pva;
         let v = [p.v_n.x, p.v_n.y, p.v_n.z];
 
@@ -255,8 +257,12 @@ impl Mechanizer {
         if dt_ns <= 0 {
             return Err(MechError::Backwards { t_ns, prev_ns: self.pva.t_ns });
         }
+        if dt_ns > self.cfg.max_dt_ns {
+            return Err(MechError::Gap { t_ns, dt_ns, limit_ns: self.cfg.max_dt_ns });
+        }
         let t = dt_ns as f64 * 1e-9;
-        let Mid { zeta, pth, pdv, c, dv_g, .. } = self.midpoint(t);
+        let mid = self.midpoint(t);
+        let Mid { zeta, pth, pdv, c, dv_g, .. } = mid;
         let p = &self.pva;
         // Attitude: q_k = q(−ζ) q_{k−1} q(φ) ⇒ q(φ) = q_{k−1}⁻¹ q(ζ) q_k; φ = (I + c[pθ×]) dθ.
         let q_nn_inv = rv2q(&Vector3::new(zeta[0], zeta[1], zeta[2]));
@@ -271,7 +277,12 @@ impl Mechanizer {
         let rhs = dvb - Vector3::from(pdv).cross(&dth) * c;
         let dv = solve_i_plus_skew(&(dth * 0.5 + pth_v * c), &rhs);
         let (dth_a, dv_a) = ([dth.x, dth.y, dth.z], [dv.x, dv.y, dv.z]);
-        self.step(t_ns, dth_a, dv_a)?;
+        if !(dth_a.iter().chain(&dv_a).all(|x| x.is_finite())) {
+            return Err(MechError::NonFinite { t_ns });
+        }
+        // The forward step with the same midpoint quantities (`step` would compute them again).
+        self.step_dt(t, mid, dth_a, dv_a);
+        self.pva.t_ns = t_ns;
         Ok((dth_a, dv_a))
     }
 }
@@ -283,6 +294,7 @@ fn solve_i_plus_skew(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector3<f64> {
 }
 
 /// See `Mechanizer::midpoint`.
+#[derive(Clone, Copy)]
 struct Mid {
     e: EarthAt,
     zeta: [f64; 3],

@@ -89,6 +89,14 @@ impl MotionSpec {
         (psi.to_radians(), kn * NMILE_M / 3600.0)
     }
 
+    /// Constant attitude and velocity: no sway and no later legs (a static or moored base, or
+    /// a straight course at constant speed). Generators then evaluate the motion once.
+    pub fn is_steady(&self) -> bool {
+        let s = &self.sway;
+        self.legs.is_empty()
+            && [s.roll, s.pitch, s.yaw, s.heave].iter().all(|w| w.amplitude == 0.0 || w.period_s <= 0.0)
+    }
+
     /// Attitude (`nav_from_body`) and ENU velocity of the ship reference point at `t` s.
     pub fn at(&self, t: f64) -> (UnitQuaternion<f64>, Vector3<f64>) {
         let (r, _) = self.sway.roll.at(t);
@@ -104,6 +112,18 @@ impl MotionSpec {
     /// v + C_nb (ω_nb × r), with ω_nb from the Euler-angle rates (ZYX, in FRD, swapped to RFU).
     pub fn velocity_of(&self, t: f64, lever_b: &Vector3<f64>) -> Vector3<f64> {
         let (q, v) = self.at(t);
+        self.velocity_with(t, &q, &v, lever_b)
+    }
+
+    /// `velocity_of` with the reference point's attitude and velocity at `t` (from `at`) given.
+    pub fn velocity_with(
+        &self,
+        t: f64,
+        q: &UnitQuaternion<f64>,
+        v: &Vector3<f64>,
+        lever_b: &Vector3<f64>,
+    ) -> Vector3<f64> {
+        let v = *v;
         if lever_b.norm_squared() == 0.0 {
             return v;
         }
@@ -146,6 +166,18 @@ mod tests {
             let fd = m.at(t).1 + (qb * r - qa * r) / (2.0 * h);
             assert!((m.velocity_of(t, &r) - fd).norm() < 1e-7, "t {t}: {} vs {fd}", m.velocity_of(t, &r));
         }
+    }
+
+    #[test]
+    fn only_a_motion_without_sway_and_legs_is_steady() {
+        let mut m = MotionSpec { speed_kn: 12.0, heading_deg: 30.0, ..Default::default() };
+        assert!(m.is_steady());
+        assert_eq!(m.at(0.0), m.at(3.7e4));
+        m.sway.heave = Wave { amplitude: 0.5, period_s: 8.0, phase_deg: 0.0 };
+        assert!(!m.is_steady());
+        m.sway.heave.amplitude = 0.0;
+        m.legs.push(Leg { start_s: 10.0, speed_kn: 12.0, heading_deg: 90.0 });
+        assert!(!m.is_steady());
     }
 
     #[test]

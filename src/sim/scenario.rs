@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use super::errors::{ImuErrorModel, ImuErrors, Rng};
 use super::motion::MotionSpec;
 use super::schedule::{Schedule, ScheduleSpec};
-use super::truth::{ImuTruth, TruthStart};
+use super::truth::{ImuTruth, PointTruth, TruthStart};
 use crate::log::mcap_write::{LogCompression, LogWriter, LogWriterOptions};
 use crate::log::{Stream, System};
 use crate::nav::attitude::euler_of_q;
@@ -28,6 +28,8 @@ pub enum SimError {
     Mcap(#[from] mcap::McapError),
     #[error("mechanization: {0}")]
     Mech(#[from] crate::nav::mech::MechError),
+    #[error("the log writer stopped")]
+    WriterStopped,
 }
 
 /// One system of the scenario.
@@ -215,7 +217,10 @@ struct SysGen {
     next_tt: i64,
     dt_ns: i64,
     tt_dt_ns: i64,
+    /// IMU samples written, dropped (dropout windows), written twice.
     written: u64,
+    dropped: u64,
+    duplicated: u64,
 }
 
 impl SysGen {
@@ -235,22 +240,103 @@ pub struct SimReport {
     pub duplicated: BTreeMap<String, u64>,
 }
 
-/// Writes the scenario's log; returns what was written.
-pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), SimError> {
+/// One message of the log, as the generator emits it for the writer thread.
+enum Msg {
+    Imu(System, u64, ImuIncrement),
+    Table(System, u64, TurntableAngle),
+    Nav(Stream, u64, NavState),
+}
+
+/// Messages per batch handed to the writer thread, and batches in flight.
+const MSG_BATCH: usize = 8192;
+const BATCHES_IN_FLIGHT: usize = 16;
+
+/// The generator's end of the writer thread: messages in log order, in batches.
+struct Emitter {
+    batch: Vec<Msg>,
+    tx: std::sync::mpsc::SyncSender<Vec<Msg>>,
+}
+
+impl Emitter {
+    #[inline]
+    fn push(&mut self, m: Msg) -> Result<(), SimError> {
+        self.batch.push(m);
+        if self.batch.len() >= MSG_BATCH {
+            self.send()?;
+        }
+        Ok(())
+    }
+
+    fn send(&mut self) -> Result<(), SimError> {
+        let b = std::mem::replace(&mut self.batch, Vec::with_capacity(MSG_BATCH));
+        // A writer that has stopped has its own error, which the caller reports.
+        self.tx.send(b).map_err(|_| SimError::WriterStopped)
+    }
+}
+
+/// The writer thread: CDR encoding, MCAP records and chunk compression, beside the generator.
+fn write_all<W: Write + Seek>(mut lw: LogWriter<W>, rx: std::sync::mpsc::Receiver<Vec<Msg>>) -> Result<W, SimError> {
+    for batch in rx {
+        for m in &batch {
+            match m {
+                Msg::Imu(sys, log_time, m) => lw.write(Stream::Imu(*sys), *log_time, m)?,
+                Msg::Table(sys, log_time, m) => lw.write(Stream::Turntable(*sys), *log_time, m)?,
+                Msg::Nav(stream, log_time, m) => lw.write(*stream, *log_time, m)?,
+            }
+        }
+    }
+    Ok(lw.finish()?)
+}
+
+/// Writes the scenario's log; returns what was written. The generator runs on the calling
+/// thread and hands its messages, in log order, to a writer thread (so the log is the same
+/// bytes whatever the timing).
+pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimReport), SimError> {
     s.validate()?;
-    let earth = EarthModel::named(s.gravity);
     let compression = match s.compression.as_str() {
         "lz4" => LogCompression::Lz4,
         "none" => LogCompression::None,
         _ => LogCompression::Zstd,
     };
-    // zstd level 1: noisy sensor floats hardly compress better at higher levels.
-    // One zstd worker: compression runs beside the generator (measured below in BENCHMARKS.md);
-    // 4 MiB chunks give the worker jobs to overlap with.
-    let opts =
-        LogWriterOptions { compression, level: 1, compression_threads: 1, chunk_size: 4 << 20, ..Default::default() };
+    // zstd level 1: noisy sensor floats hardly compress better at higher levels. Compression
+    // runs on the writer thread, in the chunk's stream (no zstd worker: its locking per write
+    // cost more than it overlapped, BENCHMARKS.md).
+    let opts = LogWriterOptions { compression, level: 1, chunk_size: 4 << 20, ..Default::default() };
     let mut lw = LogWriter::new(w, &opts)?;
     lw.write_log_metadata(&metadata(s))?;
+    for k in s.systems.keys() {
+        let sys = System::parse(k).ok_or_else(|| SimError::Scenario(format!("system {k}")))?;
+        lw.declare(Stream::Imu(sys))?;
+        lw.declare(Stream::Turntable(sys))?;
+    }
+    if s.reference_rate_hz > 0.0 {
+        lw.declare(Stream::Reference)?;
+    }
+    if s.truth_rate_hz > 0.0 {
+        lw.declare(Stream::Truth)?;
+    }
+    let (tx, rx) = std::sync::mpsc::sync_channel(BATCHES_IN_FLIGHT);
+    std::thread::scope(|sc| {
+        let writer = std::thread::Builder::new()
+            .name("write-log".into())
+            .spawn_scoped(sc, move || write_all(lw, rx))
+            .map_err(|e| SimError::Scenario(format!("starting the writer thread: {e}")))?;
+        let mut em = Emitter { batch: Vec::with_capacity(MSG_BATCH), tx };
+        let generated = generate(s, &mut em).and_then(|r| em.send().map(|_| r));
+        drop(em);
+        let written = writer.join().map_err(|_| SimError::Scenario("the writer thread panicked".into()))?;
+        match (generated, written) {
+            // The writer's own error explains a generator stopped by it.
+            (Err(SimError::WriterStopped), Err(e)) | (Ok(_), Err(e)) => Err(e),
+            (Err(e), _) => Err(e),
+            (Ok(r), Ok(w)) => Ok((w, r)),
+        }
+    })
+}
+
+/// The generator: every message of the scenario, in log order, to `em`.
+fn generate(s: &Scenario, em: &mut Emitter) -> Result<SimReport, SimError> {
+    let earth = EarthModel::named(s.gravity);
     let (lat, lon) = (s.lat_deg.to_radians(), s.lon_deg.to_radians());
     let t0 = s.t0_ns;
     let dt_ns = (1e9 / s.imu_rate_hz).round() as i64;
@@ -266,8 +352,6 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
             * UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]));
         let truth = ImuTruth::new(&start, s.motion.clone(), Vector3::from(sp.lever_arm_m), mount, Some(sched));
         let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1);
-        lw.declare(Stream::Imu(sys))?;
-        lw.declare(Stream::Turntable(sys))?;
         gens.push(SysGen {
             sys,
             spec: sp.clone(),
@@ -279,17 +363,13 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
             dt_ns,
             tt_dt_ns,
             written: 0,
+            dropped: 0,
+            duplicated: 0,
         });
     }
-    let mut reference = ImuTruth::new(&start, s.motion.clone(), Vector3::zeros(), UnitQuaternion::identity(), None);
+    let mut reference = PointTruth::new(&start, s.motion.clone());
     let ref_dt = if s.reference_rate_hz > 0.0 { (1e9 / s.reference_rate_hz).round() as i64 } else { i64::MAX };
     let truth_dt = if s.truth_rate_hz > 0.0 { (1e9 / s.truth_rate_hz).round() as i64 } else { i64::MAX };
-    if s.reference_rate_hz > 0.0 {
-        lw.declare(Stream::Reference)?;
-    }
-    if s.truth_rate_hz > 0.0 {
-        lw.declare(Stream::Truth)?;
-    }
     if ref_dt != i64::MAX && ref_dt % dt_ns != 0 || truth_dt != i64::MAX && truth_dt % dt_ns != 0 {
         return Err(SimError::Scenario(
             "reference and truth intervals must be whole multiples of the IMU interval".into(),
@@ -298,7 +378,7 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
     let mut ref_rng = Rng::new(s.seed ^ 0x9e37_79b9);
     let end = (s.duration_s * 1e9).round() as i64;
     let mut report = SimReport::default();
-    let write_nav = |lw: &mut LogWriter<W>,
+    let write_nav = |em: &mut Emitter,
                      t_rel: i64,
                      p: &crate::nav::mech::Pva,
                      stream: Stream,
@@ -333,18 +413,17 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
             quality,
             status: nav_status::VELOCITY_VALID | nav_status::ATTITUDE_VALID | nav_status::STD_VALID,
         };
-        lw.write(stream, (t0 + t_rel) as u64 + 20_000_000, &m)?;
-        Ok(())
+        em.push(Msg::Nav(stream, (t0 + t_rel) as u64 + 20_000_000, m))
     };
     // Fixes at t0, then the reference point's own truth steps at the IMU rate so its fixes
     // at every multiple of their interval are exact.
     let p0 = *reference.pva();
     if ref_dt != i64::MAX {
-        write_nav(&mut lw, 0, &p0, Stream::Reference, 0, Some(&mut ref_rng))?;
+        write_nav(em, 0, &p0, Stream::Reference, 0, Some(&mut ref_rng))?;
         report.messages += 1;
     }
     if truth_dt != i64::MAX {
-        write_nav(&mut lw, 0, &p0, Stream::Truth, 0, None)?;
+        write_nav(em, 0, &p0, Stream::Truth, 0, None)?;
         report.messages += 1;
     }
     let mut ref_k = 0i64;
@@ -372,18 +451,11 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
                 reference.next(t0 + ref_next, t0)?;
                 let p = *reference.pva();
                 if ref_next % ref_dt == 0 {
-                    write_nav(
-                        &mut lw,
-                        ref_next,
-                        &p,
-                        Stream::Reference,
-                        (ref_next / ref_dt) as u64,
-                        Some(&mut ref_rng),
-                    )?;
+                    write_nav(em, ref_next, &p, Stream::Reference, (ref_next / ref_dt) as u64, Some(&mut ref_rng))?;
                     report.messages += 1;
                 }
                 if ref_next % truth_dt == 0 {
-                    write_nav(&mut lw, ref_next, &p, Stream::Truth, (ref_next / truth_dt) as u64, None)?;
+                    write_nav(em, ref_next, &p, Stream::Truth, (ref_next / truth_dt) as u64, None)?;
                     report.messages += 1;
                 }
             }
@@ -394,9 +466,8 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
                 let dt = g.dt_ns as f64 * 1e-9;
                 let (mth, mdv, gs, as_) = g.errors.apply(dth, dv, dt);
                 let t_s = t_next as f64 * 1e-9;
-                let letter = g.sys.letter().to_string();
                 if g.spec.dropouts.iter().any(|w| t_s >= w[0] && t_s < w[0] + w[1]) {
-                    *report.dropped.entry(letter).or_default() += 1;
+                    g.dropped += 1;
                     continue;
                 }
                 let status =
@@ -409,14 +480,14 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
                     status,
                 };
                 let log_time = (t0 + t_next) as u64 + 300_000;
-                lw.write(Stream::Imu(g.sys), log_time, &m)?;
+                em.push(Msg::Imu(g.sys, log_time, m))?;
                 g.written += 1;
                 report.messages += 1;
-                *report.imu_samples.entry(letter.clone()).or_default() += 1;
+
                 if g.spec.duplicate_every > 0 && g.written % g.spec.duplicate_every == 0 {
-                    lw.write(Stream::Imu(g.sys), log_time, &m)?;
+                    em.push(Msg::Imu(g.sys, log_time, m))?;
                     report.messages += 1;
-                    *report.duplicated.entry(letter).or_default() += 1;
+                    g.duplicated += 1;
                 }
             }
             Some((i, _)) => {
@@ -436,10 +507,20 @@ pub fn simulate<W: Write + Seek>(s: &Scenario, w: W) -> Result<(W, SimReport), S
                     commanded_angle_rad: f64::NAN,
                     status,
                 };
-                lw.write(Stream::Turntable(g.sys), (t0 + t_next) as u64 + 300_000, &m)?;
+                em.push(Msg::Table(g.sys, (t0 + t_next) as u64 + 300_000, m))?;
                 report.messages += 1;
             }
         }
     }
-    Ok((lw.finish()?, report))
+    for g in &gens {
+        let letter = g.sys.letter().to_string();
+        report.imu_samples.insert(letter.clone(), g.written);
+        if g.dropped > 0 {
+            report.dropped.insert(letter.clone(), g.dropped);
+        }
+        if g.duplicated > 0 {
+            report.duplicated.insert(letter, g.duplicated);
+        }
+    }
+    Ok(report)
 }

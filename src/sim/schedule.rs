@@ -112,8 +112,19 @@ pub fn trapezoid(angle: f64, rate: f64, acc: f64, t: f64) -> (f64, f64, f64) {
 #[derive(Debug, Clone)]
 pub struct Schedule {
     spec: ScheduleSpec,
-    moves: Vec<(f64, f64)>,
+    moves: Vec<Move>,
     cycle_s: f64,
+}
+
+/// One move of a cycle with what evaluating it needs precomputed (the simulator evaluates the
+/// schedule at every IMU sample).
+#[derive(Debug, Clone, Copy)]
+struct Move {
+    start_s: f64,
+    angle: f64,
+    duration_s: f64,
+    /// Table angle after the move (the cycle's start angle plus this and the earlier moves).
+    after: f64,
 }
 
 impl Schedule {
@@ -161,6 +172,14 @@ impl Schedule {
                 t
             }
         };
+        let mut angle = spec.start_deg.to_radians();
+        let moves = moves
+            .into_iter()
+            .map(|(start_s, a): (f64, f64)| {
+                angle += a;
+                Move { start_s, angle: a, duration_s: trapezoid(a, rate, acc, 0.0).2, after: angle }
+            })
+            .collect();
         Ok(Self { spec: spec.clone(), moves, cycle_s })
     }
 
@@ -188,15 +207,15 @@ impl Schedule {
                 let k = (t / self.cycle_s).floor();
                 let tc = t - k * self.cycle_s;
                 let mut angle = a0;
-                for &(start, a) in &self.moves {
-                    if tc < start {
+                for m in &self.moves {
+                    if tc < m.start_s {
                         break;
                     }
-                    let (p, v, d) = trapezoid(a, rate, acc, tc - start);
-                    if tc - start < d {
+                    if tc - m.start_s < m.duration_s {
+                        let (p, v, _) = trapezoid(m.angle, rate, acc, tc - m.start_s);
                         return (angle + p, v, true);
                     }
-                    angle += a;
+                    angle = m.after;
                 }
                 (angle, 0.0, false)
             }

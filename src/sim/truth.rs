@@ -28,6 +28,8 @@ pub struct ImuTruth {
     /// body ← turntable base (small mounting rotation).
     mount: UnitQuaternion<f64>,
     schedule: Option<Schedule>,
+    /// The ship's attitude and velocity when the motion is steady (evaluated once).
+    steady: Option<(UnitQuaternion<f64>, Vector3<f64>)>,
     /// True time of the generator's state, s.
     mech: Mechanizer,
 }
@@ -44,11 +46,13 @@ impl ImuTruth {
     ) -> Self {
         let TruthStart { earth, lat, lon, h, t0_ns } = *start;
         let v0 = motion.velocity_of(0.0, &lever_b);
+        let steady = motion.is_steady().then(|| motion.at(0.0));
         let mut me = Self {
             motion,
             lever_b,
             mount,
             schedule,
+            steady,
             mech: Mechanizer::new(
                 MechConfig { earth, vertical: Vertical::Free, max_dt_ns: i64::MAX, ..Default::default() },
                 Pva { t_ns: t0_ns, lat, lon, h, v_n: Vector3::zeros(), q_nb: UnitQuaternion::identity() },
@@ -70,7 +74,11 @@ impl ImuTruth {
 
     /// `nav_from_imu` at true time `t` s.
     pub fn attitude(&self, t: f64) -> UnitQuaternion<f64> {
-        let (q, _) = self.motion.at(t);
+        self.attitude_with(t, &self.motion.at(t).0)
+    }
+
+    /// `nav_from_imu` at `t` s given the ship's attitude `q` (`nav_from_body`) there.
+    fn attitude_with(&self, t: f64, q: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
         let theta = self.schedule.as_ref().map(|s| s.at(t).0).unwrap_or(0.0);
         q * self.mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta)
     }
@@ -88,9 +96,73 @@ impl ImuTruth {
     /// Exact increments over (previous epoch, `t_ns`] (`t_ns` on the true time line of `t0_ns`).
     pub fn next(&mut self, t_ns: i64, t0_ns: i64) -> Result<([f64; 3], [f64; 3]), MechError> {
         let t = (t_ns - t0_ns) as f64 * 1e-9;
-        let q = self.attitude(t);
-        let v = self.motion.velocity_of(t, &self.lever_b);
+        let (q, v) = match self.steady {
+            // No body rate: the lever arm adds no velocity.
+            Some((q_ship, v_ship)) => (self.attitude_with(t, &q_ship), v_ship),
+            None => {
+                let (q_ship, v_ship) = self.motion.at(t);
+                (self.attitude_with(t, &q_ship), self.motion.velocity_with(t, &q_ship, &v_ship, &self.lever_b))
+            }
+        };
         self.mech.inverse_step(t_ns, &q, &v)
+    }
+}
+
+/// The truth of the ship reference point: attitude and velocity analytic, position integrated
+/// from the velocity exactly as the mechanization integrates it (trapezoidal velocity, radii at
+/// the midpoint extrapolated with the last acceleration), so it is the position an IMU at the
+/// reference point navigates to with exact increments — without the inverse mechanization of
+/// an IMU's attitude and increments, which the reference fixes do not need.
+pub struct PointTruth {
+    motion: MotionSpec,
+    steady: bool,
+    earth: EarthModel,
+    pva: Pva,
+    acc_n: Vector3<f64>,
+    inv_rm_h: f64,
+}
+
+impl PointTruth {
+    pub fn new(start: &TruthStart, motion: MotionSpec) -> Self {
+        let TruthStart { earth, lat, lon, h, t0_ns } = *start;
+        let (q_nb, v_n) = motion.at(0.0);
+        let inv_rm_h = earth.at(lat, h, &[0.0; 3]).inv_rm_h;
+        let steady = motion.is_steady();
+        Self {
+            motion,
+            steady,
+            earth,
+            pva: Pva { t_ns: t0_ns, lat, lon, h, v_n, q_nb },
+            acc_n: Vector3::zeros(),
+            inv_rm_h,
+        }
+    }
+
+    pub fn pva(&self) -> &Pva {
+        &self.pva
+    }
+
+    /// The state at `t_ns` (after the previous one, on the true time line of `t0_ns`).
+    pub fn next(&mut self, t_ns: i64, t0_ns: i64) -> Result<(), MechError> {
+        let p = &mut self.pva;
+        if t_ns <= p.t_ns {
+            return Err(MechError::Backwards { t_ns, prev_ns: p.t_ns });
+        }
+        let dt = (t_ns - p.t_ns) as f64 * 1e-9;
+        let (q, v) = if self.steady { (p.q_nb, p.v_n) } else { self.motion.at((t_ns - t0_ns) as f64 * 1e-9) };
+        let v_mid = p.v_n + self.acc_n * (0.5 * dt);
+        let lat_mid = p.lat + 0.5 * dt * v_mid.y * self.inv_rm_h;
+        let h_mid = p.h + 0.5 * dt * v_mid.z;
+        let e = self.earth.at(lat_mid, h_mid, &[v_mid.x, v_mid.y, v_mid.z]);
+        p.lat += 0.5 * dt * (p.v_n.y + v.y) * e.inv_rm_h;
+        p.lon += 0.5 * dt * (p.v_n.x + v.x) * e.inv_rn_h * e.inv_cos_lat;
+        p.h += 0.5 * dt * (p.v_n.z + v.z);
+        self.acc_n = (v - p.v_n) / dt;
+        self.inv_rm_h = e.inv_rm_h;
+        p.v_n = v;
+        p.q_nb = q;
+        p.t_ns = t_ns;
+        Ok(())
     }
 }
 
@@ -170,6 +242,33 @@ mod tests {
         let (h, a) = perfect_replay(72.0 * 3600.0, Vector3::new(2.0, -3.0, 0.5), 1);
         eprintln!("72 h sailing: max horizontal {h:.3e} m, max attitude {a:.3e}″");
         assert!(h < 5.0 && a < 1.0, "{h} m {a}″");
+    }
+
+    #[test]
+    fn the_reference_points_truth_is_an_imus_at_that_point() {
+        // The position-only truth of the reference point against the inverse mechanization of
+        // an IMU there (no lever arm, no turntable): the same trajectory to rounding.
+        let earth = EarthModel::default();
+        let start = TruthStart { earth, lat: 30f64.to_radians(), lon: 114f64.to_radians(), h: 0.0, t0_ns: 0 };
+        let mut motion = sailing();
+        motion.legs.push(crate::sim::motion::Leg { start_s: 60.0, speed_kn: 14.0, heading_deg: 100.0 });
+        let mut imu = ImuTruth::new(&start, motion.clone(), Vector3::zeros(), UnitQuaternion::identity(), None);
+        let mut point = PointTruth::new(&start, motion);
+        let (mut max_pos, mut max_att) = (0.0f64, 0.0f64);
+        for k in 1..=(600 * 200) {
+            let t = k * 5_000_000;
+            imu.next(t, 0).unwrap();
+            point.next(t, 0).unwrap();
+            let (a, b) = (imu.pva(), point.pva());
+            let e = earth.at(a.lat, 0.0, &[0.0; 3]);
+            let d = ((a.lat - b.lat) * e.rm_h).hypot((a.lon - b.lon) * e.rn_h * e.cos_lat).max((a.h - b.h).abs());
+            max_pos = max_pos.max(d);
+            max_att = max_att.max(a.q_nb.angle_to(&b.q_nb));
+            assert!((a.v_n - b.v_n).norm() < 1e-9, "{k}");
+        }
+        assert!(max_pos < 1e-6, "{max_pos} m");
+        assert!(max_att < 1e-9, "{max_att} rad");
+        assert!(point.next(600 * 200 * 5_000_000, 0).is_err(), "time must advance");
     }
 
     #[test]
