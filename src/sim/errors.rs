@@ -41,7 +41,7 @@ pub struct ImuErrors {
     pub accel: TriadErrors,
 }
 
-/// A seeded generator: xoshiro256** (Blackman & Vigna 2018), Gaussian by Box–Muller.
+/// A seeded generator: xoshiro256** (Blackman & Vigna 2018), Gaussian by the polar method.
 #[derive(Debug, Clone)]
 pub struct Rng {
     s: [u64; 4],
@@ -79,15 +79,22 @@ impl Rng {
         ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
     }
 
+    /// A standard normal deviate: Marsaglia's polar method (Marsaglia & Bray 1964), two per
+    /// accepted pair, without the sine and cosine of Box–Muller (the simulator draws six per
+    /// IMU sample).
     pub fn gauss(&mut self) -> f64 {
         if let Some(z) = self.spare.take() {
             return z;
         }
-        let (u1, u2) = (self.uniform(), self.uniform());
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-        self.spare = Some(r * s);
-        r * c
+        loop {
+            let (u, v) = (2.0 * self.uniform() - 1.0, 2.0 * self.uniform() - 1.0);
+            let s = u * u + v * v;
+            if s < 1.0 && s > 0.0 {
+                let f = (-2.0 * s.ln() / s).sqrt();
+                self.spare = Some(v * f);
+                return u * f;
+            }
+        }
     }
 }
 

@@ -298,10 +298,10 @@ pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimRep
         "none" => LogCompression::None,
         _ => LogCompression::Zstd,
     };
-    // zstd level 1: noisy sensor floats hardly compress better at higher levels. Compression
-    // runs on the writer thread, in the chunk's stream (no zstd worker: its locking per write
-    // cost more than it overlapped, BENCHMARKS.md).
-    let opts = LogWriterOptions { compression, level: 1, chunk_size: 4 << 20, ..Default::default() };
+    // zstd level −1, the first "fast" level: noisy sensor floats hardly compress better at
+    // higher levels (measured in BENCHMARKS.md). Each 4 MiB chunk is compressed in one call on
+    // the writer thread.
+    let opts = LogWriterOptions { compression, level: -1, chunk_size: 4 << 20, ..Default::default() };
     let mut lw = LogWriter::new(w, &opts)?;
     lw.write_log_metadata(&metadata(s))?;
     for k in s.systems.keys() {
