@@ -150,7 +150,13 @@ pub struct Cumulative {
     /// (t_ns, Σdθ, Σdv) at sample times, oldest first; a short window is kept.
     pts: std::collections::VecDeque<(i64, [f64; 3], [f64; 3])>,
     sum: ([f64; 3], [f64; 3]),
+    /// The last interval end evaluated: the next interval starts there (one interpolation per
+    /// grid epoch instead of two, and the same bits: the bracketing samples are still kept).
+    last_end: Option<(i64, Sums)>,
 }
+
+/// Cumulative (Σdθ, Σdv) at one time.
+type Sums = ([f64; 3], [f64; 3]);
 
 impl Cumulative {
     /// Adds a sample covering (previous t, t].
@@ -205,8 +211,13 @@ impl Cumulative {
     }
 
     /// Increments over (t1, t2], or `None` when the samples do not cover it yet.
-    pub fn between(&self, t1: i64, t2: i64) -> Option<([f64; 3], [f64; 3])> {
-        let (a, b) = (self.at(t1)?, self.at(t2)?);
+    pub fn between(&mut self, t1: i64, t2: i64) -> Option<([f64; 3], [f64; 3])> {
+        let a = match self.last_end {
+            Some((t, v)) if t == t1 => v,
+            _ => self.at(t1)?,
+        };
+        let b = self.at(t2)?;
+        self.last_end = Some((t2, b));
         Some(([b.0[0] - a.0[0], b.0[1] - a.0[1], b.0[2] - a.0[2]], [b.1[0] - a.1[0], b.1[1] - a.1[1], b.1[2] - a.1[2]]))
     }
 }

@@ -162,6 +162,10 @@ impl Feed {
     }
 }
 
+/// Released body-frame steps per batch handed to the mechanization thread, and batches queued.
+const STEP_BATCH: usize = 4096;
+const STEP_BATCHES_IN_FLIGHT: usize = 4;
+
 /// Mechanizes the released steps; at output epochs writes a row naming the system of the last
 /// step and the flags of every step since the previous row.
 fn step_out(
@@ -433,11 +437,9 @@ pub(super) fn run_with(
     let mean_arm = [0, 1, 2].map(|k| 0.5 * (arms[0][k] + arms[1][k]));
     let half = lever_half(joint, &meta);
     let mut lever = LeverArm::new(&[arms[0], arms[1], mean_arm], half);
-    let mut ready = Vec::new();
     let mech = cfg.mech();
     let mut feed = Feed::new(dataset, &mut inputs, joint, t0, clock_offset, mech.max_dt_ns)?;
     let mut epochs = OutputClock::new(&cfg.output);
-    let mut at_epoch = |t: i64| epochs.due(t);
     let mut sink = NavSink::create(out, time_scale, "a")?;
     let q0 = q_of_euler(init.roll_deg.to_radians(), init.pitch_deg.to_radians(), init.heading_deg.to_radians());
     let pva = Pva {
@@ -449,73 +451,103 @@ pub(super) fn run_with(
         q_nb: q0,
     };
     let mut m = Mechanizer::new(mech, pva);
-    if at_epoch(t0) {
+    if epochs.due(t0) {
         sink.push(NavRow::of(&m.pva))?;
     }
     let mut active = 0usize;
-    let mut since_output = 0u32;
     let (mut from, mut fallbacks, mut averaged) = ([0u64; 2], 0u64, 0u64);
     let mut handovers = Vec::new();
     let names = ["a", "b"];
-    while let Some(e) = feed.next()? {
-        let GridEpoch { t, tp, a: (dth_a, dv_a), b: inc_b, still: st, still_for, angle } = e;
-        let mut row_flags = 0u32;
-        let (next, fallback) = choose(active, st, still_for);
-        if next != active {
-            handovers.push(Handover {
-                t_ns: t,
-                from: names[active],
-                to: names[next],
-                angle_from_rad: angle[active],
-                angle_to_rad: angle[next],
-                fallback,
-            });
-            active = next;
-        }
-        fallbacks += fallback as u64;
-        let (dth, dv) = if active == 0 {
-            (dth_a, dv_a)
-        } else {
-            match inc_b {
-                Some(x) => x,
-                None => {
-                    // B does not cover this interval (its first sample, a gap): use A.
-                    active = 0;
-                    row_flags |= NAV_FLAG_B_MISSING;
+    // The mechanization and the nav rows run on a thread of their own, fed with batches of the
+    // released body-frame steps: the fusion (reading both systems, resampling, frames, lever
+    // arms) is the other half of the work, so the two halves overlap.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<BodyStep<u32>>>(STEP_BATCHES_IN_FLIGHT);
+    let (fused, mechanized) = std::thread::scope(|sc| {
+        let mechanizer = std::thread::Builder::new().name("mechanize".into()).spawn_scoped(sc, move || {
+            let mut since_output = 0u32;
+            let mut at_epoch = |t: i64| epochs.due(t);
+            for mut batch in rx {
+                step_out(&mut m, &mut batch, &mut sink, &mut at_epoch, &mut since_output)?;
+            }
+            Ok::<_, ReplayError>((m, sink))
+        });
+        let fused = (|| -> Result<(), ReplayError> {
+            let mut ready = Vec::with_capacity(2 * STEP_BATCH);
+            while let Some(e) = feed.next()? {
+                let GridEpoch { t, tp, a: (dth_a, dv_a), b: inc_b, still: st, still_for, angle } = e;
+                let mut row_flags = 0u32;
+                let (next, fallback) = choose(active, st, still_for);
+                if next != active {
+                    handovers.push(Handover {
+                        t_ns: t,
+                        from: names[active],
+                        to: names[next],
+                        angle_from_rad: angle[active],
+                        angle_to_rad: angle[next],
+                        fallback,
+                    });
+                    active = next;
+                }
+                fallbacks += fallback as u64;
+                let (dth, dv) = if active == 0 {
                     (dth_a, dv_a)
+                } else {
+                    match inc_b {
+                        Some(x) => x,
+                        None => {
+                            // B does not cover this interval (its first sample, a gap): use A.
+                            active = 0;
+                            row_flags |= NAV_FLAG_B_MISSING;
+                            (dth_a, dv_a)
+                        }
+                    }
+                };
+                from[active] += 1;
+                if fallback {
+                    row_flags |= NAV_FLAG_FALLBACK;
+                }
+                let (mut bth, mut bdv) = frames[active].apply(angle[active], dth, dv);
+                let mut averaged_now = false;
+                if joint.rule == crate::fusion::Rule::Average && st[0] && st[1] {
+                    // Both stationary: the mean of the two body-frame increments.
+                    let other = 1 - active;
+                    let o = if other == 0 { Some((dth_a, dv_a)) } else { inc_b };
+                    if let Some((oth, odv)) = o {
+                        let (b2, v2) = frames[other].apply(angle[other], oth, odv);
+                        for i in 0..3 {
+                            bth[i] = 0.5 * (bth[i] + b2[i]);
+                            bdv[i] = 0.5 * (bdv[i] + v2[i]);
+                        }
+                        averaged += 1;
+                        averaged_now = true;
+                        row_flags |= NAV_FLAG_AVERAGED;
+                    }
+                }
+                let sys = if averaged_now { 2 } else { active };
+                lever.push(
+                    BodyStep { t_ns: t, dt_s: (t - tp) as f64 * 1e-9, dth: bth, dv: bdv, sys, tag: row_flags },
+                    &mut ready,
+                );
+                if ready.len() >= STEP_BATCH
+                    && tx.send(std::mem::replace(&mut ready, Vec::with_capacity(2 * STEP_BATCH))).is_err()
+                {
+                    // The mechanization stopped: its error is the one to report.
+                    return Ok(());
                 }
             }
+            lever.flush(&mut ready);
+            let _ = tx.send(ready);
+            Ok(())
+        })();
+        drop(tx);
+        let mechanized = match mechanizer {
+            Ok(h) => h.join().unwrap_or_else(|_| Err(ReplayError::Config("the mechanization thread panicked".into()))),
+            Err(e) => Err(ReplayError::Config(format!("starting the mechanization thread: {e}"))),
         };
-        from[active] += 1;
-        if fallback {
-            row_flags |= NAV_FLAG_FALLBACK;
-        }
-        let (mut bth, mut bdv) = frames[active].apply(angle[active], dth, dv);
-        let mut averaged_now = false;
-        if joint.rule == crate::fusion::Rule::Average && st[0] && st[1] {
-            // Both stationary: the mean of the two body-frame increments.
-            let other = 1 - active;
-            let o = if other == 0 { Some((dth_a, dv_a)) } else { inc_b };
-            if let Some((oth, odv)) = o {
-                let (b2, v2) = frames[other].apply(angle[other], oth, odv);
-                for i in 0..3 {
-                    bth[i] = 0.5 * (bth[i] + b2[i]);
-                    bdv[i] = 0.5 * (bdv[i] + v2[i]);
-                }
-                averaged += 1;
-                averaged_now = true;
-                row_flags |= NAV_FLAG_AVERAGED;
-            }
-        }
-        let sys = if averaged_now { 2 } else { active };
-        lever.push(
-            BodyStep { t_ns: t, dt_s: (t - tp) as f64 * 1e-9, dth: bth, dv: bdv, sys, tag: row_flags },
-            &mut ready,
-        );
-        step_out(&mut m, &mut ready, &mut sink, &mut at_epoch, &mut since_output)?;
-    }
-    lever.flush(&mut ready);
-    step_out(&mut m, &mut ready, &mut sink, &mut at_epoch, &mut since_output)?;
+        (fused, mechanized)
+    });
+    fused?;
+    let (m, sink) = mechanized?;
     drop(feed);
     let joint_inputs = JOINT_TABLES
         .iter()
