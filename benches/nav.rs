@@ -101,7 +101,7 @@ fn main() {
     }
     let (with_mcap, generator) = simulate(600.0);
     println!(
-        "simulate (sample scenario, 10 min, two systems): {:.2} M IMU samples/s including MCAP writing; generator alone {:.2} M samples/s (one core)",
+        "simulate (sample scenario, 10 min, two systems, sway): {:.2} M IMU samples/s including MCAP writing (generator and writer threads, 2 cores); generator alone {:.2} M samples/s (one core)",
         with_mcap / 1e6,
         generator / 1e6
     );

@@ -199,7 +199,13 @@ fn rms_expr(name: &str) -> pl::Expr {
 /// elapsed time (the initial epoch, whose error is zero by construction, opens no window),
 /// with polars' dynamic group-by over the integer elapsed-ns index.
 pub fn windows(run: &str, mode: &str, e: &ErrorSeries, window_h: f64) -> Result<Vec<WindowRow>, ReportError> {
-    let elapsed_ns: Vec<i64> = e.t_ns.iter().map(|t| t - e.t_ns[0]).collect();
+    // Windows count from the nav's first epoch, as `elapsed_s` does (the first epoch with a
+    // reference may be later); the offset is small, so rounding it is exact.
+    let nav_t0 = match (e.t_ns.first(), e.elapsed_s.first()) {
+        (Some(t), Some(el)) => t - (el * 1e9).round() as i64,
+        _ => 0,
+    };
+    let elapsed_ns: Vec<i64> = e.t_ns.iter().map(|t| t - nav_t0).collect();
     let heading: Vec<Option<f64>> = e.heading_err_arcmin.iter().map(|x| x.is_finite().then_some(*x)).collect();
     let df = pl::DataFrame::new(
         elapsed_ns.len(),
@@ -613,6 +619,21 @@ mod tests {
             assert!((row.heading_max_abs_arcmin.unwrap() - 24.0 * (k + 1) as f64).abs() < 1e-9);
         }
         assert_eq!(windows("r", "joint", &e, 7.0).unwrap().len(), 11, "72/7 → 10 full windows + 1 partial");
+    }
+
+    #[test]
+    fn windows_count_from_the_nav_start_when_the_reference_starts_later() {
+        // The reference begins 30 h into the nav: its first epochs fall in the second day.
+        let mut e = drift();
+        let skip = 30 * 60;
+        for v in [&mut e.elapsed_s, &mut e.radial_nmi, &mut e.north_m, &mut e.east_m, &mut e.heading_err_arcmin] {
+            v.drain(..skip);
+        }
+        e.t_ns.drain(..skip);
+        let w = windows("r", "joint", &e, 24.0).unwrap();
+        assert_eq!(w.len(), 2);
+        assert_eq!((w[0].start_h, w[0].epochs), (24.0, 18 * 60 + 1), "30 h … 48 h: the 30 h epoch starts it");
+        assert_eq!((w[1].start_h, w[1].epochs), (48.0, 1440));
     }
 
     fn result(label: &str, maxes: &[(&str, f64)]) -> RunResult {
