@@ -371,6 +371,48 @@ fn metric_of(m: &super::ModeResult, metric: &str) -> Option<f64> {
     }
 }
 
+/// Per-group statistics of one value column, the ensemble tables' columns.
+struct GroupStats {
+    runs: Vec<i64>,
+    mean: Vec<Option<f64>>,
+    std: Vec<Option<f64>>,
+    p95: Vec<Option<f64>>,
+    cep50: Vec<Option<f64>>,
+    min: Vec<Option<f64>>,
+    max: Vec<Option<f64>>,
+}
+
+/// Groups `df` by two key columns (sorted by them) and takes the count, mean, σ (n − 1), p95
+/// (linear), median (the ensemble CEP50), min and max of `value` (nulls left out); returns the
+/// grouped frame (for its key columns) and the statistics.
+fn group_stats(df: pl::DataFrame, keys: [&str; 2], value: &str) -> Result<(pl::DataFrame, GroupStats), ReportError> {
+    let out = df
+        .lazy()
+        .filter(col(value).is_not_null())
+        .group_by([col(keys[0]), col(keys[1])])
+        .agg([
+            col(value).count().alias("runs"),
+            col(value).mean().alias("mean"),
+            col(value).std(1).alias("std"),
+            col(value).quantile(lit(0.95), pl::QuantileMethod::Linear).alias("p95"),
+            col(value).median().alias("cep50"),
+            col(value).min().alias("min"),
+            col(value).max().alias("max"),
+        ])
+        .sort(keys, Default::default())
+        .collect()?;
+    let st = GroupStats {
+        runs: get_i64(&out, "runs")?,
+        mean: get_f64(&out, "mean")?,
+        std: get_f64(&out, "std")?,
+        p95: get_f64(&out, "p95")?,
+        cep50: get_f64(&out, "cep50")?,
+        min: get_f64(&out, "min")?,
+        max: get_f64(&out, "max")?,
+    };
+    Ok((out, st))
+}
+
 /// Statistics over runs per mode and metric: a long (mode, metric, value) frame grouped by
 /// polars; the improvement ratio is the baseline's mean over the mode's mean, per metric.
 pub fn ensemble(runs: &[RunResult], baseline: &str) -> Result<Vec<EnsembleRow>, ReportError> {
@@ -392,45 +434,22 @@ pub fn ensemble(runs: &[RunResult], baseline: &str) -> Result<Vec<EnsembleRow>, 
             pl::Column::new("value".into(), values),
         ],
     )?;
-    let out = df
-        .lazy()
-        .filter(col("value").is_not_null())
-        .group_by([col("mode"), col("metric")])
-        .agg([
-            col("value").count().alias("runs"),
-            col("value").mean().alias("mean"),
-            col("value").std(1).alias("std"),
-            col("value").quantile(lit(0.95), pl::QuantileMethod::Linear).alias("p95"),
-            col("value").median().alias("cep50"),
-            col("value").min().alias("min"),
-            col("value").max().alias("max"),
-        ])
-        .sort(["mode", "metric"], Default::default())
-        .collect()?;
+    let (out, st) = group_stats(df, ["mode", "metric"], "value")?;
     let strs_of = |name: &str| -> Result<Vec<String>, ReportError> {
         Ok(out.column(name)?.str()?.iter().map(|s| s.unwrap_or("").to_string()).collect())
     };
     let (mode, metric) = (strs_of("mode")?, strs_of("metric")?);
-    let runs_n = get_i64(&out, "runs")?;
-    let (mean, std, p95, c50, mn, mx) = (
-        get_f64(&out, "mean")?,
-        get_f64(&out, "std")?,
-        get_f64(&out, "p95")?,
-        get_f64(&out, "cep50")?,
-        get_f64(&out, "min")?,
-        get_f64(&out, "max")?,
-    );
     let mut rows: Vec<EnsembleRow> = (0..out.height())
         .map(|i| EnsembleRow {
             mode: mode[i].clone(),
             metric: metric[i].clone(),
-            runs: runs_n[i],
-            mean: mean[i],
-            std: std[i],
-            p95: p95[i],
-            cep50: c50[i],
-            min: mn[i],
-            max: mx[i],
+            runs: st.runs[i],
+            mean: st.mean[i],
+            std: st.std[i],
+            p95: st.p95[i],
+            cep50: st.cep50[i],
+            min: st.min[i],
+            max: st.max[i],
             improvement: None,
         })
         .collect();
@@ -516,44 +535,22 @@ pub fn ensemble_timeseries(
             pl::Column::new("radial".into(), s.radial_nmi.clone()),
         ],
     )?;
-    let out = df
-        .lazy()
-        .group_by([col("mode"), col("elapsed_s")])
-        .agg([
-            col("radial").count().alias("runs"),
-            col("radial").mean().alias("mean"),
-            col("radial").std(1).alias("std"),
-            col("radial").min().alias("min"),
-            col("radial").max().alias("max"),
-            col("radial").median().alias("cep50"),
-            col("radial").quantile(lit(0.95), pl::QuantileMethod::Linear).alias("p95"),
-        ])
-        .sort(["mode", "elapsed_s"], Default::default())
-        .collect()?;
+    let (out, st) = group_stats(df, ["mode", "elapsed_s"], "radial")?;
     let mode: Vec<String> = out.column("mode")?.str()?.iter().map(|s| s.unwrap_or("").to_string()).collect();
     let el = get_f64(&out, "elapsed_s")?;
-    let runs = get_i64(&out, "runs")?;
-    let (mean, std, mn, mx, c50, p95) = (
-        get_f64(&out, "mean")?,
-        get_f64(&out, "std")?,
-        get_f64(&out, "min")?,
-        get_f64(&out, "max")?,
-        get_f64(&out, "cep50")?,
-        get_f64(&out, "p95")?,
-    );
     let u = |v: &[Option<f64>]| v.iter().map(|x| x.unwrap_or(f64::NAN)).collect::<Vec<_>>();
     let b = batch(
         &REPORT_ENSEMBLE_TIMESERIES_TABLE,
         vec![
             strs(mode.iter().map(|s| s.as_str())),
             f64s(u(&el)),
-            i64s(runs.iter().copied()),
-            f64s(u(&mean)),
-            opt(std.iter().copied()),
-            f64s(u(&mn)),
-            f64s(u(&mx)),
-            f64s(u(&c50)),
-            f64s(u(&p95)),
+            i64s(st.runs.iter().copied()),
+            f64s(u(&st.mean)),
+            opt(st.std.iter().copied()),
+            f64s(u(&st.min)),
+            f64s(u(&st.max)),
+            f64s(u(&st.cep50)),
+            f64s(u(&st.p95)),
         ],
     )?;
     let mut w = TableWriter::create(path, &REPORT_ENSEMBLE_TIMESERIES_TABLE, "ensemble_timeseries")?;
@@ -563,10 +560,10 @@ pub fn ensemble_timeseries(
         .map(|i| BandRow {
             mode: mode[i].clone(),
             elapsed_s: el[i].unwrap_or(f64::NAN),
-            mean: mean[i].unwrap_or(f64::NAN),
-            min: mn[i].unwrap_or(f64::NAN),
-            max: mx[i].unwrap_or(f64::NAN),
-            cep50: c50[i].unwrap_or(f64::NAN),
+            mean: st.mean[i].unwrap_or(f64::NAN),
+            min: st.min[i].unwrap_or(f64::NAN),
+            max: st.max[i].unwrap_or(f64::NAN),
+            cep50: st.cep50[i].unwrap_or(f64::NAN),
         })
         .collect();
     Ok((t, band))
