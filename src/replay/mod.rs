@@ -134,7 +134,13 @@ impl OutputClock {
         }
         let next = match self.next {
             Some(n) => n,
-            None => self.ceil(t),
+            None => {
+                // The first sample fixes the grid epoch to wait for (a later sample must not
+                // move it on: off-grid samples would never be due).
+                let n = self.ceil(t);
+                self.next = Some(n);
+                n
+            }
         };
         if t >= next {
             self.next = Some(self.ceil(t + 1));
@@ -266,6 +272,8 @@ impl NavRow {
 pub struct TurntableTrack {
     path: PathBuf,
     rx: BatchRx<EncoderBatch>,
+    /// The table's end was read (its marker comes once).
+    done: bool,
     t: Vec<i64>,
     a: Vec<f64>,
     i: usize,
@@ -276,11 +284,17 @@ pub struct TurntableTrack {
 impl TurntableTrack {
     /// The track of the turntable table `path`, read from its queue `rx`.
     pub fn new(path: &Path, rx: BatchRx<EncoderBatch>, mount: UnitQuaternion<f64>) -> Self {
-        Self { path: path.to_path_buf(), rx, t: Vec::new(), a: Vec::new(), i: 0, mount }
+        Self { path: path.to_path_buf(), rx, done: false, t: Vec::new(), a: Vec::new(), i: 0, mount }
     }
 
     fn refill(&mut self) -> Result<bool, ReplayError> {
-        let Some(b) = next_batch(&self.rx, &self.path.display().to_string())? else { return Ok(false) };
+        if self.done {
+            return Ok(false);
+        }
+        let Some(b) = next_batch(&self.rx, &self.path.display().to_string())? else {
+            self.done = true;
+            return Ok(false);
+        };
         let (t, a) = (&b.t_ns, &b.angle_rad);
         // Keep the last sample for interpolation across the batch boundary.
         let keep = self.t.len().saturating_sub(1).min(self.i);
@@ -292,16 +306,24 @@ impl TurntableTrack {
         Ok(true)
     }
 
-    /// Encoder angle at `t` (rad), linearly interpolated; `t` must not decrease between calls.
-    pub fn angle_at(&mut self, t: i64) -> Result<f64, ReplayError> {
+    /// Reads the encoder samples up to `t`, keeping what interpolation at `t` and later needs.
+    /// The single-system replay calls it after every IMU batch, so the track keeps pace with the
+    /// IMU stream even when output epochs are far apart: the shared pass's bounded queues rely
+    /// on every reader following the log time on all its tables.
+    pub fn advance_to(&mut self, t: i64) -> Result<(), ReplayError> {
         loop {
             while self.i + 1 < self.t.len() && self.t[self.i + 1] <= t {
                 self.i += 1;
             }
             if self.i + 1 < self.t.len() || !self.refill()? {
-                break;
+                return Ok(());
             }
         }
+    }
+
+    /// Encoder angle at `t` (rad), linearly interpolated; `t` must not decrease between calls.
+    pub fn angle_at(&mut self, t: i64) -> Result<f64, ReplayError> {
+        self.advance_to(t)?;
         let n = self.t.len();
         // Just outside the encoder's span (its first sample after the first IMU sample, say)
         // the nearest angle is held, up to `HOLD_NS`; further is an error.
@@ -612,6 +634,10 @@ fn integrate(
                 },
             }
         }
+        // The encoder track in step with the IMU stream (see `TurntableTrack::advance_to`).
+        if let (Some(tr), Some(&last)) = (track.as_deref_mut(), tv.last()) {
+            tr.advance_to(last)?;
+        }
     }
     let Some(m) = m else {
         return Err(ReplayError::Config(format!("{}: no sample at or after the initial time", input.display())));
@@ -772,12 +798,22 @@ pub fn run_modes(
     joint: &crate::fusion::JointConfig,
     modes: &[(String, PathBuf)],
 ) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
+    run_modes_in(Pass::new(dataset), dataset, cfg, joint, modes)
+}
+
+/// [`run_modes`] on a given (not yet started) pass.
+fn run_modes_in(
+    mut pass: Pass,
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    joint: &crate::fusion::JointConfig,
+    modes: &[(String, PathBuf)],
+) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
     enum Planned {
         Single(Box<ReplayConfig>, ModeInputs),
         Joint(ModeInputs, Option<AlignmentEstimate>),
     }
     let t_start = std::time::Instant::now();
-    let mut pass = Pass::new(dataset);
     let planned: Vec<Result<Planned, ReplayError>> = modes
         .iter()
         .map(|(mode, _)| match mode.as_str() {
@@ -820,4 +856,83 @@ pub fn run_modes(
             .map(|h| h.join().unwrap_or_else(|_| (Err(ReplayError::Config("replay thread panicked".into())), 0.0)))
             .collect()
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The bundled sample log, ingested.
+    fn sample_dataset() -> (tempfile::TempDir, PathBuf) {
+        let d = tempfile::tempdir().unwrap();
+        let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.mcap");
+        let ds = d.path().join("ds");
+        let r = crate::ingest::run(&[log], &ds, &crate::ingest::IngestOptions::default(), &mut |_, _, _| {}).unwrap();
+        assert_eq!(r.exit_code, 0);
+        (d, ds)
+    }
+
+    #[test]
+    fn output_epochs_are_the_first_samples_at_or_after_each_grid_epoch() {
+        // Samples 2.2 ms off a 60 s grid, starting off the grid.
+        let mut c = OutputClock::new(&OutputEpochs { period_s: 60.0, phase_s: 0.0 });
+        let due: Vec<i64> =
+            (0..40_000).map(|k| 18_000_000_000 + 2_200_000 + k * 5_000_000).filter(|&t| c.due(t)).collect();
+        assert_eq!(due, [60_002_200_000, 120_002_200_000, 180_002_200_000]);
+        let mut every = OutputClock::new(&OutputEpochs { period_s: 0.0, phase_s: 0.0 });
+        assert!((0..5).all(|k| every.due(k)));
+    }
+
+    #[test]
+    fn the_shared_pass_keeps_going_with_small_batches_and_sparse_outputs() {
+        // 1.28 s batches and one output a minute: a single mode reads its turntable only at output
+        // epochs unless the track keeps pace with the IMU stream, and the queues (3 batches)
+        // would then fill and stop every mode. The outputs must not depend on the batch length.
+        let (d, ds) = sample_dataset();
+        let cfg = ReplayConfig {
+            initial: InitialState { source: InitialSource::Reference, ..Default::default() },
+            vertical: Vertical::Hold { height_m: 0.0 },
+            output: OutputEpochs { period_s: 60.0, phase_s: 0.0 },
+            ..Default::default()
+        };
+        let joint = crate::fusion::JointConfig::default();
+        let modes = |dir: &str| -> Vec<(String, PathBuf)> {
+            let out = d.path().join(dir);
+            std::fs::create_dir_all(&out).unwrap();
+            ["single-a", "joint", "single-b"]
+                .iter()
+                .map(|m| (m.to_string(), out.join(format!("nav_{m}.parquet"))))
+                .collect()
+        };
+        let (small, big) = (modes("small"), modes("big"));
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (ds2, cfg2, small2) = (ds.clone(), cfg.clone(), small.clone());
+        std::thread::spawn(move || {
+            let r = run_modes_in(Pass::new(&ds2).with_imu_batch_rows(256), &ds2, &cfg2, &joint, &small2);
+            let _ = tx.send(r.into_iter().map(|(r, _)| r.map(|_| ()).map_err(|e| e.to_string())).collect::<Vec<_>>());
+        });
+        let results = rx.recv_timeout(std::time::Duration::from_secs(120)).expect("the shared pass stalled");
+        assert!(results.iter().all(|r| r.is_ok()), "{results:?}");
+        for (r, _) in run_modes(&ds, &cfg, &joint, &big) {
+            r.unwrap();
+        }
+        for ((m, a), (_, b)) in small.iter().zip(&big) {
+            let read = |p: &Path| {
+                let f = std::fs::File::open(p).unwrap();
+                let rd = ParquetRecordBatchReaderBuilder::try_new(f).unwrap().build().unwrap();
+                rd.map(|b| b.unwrap()).collect::<Vec<_>>()
+            };
+            let (x, y) = (read(a), read(b));
+            assert_eq!(
+                x.iter().map(|b| b.num_rows()).sum::<usize>(),
+                2,
+                "{m}: the 60 s grid (of the GPS clock) falls twice in the 2 min log"
+            );
+            for col in ["t_ns", "lat_deg", "lon_deg", "heading_deg", "nav_flags"] {
+                let c =
+                    |v: &[RecordBatch]| v.iter().map(|b| b.column_by_name(col).unwrap().to_data()).collect::<Vec<_>>();
+                assert_eq!(c(&x), c(&y), "{m} {col}");
+            }
+        }
+    }
 }

@@ -113,9 +113,13 @@ pub struct ImuReader {
 
 impl ImuReader {
     pub fn open(path: &Path) -> Result<Self, ReplayError> {
+        Self::with_batch_rows(path, IMU_BATCH_ROWS)
+    }
+
+    pub fn with_batch_rows(path: &Path, rows: usize) -> Result<Self, ReplayError> {
         let names =
             ["t_ns", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps", "qc_flags"];
-        Ok(Self { path: path.to_path_buf(), inner: open_columns(path, &names, IMU_BATCH_ROWS)? })
+        Ok(Self { path: path.to_path_buf(), inner: open_columns(path, &names, rows.max(1))? })
     }
 
     pub fn next_batch(&mut self) -> Result<Option<ImuBatch>, ReplayError> {
@@ -254,6 +258,7 @@ pub struct Pass {
     encoder: [Fanout<EncoderBatch>; 2],
     hashes: Vec<SyncSender<Hashes>>,
     hash: [bool; 4],
+    imu_batch_rows: usize,
 }
 
 /// IMU, then turntable tables of systems a and b.
@@ -267,7 +272,15 @@ impl Pass {
             encoder: Default::default(),
             hashes: Vec::new(),
             hash: [false; 4],
+            imu_batch_rows: IMU_BATCH_ROWS,
         }
+    }
+
+    /// IMU batches of `rows` rows (encoder batches follow); small batches exercise the queues.
+    #[cfg(test)]
+    pub fn with_imu_batch_rows(mut self, rows: usize) -> Self {
+        self.imu_batch_rows = rows.max(1);
+        self
     }
 
     /// A mode reading the IMU tables `imu` and turntable tables `encoder` of systems [a, b].
@@ -293,13 +306,14 @@ impl Pass {
         for (k, fan) in [ia, ib].into_iter().enumerate() {
             let p = self.dataset.join(TABLES[k]);
             let q = p.clone();
-            fan.start(p, move || ImuReader::open(&q), ImuReader::next_batch)?;
+            let rows = self.imu_batch_rows;
+            fan.start(p, move || ImuReader::with_batch_rows(&q, rows), ImuReader::next_batch)?;
         }
         let [ea, eb] = self.encoder;
         for (k, fan) in [ea, eb].into_iter().enumerate() {
             let p = self.dataset.join(TABLES[2 + k]);
             let q = p.clone();
-            let rows = encoder_batch_rows(&meta, ["a", "b"][k]);
+            let rows = encoder_batch_rows(&meta, ["a", "b"][k], self.imu_batch_rows);
             fan.start(p, move || EncoderReader::open(&q, rows), EncoderReader::next_batch)?;
         }
         let files: Vec<PathBuf> = (0..4).filter(|&i| self.hash[i]).map(|i| self.dataset.join(TABLES[i])).collect();
@@ -323,13 +337,13 @@ impl Pass {
     }
 }
 
-/// Encoder batch length giving the time span of an IMU batch (rates from the log metadata;
-/// a quarter of the IMU batch, the 50 Hz / 200 Hz of the RINS logs, when not stated).
-fn encoder_batch_rows(meta: &serde_json::Value, sys: &str) -> usize {
+/// Encoder batch length giving the time span of an IMU batch of `imu_rows` (rates from the log
+/// metadata; a quarter of the IMU batch, the 50 Hz / 200 Hz of the RINS logs, when not stated).
+fn encoder_batch_rows(meta: &serde_json::Value, sys: &str, imu_rows: usize) -> usize {
     let rate = |k: &str| meta["log_metadata"][format!("{k}.{sys}")].as_str().and_then(|r| r.parse::<f64>().ok());
     match (rate("imu_rate_hz"), rate("turntable_rate_hz")) {
-        (Some(i), Some(e)) if i > 0.0 && e > 0.0 => ((IMU_BATCH_ROWS as f64 * e / i).round() as usize).max(256),
-        _ => IMU_BATCH_ROWS / 4,
+        (Some(i), Some(e)) if i > 0.0 && e > 0.0 => ((imu_rows as f64 * e / i).round() as usize).max(1),
+        _ => (imu_rows / 4).max(1),
     }
 }
 
@@ -457,9 +471,9 @@ mod tests {
     #[test]
     fn encoder_batches_span_the_imu_batches_time() {
         let meta = serde_json::json!({"log_metadata": {"imu_rate_hz.a": "200", "turntable_rate_hz.a": "50"}});
-        assert_eq!(encoder_batch_rows(&meta, "a"), IMU_BATCH_ROWS / 4);
+        assert_eq!(encoder_batch_rows(&meta, "a", IMU_BATCH_ROWS), IMU_BATCH_ROWS / 4);
         let meta = serde_json::json!({"log_metadata": {"imu_rate_hz.b": "100", "turntable_rate_hz.b": "100"}});
-        assert_eq!(encoder_batch_rows(&meta, "b"), IMU_BATCH_ROWS);
-        assert_eq!(encoder_batch_rows(&serde_json::Value::Null, "a"), IMU_BATCH_ROWS / 4);
+        assert_eq!(encoder_batch_rows(&meta, "b", IMU_BATCH_ROWS), IMU_BATCH_ROWS);
+        assert_eq!(encoder_batch_rows(&serde_json::Value::Null, "a", 400), 100);
     }
 }
