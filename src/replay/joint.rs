@@ -8,7 +8,7 @@ use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, UInt32Array};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 
-use super::pass::{Cursor, EncoderBatch, ImuBatch, ModeInputs, Pass};
+use super::pass::{Cursor, EncoderBatch, ImuBatch, ModeInputs, Pass, TABLES};
 use super::{
     base_mount, dataset_inputs, dataset_meta, lever_arm, nav_units, resolve_initial, NavRow, NavSink, OutputClock,
     ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_B_MISSING, NAV_FLAG_FALLBACK,
@@ -34,9 +34,6 @@ struct GridEpoch {
     still_for: [i64; 2],
     angle: [f64; 2],
 }
-
-/// The tables of a joint replay, in the order of [`ModeInputs`]: IMU a, b; turntable a, b.
-const JOINT_TABLES: [&str; 4] = ["imu_a", "imu_b", "turntable_a", "turntable_b"];
 
 /// Subscribes a joint replay (or estimate) to both systems' IMU and turntable tables.
 pub(super) fn subscribe(pass: &mut Pass) -> ModeInputs {
@@ -85,7 +82,7 @@ impl Feed {
         clock_offset_b_ns: i64,
         max_dt_ns: i64,
     ) -> Result<Self, ReplayError> {
-        let path = |k: usize| dataset.join(format!("{}.parquet", JOINT_TABLES[k]));
+        let path = |k: usize| dataset.join(TABLES[k]);
         let missing = || ReplayError::Config("joint replay: tables not subscribed".into());
         let [ia, ib] = [inputs.imu[0].take(), inputs.imu[1].take()];
         let [ea, eb] = [inputs.encoder[0].take(), inputs.encoder[1].take()];
@@ -209,11 +206,7 @@ fn lever_arms(joint: &JointConfig, meta: &serde_json::Value) -> [[f64; 3]; 2] {
 
 /// Intervals each side of an epoch in the lever-arm rate estimate.
 fn lever_half(joint: &JointConfig, meta: &serde_json::Value) -> usize {
-    let dt = meta["log_metadata"]["imu_rate_hz.a"]
-        .as_str()
-        .and_then(|r| r.parse::<f64>().ok())
-        .map(|r| 1.0 / r)
-        .unwrap_or(0.005);
+    let dt = super::metadata_f64(meta, "imu_rate_hz", "a").map(|r| 1.0 / r).unwrap_or(0.005);
     ((joint.lever_arm_window_s / dt).round() as usize).max(1)
 }
 
@@ -549,10 +542,10 @@ pub(super) fn run_with(
     fused?;
     let (m, sink) = mechanized?;
     drop(feed);
-    let joint_inputs = JOINT_TABLES
+    let joint_inputs = TABLES
         .iter()
         .map(|f| {
-            let p = dataset.join(format!("{f}.parquet"));
+            let p = dataset.join(f);
             Ok(serde_json::json!({"path": p.display().to_string(), "sha256": inputs.sha256(&p)?}))
         })
         .collect::<Result<Vec<_>, ReplayError>>()?;

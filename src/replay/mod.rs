@@ -711,6 +711,12 @@ fn metadata_vec3(meta: &serde_json::Value, key: &str, sys: &str) -> Option<[f64;
         .map(|v| [v[0], v[1], v[2]])
 }
 
+/// A number of the log metadata (`<key>.<sys>`, e.g. `imu_rate_hz.a`); None when the log does
+/// not say.
+fn metadata_f64(meta: &serde_json::Value, key: &str, sys: &str) -> Option<f64> {
+    meta["log_metadata"][format!("{key}.{sys}")].as_str().and_then(|v| v.parse::<f64>().ok())
+}
+
 /// Lever arm of a system from the ship reference point (body frame, m) from the log metadata
 /// (`lever_arm_m.<sys>`); zero when the log does not say.
 fn lever_arm(meta: &serde_json::Value, sys: &str) -> [f64; 3] {
@@ -735,15 +741,8 @@ fn reference_initial(dataset: &Path, init: &InitialState, table: &str) -> Result
         .map_err(|e| bad(e.to_string()))?;
     for b in rd {
         let b = b.map_err(|e| bad(e.to_string()))?;
-        let col = |n: &str| -> Result<Float64Array, ReplayError> {
-            b.column_by_name(n)
-                .and_then(|c| c.as_any().downcast_ref::<Float64Array>().cloned())
-                .ok_or_else(|| bad(format!("column {n} missing")))
-        };
-        let t = b
-            .column_by_name("t_ns")
-            .and_then(|c| c.as_any().downcast_ref::<Int64Array>().cloned())
-            .ok_or_else(|| bad("t_ns missing".into()))?;
+        let col = |n: &str| pass::column::<Float64Array>(&b, &path, n, "float64");
+        let t = pass::column::<Int64Array>(&b, &path, "t_ns", "int64")?;
         let (lat, lon, h) = (col("lat_deg")?, col("lon_deg")?, col("height_m")?);
         let (ve, vn, vu) = (col("v_east_mps")?, col("v_north_mps")?, col("v_up_mps")?);
         let (r, p, y) = (col("roll_deg")?, col("pitch_deg")?, col("heading_deg")?);

@@ -93,7 +93,7 @@ pub fn open_columns(path: &Path, names: &[&str], batch_rows: usize) -> Result<Pa
 }
 
 /// A column of a batch as its Arrow type, or an error naming the table and column.
-fn column<A: Array + Clone + 'static>(
+pub(super) fn column<A: Array + Clone + 'static>(
     b: &arrow_array::RecordBatch,
     path: &Path,
     name: &str,
@@ -261,8 +261,8 @@ pub struct Pass {
     imu_batch_rows: usize,
 }
 
-/// IMU, then turntable tables of systems a and b.
-const TABLES: [&str; 4] = ["imu_a.parquet", "imu_b.parquet", "turntable_a.parquet", "turntable_b.parquet"];
+/// IMU, then turntable tables of systems a and b (the order of [`ModeInputs`]'s queues).
+pub(super) const TABLES: [&str; 4] = ["imu_a.parquet", "imu_b.parquet", "turntable_a.parquet", "turntable_b.parquet"];
 
 impl Pass {
     pub fn new(dataset: &Path) -> Self {
@@ -340,8 +340,7 @@ impl Pass {
 /// Encoder batch length giving the time span of an IMU batch of `imu_rows` (rates from the log
 /// metadata; a quarter of the IMU batch, the 50 Hz / 200 Hz of the RINS logs, when not stated).
 fn encoder_batch_rows(meta: &serde_json::Value, sys: &str, imu_rows: usize) -> usize {
-    let rate = |k: &str| meta["log_metadata"][format!("{k}.{sys}")].as_str().and_then(|r| r.parse::<f64>().ok());
-    match (rate("imu_rate_hz"), rate("turntable_rate_hz")) {
+    match (super::metadata_f64(meta, "imu_rate_hz", sys), super::metadata_f64(meta, "turntable_rate_hz", sys)) {
         (Some(i), Some(e)) if i > 0.0 && e > 0.0 => ((imu_rows as f64 * e / i).round() as usize).max(1),
         _ => (imu_rows / 4).max(1),
     }
