@@ -134,6 +134,15 @@ impl Mechanizer {
     /// Integrates one sample whose interval is (pva.t_ns, t_ns].
     #[inline]
     pub fn step(&mut self, t_ns: i64, dtheta: [f64; 3], dv: [f64; 3]) -> Result<(), MechError> {
+        let t = self.interval_s(t_ns)?;
+        let mid = self.midpoint(t);
+        self.commit(t_ns, t, mid, dtheta, dv)
+    }
+
+    /// The interval (s) from the state's time to `t_ns`, which must be later and within the
+    /// configured gap limit.
+    #[inline]
+    fn interval_s(&self, t_ns: i64) -> Result<f64, MechError> {
         let dt_ns = t_ns - self.pva.t_ns;
         if dt_ns <= 0 {
             return Err(MechError::Backwards { t_ns, prev_ns: self.pva.t_ns });
@@ -141,11 +150,15 @@ impl Mechanizer {
         if dt_ns > self.cfg.max_dt_ns {
             return Err(MechError::Gap { t_ns, dt_ns, limit_ns: self.cfg.max_dt_ns });
         }
+        Ok(dt_ns as f64 * 1e-9)
+    }
+
+    /// The step to `t_ns` (`t` s later) with finite increments and the midpoint quantities `mid`.
+    #[inline]
+    fn commit(&mut self, t_ns: i64, t: f64, mid: Mid, dtheta: [f64; 3], dv: [f64; 3]) -> Result<(), MechError> {
         if !(dtheta.iter().chain(&dv).all(|x| x.is_finite())) {
             return Err(MechError::NonFinite { t_ns });
         }
-        let t = dt_ns as f64 * 1e-9;
-        let mid = self.midpoint(t);
         self.step_dt(t, mid, dtheta, dv);
         self.pva.t_ns = t_ns;
         Ok(())
@@ -253,14 +266,7 @@ impl Mechanizer {
         q_target: &UnitQuaternion<f64>,
         v_target: &Vector3<f64>,
     ) -> Result<([f64; 3], [f64; 3]), MechError> {
-        let dt_ns = t_ns - self.pva.t_ns;
-        if dt_ns <= 0 {
-            return Err(MechError::Backwards { t_ns, prev_ns: self.pva.t_ns });
-        }
-        if dt_ns > self.cfg.max_dt_ns {
-            return Err(MechError::Gap { t_ns, dt_ns, limit_ns: self.cfg.max_dt_ns });
-        }
-        let t = dt_ns as f64 * 1e-9;
+        let t = self.interval_s(t_ns)?;
         let mid = self.midpoint(t);
         let Mid { zeta, pth, pdv, c, dv_g, .. } = mid;
         let p = &self.pva;
@@ -277,12 +283,8 @@ impl Mechanizer {
         let rhs = dvb - Vector3::from(pdv).cross(&dth) * c;
         let dv = solve_i_plus_skew(&(dth * 0.5 + pth_v * c), &rhs);
         let (dth_a, dv_a) = ([dth.x, dth.y, dth.z], [dv.x, dv.y, dv.z]);
-        if !(dth_a.iter().chain(&dv_a).all(|x| x.is_finite())) {
-            return Err(MechError::NonFinite { t_ns });
-        }
         // The forward step with the same midpoint quantities (`step` would compute them again).
-        self.step_dt(t, mid, dth_a, dv_a);
-        self.pva.t_ns = t_ns;
+        self.commit(t_ns, t, mid, dth_a, dv_a)?;
         Ok((dth_a, dv_a))
     }
 }
