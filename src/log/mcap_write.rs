@@ -191,7 +191,6 @@ pub struct LogWriter<W: Write + Seek> {
     channel_counts: BTreeMap<u16, u64>,
     messages: u64,
     bounds: Option<(u64, u64)>,
-    buf: Vec<u8>,
     out: Vec<u8>,
 }
 
@@ -219,7 +218,6 @@ impl<W: Write + Seek> LogWriter<W> {
             channel_counts: BTreeMap::new(),
             messages: 0,
             bounds: None,
-            buf: Vec::with_capacity(128),
             out: Vec::new(),
         };
         let mut b = Vec::new();
@@ -305,6 +303,18 @@ impl<W: Write + Seek> LogWriter<W> {
 
     /// Writes a message body to a channel from `add_raw_channel` (or any declared channel).
     pub fn write_raw(&mut self, channel_id: u16, log_time_ns: u64, data: &[u8]) -> McapResult<()> {
+        self.push_message(channel_id, log_time_ns, |r| r.extend_from_slice(data))
+    }
+
+    /// Writes one of our messages on its stream's topic.
+    pub fn write<M: CdrMessage>(&mut self, s: Stream, log_time_ns: u64, m: &M) -> McapResult<()> {
+        let id = self.channel(s)?;
+        self.push_message(id, log_time_ns, |r| m.encode(r))
+    }
+
+    /// Appends a message record whose body `body` writes straight into the open chunk (no
+    /// intermediate buffer), indexes it and closes the chunk when it is full.
+    fn push_message(&mut self, channel_id: u16, log_time_ns: u64, body: impl FnOnce(&mut Vec<u8>)) -> McapResult<()> {
         if usize::from(channel_id) >= self.channels.len() {
             return Err(McapError::UnknownChannel(0, channel_id));
         }
@@ -316,12 +326,15 @@ impl<W: Write + Seek> LogWriter<W> {
         }
         let r = &mut c.records;
         r.push(op::MESSAGE);
-        r.u64(2 + 4 + 8 + 8 + data.len() as u64);
+        let len_at = r.len();
+        r.u64(0);
         r.u16(channel_id);
         r.u32(*seq);
         r.u64(log_time_ns);
         r.u64(log_time_ns);
-        r.extend_from_slice(data);
+        body(r);
+        let len = (r.len() - len_at - 8) as u64;
+        r[len_at..len_at + 8].copy_from_slice(&len.to_le_bytes());
         if c.messages == 0 {
             (c.start, c.end) = (log_time_ns, log_time_ns);
         }
@@ -338,17 +351,6 @@ impl<W: Write + Seek> LogWriter<W> {
             self.finish_chunk()?;
         }
         Ok(())
-    }
-
-    /// Writes one of our messages on its stream's topic.
-    pub fn write<M: CdrMessage>(&mut self, s: Stream, log_time_ns: u64, m: &M) -> McapResult<()> {
-        let id = self.channel(s)?;
-        let mut b = std::mem::take(&mut self.buf);
-        b.clear();
-        m.encode(&mut b);
-        let r = self.write_raw(id, log_time_ns, &b);
-        self.buf = b;
-        r
     }
 
     /// Declares a stream's channel now (so channel ids are stable whatever is written first).
