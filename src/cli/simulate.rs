@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use rinspipe::dataset::atomic::AtomicFile;
+use rinspipe::dataset::direct::DirectWriter;
 use rinspipe::sim::scenario::{simulate, Scenario, SimError};
 
 use super::{usage, Failure, EXIT_OK};
@@ -51,11 +52,11 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
     }
     let started = std::time::Instant::now();
     let mut f = AtomicFile::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let (w, report) = simulate(&s, std::io::BufWriter::with_capacity(1 << 20, f.file_mut())).map_err(|e| match e {
+    let w = DirectWriter::new(f.file_mut()).with_context(|| format!("writing {}", a.out.display()))?;
+    let (_, report) = simulate(&s, w).map_err(|e| match e {
         SimError::Scenario(m) => usage(m),
         other => Failure::from(other),
     })?;
-    w.into_inner().map_err(|e| anyhow::anyhow!("writing {}: {}", a.out.display(), e.error()))?;
     f.commit().with_context(|| format!("writing {}", a.out.display()))?;
     if !quiet {
         let wall = started.elapsed().as_secs_f64();

@@ -7,6 +7,7 @@
 //! give byte-identical files.
 
 pub mod atomic;
+pub mod direct;
 
 use std::fs::File;
 use std::io::{BufWriter, Read};

@@ -13,11 +13,13 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufRead, BufReader, Read};
+use std::io::{Read, Seek, SeekFrom};
 use std::ops::ControlFlow;
 use std::path::Path;
 
 use mcap::records::{self, Record};
+
+use crate::dataset::direct::DirectReader;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
@@ -151,7 +153,8 @@ struct Summary {
 
 /// Sequential reader with an exact position.
 struct Src {
-    r: BufReader<File>,
+    /// Past the page cache (`dataset::direct`): logs are large and read once.
+    r: DirectReader,
     pos: u64,
     size: u64,
     /// sha256 of the file's bytes [0, hashed_upto) while reading in order; the bytes the scan
@@ -162,15 +165,7 @@ struct Src {
 
 impl Src {
     fn read_exact(&mut self, buf: &mut [u8]) -> std::io::Result<()> {
-        if buf.len() >= (1 << 16) {
-            // Large reads (chunks) skip the buffer: one copy from the kernel, not two.
-            let have = self.r.buffer().len().min(buf.len());
-            buf[..have].copy_from_slice(&self.r.buffer()[..have]);
-            self.r.consume(have);
-            self.r.get_mut().read_exact(&mut buf[have..])?;
-        } else {
-            self.r.read_exact(buf)?;
-        }
+        self.r.read_exact(buf)?;
         if let Some(h) = self.hash.as_mut() {
             if self.pos == self.hashed_upto {
                 h.update(&*buf);
@@ -191,8 +186,7 @@ impl Src {
             return Ok(());
         }
         if pos != self.pos {
-            let delta = pos as i64 - self.pos as i64;
-            self.r.seek_relative(delta)?;
+            self.r.seek(SeekFrom::Start(pos))?;
             self.pos = pos;
         }
         Ok(())
@@ -353,7 +347,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
     if size == 0 {
         return Err(McapReadError::Empty { path: p });
     }
-    let mut src = Src { r: BufReader::with_capacity(1 << 20, file), pos: 0, size, hash: None, hashed_upto: 0 };
+    let mut src = Src { r: DirectReader::new(file), pos: 0, size, hash: None, hashed_upto: 0 };
     let mut magic = vec![0u8; size.min(8) as usize];
     src.read_exact(&mut magic).map_err(io)?;
     if magic.as_slice() != MAGIC {

@@ -213,8 +213,8 @@ pub fn execute_run(
         s.seed = seed;
         let log = &plan.logs[0];
         let mut f = AtomicFile::create(log).map_err(io(log))?;
-        let (w, rep) = crate::sim::scenario::simulate(&s, std::io::BufWriter::with_capacity(1 << 20, f.file_mut()))?;
-        w.into_inner().map_err(|e| PipelineError::Io { path: log.display().to_string(), source: e.into_error() })?;
+        let w = crate::dataset::direct::DirectWriter::new(f.file_mut()).map_err(io(log))?;
+        let (_, rep) = crate::sim::scenario::simulate(&s, w)?;
         f.commit().map_err(io(log))?;
         tracing::info!(
             "{}: simulated {} messages in {:.1} s → {}",

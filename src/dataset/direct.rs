@@ -1,0 +1,292 @@
+//! Large files read and written past the page cache (Linux `O_DIRECT`).
+//!
+//! A simulated 72 h log is 10 GB written once, front to back, and read once by ingest.
+//! Through the page cache every 4 KiB page of it is allocated and copied; on the project's VM
+//! that ran at 0.4 GB/s writing and 0.5 GB/s reading a file not in the cache (the kernel's
+//! time, BENCHMARKS.md), where `O_DIRECT` transfers of aligned blocks run at 1.9 and 2.4 GB/s
+//! and leave the cache to what is read again. The bytes are the same either way. Where the
+//! file system refuses `O_DIRECT` (tmpfs, some network file systems) both fall back to
+//! ordinary buffered I/O.
+
+use std::fs::File;
+use std::io::{self, Read, Seek, SeekFrom, Write};
+use std::os::fd::AsRawFd;
+use std::os::unix::fs::FileExt;
+
+/// Alignment of buffer addresses, file offsets and lengths for `O_DIRECT` (the largest logical
+/// block size in use; 512-byte devices accept it too).
+const ALIGN: usize = 4096;
+/// Bytes gathered before a write: large enough that the device streams.
+const BLOCK: usize = 8 << 20;
+
+/// A `Write` over a file opened for writing, at its start, that sends whole aligned blocks
+/// with `O_DIRECT` and the unaligned tail, at `flush`, through the page cache.
+pub struct DirectWriter<'a> {
+    file: &'a mut File,
+    /// `BLOCK + ALIGN` bytes; the block starts at the first aligned address in it.
+    storage: Vec<u8>,
+    start: usize,
+    filled: usize,
+    pos: u64,
+    direct: bool,
+}
+
+/// Sets or clears `O_DIRECT` on an open file (Linux allows changing it with `F_SETFL`).
+fn set_direct(file: &File, on: bool) -> io::Result<()> {
+    let fd = file.as_raw_fd();
+    // SAFETY: fcntl on a file descriptor we own, with integer arguments only.
+    let flags = unsafe { libc::fcntl(fd, libc::F_GETFL) };
+    if flags < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    let want = if on { flags | libc::O_DIRECT } else { flags & !libc::O_DIRECT };
+    // SAFETY: as above.
+    if unsafe { libc::fcntl(fd, libc::F_SETFL, want) } < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+impl<'a> DirectWriter<'a> {
+    /// Writes `file` from its start (it must be empty or be overwritten from offset 0).
+    pub fn new(file: &'a mut File) -> io::Result<Self> {
+        file.seek(SeekFrom::Start(0))?;
+        let direct = set_direct(file, true).is_ok();
+        let storage = vec![0u8; BLOCK + ALIGN];
+        let start = storage.as_ptr().align_offset(ALIGN);
+        Ok(Self { file, storage, start, filled: 0, pos: 0, direct })
+    }
+
+    /// Whether writes bypass the page cache (false after a fallback).
+    pub fn is_direct(&self) -> bool {
+        self.direct
+    }
+
+    /// Writes the first `n` gathered bytes (a multiple of `ALIGN` while direct) and keeps the rest.
+    fn write_out(&mut self, n: usize) -> io::Result<()> {
+        let block = &self.storage[self.start..self.start + n];
+        match self.file.write_all(block) {
+            Ok(()) => {}
+            // The file system took the flag but refuses the write: buffered from here on. A
+            // failed O_DIRECT write has written nothing, so the file position is unchanged.
+            Err(e) if self.direct && e.raw_os_error() == Some(libc::EINVAL) => {
+                set_direct(self.file, false)?;
+                self.direct = false;
+                let offset = self.pos - self.filled as u64;
+                self.file.seek(SeekFrom::Start(offset))?;
+                self.file.write_all(&self.storage[self.start..self.start + n])?;
+            }
+            Err(e) => return Err(e),
+        }
+        self.storage.copy_within(self.start + n..self.start + self.filled, self.start);
+        self.filled -= n;
+        Ok(())
+    }
+}
+
+impl Write for DirectWriter<'_> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let n = buf.len().min(BLOCK - self.filled);
+        let at = self.start + self.filled;
+        self.storage[at..at + n].copy_from_slice(&buf[..n]);
+        self.filled += n;
+        self.pos += n as u64;
+        if self.filled == BLOCK {
+            self.write_out(BLOCK)?;
+        }
+        Ok(n)
+    }
+
+    /// Writes everything gathered: the aligned part directly, the tail buffered (so the file
+    /// is complete; later writes, if any, are buffered too).
+    fn flush(&mut self) -> io::Result<()> {
+        if self.direct {
+            let aligned = self.filled / ALIGN * ALIGN;
+            if aligned > 0 {
+                self.write_out(aligned)?;
+            }
+            if self.filled > 0 {
+                set_direct(self.file, false)?;
+                self.direct = false;
+            }
+        }
+        if self.filled > 0 {
+            self.write_out(self.filled)?;
+        }
+        self.file.flush()
+    }
+}
+
+impl Seek for DirectWriter<'_> {
+    /// Only the current position can be asked for: the writer is sequential.
+    fn seek(&mut self, to: SeekFrom) -> io::Result<u64> {
+        match to {
+            SeekFrom::Current(0) => Ok(self.pos),
+            _ => Err(io::Error::new(io::ErrorKind::Unsupported, "DirectWriter writes sequentially")),
+        }
+    }
+}
+
+/// Bytes read per block: large enough that the device streams.
+const READ_BLOCK: usize = 4 << 20;
+
+/// A `Read + Seek` over a file that reads aligned blocks with `O_DIRECT` (positioned reads,
+/// so a seek costs nothing until the next read) and hands out bytes from the block.
+pub struct DirectReader {
+    file: File,
+    storage: Vec<u8>,
+    start: usize,
+    /// File offset of the block in the buffer and its valid length.
+    block_at: u64,
+    block_len: usize,
+    pos: u64,
+    direct: bool,
+}
+
+impl DirectReader {
+    pub fn new(file: File) -> Self {
+        let direct = set_direct(&file, true).is_ok();
+        let storage = vec![0u8; READ_BLOCK + ALIGN];
+        let start = storage.as_ptr().align_offset(ALIGN);
+        Self { file, storage, start, block_at: 0, block_len: 0, pos: 0, direct }
+    }
+
+    pub fn file(&self) -> &File {
+        &self.file
+    }
+
+    /// Reads the aligned block holding `self.pos`.
+    fn fill(&mut self) -> io::Result<()> {
+        let at = self.pos / ALIGN as u64 * ALIGN as u64;
+        let buf = &mut self.storage[self.start..self.start + READ_BLOCK];
+        let mut got = 0;
+        while got < READ_BLOCK {
+            let n = match self.file.read_at(&mut buf[got..], at + got as u64) {
+                Ok(n) => n,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                // Refused after all: buffered from here on.
+                Err(e) if self.direct && e.raw_os_error() == Some(libc::EINVAL) => {
+                    set_direct(&self.file, false)?;
+                    self.direct = false;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            if n == 0 {
+                break;
+            }
+            got += n;
+            // A direct read past the end returns short: that is the end of the file.
+            if self.direct && got % ALIGN != 0 {
+                break;
+            }
+        }
+        (self.block_at, self.block_len) = (at, got);
+        Ok(())
+    }
+}
+
+impl Read for DirectReader {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        let in_block = |r: &Self| r.pos >= r.block_at && r.pos < r.block_at + r.block_len as u64;
+        if !in_block(self) {
+            self.fill()?;
+            if !in_block(self) {
+                return Ok(0);
+            }
+        }
+        let from = (self.pos - self.block_at) as usize;
+        let n = out.len().min(self.block_len - from);
+        let at = self.start + from;
+        out[..n].copy_from_slice(&self.storage[at..at + n]);
+        self.pos += n as u64;
+        Ok(n)
+    }
+}
+
+impl Seek for DirectReader {
+    fn seek(&mut self, to: SeekFrom) -> io::Result<u64> {
+        let target = match to {
+            SeekFrom::Start(p) => Some(p),
+            SeekFrom::Current(d) => self.pos.checked_add_signed(d),
+            SeekFrom::End(d) => self.file.metadata()?.len().checked_add_signed(d),
+        };
+        self.pos = target.ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "seek before the start"))?;
+        Ok(self.pos)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Read;
+
+    /// Bytes in pieces of awkward sizes, across several blocks, then a flush and more.
+    #[test]
+    fn the_file_holds_exactly_what_was_written_in_any_piece_sizes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("direct.bin");
+        let mut f = File::create(&path).unwrap();
+        let mut want = Vec::new();
+        {
+            let mut w = DirectWriter::new(&mut f).unwrap();
+            let mut x = 1u32;
+            for size in [1usize, 7, 4095, 4096, 4097, 1 << 20, BLOCK - 3, 3 * BLOCK + 11, 13] {
+                let piece: Vec<u8> = (0..size)
+                    .map(|_| {
+                        x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                        (x >> 24) as u8
+                    })
+                    .collect();
+                w.write_all(&piece).unwrap();
+                want.extend_from_slice(&piece);
+                assert_eq!(w.stream_position().unwrap(), want.len() as u64);
+            }
+            w.flush().unwrap();
+            w.write_all(b"after the flush").unwrap();
+            want.extend_from_slice(b"after the flush");
+            w.flush().unwrap();
+            assert!(w.seek(SeekFrom::Start(0)).is_err());
+        }
+        let mut got = Vec::new();
+        File::open(&path).unwrap().read_to_end(&mut got).unwrap();
+        assert_eq!(got.len(), want.len());
+        assert!(got == want, "contents differ");
+    }
+
+    #[test]
+    fn reads_and_seeks_return_the_file_s_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.bin");
+        let want: Vec<u8> = (0..(2 * READ_BLOCK + 12_345)).map(|i| (i * 7 % 251) as u8).collect();
+        std::fs::write(&path, &want).unwrap();
+        let mut r = DirectReader::new(File::open(&path).unwrap());
+        let mut got = Vec::new();
+        r.read_to_end(&mut got).unwrap();
+        assert!(got == want, "whole file");
+        // Unaligned positions inside, across a block boundary, at and past the end.
+        for (at, len) in [(1usize, 10usize), (READ_BLOCK - 3, 9), (4095, 4099), (want.len() - 5, 5), (17, 3 << 20)] {
+            r.seek(SeekFrom::Start(at as u64)).unwrap();
+            let mut b = vec![0u8; len];
+            r.read_exact(&mut b).unwrap();
+            assert!(b[..] == want[at..at + len], "at {at}");
+        }
+        r.seek(SeekFrom::End(-2)).unwrap();
+        let mut b = Vec::new();
+        r.read_to_end(&mut b).unwrap();
+        assert_eq!(b, want[want.len() - 2..]);
+        assert!(r.seek(SeekFrom::Current(-(want.len() as i64) - 1)).is_err());
+    }
+
+    #[test]
+    fn an_existing_file_is_overwritten_from_its_start() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("old.bin");
+        std::fs::write(&path, vec![9u8; 3 * ALIGN]).unwrap();
+        let mut f = std::fs::OpenOptions::new().write(true).truncate(true).open(&path).unwrap();
+        let mut w = DirectWriter::new(&mut f).unwrap();
+        w.write_all(&[1u8; ALIGN + 5]).unwrap();
+        w.flush().unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), vec![1u8; ALIGN + 5]);
+    }
+}
