@@ -37,11 +37,15 @@ pub struct LogWriterOptions {
     pub summary: bool,
     /// Codec level (0: the codec's default; zstd 1 is about twice as fast as its default 3).
     pub level: i32,
+    /// Compress (and checksum) closed chunks on a thread of their own while the next chunk is
+    /// assembled. The bytes written are the same either way; at simulator rates compression is
+    /// most of the writing, and on its own thread the work spreads over the cores.
+    pub background: bool,
 }
 
 impl Default for LogWriterOptions {
     fn default() -> Self {
-        Self { compression: LogCompression::Zstd, chunk_size: 1 << 20, summary: true, level: 0 }
+        Self { compression: LogCompression::Zstd, chunk_size: 1 << 20, summary: true, level: 0, background: false }
     }
 }
 
@@ -150,14 +154,110 @@ impl ChannelRec {
     }
 }
 
-/// The chunk being assembled: its uncompressed records and per-channel message index.
+/// The chunk being assembled: its uncompressed records and message index (by channel id).
 #[derive(Default)]
 struct OpenChunk {
     records: Vec<u8>,
     start: u64,
     end: u64,
     messages: u64,
-    index: BTreeMap<u16, Vec<(u64, u64)>>,
+    index: Vec<Vec<(u64, u64)>>,
+}
+
+/// A closed chunk on its way through the codec: the records, their CRC and compressed form
+/// (`packed`, empty when the chunk is stored uncompressed). The buffers come back for reuse.
+struct ClosedChunk {
+    chunk: OpenChunk,
+    crc: u32,
+    packed: Vec<u8>,
+}
+
+/// A chunk codec: compression and the chunk CRC, the part of writing that can run elsewhere.
+struct Codec {
+    compression: LogCompression,
+    level: i32,
+    zstd: Option<zstd::bulk::Compressor<'static>>,
+}
+
+impl Codec {
+    fn new(compression: LogCompression, level: i32) -> McapResult<Self> {
+        let zstd = match compression {
+            LogCompression::Zstd => Some(zstd::bulk::Compressor::new(level)?),
+            _ => None,
+        };
+        Ok(Self { compression, level, zstd })
+    }
+
+    fn pack(&mut self, c: &mut ClosedChunk) -> McapResult<()> {
+        c.crc = crc32fast::hash(&c.chunk.records);
+        c.packed.clear();
+        match (self.compression, &mut self.zstd) {
+            (LogCompression::Zstd, Some(z)) => {
+                c.packed.reserve(zstd::zstd_safe::compress_bound(c.chunk.records.len()));
+                z.compress_to_buffer(&c.chunk.records, &mut c.packed)?;
+            }
+            (LogCompression::Lz4, _) => {
+                // LZ4 frame format, without block checksums (the chunk has its CRC), as the
+                // `mcap` crate writes it.
+                let mut e = lz4::EncoderBuilder::new()
+                    .level(self.level.max(0) as u32)
+                    .block_checksum(lz4::liblz4::BlockChecksum::NoBlockChecksum)
+                    .build(std::mem::take(&mut c.packed))?;
+                e.write_all(&c.chunk.records)?;
+                let (v, r) = e.finish();
+                r?;
+                c.packed = v;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// Closed chunks in flight to the compression thread; results come back in order.
+struct Background {
+    tx: Option<std::sync::mpsc::SyncSender<ClosedChunk>>,
+    rx: std::sync::mpsc::Receiver<McapResult<ClosedChunk>>,
+    in_flight: usize,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Chunks compressed ahead of the file (each 1–4 MiB: enough to keep the codec busy).
+const CHUNKS_IN_FLIGHT: usize = 2;
+
+impl Background {
+    fn start(mut codec: Codec) -> McapResult<Self> {
+        let (tx, work) = std::sync::mpsc::sync_channel::<ClosedChunk>(CHUNKS_IN_FLIGHT);
+        let (done, rx) = std::sync::mpsc::sync_channel(CHUNKS_IN_FLIGHT + 1);
+        let thread = std::thread::Builder::new().name("compress-log".into()).spawn(move || {
+            for mut c in work {
+                let r = codec.pack(&mut c).map(|_| c);
+                if done.send(r).is_err() {
+                    break;
+                }
+            }
+            tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "log compression thread done");
+        })?;
+        Ok(Self { tx: Some(tx), rx, in_flight: 0, thread: Some(thread) })
+    }
+
+    /// The oldest chunk sent, packed.
+    fn recv(&mut self) -> McapResult<ClosedChunk> {
+        let c = self.rx.recv().map_err(|_| std::io::Error::other("the log compression thread stopped"))?;
+        self.in_flight -= 1;
+        c
+    }
+}
+
+impl Drop for Background {
+    fn drop(&mut self) {
+        self.tx = None;
+        // Unblock a worker waiting to hand back a result, then wait for it.
+        while self.rx.recv().is_ok() {}
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 /// What the summary's chunk index says of a written chunk.
@@ -166,7 +266,7 @@ struct ChunkIndexRec {
     end: u64,
     offset: u64,
     length: u64,
-    message_index_offsets: BTreeMap<u16, u64>,
+    message_index_offsets: Vec<(u16, u64)>,
     message_index_length: u64,
     compressed: u64,
     uncompressed: u64,
@@ -179,46 +279,55 @@ pub struct LogWriter<W: Write + Seek> {
     pos: u64,
     opts: LogWriterOptions,
     compression: &'static str,
-    zstd: Option<zstd::bulk::Compressor<'static>>,
+    /// The codec on this thread, or the compression thread (`opts.background`).
+    codec: Option<Codec>,
+    background: Option<Background>,
+    /// Chunk buffers back from the codec, for the next chunks.
+    spare: Vec<ClosedChunk>,
     schemas: Vec<SchemaRec>,
     channels: Vec<ChannelRec>,
-    streams: BTreeMap<Stream, u16>,
-    seq: BTreeMap<u16, u32>,
+    /// Our streams' channel ids (a handful: a linear search is the fastest lookup).
+    streams: Vec<(Stream, u16)>,
+    /// Per channel id: the last sequence number and the message count.
+    seq: Vec<u32>,
+    channel_counts: Vec<u64>,
     chunk: OpenChunk,
     chunk_indexes: Vec<ChunkIndexRec>,
     /// (offset, length, name) of each metadata record.
     metadata_indexes: Vec<(u64, u64, String)>,
-    channel_counts: BTreeMap<u16, u64>,
     messages: u64,
     bounds: Option<(u64, u64)>,
-    out: Vec<u8>,
 }
 
 impl<W: Write + Seek> LogWriter<W> {
     pub fn new(mut w: W, opts: &LogWriterOptions) -> McapResult<Self> {
         let pos = w.stream_position()?;
-        let (compression, zstd) = match opts.compression {
-            LogCompression::Zstd => ("zstd", Some(zstd::bulk::Compressor::new(opts.level)?)),
-            LogCompression::Lz4 => ("lz4", None),
-            LogCompression::None => ("", None),
+        let compression = match opts.compression {
+            LogCompression::Zstd => "zstd",
+            LogCompression::Lz4 => "lz4",
+            LogCompression::None => "",
         };
+        let codec = Codec::new(opts.compression, opts.level)?;
+        let (codec, background) =
+            if opts.background { (None, Some(Background::start(codec)?)) } else { (Some(codec), None) };
         let mut me = Self {
             w,
             pos,
             opts: opts.clone(),
             compression,
-            zstd,
+            codec,
+            background,
+            spare: Vec::new(),
             schemas: Vec::new(),
             channels: Vec::new(),
-            streams: BTreeMap::new(),
-            seq: BTreeMap::new(),
+            streams: Vec::new(),
+            seq: Vec::new(),
+            channel_counts: Vec::new(),
             chunk: OpenChunk::default(),
             chunk_indexes: Vec::new(),
             metadata_indexes: Vec::new(),
-            channel_counts: BTreeMap::new(),
             messages: 0,
             bounds: None,
-            out: Vec::new(),
         };
         let mut b = Vec::new();
         b.str(PROFILE);
@@ -241,8 +350,9 @@ impl<W: Write + Seek> LogWriter<W> {
         let mut metadata = BTreeMap::new();
         metadata.insert("rinspipe.log_format".to_string(), LOG_FORMAT_VERSION.to_string());
         metadata.extend(entries.iter().map(|(k, v)| (k.clone(), v.clone())));
-        // Metadata records live outside chunks.
+        // Metadata records live outside chunks, after the chunks before them.
         self.finish_chunk()?;
+        self.drain()?;
         let mut b = Vec::new();
         b.str(LOG_METADATA_NAME);
         b.str_map(&metadata);
@@ -274,17 +384,19 @@ impl<W: Write + Seek> LogWriter<W> {
         let c = ChannelRec { id, schema_id, topic: topic.into(), message_encoding: message_encoding.into() };
         c.write(&mut self.chunk.records);
         self.channels.push(c);
+        self.seq.push(0);
+        self.channel_counts.push(0);
         Ok(id)
     }
 
     fn channel(&mut self, s: Stream) -> McapResult<u16> {
-        if let Some(id) = self.streams.get(&s) {
+        if let Some((_, id)) = self.streams.iter().find(|(x, _)| *x == s) {
             return Ok(*id);
         }
         let k = s.kind();
         let schema = self.add_schema(k.schema_name, SCHEMA_ENCODING, k.definition.as_bytes());
         let id = self.add_channel(schema, s.topic(), MESSAGE_ENCODING)?;
-        self.streams.insert(s, id);
+        self.streams.push((s, id));
         Ok(id)
     }
 
@@ -318,11 +430,15 @@ impl<W: Write + Seek> LogWriter<W> {
         if usize::from(channel_id) >= self.channels.len() {
             return Err(McapError::UnknownChannel(0, channel_id));
         }
-        let seq = self.seq.entry(channel_id).or_default();
+        let ch = usize::from(channel_id);
+        let seq = &mut self.seq[ch];
         *seq = seq.wrapping_add(1);
         let c = &mut self.chunk;
         if self.opts.summary {
-            c.index.entry(channel_id).or_default().push((log_time_ns, c.records.len() as u64));
+            if c.index.len() <= ch {
+                c.index.resize_with(ch + 1, Vec::new);
+            }
+            c.index[ch].push((log_time_ns, c.records.len() as u64));
         }
         let r = &mut c.records;
         r.push(op::MESSAGE);
@@ -341,7 +457,7 @@ impl<W: Write + Seek> LogWriter<W> {
         c.start = c.start.min(log_time_ns);
         c.end = c.end.max(log_time_ns);
         c.messages += 1;
-        *self.channel_counts.entry(channel_id).or_default() += 1;
+        self.channel_counts[ch] += 1;
         self.messages += 1;
         self.bounds = Some(match self.bounds {
             None => (log_time_ns, log_time_ns),
@@ -358,36 +474,55 @@ impl<W: Write + Seek> LogWriter<W> {
         self.channel(s)
     }
 
-    /// Compresses and writes the open chunk (if it holds any record) and its message indexes.
+    /// Closes the open chunk (if it holds any record): compresses and writes it with its
+    /// message indexes here, or hands it to the compression thread and writes the chunks that
+    /// thread has finished beyond the ones allowed in flight.
     fn finish_chunk(&mut self) -> McapResult<()> {
         if self.chunk.records.is_empty() {
             return Ok(());
         }
-        let c = std::mem::take(&mut self.chunk);
-        let crc = crc32fast::hash(&c.records);
-        let lz4_frame;
-        let data: &[u8] = match (self.opts.compression, &mut self.zstd) {
-            (LogCompression::Zstd, Some(z)) => {
-                self.out.clear();
-                self.out.reserve(zstd::zstd_safe::compress_bound(c.records.len()));
-                z.compress_to_buffer(&c.records, &mut self.out)?;
-                &self.out
+        let mut next =
+            self.spare.pop().unwrap_or_else(|| ClosedChunk { chunk: OpenChunk::default(), crc: 0, packed: Vec::new() });
+        std::mem::swap(&mut next.chunk, &mut self.chunk);
+        // The spare's buffers, emptied, hold the next chunk (allocated once).
+        self.chunk.records.clear();
+        self.chunk.index.iter_mut().for_each(Vec::clear);
+        (self.chunk.start, self.chunk.end, self.chunk.messages) = (0, 0, 0);
+        match (&mut self.codec, &mut self.background) {
+            (Some(codec), _) => {
+                codec.pack(&mut next)?;
+                self.write_chunk(next)
             }
-            (LogCompression::Lz4, _) => {
-                // LZ4 frame format, without block checksums (the chunk has its CRC), as the
-                // `mcap` crate writes it.
-                let mut e = lz4::EncoderBuilder::new()
-                    .level(self.opts.level.max(0) as u32)
-                    .block_checksum(lz4::liblz4::BlockChecksum::NoBlockChecksum)
-                    .build(Vec::with_capacity(c.records.len() / 2))?;
-                e.write_all(&c.records)?;
-                let (v, r) = e.finish();
-                r?;
-                lz4_frame = v;
-                &lz4_frame
+            (None, Some(bg)) => {
+                bg.tx
+                    .as_ref()
+                    .expect("open until finish")
+                    .send(next)
+                    .map_err(|_| std::io::Error::other("the log compression thread stopped"))?;
+                bg.in_flight += 1;
+                while let Some(bg) = self.background.as_mut().filter(|b| b.in_flight > CHUNKS_IN_FLIGHT) {
+                    let c = bg.recv()?;
+                    self.write_chunk(c)?;
+                }
+                Ok(())
             }
-            _ => &c.records,
-        };
+            (None, None) => unreachable!("a writer has a codec or a compression thread"),
+        }
+    }
+
+    /// Waits for the compression thread to hand back every chunk and writes them.
+    fn drain(&mut self) -> McapResult<()> {
+        while let Some(bg) = self.background.as_mut().filter(|b| b.in_flight > 0) {
+            let c = bg.recv()?;
+            self.write_chunk(c)?;
+        }
+        Ok(())
+    }
+
+    /// Writes a packed chunk and its message indexes at the current offset.
+    fn write_chunk(&mut self, closed: ClosedChunk) -> McapResult<()> {
+        let c = &closed.chunk;
+        let data: &[u8] = if self.opts.compression == LogCompression::None { &c.records } else { &closed.packed };
         // The chunk record: its fields, then the (compressed) records written as they are.
         let mut head = Vec::with_capacity(64);
         let body_len = 8 + 8 + 8 + 4 + 4 + self.compression.len() as u64 + 8 + data.len() as u64;
@@ -396,7 +531,7 @@ impl<W: Write + Seek> LogWriter<W> {
         head.u64(c.start);
         head.u64(c.end);
         head.u64(c.records.len() as u64);
-        head.u32(crc);
+        head.u32(closed.crc);
         head.str(self.compression);
         head.u64(data.len() as u64);
         let offset = self.pos;
@@ -404,13 +539,13 @@ impl<W: Write + Seek> LogWriter<W> {
         self.w.write_all(&head)?;
         self.w.write_all(data)?;
         self.pos += length;
-        // Message index records follow their chunk, one per channel.
-        let mut message_index_offsets = BTreeMap::new();
+        // Message index records follow their chunk, one per channel with messages in it.
+        let mut message_index_offsets = Vec::new();
         let mut idx = Vec::new();
-        for (ch, entries) in &c.index {
-            message_index_offsets.insert(*ch, self.pos + idx.len() as u64);
+        for (ch, entries) in c.index.iter().enumerate().filter(|(_, e)| !e.is_empty()) {
+            message_index_offsets.push((ch as u16, self.pos + idx.len() as u64));
             let mut b = Vec::with_capacity(6 + 16 * entries.len());
-            b.u16(*ch);
+            b.u16(ch as u16);
             b.u32((16 * entries.len()) as u32);
             for (t, o) in entries {
                 b.u64(*t);
@@ -429,15 +564,14 @@ impl<W: Write + Seek> LogWriter<W> {
             compressed,
             uncompressed: c.records.len() as u64,
         });
-        // Keep the chunk's buffer for the next one.
-        self.chunk.records = c.records;
-        self.chunk.records.clear();
+        self.spare.push(closed);
         Ok(())
     }
 
     /// Writes the last chunk, the data end, the summary, the footer and the closing magic.
     pub fn finish(mut self) -> McapResult<W> {
         self.finish_chunk()?;
+        self.drain()?;
         let mut end = Vec::new();
         // Data section CRC 0: not computed (the chunks carry their own CRCs).
         record(&mut end, op::DATA_END, &0u32.to_le_bytes());
@@ -496,8 +630,8 @@ impl<W: Write + Seek> LogWriter<W> {
                 b.u64(a);
                 b.u64(z);
                 let mut m = Vec::new();
-                for (ch, n) in &self.channel_counts {
-                    m.u16(*ch);
+                for (ch, n) in self.channel_counts.iter().enumerate().filter(|(_, n)| **n > 0) {
+                    m.u16(ch as u16);
                     m.u64(*n);
                 }
                 b.bytes32(&m);
@@ -565,8 +699,11 @@ mod tests {
     #[test]
     fn the_mcap_crate_reads_our_logs_with_their_summary_and_indexes() {
         for compression in [LogCompression::Zstd, LogCompression::Lz4, LogCompression::None] {
-            let opts = LogWriterOptions { compression, chunk_size: 16 * 1024, summary: true, level: 1 };
+            let opts =
+                LogWriterOptions { compression, chunk_size: 16 * 1024, summary: true, level: 1, background: false };
             let bytes = log(&opts, 5000);
+            // The compression thread changes where the work is done, not a byte.
+            assert_eq!(bytes, log(&LogWriterOptions { background: true, ..opts.clone() }, 5000), "{compression:?}");
             // Every message, in order, through the crate's (CRC-checking) linear reader.
             let msgs: Vec<_> = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).collect();
             assert_eq!(msgs.len(), 5000 + 50, "{compression:?}");

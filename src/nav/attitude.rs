@@ -31,9 +31,21 @@ pub fn rv2q(phi: &Vector3<f64>) -> UnitQuaternion<f64> {
     UnitQuaternion::new_unchecked(Quaternion::new(c, s * phi.x, s * phi.y, s * phi.z))
 }
 
-/// Rotation vector of a quaternion (inverse of `rv2q`).
+/// Rotation vector of a quaternion (inverse of `rv2q`; the rotation of angle ≤ π). Below
+/// |φ| ≈ 2e-3 rad (per-sample rotations, which the simulator's inverse mechanization turns into
+/// increments) the series 2·atan(x)/x / w · v, x = |v|/w, to x⁶ is exact to ~1e-25 and avoids
+/// the arctangent and square root.
+#[inline]
 pub fn q2rv(q: &UnitQuaternion<f64>) -> Vector3<f64> {
-    q.scaled_axis()
+    let (w, v) = (q.scalar(), q.imag());
+    let (w, v) = if w < 0.0 { (-w, -v) } else { (w, v) };
+    let (s2, w2) = (v.norm_squared(), w * w);
+    if s2 < 1e-6 * w2 {
+        let x2 = s2 / w2;
+        v * (2.0 * (1.0 - x2 * (1.0 / 3.0 - x2 * (0.2 - x2 / 7.0))) / w)
+    } else {
+        q.scaled_axis()
+    }
 }
 
 /// `nav_from_body` DCM (ENU ← RFU) from roll, pitch, heading (rad; aerospace convention above).
@@ -114,6 +126,20 @@ mod tests {
             let r = UnitQuaternion::from_scaled_axis(v);
             assert!(q.angle_to(&r) < 1e-15 * n.max(1.0) + 1e-17, "{n}");
             assert!((q.norm() - 1.0).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn q2rv_inverts_rv2q_across_the_series_switch() {
+        for n in [0.0, 1e-12, 1e-6, 1.9e-3, 2.0e-3, 2.1e-3, 1e-2, 0.5, 3.0] {
+            let v = Vector3::new(0.3, -0.5, 0.8).normalize() * n;
+            let q = rv2q(&v);
+            // Both signs of the same rotation give the same vector.
+            for q in [q, UnitQuaternion::new_unchecked(-q.into_inner())] {
+                let r = q2rv(&q);
+                assert!((r - v).norm() < 1e-15 * n.max(1.0) + 1e-300, "{n}: {r:?} vs {v:?}");
+                assert!((r - q.scaled_axis()).norm() < 1e-15 * n.max(1.0) + 1e-300, "{n}");
+            }
         }
     }
 

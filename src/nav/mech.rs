@@ -18,7 +18,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::attitude::rv2q;
+use super::attitude::{q2rv, rv2q};
 use super::earth::{EarthAt, EarthModel};
 
 /// Coning/sculling correction.
@@ -272,7 +272,7 @@ impl Mechanizer {
         let p = &self.pva;
         // Attitude: q_k = q(−ζ) q_{k−1} q(φ) ⇒ q(φ) = q_{k−1}⁻¹ q(ζ) q_k; φ = (I + c[pθ×]) dθ.
         let q_nn_inv = rv2q(&Vector3::new(zeta[0], zeta[1], zeta[2]));
-        let phi = (p.q_nb.inverse() * q_nn_inv * q_target).scaled_axis();
+        let phi = q2rv(&(p.q_nb.inverse() * q_nn_inv * q_target));
         let pth_v = Vector3::from(pth);
         let dth = solve_i_plus_skew(&(pth_v * c), &phi);
         // Velocity: v_k − v_{k−1} − Δv_g = (I − ½[ζ×]) C_nb Δv_b.

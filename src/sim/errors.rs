@@ -41,11 +41,50 @@ pub struct ImuErrors {
     pub accel: TriadErrors,
 }
 
-/// A seeded generator: xoshiro256** (Blackman & Vigna 2018), Gaussian by the polar method.
+/// A seeded generator: xoshiro256** (Blackman & Vigna 2018), Gaussian deviates by the ziggurat.
 #[derive(Debug, Clone)]
 pub struct Rng {
     s: [u64; 4],
-    spare: Option<f64>,
+}
+
+/// The 128-layer ziggurat for the standard normal (Marsaglia & Tsang 2000, "The Ziggurat Method
+/// for Generating Random Variables", J. Stat. Softw. 5(8)): the base strip's edge `R` and the
+/// common area `V` of every layer are the paper's values; the tables follow its set-up.
+const ZIG_R: f64 = 3.442_619_855_899;
+const ZIG_V: f64 = 9.912_563_035_262_17e-3;
+/// Scale of the signed 53-bit integer a deviate is drawn from (the layer index takes other bits).
+const ZIG_M: f64 = (1u64 << 52) as f64;
+
+/// Layer `i`: right edge `w[i]·2^52`, `k[i]`: the integer bound under which a point of the
+/// layer lies wholly under the curve, `f[i]`: the density at the edge.
+struct Ziggurat {
+    k: [u64; 128],
+    w: [f64; 128],
+    f: [f64; 128],
+}
+
+fn ziggurat() -> &'static Ziggurat {
+    static Z: std::sync::OnceLock<Ziggurat> = std::sync::OnceLock::new();
+    Z.get_or_init(|| {
+        let mut z = Ziggurat { k: [0; 128], w: [0.0; 128], f: [0.0; 128] };
+        let density = |x: f64| (-0.5 * x * x).exp();
+        let (mut x, mut x_above) = (ZIG_R, ZIG_R);
+        // The base strip: the rectangle [0, q] of area V, with the tail beyond R folded in.
+        let q = ZIG_V / density(x);
+        z.k[0] = (x / q * ZIG_M) as u64;
+        z.w[0] = q / ZIG_M;
+        z.w[127] = x / ZIG_M;
+        z.f[0] = 1.0;
+        z.f[127] = density(x);
+        for i in (1..127).rev() {
+            x = (-2.0 * (ZIG_V / x + density(x)).ln()).sqrt();
+            z.k[i + 1] = (x / x_above * ZIG_M) as u64;
+            x_above = x;
+            z.f[i] = density(x);
+            z.w[i] = x / ZIG_M;
+        }
+        z
+    })
 }
 
 impl Rng {
@@ -59,7 +98,7 @@ impl Rng {
             z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
             z ^ (z >> 31)
         };
-        Self { s: [next(), next(), next(), next()], spare: None }
+        Self { s: [next(), next(), next(), next()] }
     }
 
     pub fn next_u64(&mut self) -> u64 {
@@ -79,20 +118,32 @@ impl Rng {
         ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
     }
 
-    /// A standard normal deviate: Marsaglia's polar method (Marsaglia & Bray 1964), two per
-    /// accepted pair, without the sine and cosine of Box–Muller (the simulator draws six per
-    /// IMU sample).
+    /// A standard normal deviate by the ziggurat: one 64-bit draw, a table lookup and a
+    /// multiplication in 98.8 % of the calls (the simulator draws six per IMU sample; the polar
+    /// method's logarithm and square root were a tenth of the generator's time).
     pub fn gauss(&mut self) -> f64 {
-        if let Some(z) = self.spare.take() {
-            return z;
-        }
+        let z = ziggurat();
         loop {
-            let (u, v) = (2.0 * self.uniform() - 1.0, 2.0 * self.uniform() - 1.0);
-            let s = u * u + v * v;
-            if s < 1.0 && s > 0.0 {
-                let f = (-2.0 * s.ln() / s).sqrt();
-                self.spare = Some(v * f);
-                return u * f;
+            let u = self.next_u64();
+            let i = (u & 127) as usize;
+            // Bits 11..63 as a signed integer, |j| ≤ 2^52, independent of the layer's bits.
+            let j = (u as i64) >> 11;
+            let x = j as f64 * z.w[i];
+            if j.unsigned_abs() < z.k[i] {
+                return x;
+            }
+            if i == 0 {
+                // The tail beyond R (Marsaglia 1964, as in the paper).
+                loop {
+                    let t = -self.uniform().ln() / ZIG_R;
+                    let y = -self.uniform().ln();
+                    if y + y >= t * t {
+                        return if j > 0 { ZIG_R + t } else { -ZIG_R - t };
+                    }
+                }
+            }
+            if z.f[i] + self.uniform() * (z.f[i - 1] - z.f[i]) < (-0.5 * x * x).exp() {
+                return x;
             }
         }
     }
@@ -111,6 +162,9 @@ struct Triad {
     residual: [f64; 3],
     range: f64,
     identity: bool,
+    /// The interval of the last sample with its √dt and Gauss–Markov step (a, σ√(1−a²)): the
+    /// interval is the same sample after sample.
+    per_dt: (f64, f64, Option<(f64, f64)>),
 }
 
 impl Triad {
@@ -140,6 +194,7 @@ impl Triad {
             quantum: e.quantum,
             residual: [0.0; 3],
             range: if gyro { e.range * DEG } else { e.range * G0_MPS2 },
+            per_dt: (f64::NAN, f64::NAN, None),
         }
     }
 
@@ -150,13 +205,14 @@ impl Triad {
             return (x, false);
         }
         let mut y = Compensator::corrupt(&self.cal, x, dt);
-        let sq = dt.sqrt();
-        let gm = if self.markov_sigma > 0.0 && self.markov_tau > 0.0 {
-            let a = (-dt / self.markov_tau).exp();
-            Some((a, self.markov_sigma * (1.0 - a * a).sqrt()))
-        } else {
-            None
-        };
+        if dt != self.per_dt.0 {
+            let gm = (self.markov_sigma > 0.0 && self.markov_tau > 0.0).then(|| {
+                let a = (-dt / self.markov_tau).exp();
+                (a, self.markov_sigma * (1.0 - a * a).sqrt())
+            });
+            self.per_dt = (dt, dt.sqrt(), gm);
+        }
+        let (_, sq, gm) = self.per_dt;
         let mut sat = false;
         for i in 0..3 {
             if self.density > 0.0 {
@@ -226,6 +282,37 @@ pub fn allan_deviation(rate: &[f64], dt: f64, m: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gaussian_deviates_have_the_normal_distribution() {
+        let n = 4_000_000;
+        let mut r = Rng::new(42);
+        let xs: Vec<f64> = (0..n).map(|_| r.gauss()).collect();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1) as f64;
+        let sd = (1.0 / n as f64).sqrt();
+        assert!(mean.abs() < 5.0 * sd, "mean {mean}");
+        assert!((var - 1.0).abs() < 5.0 * 2f64.sqrt() * sd, "variance {var}");
+        // Φ(x) (Abramowitz & Stegun table 26.1) at points inside layers, near R (3.44) and in
+        // the tail: the empirical CDF within five standard errors.
+        for (x, phi) in [
+            (-3.5, 2.326_290_8e-4),
+            (-2.0, 0.022_750_132),
+            (-0.5, 0.308_537_539),
+            (0.0, 0.5),
+            (1.0, 0.841_344_746),
+            (2.5, 0.993_790_335),
+            (3.0, 0.998_650_102),
+            (3.5, 0.999_767_371),
+            (4.0, 0.999_968_329),
+        ] {
+            let p = xs.iter().filter(|v| **v <= x).count() as f64 / n as f64;
+            let se = (phi * (1.0 - phi) / n as f64).sqrt();
+            assert!((p - phi).abs() < 5.0 * se, "P(X ≤ {x}) = {p}, Φ = {phi}");
+        }
+        // Symmetric, and the two tails are drawn.
+        assert!(xs.iter().any(|x| *x > 4.5) && xs.iter().any(|x| *x < -4.5));
+    }
 
     fn noise_only(e: &ImuErrors, seconds: f64, rate_hz: f64, seed: u64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
         let mut m = ImuErrorModel::new(e, seed);

@@ -113,6 +113,10 @@ pub struct Scenario {
     pub reference: ReferenceSpec,
     /// "zstd", "lz4" or "none".
     pub compression: String,
+    /// Codec level: zstd −7 (fastest) … 19, lz4 0 … 12. The default, zstd −3, is what keeps a
+    /// 72 h log near 30 s on two cores (BENCHMARKS.md: −1 writes 11 % fewer bytes for 35 % more
+    /// compression time; noisy sensor floats hardly compress at any level).
+    pub compression_level: i32,
     pub systems: BTreeMap<String, SystemSpec>,
 }
 
@@ -135,6 +139,7 @@ impl Default for Scenario {
             motion: MotionSpec::default(),
             reference: ReferenceSpec::default(),
             compression: "zstd".into(),
+            compression_level: -3,
             systems: BTreeMap::new(),
         }
     }
@@ -173,7 +178,10 @@ impl Scenario {
             }
             Schedule::new(&s.turntable).map_err(|e| SimError::Scenario(format!("systems.{k}.turntable: {e}")))?;
         }
+        let l = self.compression_level;
         match self.compression.as_str() {
+            "zstd" if !(-7..=19).contains(&l) => bad(format!("compression_level {l}: zstd levels are −7 … 19")),
+            "lz4" if !(0..=12).contains(&l) => bad(format!("compression_level {l}: lz4 levels are 0 … 12")),
             "zstd" | "lz4" | "none" => Ok(()),
             c => bad(format!("compression {c:?}: zstd, lz4 or none")),
         }
@@ -244,17 +252,21 @@ pub struct SimReport {
 enum Msg {
     Imu(System, u64, ImuIncrement),
     Table(System, u64, TurntableAngle),
-    Nav(Stream, u64, NavState),
+    /// Boxed: the fixes are rare, and unboxed their size would be every IMU message's.
+    Nav(Stream, u64, Box<NavState>),
 }
 
 /// Messages per batch handed to the writer thread, and batches in flight.
 const MSG_BATCH: usize = 8192;
 const BATCHES_IN_FLIGHT: usize = 16;
 
-/// The generator's end of the writer thread: messages in log order, in batches.
+/// The generator's end of the writer thread: messages in log order, in batches. The writer
+/// hands emptied batches back (`free`): a fresh batch of this size is a fresh mapping from the
+/// allocator, and its page faults were a tenth of the generator's time.
 struct Emitter {
     batch: Vec<Msg>,
     tx: std::sync::mpsc::SyncSender<Vec<Msg>>,
+    free: std::sync::mpsc::Receiver<Vec<Msg>>,
 }
 
 impl Emitter {
@@ -268,24 +280,34 @@ impl Emitter {
     }
 
     fn send(&mut self) -> Result<(), SimError> {
-        let b = std::mem::replace(&mut self.batch, Vec::with_capacity(MSG_BATCH));
+        let next = self.free.try_recv().unwrap_or_else(|_| Vec::with_capacity(MSG_BATCH));
+        let b = std::mem::replace(&mut self.batch, next);
         // A writer that has stopped has its own error, which the caller reports.
         self.tx.send(b).map_err(|_| SimError::WriterStopped)
     }
 }
 
 /// The writer thread: CDR encoding, MCAP records and chunk compression, beside the generator.
-fn write_all<W: Write + Seek>(mut lw: LogWriter<W>, rx: std::sync::mpsc::Receiver<Vec<Msg>>) -> Result<W, SimError> {
-    for batch in rx {
+fn write_all<W: Write + Seek>(
+    mut lw: LogWriter<W>,
+    rx: std::sync::mpsc::Receiver<Vec<Msg>>,
+    free: std::sync::mpsc::Sender<Vec<Msg>>,
+) -> Result<W, SimError> {
+    for mut batch in rx {
         for m in &batch {
             match m {
                 Msg::Imu(sys, log_time, m) => lw.write(Stream::Imu(*sys), *log_time, m)?,
                 Msg::Table(sys, log_time, m) => lw.write(Stream::Turntable(*sys), *log_time, m)?,
-                Msg::Nav(stream, log_time, m) => lw.write(*stream, *log_time, m)?,
+                Msg::Nav(stream, log_time, m) => lw.write(*stream, *log_time, m.as_ref())?,
             }
         }
+        batch.clear();
+        // A generator that has finished takes no more batches.
+        let _ = free.send(batch);
     }
-    Ok(lw.finish()?)
+    let w = lw.finish()?;
+    tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "simulator writer thread done");
+    Ok(w)
 }
 
 /// Writes the scenario's log; returns what was written. The generator runs on the calling
@@ -298,10 +320,10 @@ pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimRep
         "none" => LogCompression::None,
         _ => LogCompression::Zstd,
     };
-    // zstd level −1, the first "fast" level: noisy sensor floats hardly compress better at
-    // higher levels (measured in BENCHMARKS.md). Each 4 MiB chunk is compressed in one call on
-    // the writer thread.
-    let opts = LogWriterOptions { compression, level: -1, chunk_size: 4 << 20, ..Default::default() };
+    // Each 4 MiB chunk is compressed in one call on a compression thread of its own while the
+    // writer thread assembles the next.
+    let level = if compression == LogCompression::None { 0 } else { s.compression_level };
+    let opts = LogWriterOptions { compression, level, chunk_size: 4 << 20, summary: true, background: true };
     let mut lw = LogWriter::new(w, &opts)?;
     lw.write_log_metadata(&metadata(s))?;
     for k in s.systems.keys() {
@@ -316,13 +338,15 @@ pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimRep
         lw.declare(Stream::Truth)?;
     }
     let (tx, rx) = std::sync::mpsc::sync_channel(BATCHES_IN_FLIGHT);
+    let (free_tx, free) = std::sync::mpsc::channel();
     std::thread::scope(|sc| {
         let writer = std::thread::Builder::new()
             .name("write-log".into())
-            .spawn_scoped(sc, move || write_all(lw, rx))
+            .spawn_scoped(sc, move || write_all(lw, rx, free_tx))
             .map_err(|e| SimError::Scenario(format!("starting the writer thread: {e}")))?;
-        let mut em = Emitter { batch: Vec::with_capacity(MSG_BATCH), tx };
+        let mut em = Emitter { batch: Vec::with_capacity(MSG_BATCH), tx, free };
         let generated = generate(s, &mut em).and_then(|r| em.send().map(|_| r));
+        tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "simulator generator done");
         drop(em);
         let written = writer.join().map_err(|_| SimError::Scenario("the writer thread panicked".into()))?;
         match (generated, written) {
@@ -413,7 +437,7 @@ fn generate(s: &Scenario, em: &mut Emitter) -> Result<SimReport, SimError> {
             quality,
             status: nav_status::VELOCITY_VALID | nav_status::ATTITUDE_VALID | nav_status::STD_VALID,
         };
-        em.push(Msg::Nav(stream, (t0 + t_rel) as u64 + 20_000_000, m))
+        em.push(Msg::Nav(stream, (t0 + t_rel) as u64 + 20_000_000, Box::new(m)))
     };
     // Fixes at t0, then the reference point's own truth steps at the IMU rate so its fixes
     // at every multiple of their interval are exact.

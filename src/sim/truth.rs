@@ -30,6 +30,9 @@ pub struct ImuTruth {
     schedule: Option<Schedule>,
     /// The ship's attitude and velocity when the motion is steady (evaluated once).
     steady: Option<(UnitQuaternion<f64>, Vector3<f64>)>,
+    /// The last turntable angle and `body_from_imu` there: the table stands still most of
+    /// the time, and its rotation is then not computed again.
+    table: std::cell::Cell<(f64, UnitQuaternion<f64>)>,
     /// True time of the generator's state, s.
     mech: Mechanizer,
 }
@@ -53,6 +56,7 @@ impl ImuTruth {
             mount,
             schedule,
             steady,
+            table: std::cell::Cell::new((0.0, mount)),
             mech: Mechanizer::new(
                 MechConfig { earth, vertical: Vertical::Free, max_dt_ns: i64::MAX, ..Default::default() },
                 Pva { t_ns: t0_ns, lat, lon, h, v_n: Vector3::zeros(), q_nb: UnitQuaternion::identity() },
@@ -80,7 +84,13 @@ impl ImuTruth {
     /// `nav_from_imu` at `t` s given the ship's attitude `q` (`nav_from_body`) there.
     fn attitude_with(&self, t: f64, q: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
         let theta = self.schedule.as_ref().map(|s| s.at(t).0).unwrap_or(0.0);
-        q * self.mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta)
+        let (last, body_from_imu) = self.table.get();
+        if theta == last {
+            return q * body_from_imu;
+        }
+        let body_from_imu = self.mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
+        self.table.set((theta, body_from_imu));
+        q * body_from_imu
     }
 
     /// Turntable (angle, rate, moving) at `t` s.

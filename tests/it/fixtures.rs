@@ -24,7 +24,7 @@ pub fn spec() -> DemoSpec {
 }
 
 fn small_chunks(compression: LogCompression, summary: bool) -> LogWriterOptions {
-    LogWriterOptions { compression, chunk_size: 8 * 1024, summary, level: 0 }
+    LogWriterOptions { compression, chunk_size: 8 * 1024, summary, level: 0, background: false }
 }
 
 fn demo(opts: &LogWriterOptions) -> Vec<u8> {
