@@ -441,13 +441,15 @@ impl<W: Write + Seek> LogWriter<W> {
             c.index[ch].push((log_time_ns, c.records.len() as u64));
         }
         let r = &mut c.records;
-        r.push(op::MESSAGE);
-        let len_at = r.len();
-        r.u64(0);
-        r.u16(channel_id);
-        r.u32(*seq);
-        r.u64(log_time_ns);
-        r.u64(log_time_ns);
+        // Opcode, length (filled in below), channel, sequence, log and publish time.
+        let mut head = [0u8; 1 + 8 + 2 + 4 + 8 + 8];
+        head[0] = op::MESSAGE;
+        head[9..11].copy_from_slice(&channel_id.to_le_bytes());
+        head[11..15].copy_from_slice(&seq.to_le_bytes());
+        head[15..23].copy_from_slice(&log_time_ns.to_le_bytes());
+        head[23..31].copy_from_slice(&log_time_ns.to_le_bytes());
+        let len_at = r.len() + 1;
+        r.extend_from_slice(&head);
         body(r);
         let len = (r.len() - len_at - 8) as u64;
         r[len_at..len_at + 8].copy_from_slice(&len.to_le_bytes());

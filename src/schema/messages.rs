@@ -195,13 +195,17 @@ impl CdrMessage for ImuIncrement {
         })
     }
     fn encode(&self, out: &mut Vec<u8>) {
-        out.extend_from_slice(&CDR_LE_HEADER);
-        out.extend_from_slice(&self.t_ns.to_le_bytes());
-        out.extend_from_slice(&self.seq.to_le_bytes());
-        for v in self.dtheta_rad.iter().chain(&self.dv_mps) {
-            out.extend_from_slice(&v.to_le_bytes());
+        // Assembled in a fixed array and appended once: the simulator encodes 1.4 M of these
+        // per hour of log, and per-field appends were most of the encoding's time.
+        let mut b = [0u8; CDR_HEADER_LEN + IMU_INCREMENT.body_len];
+        b[..4].copy_from_slice(&CDR_LE_HEADER);
+        b[4..12].copy_from_slice(&self.t_ns.to_le_bytes());
+        b[12..20].copy_from_slice(&self.seq.to_le_bytes());
+        for (i, v) in self.dtheta_rad.iter().chain(&self.dv_mps).enumerate() {
+            b[20 + 8 * i..28 + 8 * i].copy_from_slice(&v.to_le_bytes());
         }
-        out.extend_from_slice(&self.status.to_le_bytes());
+        b[68..72].copy_from_slice(&self.status.to_le_bytes());
+        out.extend_from_slice(&b);
     }
 }
 

@@ -18,6 +18,7 @@ use crate::log::mcap_write::{LogCompression, LogWriter, LogWriterOptions};
 use crate::log::{Stream, System};
 use crate::nav::attitude::euler_of_q;
 use crate::nav::earth::{EarthModel, GravityModel};
+use crate::nav::mech::MechError;
 use crate::schema::messages::{imu_status, nav_status, turntable_status, ImuIncrement, NavState, TurntableAngle};
 
 #[derive(Debug, thiserror::Error)]
@@ -113,9 +114,10 @@ pub struct Scenario {
     pub reference: ReferenceSpec,
     /// "zstd", "lz4" or "none".
     pub compression: String,
-    /// Codec level: zstd −7 (fastest) … 19, lz4 0 … 12. The default, zstd −3, is what keeps a
-    /// 72 h log near 30 s on two cores (BENCHMARKS.md: −1 writes 11 % fewer bytes for 35 % more
-    /// compression time; noisy sensor floats hardly compress at any level).
+    /// Codec level: zstd −7 (fastest) … 19, lz4 0 … 12. The default, zstd −5, helps keep a
+    /// 72 h log under 30 s on two cores (BENCHMARKS.md: per hour of log −5 writes 147 MB in
+    /// 0.18 s of compression, −3 139 MB in 0.22 s, −1 124 MB in 0.32 s; noisy sensor floats
+    /// hardly compress at any level).
     pub compression_level: i32,
     pub systems: BTreeMap<String, SystemSpec>,
 }
@@ -139,7 +141,7 @@ impl Default for Scenario {
             motion: MotionSpec::default(),
             reference: ReferenceSpec::default(),
             compression: "zstd".into(),
-            compression_level: -3,
+            compression_level: -5,
             systems: BTreeMap::new(),
         }
     }
@@ -215,10 +217,88 @@ fn metadata(s: &Scenario) -> BTreeMap<String, String> {
     m
 }
 
+/// An IMU sample's exact increments (dθ, dv).
+type Increments = ([f64; 3], [f64; 3]);
+
+/// Samples per batch of exact increments, and batches computed ahead.
+const TRUTH_BATCH: usize = 4096;
+const TRUTH_BATCHES_AHEAD: usize = 2;
+
+/// One IMU's exact increments, computed ahead on a thread of its own: the inverse
+/// mechanization is most of the generator's work and each IMU's depends only on its own
+/// state, so the two systems' run beside each other (and beside the error models, the event
+/// merge and the writer). The increments are the same whatever the timing.
+struct TruthFeed {
+    rx: std::sync::mpsc::Receiver<Result<Vec<Increments>, MechError>>,
+    free: std::sync::mpsc::Sender<Vec<Increments>>,
+    batch: Vec<Increments>,
+    i: usize,
+}
+
+impl TruthFeed {
+    /// Starts the thread for samples at `phase_ns + k·dt_ns` (k = 1, 2, …) up to `end_ns`,
+    /// true time relative to `t0_ns`.
+    fn start<'scope>(
+        sc: &'scope std::thread::Scope<'scope, '_>,
+        name: String,
+        mut truth: ImuTruth,
+        (phase_ns, dt_ns, end_ns, t0_ns): (i64, i64, i64, i64),
+    ) -> Result<Self, SimError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(TRUTH_BATCHES_AHEAD);
+        let (free, recycled) = std::sync::mpsc::channel::<Vec<Increments>>();
+        std::thread::Builder::new()
+            .name(name)
+            .spawn_scoped(sc, move || {
+                let mut k = 1i64;
+                loop {
+                    let mut b = recycled.try_recv().unwrap_or_else(|_| Vec::with_capacity(TRUTH_BATCH));
+                    b.clear();
+                    while b.len() < TRUTH_BATCH && phase_ns + k * dt_ns <= end_ns {
+                        match truth.next(t0_ns + phase_ns + k * dt_ns, t0_ns) {
+                            Ok(x) => b.push(x),
+                            Err(e) => {
+                                let _ = tx.send(Err(e));
+                                return;
+                            }
+                        }
+                        k += 1;
+                    }
+                    let last = b.len() < TRUTH_BATCH;
+                    // A generator that has stopped takes no more.
+                    if tx.send(Ok(b)).is_err() || last {
+                        break;
+                    }
+                }
+                tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "simulator truth thread done");
+            })
+            .map_err(|e| SimError::Scenario(format!("starting a truth thread: {e}")))?;
+        Ok(Self { rx, free, batch: Vec::new(), i: 0 })
+    }
+
+    /// The next sample's increments.
+    #[inline]
+    fn next(&mut self) -> Result<Increments, SimError> {
+        if self.i == self.batch.len() {
+            let mut used = std::mem::take(&mut self.batch);
+            used.clear();
+            let _ = self.free.send(used);
+            self.batch = match self.rx.recv() {
+                Ok(Ok(b)) if !b.is_empty() => b,
+                Ok(Err(e)) => return Err(e.into()),
+                _ => return Err(SimError::Scenario("a truth thread ended before the scenario".into())),
+            };
+            self.i = 0;
+        }
+        self.i += 1;
+        Ok(self.batch[self.i - 1])
+    }
+}
+
 struct SysGen {
     sys: System,
     spec: SystemSpec,
-    truth: ImuTruth,
+    truth: TruthFeed,
+    schedule: Schedule,
     errors: ImuErrorModel,
     rng: Rng,
     next_k: i64,
@@ -345,7 +425,7 @@ pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimRep
             .spawn_scoped(sc, move || write_all(lw, rx, free_tx))
             .map_err(|e| SimError::Scenario(format!("starting the writer thread: {e}")))?;
         let mut em = Emitter { batch: Vec::with_capacity(MSG_BATCH), tx, free };
-        let generated = generate(s, &mut em).and_then(|r| em.send().map(|_| r));
+        let generated = generate(s, &mut em, sc).and_then(|r| em.send().map(|_| r));
         tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "simulator generator done");
         drop(em);
         let written = writer.join().map_err(|_| SimError::Scenario("the writer thread panicked".into()))?;
@@ -358,11 +438,17 @@ pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimRep
     })
 }
 
-/// The generator: every message of the scenario, in log order, to `em`.
-fn generate(s: &Scenario, em: &mut Emitter) -> Result<SimReport, SimError> {
+/// The generator: every message of the scenario, in log order, to `em` (each IMU's exact
+/// increments from a truth thread started in `sc`).
+fn generate<'scope>(
+    s: &Scenario,
+    em: &mut Emitter,
+    sc: &'scope std::thread::Scope<'scope, '_>,
+) -> Result<SimReport, SimError> {
     let earth = EarthModel::named(s.gravity);
     let (lat, lon) = (s.lat_deg.to_radians(), s.lon_deg.to_radians());
     let t0 = s.t0_ns;
+    let end = (s.duration_s * 1e9).round() as i64;
     let dt_ns = (1e9 / s.imu_rate_hz).round() as i64;
     let tt_dt_ns = (1e9 / s.turntable_rate_hz).round() as i64;
     let start = TruthStart { earth, lat, lon, h: s.height_m, t0_ns: t0 };
@@ -374,12 +460,14 @@ fn generate(s: &Scenario, em: &mut Emitter) -> Result<SimReport, SimError> {
         let u = sp.unrecorded_mounting_arcsec.map(|x| x.to_radians() / 3600.0);
         let mount = UnitQuaternion::from_scaled_axis(Vector3::new(u[0], u[1], u[2]))
             * UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]));
-        let truth = ImuTruth::new(&start, s.motion.clone(), Vector3::from(sp.lever_arm_m), mount, Some(sched));
+        let truth = ImuTruth::new(&start, s.motion.clone(), Vector3::from(sp.lever_arm_m), mount, Some(sched.clone()));
+        let truth = TruthFeed::start(sc, format!("truth-{k}"), truth, (sp.phase_ns, dt_ns, end, t0))?;
         let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1);
         gens.push(SysGen {
             sys,
             spec: sp.clone(),
             truth,
+            schedule: sched,
             errors: ImuErrorModel::new(&sp.errors, seed),
             rng: Rng::new(seed ^ 0x5bd1_e995),
             next_k: 1,
@@ -400,7 +488,6 @@ fn generate(s: &Scenario, em: &mut Emitter) -> Result<SimReport, SimError> {
         ));
     }
     let mut ref_rng = Rng::new(s.seed ^ 0x9e37_79b9);
-    let end = (s.duration_s * 1e9).round() as i64;
     let mut report = SimReport::default();
     let write_nav = |em: &mut Emitter,
                      t_rel: i64,
@@ -486,7 +573,7 @@ fn generate(s: &Scenario, em: &mut Emitter) -> Result<SimReport, SimError> {
             Some((i, 0)) => {
                 let g = &mut gens[i];
                 g.next_k += 1;
-                let (dth, dv) = g.truth.next(t0 + t_next, t0)?;
+                let (dth, dv) = g.truth.next()?;
                 let dt = g.dt_ns as f64 * 1e-9;
                 let (mth, mdv, gs, as_) = g.errors.apply(dth, dv, dt);
                 let t_s = t_next as f64 * 1e-9;
@@ -517,7 +604,7 @@ fn generate(s: &Scenario, em: &mut Emitter) -> Result<SimReport, SimError> {
             Some((i, _)) => {
                 let g = &mut gens[i];
                 g.next_tt += 1;
-                let (a, r, moving) = g.truth.turntable(t_next as f64 * 1e-9);
+                let (a, r, moving) = g.schedule.at(t_next as f64 * 1e-9);
                 let q = g.spec.encoder_quantum_rad;
                 let noisy = a + g.spec.encoder_noise_arcsec.to_radians() / 3600.0 * g.rng.gauss();
                 let angle = if q > 0.0 { (noisy / q).round() * q } else { noisy };
@@ -547,4 +634,47 @@ fn generate(s: &Scenario, em: &mut Emitter) -> Result<SimReport, SimError> {
         }
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::motion::{Sway, Wave};
+    use crate::sim::schedule::Preset;
+
+    /// The feed hands out exactly the increments its ImuTruth computes, in order, across many
+    /// batches (recycled ones included), and ends where the scenario ends.
+    #[test]
+    fn a_truth_feed_delivers_every_sample_in_order_across_recycled_batches() {
+        let w = |a: f64, p: f64| Wave { amplitude: a, period_s: p, phase_deg: 0.0 };
+        let motion = MotionSpec {
+            speed_kn: 10.0,
+            sway: Sway { roll: w(3.0, 9.0), pitch: w(2.0, 7.0), yaw: w(1.0, 11.0), heave: w(0.3, 8.0) },
+            ..Default::default()
+        };
+        let start = TruthStart { earth: EarthModel::default(), lat: 0.5, lon: 2.0, h: 0.0, t0_ns: 1_000_000_000 };
+        let sched =
+            || Schedule::new(&ScheduleSpec { preset: Preset::Joint, slot_s: 40.0, ..Default::default() }).unwrap();
+        let truth = || {
+            ImuTruth::new(
+                &start,
+                motion.clone(),
+                Vector3::new(1.0, 2.0, 0.5),
+                UnitQuaternion::identity(),
+                Some(sched()),
+            )
+        };
+        let (phase, dt) = (1_700_000i64, 5_000_000i64);
+        let n = 10 * TRUTH_BATCH + TRUTH_BATCH / 2;
+        let end = phase + n as i64 * dt;
+        let mut direct = truth();
+        std::thread::scope(|sc| {
+            let mut feed = TruthFeed::start(sc, "truth-test".into(), truth(), (phase, dt, end, start.t0_ns)).unwrap();
+            for k in 1..=n as i64 {
+                let want = direct.next(start.t0_ns + phase + k * dt, start.t0_ns).unwrap();
+                assert_eq!(feed.next().unwrap(), want, "sample {k}");
+            }
+            assert!(matches!(feed.next(), Err(SimError::Scenario(_))), "no sample after the end");
+        });
+    }
 }
