@@ -99,37 +99,34 @@ impl MotionSpec {
 
     /// Attitude (`nav_from_body`) and ENU velocity of the ship reference point at `t` s.
     pub fn at(&self, t: f64) -> (UnitQuaternion<f64>, Vector3<f64>) {
-        let (r, _) = self.sway.roll.at(t);
-        let (p, _) = self.sway.pitch.at(t);
-        let (y, _) = self.sway.yaw.at(t);
+        self.at_lever(t, &Vector3::zeros())
+    }
+
+    /// ENU velocity of the ship reference point at `t` s (course and heave only: what the
+    /// reference point's position needs at every step, without the attitude).
+    pub fn velocity(&self, t: f64) -> Vector3<f64> {
+        self.course_and_velocity(t).1
+    }
+
+    /// Course (rad) and reference-point velocity at `t` s.
+    fn course_and_velocity(&self, t: f64) -> (f64, Vector3<f64>) {
         let (_, hv) = self.sway.heave.at(t);
         let (psi, v) = self.course(t);
-        let q = q_of_euler(r.to_radians(), p.to_radians(), psi + y.to_radians());
-        (q, Vector3::new(v * psi.sin(), v * psi.cos(), hv))
+        (psi, Vector3::new(v * psi.sin(), v * psi.cos(), hv))
     }
 
-    /// Velocity of a point at `lever_b` (body frame, m) from the reference point:
-    /// v + C_nb (ω_nb × r), with ω_nb from the Euler-angle rates (ZYX, in FRD, swapped to RFU).
-    pub fn velocity_of(&self, t: f64, lever_b: &Vector3<f64>) -> Vector3<f64> {
-        let (q, v) = self.at(t);
-        self.velocity_with(t, &q, &v, lever_b)
-    }
-
-    /// `velocity_of` with the reference point's attitude and velocity at `t` (from `at`) given.
-    pub fn velocity_with(
-        &self,
-        t: f64,
-        q: &UnitQuaternion<f64>,
-        v: &Vector3<f64>,
-        lever_b: &Vector3<f64>,
-    ) -> Vector3<f64> {
-        let v = *v;
-        if lever_b.norm_squared() == 0.0 {
-            return v;
-        }
+    /// The ship's attitude at `t` s and the velocity of a point at `lever_b` (body frame, m)
+    /// from the reference point: v + C_nb (ω_nb × r), with ω_nb from the Euler-angle rates
+    /// (ZYX, in FRD, swapped to RFU). Each wave is evaluated once for both.
+    pub fn at_lever(&self, t: f64, lever_b: &Vector3<f64>) -> (UnitQuaternion<f64>, Vector3<f64>) {
         let (r, rd) = self.sway.roll.at(t);
         let (p, pd) = self.sway.pitch.at(t);
-        let (_, yd) = self.sway.yaw.at(t);
+        let (y, yd) = self.sway.yaw.at(t);
+        let (psi, v) = self.course_and_velocity(t);
+        let q = q_of_euler(r.to_radians(), p.to_radians(), psi + y.to_radians());
+        if lever_b.norm_squared() == 0.0 {
+            return (q, v);
+        }
         // Course rate: only legs turn the course (a cheap central difference of the ramp).
         let h = 1e-3;
         let cd = if self.legs.is_empty() { 0.0 } else { (self.course(t + h).0 - self.course(t - h).0) / (2.0 * h) };
@@ -139,7 +136,12 @@ impl MotionSpec {
         let (st, ct) = theta.sin_cos();
         let w_frd = Vector3::new(phid - psid * st, thetad * cf + psid * ct * sf, -thetad * sf + psid * ct * cf);
         let w_rfu = Vector3::new(w_frd.y, w_frd.x, -w_frd.z);
-        v + q * w_rfu.cross(lever_b)
+        (q, v + q * w_rfu.cross(lever_b))
+    }
+
+    /// Velocity of a point at `lever_b` (body frame, m) at `t` s (see `at_lever`).
+    pub fn velocity_of(&self, t: f64, lever_b: &Vector3<f64>) -> Vector3<f64> {
+        self.at_lever(t, lever_b).1
     }
 }
 

@@ -528,7 +528,7 @@ fn generate<'scope>(
     };
     // Fixes at t0, then the reference point's own truth steps at the IMU rate so its fixes
     // at every multiple of their interval are exact.
-    let p0 = *reference.pva();
+    let p0 = reference.pva();
     if ref_dt != i64::MAX {
         write_nav(em, 0, &p0, Stream::Reference, 0, Some(&mut ref_rng))?;
         report.messages += 1;
@@ -560,12 +560,13 @@ fn generate<'scope>(
             None => {
                 ref_k += 1;
                 reference.next(t0 + ref_next, t0)?;
-                let p = *reference.pva();
                 if ref_next % ref_dt == 0 {
+                    let p = reference.pva();
                     write_nav(em, ref_next, &p, Stream::Reference, (ref_next / ref_dt) as u64, Some(&mut ref_rng))?;
                     report.messages += 1;
                 }
                 if ref_next % truth_dt == 0 {
+                    let p = reference.pva();
                     write_nav(em, ref_next, &p, Stream::Truth, (ref_next / truth_dt) as u64, None)?;
                     report.messages += 1;
                 }

@@ -110,8 +110,8 @@ impl ImuTruth {
             // No body rate: the lever arm adds no velocity.
             Some((q_ship, v_ship)) => (self.attitude_with(t, &q_ship), v_ship),
             None => {
-                let (q_ship, v_ship) = self.motion.at(t);
-                (self.attitude_with(t, &q_ship), self.motion.velocity_with(t, &q_ship, &v_ship, &self.lever_b))
+                let (q_ship, v) = self.motion.at_lever(t, &self.lever_b);
+                (self.attitude_with(t, &q_ship), v)
             }
         };
         self.mech.inverse_step(t_ns, &q, &v)
@@ -130,6 +130,8 @@ pub struct PointTruth {
     pva: Pva,
     acc_n: Vector3<f64>,
     inv_rm_h: f64,
+    /// True time of the state, s.
+    t_s: f64,
 }
 
 impl PointTruth {
@@ -145,11 +147,14 @@ impl PointTruth {
             pva: Pva { t_ns: t0_ns, lat, lon, h, v_n, q_nb },
             acc_n: Vector3::zeros(),
             inv_rm_h,
+            t_s: 0.0,
         }
     }
 
-    pub fn pva(&self) -> &Pva {
-        &self.pva
+    /// The state; its attitude is evaluated here (only the fixes need it, not every step).
+    pub fn pva(&self) -> Pva {
+        let q_nb = if self.steady { self.pva.q_nb } else { self.motion.at(self.t_s).0 };
+        Pva { q_nb, ..self.pva }
     }
 
     /// The state at `t_ns` (after the previous one, on the true time line of `t0_ns`).
@@ -159,7 +164,8 @@ impl PointTruth {
             return Err(MechError::Backwards { t_ns, prev_ns: p.t_ns });
         }
         let dt = (t_ns - p.t_ns) as f64 * 1e-9;
-        let (q, v) = if self.steady { (p.q_nb, p.v_n) } else { self.motion.at((t_ns - t0_ns) as f64 * 1e-9) };
+        let t = (t_ns - t0_ns) as f64 * 1e-9;
+        let v = if self.steady { p.v_n } else { self.motion.velocity(t) };
         let v_mid = p.v_n + self.acc_n * (0.5 * dt);
         let lat_mid = p.lat + 0.5 * dt * v_mid.y * self.inv_rm_h;
         let h_mid = p.h + 0.5 * dt * v_mid.z;
@@ -170,8 +176,8 @@ impl PointTruth {
         self.acc_n = (v - p.v_n) / dt;
         self.inv_rm_h = e.inv_rm_h;
         p.v_n = v;
-        p.q_nb = q;
         p.t_ns = t_ns;
+        self.t_s = t;
         Ok(())
     }
 }
@@ -269,7 +275,7 @@ mod tests {
             let t = k * 5_000_000;
             imu.next(t, 0).unwrap();
             point.next(t, 0).unwrap();
-            let (a, b) = (imu.pva(), point.pva());
+            let (a, b) = (imu.pva(), &point.pva());
             let e = earth.at(a.lat, 0.0, &[0.0; 3]);
             let d = ((a.lat - b.lat) * e.rm_h).hypot((a.lon - b.lon) * e.rn_h * e.cos_lat).max((a.h - b.h).abs());
             max_pos = max_pos.max(d);
