@@ -56,18 +56,22 @@ fn run_measured(c: &mut Command) -> (f64, u64) {
     }
 }
 
-/// The simulator on the bundled sample scenario stretched to `seconds`: (IMU samples/s with
-/// MCAP writing, IMU samples/s of the exact-increment generator alone).
-fn simulate(seconds: f64) -> (f64, f64) {
+/// The simulator on a bundled scenario stretched to `seconds`: (IMU samples/s with MCAP
+/// writing to a file, IMU samples/s of one IMU's exact-increment generator and error model
+/// alone).
+fn simulate(scenario: &str, seconds: f64) -> (f64, f64) {
     use rinspipe::sim::scenario::{simulate, Scenario};
-    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml"))
-        .unwrap();
-    let mut s = Scenario::from_toml(&text).unwrap();
+    // The pipeline loader separates a scenario from the pipeline sections a file may carry.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data").join(scenario);
+    let mut s: Scenario = rinspipe::pipeline::load(Some(&path), &[]).unwrap().scenario.unwrap();
     s.duration_s = seconds;
+    // Into a file as the verb writes it (past the page cache): writing into memory would count
+    // the allocator's page faults on this VM, not the simulator.
+    let dir = tempfile::tempdir().unwrap();
+    let mut f = std::fs::File::create(dir.path().join("sim.mcap")).unwrap();
     let start = Instant::now();
-    let (w, rep) = simulate(&s, std::io::Cursor::new(Vec::with_capacity(1 << 28))).unwrap();
+    let (_, rep) = simulate(&s, rinspipe::dataset::direct::DirectWriter::new(&mut f).unwrap()).unwrap();
     let full = start.elapsed().as_secs_f64();
-    std::hint::black_box(w.into_inner().len());
     let n: u64 = rep.imu_samples.values().sum();
     // Generator only: one system's truth → exact increments → error model.
     use nalgebra::UnitQuaternion;
@@ -99,12 +103,21 @@ fn main() {
     if std::env::args().any(|a| a == "--list") {
         return;
     }
-    let (with_mcap, generator) = simulate(600.0);
-    println!(
-        "simulate (sample scenario, 10 min, two systems, sway): {:.2} M IMU samples/s including MCAP writing (generator and writer threads, 2 cores); generator alone {:.2} M samples/s (one core)",
-        with_mcap / 1e6,
-        generator / 1e6
-    );
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    for (scenario, what, seconds) in [
+        ("dual-rins-sample.toml", "sample scenario, sailing with sway, 10 min", 600.0),
+        ("paper-typical-static.toml", "paper scenario, static, 1 h", 3600.0),
+    ] {
+        // Best of three: the VM's speed varies between runs.
+        let (with_mcap, generator) =
+            (0..3).map(|_| simulate(scenario, seconds)).fold((0.0f64, 0.0f64), |(a, b), (x, y)| (a.max(x), b.max(y)));
+        println!(
+            "simulate ({what}, two systems): {:.2} M IMU samples/s including MCAP writing to a file = {:.2} M per core on {cores} cores (truth threads, generator, writer, compression); one IMU's exact increments + error model alone {:.2} M samples/s (one core)",
+            with_mcap / 1e6,
+            with_mcap / 1e6 / cores as f64,
+            generator / 1e6
+        );
+    }
     let n = 20_000_000;
     let mut best = 0.0f64;
     for _ in 0..3 {

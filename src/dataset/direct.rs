@@ -130,58 +130,136 @@ impl Seek for DirectWriter<'_> {
 /// Bytes read per block: large enough that the device streams.
 const READ_BLOCK: usize = 4 << 20;
 
-/// A `Read + Seek` over a file that reads aligned blocks with `O_DIRECT` (positioned reads,
-/// so a seek costs nothing until the next read) and hands out bytes from the block.
-pub struct DirectReader {
-    file: File,
+/// An aligned block buffer.
+struct Block {
     storage: Vec<u8>,
     start: usize,
+}
+
+impl Block {
+    fn new() -> Self {
+        let storage = vec![0u8; READ_BLOCK + ALIGN];
+        let start = storage.as_ptr().align_offset(ALIGN);
+        Self { storage, start }
+    }
+    fn bytes(&self) -> &[u8] {
+        &self.storage[self.start..self.start + READ_BLOCK]
+    }
+}
+
+/// Reads the aligned block at `at` (`O_DIRECT` if the file has it; where the file system
+/// refuses it after all, the flag is cleared and the read done buffered). Returns its length:
+/// short only at the end of the file.
+fn read_block(file: &File, blk: &mut Block, at: u64) -> io::Result<usize> {
+    let buf = &mut blk.storage[blk.start..blk.start + READ_BLOCK];
+    let mut got = 0;
+    while got < READ_BLOCK {
+        match file.read_at(&mut buf[got..], at + got as u64) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            Err(e) if e.raw_os_error() == Some(libc::EINVAL) && got % ALIGN == 0 => {
+                // Only a direct read fails so; a second EINVAL, buffered, is returned.
+                set_direct(file, false)?;
+                match file.read_at(&mut buf[got..], at + got as u64) {
+                    Ok(0) => break,
+                    Ok(n) => got += n,
+                    Err(e) => return Err(e),
+                }
+            }
+            Err(e) => return Err(e),
+        }
+        // A direct read returns short only at the end of the file.
+        if got % ALIGN != 0 {
+            break;
+        }
+    }
+    Ok(got)
+}
+
+/// The block after the one just read, being read on a thread of its own meanwhile.
+struct ReadAhead {
+    requests: std::sync::mpsc::SyncSender<(u64, Block)>,
+    done: std::sync::mpsc::Receiver<(u64, Block, io::Result<usize>)>,
+    /// Offset of the block in flight, if any.
+    pending: Option<u64>,
+}
+
+/// A `Read + Seek` over a file that reads aligned 4 MiB blocks with `O_DIRECT` (positioned
+/// reads, so a seek costs nothing until the next read) and hands out bytes from the block.
+/// While the caller works on a block the next one is read on a helper thread (a direct read
+/// has no kernel read-ahead): sequential scans wait for the device only at their start.
+pub struct DirectReader {
+    file: File,
+    block: Block,
+    /// The second buffer, when it is not with the read-ahead thread.
+    spare: Option<Block>,
+    ahead: Option<ReadAhead>,
     /// File offset of the block in the buffer and its valid length.
     block_at: u64,
     block_len: usize,
     pos: u64,
-    direct: bool,
+    size: u64,
 }
 
 impl DirectReader {
     pub fn new(file: File) -> Self {
-        let direct = set_direct(&file, true).is_ok();
-        let storage = vec![0u8; READ_BLOCK + ALIGN];
-        let start = storage.as_ptr().align_offset(ALIGN);
-        Self { file, storage, start, block_at: 0, block_len: 0, pos: 0, direct }
+        let _ = set_direct(&file, true);
+        let size = file.metadata().map_or(u64::MAX, |m| m.len());
+        // The helper reads through its own descriptor of the same open file (same flags).
+        let ahead = file.try_clone().ok().and_then(|f| {
+            let (requests, work) = std::sync::mpsc::sync_channel::<(u64, Block)>(1);
+            let (tx, done) = std::sync::mpsc::sync_channel(1);
+            std::thread::Builder::new()
+                .name("read-ahead".into())
+                .spawn(move || {
+                    for (at, mut blk) in work {
+                        let r = read_block(&f, &mut blk, at);
+                        if tx.send((at, blk, r)).is_err() {
+                            break;
+                        }
+                    }
+                })
+                .ok()
+                .map(|_| ReadAhead { requests, done, pending: None })
+        });
+        Self { file, block: Block::new(), spare: Some(Block::new()), ahead, block_at: 0, block_len: 0, pos: 0, size }
     }
 
     pub fn file(&self) -> &File {
         &self.file
     }
 
-    /// Reads the aligned block holding `self.pos`.
+    /// Makes the buffer hold the aligned block with `self.pos`, then asks for the next one.
     fn fill(&mut self) -> io::Result<()> {
         let at = self.pos / ALIGN as u64 * ALIGN as u64;
-        let buf = &mut self.storage[self.start..self.start + READ_BLOCK];
-        let mut got = 0;
-        while got < READ_BLOCK {
-            let n = match self.file.read_at(&mut buf[got..], at + got as u64) {
-                Ok(n) => n,
-                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
-                // Refused after all: buffered from here on.
-                Err(e) if self.direct && e.raw_os_error() == Some(libc::EINVAL) => {
-                    set_direct(&self.file, false)?;
-                    self.direct = false;
-                    continue;
+        let mut have = None;
+        if let Some(a) = self.ahead.as_mut() {
+            if let Some(p) = a.pending.take() {
+                let (_, blk, r) = a.done.recv().map_err(|_| io::Error::other("the read-ahead thread stopped"))?;
+                if p == at {
+                    self.spare = Some(std::mem::replace(&mut self.block, blk));
+                    have = Some(r?);
+                } else {
+                    // A seek elsewhere: the block read ahead is not the one wanted.
+                    self.spare = Some(blk);
                 }
-                Err(e) => return Err(e),
-            };
-            if n == 0 {
-                break;
-            }
-            got += n;
-            // A direct read past the end returns short: that is the end of the file.
-            if self.direct && got % ALIGN != 0 {
-                break;
             }
         }
-        (self.block_at, self.block_len) = (at, got);
+        let len = match have {
+            Some(n) => n,
+            None => read_block(&self.file, &mut self.block, at)?,
+        };
+        (self.block_at, self.block_len) = (at, len);
+        let next = at + READ_BLOCK as u64;
+        if let (Some(a), true) = (self.ahead.as_mut(), len == READ_BLOCK && next < self.size) {
+            if let Some(blk) = self.spare.take() {
+                match a.requests.send((next, blk)) {
+                    Ok(()) => a.pending = Some(next),
+                    Err(e) => self.spare = Some(e.0 .1),
+                }
+            }
+        }
         Ok(())
     }
 }
@@ -197,8 +275,7 @@ impl Read for DirectReader {
         }
         let from = (self.pos - self.block_at) as usize;
         let n = out.len().min(self.block_len - from);
-        let at = self.start + from;
-        out[..n].copy_from_slice(&self.storage[at..at + n]);
+        out[..n].copy_from_slice(&self.block.bytes()[from..from + n]);
         self.pos += n as u64;
         Ok(n)
     }
