@@ -7,7 +7,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use super::motion::MotionSpec;
 use super::schedule::Schedule;
-use crate::nav::earth::EarthModel;
+use crate::nav::earth::{EarthAt, EarthModel};
 use crate::nav::mech::{MechConfig, MechError, Mechanizer, Pva, Vertical};
 
 /// Where and when the truth starts: the ship reference point at true time 0 ↔ `t0_ns`.
@@ -132,6 +132,8 @@ pub struct PointTruth {
     inv_rm_h: f64,
     /// True time of the state, s.
     t_s: f64,
+    /// The last midpoint (lat, h, v) and its Earth quantities.
+    earth_at: Option<([f64; 5], EarthAt)>,
 }
 
 impl PointTruth {
@@ -148,6 +150,7 @@ impl PointTruth {
             acc_n: Vector3::zeros(),
             inv_rm_h,
             t_s: 0.0,
+            earth_at: None,
         }
     }
 
@@ -169,7 +172,17 @@ impl PointTruth {
         let v_mid = p.v_n + self.acc_n * (0.5 * dt);
         let lat_mid = p.lat + 0.5 * dt * v_mid.y * self.inv_rm_h;
         let h_mid = p.h + 0.5 * dt * v_mid.z;
-        let e = self.earth.at(lat_mid, h_mid, &[v_mid.x, v_mid.y, v_mid.z]);
+        // On a steady base the midpoint repeats exactly step after step: its Earth quantities
+        // are kept rather than evaluated again (the same values either way).
+        let key = [lat_mid, h_mid, v_mid.x, v_mid.y, v_mid.z];
+        let e = match self.earth_at {
+            Some((k, e)) if k == key => e,
+            _ => {
+                let e = self.earth.at(lat_mid, h_mid, &[v_mid.x, v_mid.y, v_mid.z]);
+                self.earth_at = Some((key, e));
+                e
+            }
+        };
         p.lat += 0.5 * dt * (p.v_n.y + v.y) * e.inv_rm_h;
         p.lon += 0.5 * dt * (p.v_n.x + v.x) * e.inv_rn_h * e.inv_cos_lat;
         p.h += 0.5 * dt * (p.v_n.z + v.z);
