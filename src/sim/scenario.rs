@@ -640,19 +640,13 @@ fn generate<'scope>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::motion::{Sway, Wave};
     use crate::sim::schedule::Preset;
 
     /// The feed hands out exactly the increments its ImuTruth computes, in order, across many
     /// batches (recycled ones included), and ends where the scenario ends.
     #[test]
     fn a_truth_feed_delivers_every_sample_in_order_across_recycled_batches() {
-        let w = |a: f64, p: f64| Wave { amplitude: a, period_s: p, phase_deg: 0.0 };
-        let motion = MotionSpec {
-            speed_kn: 10.0,
-            sway: Sway { roll: w(3.0, 9.0), pitch: w(2.0, 7.0), yaw: w(1.0, 11.0), heave: w(0.3, 8.0) },
-            ..Default::default()
-        };
+        let motion = crate::sim::truth::tests::sailing();
         let start = TruthStart { earth: EarthModel::default(), lat: 0.5, lon: 2.0, h: 0.0, t0_ns: 1_000_000_000 };
         let sched =
             || Schedule::new(&ScheduleSpec { preset: Preset::Joint, slot_s: 40.0, ..Default::default() }).unwrap();

@@ -196,12 +196,13 @@ impl PointTruth {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::sim::motion::{Sway, Wave};
     use crate::sim::schedule::{Preset, ScheduleSpec};
 
-    fn sailing() -> MotionSpec {
+    /// 10 kn at 45° with roll, pitch, yaw and heave (shared by the simulator's tests).
+    pub(crate) fn sailing() -> MotionSpec {
         let w = |a: f64, p: f64| Wave { amplitude: a, period_s: p, phase_deg: 0.0 };
         MotionSpec {
             speed_kn: 10.0,
