@@ -19,13 +19,32 @@ const ALIGN: usize = 4096;
 /// Bytes gathered before a write: large enough that the device streams.
 const BLOCK: usize = 8 << 20;
 
+/// A buffer of `len` bytes at an `ALIGN`ed address (inside a slightly larger allocation).
+struct Block {
+    storage: Vec<u8>,
+    start: usize,
+    len: usize,
+}
+
+impl Block {
+    fn new(len: usize) -> Self {
+        let storage = vec![0u8; len + ALIGN];
+        let start = storage.as_ptr().align_offset(ALIGN);
+        Self { storage, start, len }
+    }
+    fn bytes(&self) -> &[u8] {
+        &self.storage[self.start..self.start + self.len]
+    }
+    fn bytes_mut(&mut self) -> &mut [u8] {
+        &mut self.storage[self.start..self.start + self.len]
+    }
+}
+
 /// A `Write` over a file opened for writing, at its start, that sends whole aligned blocks
 /// with `O_DIRECT` and the unaligned tail, at `flush`, through the page cache.
 pub struct DirectWriter<'a> {
     file: &'a mut File,
-    /// `BLOCK + ALIGN` bytes; the block starts at the first aligned address in it.
-    storage: Vec<u8>,
-    start: usize,
+    buf: Block,
     filled: usize,
     pos: u64,
     direct: bool,
@@ -52,9 +71,7 @@ impl<'a> DirectWriter<'a> {
     pub fn new(file: &'a mut File) -> io::Result<Self> {
         file.seek(SeekFrom::Start(0))?;
         let direct = set_direct(file, true).is_ok();
-        let storage = vec![0u8; BLOCK + ALIGN];
-        let start = storage.as_ptr().align_offset(ALIGN);
-        Ok(Self { file, storage, start, filled: 0, pos: 0, direct })
+        Ok(Self { file, buf: Block::new(BLOCK), filled: 0, pos: 0, direct })
     }
 
     /// Whether writes bypass the page cache (false after a fallback).
@@ -64,8 +81,7 @@ impl<'a> DirectWriter<'a> {
 
     /// Writes the first `n` gathered bytes (a multiple of `ALIGN` while direct) and keeps the rest.
     fn write_out(&mut self, n: usize) -> io::Result<()> {
-        let block = &self.storage[self.start..self.start + n];
-        match self.file.write_all(block) {
+        match self.file.write_all(&self.buf.bytes()[..n]) {
             Ok(()) => {}
             // The file system took the flag but refuses the write: buffered from here on. A
             // failed O_DIRECT write has written nothing, so the file position is unchanged.
@@ -74,11 +90,11 @@ impl<'a> DirectWriter<'a> {
                 self.direct = false;
                 let offset = self.pos - self.filled as u64;
                 self.file.seek(SeekFrom::Start(offset))?;
-                self.file.write_all(&self.storage[self.start..self.start + n])?;
+                self.file.write_all(&self.buf.bytes()[..n])?;
             }
             Err(e) => return Err(e),
         }
-        self.storage.copy_within(self.start + n..self.start + self.filled, self.start);
+        self.buf.bytes_mut().copy_within(n..self.filled, 0);
         self.filled -= n;
         Ok(())
     }
@@ -87,8 +103,8 @@ impl<'a> DirectWriter<'a> {
 impl Write for DirectWriter<'_> {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
         let n = buf.len().min(BLOCK - self.filled);
-        let at = self.start + self.filled;
-        self.storage[at..at + n].copy_from_slice(&buf[..n]);
+        let at = self.filled;
+        self.buf.bytes_mut()[at..at + n].copy_from_slice(&buf[..n]);
         self.filled += n;
         self.pos += n as u64;
         if self.filled == BLOCK {
@@ -130,28 +146,11 @@ impl Seek for DirectWriter<'_> {
 /// Bytes read per block: large enough that the device streams.
 const READ_BLOCK: usize = 4 << 20;
 
-/// An aligned block buffer.
-struct Block {
-    storage: Vec<u8>,
-    start: usize,
-}
-
-impl Block {
-    fn new() -> Self {
-        let storage = vec![0u8; READ_BLOCK + ALIGN];
-        let start = storage.as_ptr().align_offset(ALIGN);
-        Self { storage, start }
-    }
-    fn bytes(&self) -> &[u8] {
-        &self.storage[self.start..self.start + READ_BLOCK]
-    }
-}
-
 /// Reads the aligned block at `at` (`O_DIRECT` if the file has it; where the file system
 /// refuses it after all, the flag is cleared and the read done buffered). Returns its length:
 /// short only at the end of the file.
 fn read_block(file: &File, blk: &mut Block, at: u64) -> io::Result<usize> {
-    let buf = &mut blk.storage[blk.start..blk.start + READ_BLOCK];
+    let buf = blk.bytes_mut();
     let mut got = 0;
     while got < READ_BLOCK {
         match file.read_at(&mut buf[got..], at + got as u64) {
@@ -223,7 +222,16 @@ impl DirectReader {
                 .ok()
                 .map(|_| ReadAhead { requests, done, pending: None })
         });
-        Self { file, block: Block::new(), spare: Some(Block::new()), ahead, block_at: 0, block_len: 0, pos: 0, size }
+        Self {
+            file,
+            block: Block::new(READ_BLOCK),
+            spare: Some(Block::new(READ_BLOCK)),
+            ahead,
+            block_at: 0,
+            block_len: 0,
+            pos: 0,
+            size,
+        }
     }
 
     pub fn file(&self) -> &File {
