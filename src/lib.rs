@@ -4,6 +4,7 @@
 //! → `ingest` (accounting, QC via `qc`, Parquet via `dataset`) → later stages (replay, report).
 //! The numerical core (`nav`, `qc` detectors) does no I/O.
 
+pub mod batches;
 pub mod cpu;
 pub mod dataset;
 pub mod fusion;

@@ -74,11 +74,6 @@ impl<'a> DirectWriter<'a> {
         Ok(Self { file, buf: Block::new(BLOCK), filled: 0, pos: 0, direct })
     }
 
-    /// Whether writes bypass the page cache (false after a fallback).
-    pub fn is_direct(&self) -> bool {
-        self.direct
-    }
-
     /// Writes the first `n` gathered bytes (a multiple of `ALIGN` while direct) and keeps the rest.
     fn write_out(&mut self, n: usize) -> io::Result<()> {
         match self.file.write_all(&self.buf.bytes()[..n]) {
@@ -232,10 +227,6 @@ impl DirectReader {
             pos: 0,
             size,
         }
-    }
-
-    pub fn file(&self) -> &File {
-        &self.file
     }
 
     /// Makes the buffer hold the aligned block with `self.pos`, then asks for the next one.

@@ -12,8 +12,10 @@
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
+use mcap::records::op;
 use mcap::{McapError, McapResult};
 
+use super::mcap_read::MAGIC;
 use super::Stream;
 use crate::schema::messages::{
     CdrMessage, LOG_FORMAT_VERSION, LOG_METADATA_NAME, MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING,
@@ -48,26 +50,6 @@ impl Default for LogWriterOptions {
         Self { compression: LogCompression::Zstd, chunk_size: 1 << 20, summary: true, level: 0, background: false }
     }
 }
-
-/// MCAP record opcodes (spec §Records).
-mod op {
-    pub const HEADER: u8 = 0x01;
-    pub const FOOTER: u8 = 0x02;
-    pub const SCHEMA: u8 = 0x03;
-    pub const CHANNEL: u8 = 0x04;
-    pub const MESSAGE: u8 = 0x05;
-    pub const CHUNK: u8 = 0x06;
-    pub const MESSAGE_INDEX: u8 = 0x07;
-    pub const CHUNK_INDEX: u8 = 0x08;
-    pub const STATISTICS: u8 = 0x0B;
-    pub const METADATA: u8 = 0x0C;
-    pub const METADATA_INDEX: u8 = 0x0D;
-    pub const SUMMARY_OFFSET: u8 = 0x0E;
-    pub const DATA_END: u8 = 0x0F;
-}
-
-/// The magic that starts and ends an MCAP file (format version 0).
-const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
 /// Little-endian field encoders into a record body.
 trait Put {
@@ -295,7 +277,6 @@ pub struct LogWriter<W: Write + Seek> {
     chunk_indexes: Vec<ChunkIndexRec>,
     /// (offset, length, name) of each metadata record.
     metadata_indexes: Vec<(u64, u64, String)>,
-    messages: u64,
     bounds: Option<(u64, u64)>,
 }
 
@@ -326,7 +307,6 @@ impl<W: Write + Seek> LogWriter<W> {
             chunk: OpenChunk::default(),
             chunk_indexes: Vec::new(),
             metadata_indexes: Vec::new(),
-            messages: 0,
             bounds: None,
         };
         let mut b = Vec::new();
@@ -460,7 +440,6 @@ impl<W: Write + Seek> LogWriter<W> {
         c.end = c.end.max(log_time_ns);
         c.messages += 1;
         self.channel_counts[ch] += 1;
-        self.messages += 1;
         self.bounds = Some(match self.bounds {
             None => (log_time_ns, log_time_ns),
             Some((a, b)) => (a.min(log_time_ns), b.max(log_time_ns)),
@@ -623,7 +602,7 @@ impl<W: Write + Seek> LogWriter<W> {
             group(&mut s, op::STATISTICS, &mut |s| {
                 let (a, z) = self.bounds.unwrap_or((0, 0));
                 let mut b = Vec::new();
-                b.u64(self.messages);
+                b.u64(self.channel_counts.iter().sum());
                 b.u16(self.schemas.len() as u16);
                 b.u32(self.channels.len() as u32);
                 b.u32(0);

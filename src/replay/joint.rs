@@ -454,18 +454,20 @@ pub(super) fn run_with(
     // The mechanization and the nav rows run on a thread of their own, fed with batches of the
     // released body-frame steps: the fusion (reading both systems, resampling, frames, lever
     // arms) is the other half of the work, so the two halves overlap.
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<BodyStep<u32>>>(STEP_BATCHES_IN_FLIGHT);
+    // Room for a batch plus what the lever-arm window releases at once.
+    let (tx, rx) = crate::batches::batch_channel::<BodyStep<u32>>(STEP_BATCHES_IN_FLIGHT, 2 * STEP_BATCH);
     let (fused, mechanized) = std::thread::scope(|sc| {
         let mechanizer = std::thread::Builder::new().name("mechanize".into()).spawn_scoped(sc, move || {
             let mut since_output = 0u32;
             let mut at_epoch = |t: i64| epochs.due(t);
-            for mut batch in rx {
+            while let Some(mut batch) = rx.recv() {
                 step_out(&mut m, &mut batch, &mut sink, &mut at_epoch, &mut since_output)?;
+                rx.recycle(batch);
             }
             Ok::<_, ReplayError>((m, sink))
         });
         let fused = (|| -> Result<(), ReplayError> {
-            let mut ready = Vec::with_capacity(2 * STEP_BATCH);
+            let mut ready = tx.empty();
             while let Some(e) = feed.next()? {
                 let GridEpoch { t, tp, a: (dth_a, dv_a), b: inc_b, still: st, still_for, angle } = e;
                 let mut row_flags = 0u32;
@@ -521,15 +523,14 @@ pub(super) fn run_with(
                     BodyStep { t_ns: t, dt_s: (t - tp) as f64 * 1e-9, dth: bth, dv: bdv, sys, tag: row_flags },
                     &mut ready,
                 );
-                if ready.len() >= STEP_BATCH
-                    && tx.send(std::mem::replace(&mut ready, Vec::with_capacity(2 * STEP_BATCH))).is_err()
-                {
+                if ready.len() >= STEP_BATCH && !tx.send(std::mem::replace(&mut ready, tx.empty())) {
                     // The mechanization stopped: its error is the one to report.
                     return Ok(());
                 }
             }
             lever.flush(&mut ready);
-            let _ = tx.send(ready);
+            // A mechanization that has stopped reports its own error.
+            tx.send(ready);
             Ok(())
         })();
         drop(tx);

@@ -14,6 +14,7 @@ use super::errors::{ImuErrorModel, ImuErrors, Rng};
 use super::motion::MotionSpec;
 use super::schedule::{Schedule, ScheduleSpec};
 use super::truth::{ImuTruth, PointTruth, TruthStart};
+use crate::batches::{batch_channel, BatchReceiver, BatchSender};
 use crate::log::mcap_write::{LogCompression, LogWriter, LogWriterOptions};
 use crate::log::{Stream, System};
 use crate::nav::attitude::euler_of_q;
@@ -227,11 +228,11 @@ const TRUTH_BATCHES_AHEAD: usize = 2;
 /// One IMU's exact increments, computed ahead on a thread of its own: the inverse
 /// mechanization is most of the generator's work and each IMU's depends only on its own
 /// state, so the two systems' run beside each other (and beside the error models, the event
-/// merge and the writer). The increments are the same whatever the timing.
+/// merge and the writer). The increments are the same whatever the timing; an error of the
+/// mechanization comes in its place in the stream, and the thread stops there.
 struct TruthFeed {
-    rx: std::sync::mpsc::Receiver<Result<Vec<Increments>, MechError>>,
-    free: std::sync::mpsc::Sender<Vec<Increments>>,
-    batch: Vec<Increments>,
+    rx: BatchReceiver<Result<Increments, MechError>>,
+    batch: Vec<Result<Increments, MechError>>,
     i: usize,
 }
 
@@ -244,53 +245,45 @@ impl TruthFeed {
         mut truth: ImuTruth,
         (phase_ns, dt_ns, end_ns, t0_ns): (i64, i64, i64, i64),
     ) -> Result<Self, SimError> {
-        let (tx, rx) = std::sync::mpsc::sync_channel(TRUTH_BATCHES_AHEAD);
-        let (free, recycled) = std::sync::mpsc::channel::<Vec<Increments>>();
+        let (tx, rx) = batch_channel(TRUTH_BATCHES_AHEAD, TRUTH_BATCH);
         std::thread::Builder::new()
             .name(name)
             .spawn_scoped(sc, move || {
                 let mut k = 1i64;
                 loop {
-                    let mut b = recycled.try_recv().unwrap_or_else(|_| Vec::with_capacity(TRUTH_BATCH));
-                    b.clear();
-                    while b.len() < TRUTH_BATCH && phase_ns + k * dt_ns <= end_ns {
-                        match truth.next(t0_ns + phase_ns + k * dt_ns, t0_ns) {
-                            Ok(x) => b.push(x),
-                            Err(e) => {
-                                let _ = tx.send(Err(e));
-                                return;
-                            }
-                        }
+                    let mut b = tx.empty();
+                    let mut failed = false;
+                    while b.len() < TRUTH_BATCH && !failed && phase_ns + k * dt_ns <= end_ns {
+                        let x = truth.next(t0_ns + phase_ns + k * dt_ns, t0_ns);
+                        failed = x.is_err();
+                        b.push(x);
                         k += 1;
                     }
-                    let last = b.len() < TRUTH_BATCH;
+                    let last = b.len() < TRUTH_BATCH || failed;
                     // A generator that has stopped takes no more.
-                    if tx.send(Ok(b)).is_err() || last {
+                    if !tx.send(b) || last {
                         break;
                     }
                 }
                 tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "simulator truth thread done");
             })
             .map_err(|e| SimError::Scenario(format!("starting a truth thread: {e}")))?;
-        Ok(Self { rx, free, batch: Vec::new(), i: 0 })
+        Ok(Self { rx, batch: Vec::new(), i: 0 })
     }
 
     /// The next sample's increments.
     #[inline]
     fn next(&mut self) -> Result<Increments, SimError> {
         if self.i == self.batch.len() {
-            let mut used = std::mem::take(&mut self.batch);
-            used.clear();
-            let _ = self.free.send(used);
+            self.rx.recycle(std::mem::take(&mut self.batch));
             self.batch = match self.rx.recv() {
-                Ok(Ok(b)) if !b.is_empty() => b,
-                Ok(Err(e)) => return Err(e.into()),
+                Some(b) if !b.is_empty() => b,
                 _ => return Err(SimError::Scenario("a truth thread ended before the scenario".into())),
             };
             self.i = 0;
         }
         self.i += 1;
-        Ok(self.batch[self.i - 1])
+        Ok(self.batch[self.i - 1].clone()?)
     }
 }
 
@@ -340,13 +333,11 @@ enum Msg {
 const MSG_BATCH: usize = 8192;
 const BATCHES_IN_FLIGHT: usize = 16;
 
-/// The generator's end of the writer thread: messages in log order, in batches. The writer
-/// hands emptied batches back (`free`): a fresh batch of this size is a fresh mapping from the
-/// allocator, and its page faults were a tenth of the generator's time.
+/// The generator's end of the writer thread: messages in log order, in batches (handed back
+/// for reuse by the writer).
 struct Emitter {
     batch: Vec<Msg>,
-    tx: std::sync::mpsc::SyncSender<Vec<Msg>>,
-    free: std::sync::mpsc::Receiver<Vec<Msg>>,
+    tx: BatchSender<Msg>,
 }
 
 impl Emitter {
@@ -360,20 +351,19 @@ impl Emitter {
     }
 
     fn send(&mut self) -> Result<(), SimError> {
-        let next = self.free.try_recv().unwrap_or_else(|_| Vec::with_capacity(MSG_BATCH));
-        let b = std::mem::replace(&mut self.batch, next);
+        let b = std::mem::replace(&mut self.batch, self.tx.empty());
         // A writer that has stopped has its own error, which the caller reports.
-        self.tx.send(b).map_err(|_| SimError::WriterStopped)
+        if self.tx.send(b) {
+            Ok(())
+        } else {
+            Err(SimError::WriterStopped)
+        }
     }
 }
 
 /// The writer thread: CDR encoding, MCAP records and chunk compression, beside the generator.
-fn write_all<W: Write + Seek>(
-    mut lw: LogWriter<W>,
-    rx: std::sync::mpsc::Receiver<Vec<Msg>>,
-    free: std::sync::mpsc::Sender<Vec<Msg>>,
-) -> Result<W, SimError> {
-    for mut batch in rx {
+fn write_all<W: Write + Seek>(mut lw: LogWriter<W>, rx: BatchReceiver<Msg>) -> Result<W, SimError> {
+    while let Some(batch) = rx.recv() {
         for m in &batch {
             match m {
                 Msg::Imu(sys, log_time, m) => lw.write(Stream::Imu(*sys), *log_time, m)?,
@@ -381,9 +371,7 @@ fn write_all<W: Write + Seek>(
                 Msg::Nav(stream, log_time, m) => lw.write(*stream, *log_time, m.as_ref())?,
             }
         }
-        batch.clear();
-        // A generator that has finished takes no more batches.
-        let _ = free.send(batch);
+        rx.recycle(batch);
     }
     let w = lw.finish()?;
     tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "simulator writer thread done");
@@ -417,14 +405,13 @@ pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimRep
     if s.truth_rate_hz > 0.0 {
         lw.declare(Stream::Truth)?;
     }
-    let (tx, rx) = std::sync::mpsc::sync_channel(BATCHES_IN_FLIGHT);
-    let (free_tx, free) = std::sync::mpsc::channel();
+    let (tx, rx) = batch_channel(BATCHES_IN_FLIGHT, MSG_BATCH);
     std::thread::scope(|sc| {
         let writer = std::thread::Builder::new()
             .name("write-log".into())
-            .spawn_scoped(sc, move || write_all(lw, rx, free_tx))
+            .spawn_scoped(sc, move || write_all(lw, rx))
             .map_err(|e| SimError::Scenario(format!("starting the writer thread: {e}")))?;
-        let mut em = Emitter { batch: Vec::with_capacity(MSG_BATCH), tx, free };
+        let mut em = Emitter { batch: tx.empty(), tx };
         let generated = generate(s, &mut em, sc).and_then(|r| em.send().map(|_| r));
         tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "simulator generator done");
         drop(em);

@@ -93,11 +93,6 @@ impl ImuTruth {
         q * body_from_imu
     }
 
-    /// Turntable (angle, rate, moving) at `t` s.
-    pub fn turntable(&self, t: f64) -> (f64, f64, bool) {
-        self.schedule.as_ref().map(|s| s.at(t)).unwrap_or((0.0, 0.0, false))
-    }
-
     /// The state (truth) the generator is at.
     pub fn pva(&self) -> &Pva {
         &self.mech.pva
