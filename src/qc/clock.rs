@@ -39,7 +39,59 @@ pub struct ClockSummary {
     pub mad_ns: Option<i64>,
     pub min_offset_ns: Option<i64>,
     pub max_offset_ns: Option<i64>,
+    /// Offset and drift: a line through the window estimates (outliers beyond 3 MADs dropped),
+    /// once they span at least an hour.
+    pub fit: Option<ClockFit>,
     pub listed: Vec<ClockEstimate>,
+}
+
+/// B's clock minus A's as `offset_ns + drift_ppm·1e-6·(t − ref_ns)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+pub struct ClockFit {
+    pub ref_ns: i64,
+    pub offset_ns: i64,
+    pub drift_ppm: f64,
+    /// RMS residual of the estimates about the line, ns.
+    pub rms_ns: f64,
+    pub estimates_used: u64,
+}
+
+/// The least-squares line through (t, offset) points: (mean t, offset at it, slope).
+fn line(p: &[(i64, i64)]) -> Option<(f64, f64, f64)> {
+    let n = p.len() as f64;
+    if p.len() < 3 {
+        return None;
+    }
+    let tm = p.iter().map(|x| x.0 as f64).sum::<f64>() / n;
+    let om = p.iter().map(|x| x.1 as f64).sum::<f64>() / n;
+    let sxx: f64 = p.iter().map(|x| (x.0 as f64 - tm).powi(2)).sum();
+    let sxy: f64 = p.iter().map(|x| (x.0 as f64 - tm) * (x.1 as f64 - om)).sum();
+    (sxx > 0.0).then(|| (tm, om, sxy / sxx))
+}
+
+/// Offset and drift from window estimates (t, offset), robust to a few bad windows.
+pub fn fit_drift(points: &[(i64, i64)]) -> Option<ClockFit> {
+    let (t0, t1) = (points.first()?.0, points.last()?.0);
+    if t1 - t0 < 3_600_000_000_000 {
+        return None;
+    }
+    let (tm, om, b) = line(points)?;
+    let res: Vec<f64> = points.iter().map(|p| p.1 as f64 - om - b * (p.0 as f64 - tm)).collect();
+    let mut dev: Vec<f64> = res.iter().map(|r| r.abs()).collect();
+    dev.sort_by(f64::total_cmp);
+    let mad = dev[dev.len() / 2].max(1.0);
+    let kept: Vec<(i64, i64)> =
+        points.iter().zip(&res).filter(|(_, r)| r.abs() <= 3.0 * 1.4826 * mad).map(|(p, _)| *p).collect();
+    let (tm, om, b) = line(&kept)?;
+    let rms = (kept.iter().map(|p| (p.1 as f64 - om - b * (p.0 as f64 - tm)).powi(2)).sum::<f64>() / kept.len() as f64)
+        .sqrt();
+    Some(ClockFit {
+        ref_ns: tm.round() as i64,
+        offset_ns: om.round() as i64,
+        drift_ppm: b * 1e6,
+        rms_ns: rms,
+        estimates_used: kept.len() as u64,
+    })
 }
 
 #[derive(Default)]
@@ -55,6 +107,8 @@ pub struct ClockOffsetEstimator {
     cur: [Option<Buf>; 2],
     done: [Vec<Buf>; 2],
     all: Vec<i64>,
+    /// (window middle, offset) of every estimate, for the drift fit.
+    all_t: Vec<(i64, i64)>,
     first_idx: Option<i64>,
     pub summary: ClockSummary,
 }
@@ -74,6 +128,7 @@ impl ClockOffsetEstimator {
             cur: [None, None],
             done: [Vec::new(), Vec::new()],
             all: Vec::new(),
+            all_t: Vec::new(),
             first_idx: None,
             summary: ClockSummary {
                 method: "cross-correlation of |omega_xy| (A vs B), golden-section refined",
@@ -178,6 +233,7 @@ impl ClockOffsetEstimator {
         }
         let off = tau.round() as i64;
         self.all.push(off);
+        self.all_t.push((a.idx * self.window_ns + self.window_ns / 2, off));
         if self.summary.listed.len() < MAX_LISTED {
             self.summary.listed.push(ClockEstimate {
                 window_start_ns: a.idx * self.window_ns,
@@ -210,6 +266,7 @@ impl ClockOffsetEstimator {
         s.mad_ns = Some(dev[dev.len() / 2]);
         s.min_offset_ns = v.first().copied();
         s.max_offset_ns = v.last().copied();
+        s.fit = fit_drift(&self.all_t);
     }
 }
 
@@ -253,6 +310,24 @@ fn correlation(a: &[(i64, f64)], b: &[(i64, f64)], tau: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn drift_fit_recovers_offset_and_drift_past_bad_windows() {
+        // 0.5 ms + 1 ppm over 10 h, every 10 min, ±3 µs scatter, two wild windows.
+        let pts: Vec<(i64, i64)> = (0..60)
+            .map(|k| {
+                let t = k * 600_000_000_000i64;
+                let wild = if k == 7 || k == 40 { 80_000 } else { 0 };
+                (t, 500_000 + t / 1_000_000 + [3000, -3000, 1000][k as usize % 3] + wild)
+            })
+            .collect();
+        let f = fit_drift(&pts).unwrap();
+        assert!((f.drift_ppm - 1.0).abs() < 0.01, "{f:?}");
+        let at0 = f.offset_ns as f64 + f.drift_ppm * 1e-6 * (0 - f.ref_ns) as f64;
+        assert!((at0 - 500_000.0).abs() < 2000.0, "{f:?}");
+        assert_eq!(f.estimates_used, 58);
+        assert!(fit_drift(&pts[..5]).is_none(), "under an hour: no drift");
+    }
 
     /// Ship roll/pitch rates seen by two IMUs; B's clock runs `off` ns ahead.
     fn feed(est: &mut ClockOffsetEstimator, off_ns: i64, seconds: i64) {

@@ -1,39 +1,29 @@
-//! The joint stationary-only replay (see `fusion`) and the estimators that need both
-//! systems: A's sample epochs are the grid; B is resampled onto it from cumulative sums.
+//! The joint stationary-only replay: the threading and I/O shell of `fusion::splice::Splicer`
+//! (which holds every rule of the splice), and the estimator of B's mounting and clock that
+//! needs both systems.
 
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, UInt32Array};
+use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, UInt32Array};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 
 use super::pass::{Cursor, EncoderBatch, ImuBatch, ModeInputs, Pass, TABLES};
 use super::{
     base_mount, dataset_inputs, dataset_meta, lever_arm, nav_units, resolve_initial, NavRow, NavSink, OutputClock,
-    ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_B_MISSING, NAV_FLAG_FALLBACK,
+    ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_A_MISSING, NAV_FLAG_B_MISSING, NAV_FLAG_FALLBACK,
 };
 use crate::dataset::{TableOutput, TableWriter};
+use crate::fusion::splice::{Poll, Source, SpliceError};
 use crate::fusion::{
-    choose, BodyFrame, BodyStep, Cumulative, EstimateUse, Handover, JointConfig, LeverArm, LeverArmMode, Stationarity,
+    BodyStep, ClockModel, EstimateUse, JointConfig, LeverArm, LeverArmMode, SpliceConfig, SpliceStep, Splicer,
 };
 use crate::nav::attitude::q_of_euler;
 use crate::nav::mech::{Mechanizer, Pva};
 use crate::qc::flags;
 
 type Inc = ([f64; 3], [f64; 3]);
-
-/// One interval of A's grid with both systems' data.
-struct GridEpoch {
-    t: i64,
-    tp: i64,
-    a: Inc,
-    /// B's increments over the same interval; None where B does not cover it.
-    b: Option<Inc>,
-    still: [bool; 2],
-    still_for: [i64; 2],
-    angle: [f64; 2],
-}
 
 /// Subscribes a joint replay (or estimate) to both systems' IMU and turntable tables.
 pub(super) fn subscribe(pass: &mut Pass) -> ModeInputs {
@@ -50,113 +40,141 @@ fn pop_imu(c: &mut Cursor<ImuBatch>) -> Result<Option<(i64, Inc, u32)>, ReplayEr
     Ok(Some(s))
 }
 
-/// The next encoder sample of a cursor without moving past it.
+/// The next encoder sample of a cursor: (t_ns, angle, status, commanded angle).
 #[inline]
-fn peek_encoder(c: &mut Cursor<EncoderBatch>) -> Result<Option<(i64, f64)>, ReplayError> {
-    Ok(c.current()?.map(|(b, i)| (b.t_ns.values()[i], b.angle_rad.values()[i])))
+fn pop_encoder(c: &mut Cursor<EncoderBatch>) -> Result<Option<(i64, f64, u32, Option<f64>)>, ReplayError> {
+    let Some((b, i)) = c.current()? else { return Ok(None) };
+    let cmd = (b.commanded_rad.is_valid(i)).then(|| b.commanded_rad.values()[i]).filter(|x| x.is_finite());
+    let s = (b.t_ns.values()[i], b.angle_rad.values()[i], b.status.values()[i], cmd);
+    c.advance();
+    Ok(Some(s))
 }
 
-/// Both systems' tables, read in step: encoders (with look-ahead) into the stationarity
-/// tests, B's increments into the cumulative resampler, one [`GridEpoch`] per A interval.
+/// The splice's I/O shell: feeds a [`Splicer`] from the four tables as it asks.
 struct Feed {
-    imu_a: Cursor<ImuBatch>,
-    imu_b: Cursor<ImuBatch>,
+    imu: [Cursor<ImuBatch>; 2],
     enc: [Cursor<EncoderBatch>; 2],
-    off: [i64; 2],
-    still: [Stationarity; 2],
-    angle: [f64; 2],
-    ahead: [std::collections::VecDeque<(i64, f64)>; 2],
-    look_ns: i64,
-    cum_b: Cumulative,
-    t0: i64,
-    max_dt_ns: i64,
-    prev_t: Option<i64>,
+    splicer: Splicer,
+    dataset: std::path::PathBuf,
 }
 
 impl Feed {
-    fn new(
-        dataset: &Path,
-        inputs: &mut ModeInputs,
-        joint: &JointConfig,
-        t0: i64,
-        clock_offset_b_ns: i64,
-        max_dt_ns: i64,
-    ) -> Result<Self, ReplayError> {
+    fn new(dataset: &Path, inputs: &mut ModeInputs, splice: SpliceConfig) -> Result<Self, ReplayError> {
         let path = |k: usize| dataset.join(TABLES[k]);
         let missing = || ReplayError::Config("joint replay: tables not subscribed".into());
         let [ia, ib] = [inputs.imu[0].take(), inputs.imu[1].take()];
         let [ea, eb] = [inputs.encoder[0].take(), inputs.encoder[1].take()];
         Ok(Self {
-            imu_a: Cursor::new(ia.ok_or_else(missing)?, &path(0)),
-            imu_b: Cursor::new(ib.ok_or_else(missing)?, &path(1)),
+            imu: [Cursor::new(ia.ok_or_else(missing)?, &path(0)), Cursor::new(ib.ok_or_else(missing)?, &path(1))],
             enc: [Cursor::new(ea.ok_or_else(missing)?, &path(2)), Cursor::new(eb.ok_or_else(missing)?, &path(3))],
-            off: [0, clock_offset_b_ns],
-            still: [Stationarity::new(joint), Stationarity::new(joint)],
-            angle: [f64::NAN; 2],
-            ahead: Default::default(),
-            look_ns: (joint.lookahead_s * 1e9).round() as i64,
-            cum_b: Cumulative::default(),
-            t0,
-            max_dt_ns,
-            prev_t: None,
+            splicer: Splicer::new(splice),
+            dataset: dataset.to_path_buf(),
         })
     }
 
-    fn next(&mut self) -> Result<Option<GridEpoch>, ReplayError> {
-        while let Some((t, (dth_a, dv_a), fl)) = pop_imu(&mut self.imu_a)? {
-            if fl & flags::DUPLICATE != 0 {
-                continue;
-            }
-            // Encoders up to t + look-ahead into the stationarity test (B's stamps moved onto
-            // A's clock); the angle used is the last sample at or before t.
-            for k in 0..2 {
-                while let Some((te, a)) = peek_encoder(&mut self.enc[k])? {
-                    let te = te - self.off[k];
-                    if te > t + self.look_ns {
-                        break;
-                    }
-                    self.still[k].push(te, a);
-                    self.ahead[k].push_back((te, a));
-                    self.enc[k].advance();
-                }
-                while self.ahead[k].front().is_some_and(|x| x.0 <= t) {
-                    self.angle[k] = self.ahead[k].pop_front().map(|x| x.1).unwrap_or(self.angle[k]);
-                }
-            }
-            // B's increments up to t.
-            while self.cum_b.last_t().is_none_or(|lt| lt < t) {
-                match pop_imu(&mut self.imu_b)? {
-                    Some((tb, (g, a), f)) if f & flags::DUPLICATE == 0 => {
-                        let tb = tb - self.off[1];
-                        if self.cum_b.last_t().is_none() && tb > self.t0 && tb - self.t0 <= self.max_dt_ns {
-                            // B's first sample follows the initial time: its interval starts there.
-                            self.cum_b.anchor(self.t0);
-                        }
-                        self.cum_b.push(tb, g, a)
+    fn next(&mut self) -> Result<Option<SpliceStep>, ReplayError> {
+        loop {
+            let poll = self.splicer.poll().map_err(|e| self.error(e))?;
+            match poll {
+                Poll::Step(s) => return Ok(Some(s)),
+                Poll::Done => return Ok(None),
+                Poll::Need(Source::Imu(k)) => match pop_imu(&mut self.imu[k])? {
+                    Some((t, (g, a), f)) if f & flags::DUPLICATE == 0 => {
+                        self.splicer.push_imu(k, t, g, a).map_err(|e| self.error(e))?
                     }
                     Some(_) => {}
-                    None => break,
-                }
+                    None => self.splicer.end(Source::Imu(k)),
+                },
+                Poll::Need(Source::Encoder(k)) => match pop_encoder(&mut self.enc[k])? {
+                    Some((t, a, st, cmd)) => self.splicer.push_encoder(k, t, a, st, cmd),
+                    None => self.splicer.end(Source::Encoder(k)),
+                },
             }
-            // The interval of A's sample: (previous sample, t], starting at t0 for the first
-            // sample after the initial time (as in the single-system replay).
-            let tp = self.prev_t.replace(t).unwrap_or(self.t0);
-            if t <= self.t0 {
-                continue;
-            }
-            let tp = tp.max(self.t0);
-            return Ok(Some(GridEpoch {
-                t,
-                tp,
-                a: (dth_a, dv_a),
-                b: self.cum_b.between(tp, t),
-                still: [self.still[0].stationary(t), self.still[1].stationary(t)],
-                still_for: [self.still[0].still_for(t), self.still[1].still_for(t)],
-                angle: self.angle,
-            }));
         }
-        Ok(None)
     }
+
+    /// A splice error as an input error naming the tables.
+    fn error(&self, e: SpliceError) -> ReplayError {
+        let table = match &e {
+            SpliceError::Order { sys: 'b', .. } | SpliceError::NonFinite { sys: 'b', .. } => TABLES[1],
+            SpliceError::Order { .. } | SpliceError::NonFinite { .. } => TABLES[0],
+            SpliceError::BothMissing { .. } => "imu_a.parquet + imu_b.parquet",
+        };
+        ReplayError::Input { path: self.dataset.join(table).display().to_string(), what: e.to_string() }
+    }
+}
+
+/// B's clock model and where it came from: as configured, else ingest's fit of offset and
+/// drift, else ingest's median offset, else none. A configured or median offset holds at the
+/// replay's initial time `t0`.
+fn clock_model(joint: &JointConfig, meta: &serde_json::Value, t0: i64) -> (ClockModel, &'static str) {
+    let c = &meta["clock_offset_b_vs_a"];
+    let fit = serde_json::from_value::<crate::qc::clock::ClockFit>(c["fit"].clone()).ok();
+    match (joint.clock_offset_b_ns, fit, c["median_offset_b_minus_a_ns"].as_i64()) {
+        (Some(o), _, _) => {
+            (ClockModel { offset_ns: o, drift_ppm: joint.clock_drift_b_ppm.unwrap_or(0.0), ref_ns: t0 }, "config")
+        }
+        (None, Some(f), _) => (
+            ClockModel {
+                offset_ns: f.offset_ns,
+                drift_ppm: joint.clock_drift_b_ppm.unwrap_or(f.drift_ppm),
+                ref_ns: f.ref_ns,
+            },
+            "ingest estimate (offset and drift)",
+        ),
+        (None, None, Some(e)) => (
+            ClockModel { offset_ns: e, drift_ppm: joint.clock_drift_b_ppm.unwrap_or(0.0), ref_ns: t0 },
+            "ingest estimate (median offset)",
+        ),
+        (None, None, None) => (ClockModel::default(), "none (no estimate in ingest.json)"),
+    }
+}
+
+/// Encoder noise of each turntable: as configured, else as ingest measured it during stops.
+fn encoder_noise(joint: &JointConfig, meta: &serde_json::Value) -> [Option<f64>; 2] {
+    let arcsec = std::f64::consts::PI / 648_000.0;
+    match joint.encoder_noise_arcsec {
+        Some(n) => n.map(|x| Some(x * arcsec)),
+        None => ["a", "b"].map(|k| meta["encoder_noise"][k]["noise_arcsec"].as_f64().map(|x| x * arcsec)),
+    }
+}
+
+/// The splice's configuration from the replay's, the joint section's and the dataset's.
+fn splice_config(
+    cfg: &ReplayConfig,
+    joint: &JointConfig,
+    meta: &serde_json::Value,
+    t0: i64,
+    mounts: [UnitQuaternion<f64>; 2],
+    clock_b: ClockModel,
+    pairs: bool,
+) -> Result<SpliceConfig, ReplayError> {
+    joint.validate().map_err(ReplayError::Config)?;
+    let dt = |k: &str| {
+        super::metadata_f64(meta, "imu_rate_hz", k)
+            .filter(|r| *r > 0.0 && r.is_finite())
+            .map(|r| (1e9 / r).round() as i64)
+            .ok_or_else(|| {
+                ReplayError::Config(format!(
+                    "joint replay: the log metadata has no imu_rate_hz.{k} (the nominal IMU rate sets the grid and the gap test)"
+                ))
+            })
+    };
+    let imu_dt_ns = [dt("a")?, dt("b")?];
+    let _ = cfg;
+    let noise = encoder_noise(joint, meta);
+    Ok(SpliceConfig {
+        rule: joint.rule,
+        t0_ns: t0,
+        grid_dt_ns: imu_dt_ns[0],
+        imu_dt_ns,
+        gap_factor: joint.gap_factor,
+        mounts,
+        clock_b,
+        turntable: [joint.stationarity(noise[0]), joint.stationarity(noise[1])],
+        match_window_ns: (joint.match_window_s * 1e9).round() as i64,
+        pairs,
+    })
 }
 
 /// Released body-frame steps per batch handed to the mechanization thread, and batches queued.
@@ -187,15 +205,6 @@ fn step_out(
     Ok(())
 }
 
-/// B's clock offset: as configured, else ingest's estimate from the common motion.
-fn clock_offset(joint: &JointConfig, meta: &serde_json::Value) -> (i64, &'static str) {
-    match (joint.clock_offset_b_ns, meta["clock_offset_b_vs_a"]["median_offset_b_minus_a_ns"].as_i64()) {
-        (Some(c), _) => (c, "config"),
-        (None, Some(e)) => (e, "ingest estimate"),
-        (None, None) => (0, "none (no estimate in ingest.json)"),
-    }
-}
-
 /// Lever arms of A and B as configured.
 fn lever_arms(joint: &JointConfig, meta: &serde_json::Value) -> [[f64; 3]; 2] {
     match joint.lever_arm {
@@ -224,26 +233,34 @@ fn initial_time(cfg: &ReplayConfig, dataset: &Path) -> Result<(super::InitialSta
 pub const MOUNT_RATE_NOISE_RADPS: f64 = 2e-6;
 pub const MOUNT_FORCE_NOISE_MPS2: f64 = 7e-4;
 
-/// B's relative mounting and residual clock offset, estimated from the intervals in which
-/// both systems are stationary: B's body-frame rate and specific force (lever-arm compensated,
-/// on A's grid with the clock offset in use) against A's, least squares on
-///   v_B − v_A = [v_A×] φ + v̇_A τ
+/// B's relative mounting and residual clock offset and drift, estimated from the intervals in
+/// which both systems are stationary: B's body-frame rate and specific force (lever-arm
+/// compensated, on the common grid with the clock model in use) against A's, least squares on
+///   v_B − v_A = [v_A×] φ + v̇_A (τ₀ + τ₁ h)
 /// (φ: small rotation, body frame, B's true mounting = exp([φ×]) × the log's; τ: B's samples
-/// are the motion τ later than their stamps say, so the offset becomes offset − τ). Rates need
-/// ship motion (a static base shows only the tilt, through gravity, and no τ); the turntable
-/// positions average each IMU's own bias and installation errors out of the tilt. What cannot
-/// be separated from a mounting rotation: the part of the two triads' installation errors that
-/// is itself a rotation about the turntable axis (it survives the rotation averaging).
+/// are the motion τ later than their stamps say, h: hours since the first used interval).
+/// Rates need ship motion: on a static base only the tilt (through gravity) and the heading
+/// (through the horizontal Earth rate, weakly) are observable, and the clock not at all — the
+/// estimate then says so and leaves the clock model as it was. The turntable positions average
+/// each IMU's own bias and installation errors out of the tilt. What cannot be separated from a
+/// mounting rotation: the part of the two triads' installation errors that is itself a rotation
+/// about the turntable axis (it survives the rotation averaging).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct AlignmentEstimate {
     /// φ, body frame (right, forward, up), arcsec.
     pub phi_arcsec: [f64; 3],
     /// 1σ from the residuals, arcsec.
     pub sigma_arcsec: [f64; 3],
-    /// The clock offset the pass used (config or ingest's), and the refined one, ns.
-    pub clock_offset_used_ns: i64,
+    /// The clock model the pass used (config or ingest's).
+    pub clock_used: ClockModel,
+    /// Whether the ship's motion made the clock observable (σ of the offset below 1 ms).
+    pub clock_observable: bool,
+    /// The refined offset (at `clock.ref_ns`) and drift; the used ones when not observable.
+    pub clock: ClockModel,
     pub clock_offset_b_ns: i64,
-    pub clock_sigma_ns: f64,
+    pub clock_sigma_ns: Option<f64>,
+    pub clock_drift_ppm: f64,
+    pub clock_drift_sigma_ppm: Option<f64>,
     pub intervals_used: u64,
     pub seconds_both_stationary: f64,
     /// The log's mounting of B (rotation vector, arcsec), which φ corrects.
@@ -258,12 +275,13 @@ type Pair = (BodyStep<bool>, BodyStep<bool>);
 /// consecutive both-stationary intervals (the rate derivative is their central difference).
 #[derive(Default)]
 struct AlignmentLs {
-    n: nalgebra::Matrix4<f64>,
-    rhs: nalgebra::Vector4<f64>,
+    n: nalgebra::Matrix5<f64>,
+    rhs: nalgebra::Vector5<f64>,
     sdd: f64,
     eqs: u64,
     used: u64,
     secs: f64,
+    t_first: Option<i64>,
     last: std::collections::VecDeque<Pair>,
 }
 
@@ -280,15 +298,18 @@ impl AlignmentLs {
         let (prev, mid, next) = (self.last[0], self.last[1], self.last[2]);
         self.last.pop_front();
         let span = (next.0.t_ns - prev.0.t_ns) as f64 * 1e-9;
+        let t_first = *self.t_first.get_or_insert(mid.0.t_ns);
+        let hours = (mid.0.t_ns - t_first) as f64 / 3.6e12;
         let (wr, wf) = (MOUNT_RATE_NOISE_RADPS.powi(-2), MOUNT_FORCE_NOISE_MPS2.powi(-2));
         let v = |s: &BodyStep<bool>, rate: bool| Vector3::from(if rate { s.dth } else { s.dv }) / s.dt_s;
         for (rate, w) in [(true, wr), (false, wf)] {
             let va = v(&mid.0, rate);
             let d = v(&mid.1, rate) - va;
             let vdot = (v(&next.0, rate) - v(&prev.0, rate)) / span;
-            let mut h = nalgebra::SMatrix::<f64, 3, 4>::zeros();
+            let mut h = nalgebra::SMatrix::<f64, 3, 5>::zeros();
             h.fixed_view_mut::<3, 3>(0, 0).copy_from(&va.cross_matrix());
             h.set_column(3, &vdot);
+            h.set_column(4, &(vdot * hours));
             self.n += w * h.transpose() * h;
             self.rhs += w * h.transpose() * d;
             self.sdd += w * d.norm_squared();
@@ -296,6 +317,34 @@ impl AlignmentLs {
         }
         self.used += 1;
         self.secs += mid.0.dt_s;
+    }
+
+    /// (φ, σ_φ, clock (τ₀, τ₁, σ₀, σ₁) when observable).
+    fn solve(&self) -> Option<([f64; 3], [f64; 3], Option<[f64; 4]>)> {
+        let full = self.n.try_inverse();
+        let sigma2 = |x: &nalgebra::DVector<f64>, n: &nalgebra::DMatrix<f64>, rhs: &nalgebra::DVector<f64>| {
+            let rss = (self.sdd - 2.0 * x.dot(rhs) + (x.transpose() * n * x)[0]).max(0.0);
+            rss / (self.eqs.saturating_sub(x.len() as u64).max(1)) as f64
+        };
+        let dn = nalgebra::DMatrix::from_iterator(5, 5, self.n.iter().copied());
+        let dr = nalgebra::DVector::from_iterator(5, self.rhs.iter().copied());
+        if let Some(inv) = full {
+            let di = nalgebra::DMatrix::from_iterator(5, 5, inv.iter().copied());
+            let x = &di * &dr;
+            let s2 = sigma2(&x, &dn, &dr);
+            let sd = |i: usize| (di[(i, i)] * s2).sqrt();
+            if sd(3) < 1e-3 && sd(4).is_finite() {
+                return Some(([x[0], x[1], x[2]], [sd(0), sd(1), sd(2)], Some([x[3], x[4], sd(3), sd(4)])));
+            }
+        }
+        // The clock is not observable: the mounting alone.
+        let n3 = dn.view((0, 0), (3, 3)).into_owned();
+        let r3 = dr.rows(0, 3).into_owned();
+        let inv = n3.clone().try_inverse()?;
+        let x = &inv * &r3;
+        let s2 = sigma2(&x, &n3, &r3);
+        let sd = |i: usize| (inv[(i, i)] * s2).sqrt();
+        Some(([x[0], x[1], x[2]], [sd(0), sd(1), sd(2)], None))
     }
 }
 
@@ -308,25 +357,23 @@ pub fn estimate_alignment(
     let (_, meta) = dataset_meta(dataset);
     let (_, t0) = initial_time(cfg, dataset)?;
     let mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
-    let mut frames = mounts.map(BodyFrame::new);
     let arms = lever_arms(joint, &meta);
     let half = lever_half(joint, &meta);
     let mut la = [LeverArm::new(&[arms[0]], half), LeverArm::new(&[arms[1]], half)];
-    let offset = clock_offset(joint, &meta).0;
+    let (clock, _) = clock_model(joint, &meta, t0);
     let mut pass = Pass::new(dataset);
     let mut inputs = subscribe(&mut pass);
     pass.start()?;
-    let mut feed = Feed::new(dataset, &mut inputs, joint, t0, offset, cfg.mech().max_dt_ns)?;
+    let splice = splice_config(cfg, joint, &meta, t0, mounts, clock, true)?;
+    let mut feed = Feed::new(dataset, &mut inputs, splice)?;
     let mut ls = AlignmentLs::default();
     let (mut ra, mut rb) = (Vec::new(), Vec::new());
-    while let Some(e) = feed.next()? {
-        let Some(b) = e.b else { continue };
-        let both = e.still[0] && e.still[1];
-        let dt = (e.t - e.tp) as f64 * 1e-9;
-        for (k, inc) in [(0usize, e.a), (1, b)] {
-            let (th, dv) = frames[k].apply(e.angle[k], inc.0, inc.1);
+    while let Some(s) = feed.next()? {
+        let Some(pair) = s.pair else { continue };
+        let both = s.still[0] && s.still[1];
+        for (k, (th, dv)) in pair.into_iter().enumerate() {
             let out = if k == 0 { &mut ra } else { &mut rb };
-            la[k].push(BodyStep { t_ns: e.t, dt_s: dt, dth: th, dv, sys: 0, tag: both }, out);
+            la[k].push(BodyStep { t_ns: s.t_ns, dt_s: s.dt_s, dth: th, dv, sys: 0, tag: both }, out);
         }
         ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
     }
@@ -334,22 +381,33 @@ pub fn estimate_alignment(
     la[1].flush(&mut rb);
     ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
     let (used, secs) = (ls.used, ls.secs);
-    let inv = ls.n.try_inverse().filter(|_| used > 10).ok_or_else(|| {
+    let (phi, sigma, clk) = ls.solve().filter(|_| used > 10).ok_or_else(|| {
         ReplayError::Config(format!(
-            "mounting/clock estimate: {used} intervals with both systems stationary ({secs:.1} s): not enough (or no ship motion) to estimate"
+            "mounting/clock estimate: {used} intervals with both systems stationary ({secs:.1} s): not enough to estimate"
         ))
     })?;
-    let x = inv * ls.rhs;
-    let rss = (ls.sdd - 2.0 * x.dot(&ls.rhs) + (x.transpose() * ls.n * x)[0]).max(0.0);
-    let s2 = rss / (ls.eqs.saturating_sub(4).max(1)) as f64;
-    let sd = |i: usize| (inv[(i, i)] * s2).sqrt();
     let lm = mounts[1].scaled_axis();
+    // offset(t) = used(t) − τ(t); τ₁ is s per hour.
+    let t_first = ls.t_first.unwrap_or(t0);
+    let used_at_first = clock.offset_ns as f64 + clock.drift_ppm * 1e-6 * (t_first - clock.ref_ns) as f64;
+    let refined = match clk {
+        Some([tau0, tau1, _, _]) => ClockModel {
+            offset_ns: (used_at_first - tau0 * 1e9).round() as i64,
+            drift_ppm: clock.drift_ppm - tau1 / 3600.0 * 1e6,
+            ref_ns: t_first,
+        },
+        None => clock,
+    };
     Ok(AlignmentEstimate {
-        phi_arcsec: [x[0] / ARCSEC, x[1] / ARCSEC, x[2] / ARCSEC],
-        sigma_arcsec: [sd(0) / ARCSEC, sd(1) / ARCSEC, sd(2) / ARCSEC],
-        clock_offset_used_ns: offset,
-        clock_offset_b_ns: offset - (x[3] * 1e9).round() as i64,
-        clock_sigma_ns: sd(3) * 1e9,
+        phi_arcsec: phi.map(|x| x / ARCSEC),
+        sigma_arcsec: sigma.map(|x| x / ARCSEC),
+        clock_used: clock,
+        clock_observable: clk.is_some(),
+        clock: refined,
+        clock_offset_b_ns: refined.offset_ns,
+        clock_sigma_ns: clk.map(|c| c[2] * 1e9),
+        clock_drift_ppm: refined.drift_ppm,
+        clock_drift_sigma_ppm: clk.map(|c| c[3] / 3600.0 * 1e6),
         intervals_used: used,
         seconds_both_stationary: secs,
         log_mounting_arcsec: [lm.x / ARCSEC, lm.y / ARCSEC, lm.z / ARCSEC],
@@ -369,8 +427,9 @@ pub struct JointReport {
     pub output: TableOutput,
     /// `<nav stem>.handovers.parquet`.
     pub handovers_output: TableOutput,
-    /// B's clock offset used, ns, and where it came from.
+    /// B's clock offset used, ns (at `clock.ref_ns`), the whole model, and where it came from.
     pub clock_offset_b_ns: i64,
+    pub clock: ClockModel,
     pub clock_offset_source: String,
     /// The mounting and clock estimate (`joint.estimate = "report"` or `"apply"`).
     pub alignment: Option<AlignmentEstimate>,
@@ -418,20 +477,22 @@ pub(super) fn run_with(
     let (time_scale, meta) = dataset_meta(dataset);
     let (init, t0) = initial_time(cfg, dataset)?;
     let mut mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
-    let (mut clock_offset, mut clock_source) = clock_offset(joint, &meta);
+    let (mut clock, mut clock_source) = clock_model(joint, &meta, t0);
     if let (Some(est), EstimateUse::Apply) = (&alignment, joint.estimate) {
         let p = est.phi_arcsec.map(|x| x * ARCSEC);
         mounts[1] = UnitQuaternion::from_scaled_axis(Vector3::new(p[0], p[1], p[2])) * mounts[1];
-        clock_offset = est.clock_offset_b_ns;
-        clock_source = "estimated from the both-stationary intervals";
+        if est.clock_observable {
+            clock = est.clock;
+            clock_source = "estimated from the both-stationary intervals";
+        }
     }
-    let mut frames = mounts.map(BodyFrame::new);
     let arms = lever_arms(joint, &meta);
     let mean_arm = [0, 1, 2].map(|k| 0.5 * (arms[0][k] + arms[1][k]));
     let half = lever_half(joint, &meta);
     let mut lever = LeverArm::new(&[arms[0], arms[1], mean_arm], half);
     let mech = cfg.mech();
-    let mut feed = Feed::new(dataset, &mut inputs, joint, t0, clock_offset, mech.max_dt_ns)?;
+    let splice = splice_config(cfg, joint, &meta, t0, mounts, clock, false)?;
+    let mut feed = Feed::new(dataset, &mut inputs, splice)?;
     let mut epochs = OutputClock::new(&cfg.output);
     let mut sink = NavSink::create(out, time_scale, "a")?;
     let q0 = q_of_euler(init.roll_deg.to_radians(), init.pitch_deg.to_radians(), init.heading_deg.to_radians());
@@ -447,12 +508,9 @@ pub(super) fn run_with(
     if epochs.due(t0) {
         sink.push(NavRow::of(&m.pva))?;
     }
-    let mut active = 0usize;
-    let (mut from, mut fallbacks, mut averaged) = ([0u64; 2], 0u64, 0u64);
-    let mut handovers = Vec::new();
-    let names = ["a", "b"];
+    let mut counts = StepCounts::default();
     // The mechanization and the nav rows run on a thread of their own, fed with batches of the
-    // released body-frame steps: the fusion (reading both systems, resampling, frames, lever
+    // released body-frame steps: the splice (reading both systems, resampling, frames, lever
     // arms) is the other half of the work, so the two halves overlap.
     // Room for a batch plus what the lever-arm window releases at once.
     let (tx, rx) = crate::batches::batch_channel::<BodyStep<u32>>(STEP_BATCHES_IN_FLIGHT, 2 * STEP_BATCH);
@@ -468,59 +526,10 @@ pub(super) fn run_with(
         });
         let fused = (|| -> Result<(), ReplayError> {
             let mut ready = tx.empty();
-            while let Some(e) = feed.next()? {
-                let GridEpoch { t, tp, a: (dth_a, dv_a), b: inc_b, still: st, still_for, angle } = e;
-                let mut row_flags = 0u32;
-                let (next, fallback) = choose(active, st, still_for);
-                if next != active {
-                    handovers.push(Handover {
-                        t_ns: t,
-                        from: names[active],
-                        to: names[next],
-                        angle_from_rad: angle[active],
-                        angle_to_rad: angle[next],
-                        fallback,
-                    });
-                    active = next;
-                }
-                fallbacks += fallback as u64;
-                let (dth, dv) = if active == 0 {
-                    (dth_a, dv_a)
-                } else {
-                    match inc_b {
-                        Some(x) => x,
-                        None => {
-                            // B does not cover this interval (its first sample, a gap): use A.
-                            active = 0;
-                            row_flags |= NAV_FLAG_B_MISSING;
-                            (dth_a, dv_a)
-                        }
-                    }
-                };
-                from[active] += 1;
-                if fallback {
-                    row_flags |= NAV_FLAG_FALLBACK;
-                }
-                let (mut bth, mut bdv) = frames[active].apply(angle[active], dth, dv);
-                let mut averaged_now = false;
-                if joint.rule == crate::fusion::Rule::Average && st[0] && st[1] {
-                    // Both stationary: the mean of the two body-frame increments.
-                    let other = 1 - active;
-                    let o = if other == 0 { Some((dth_a, dv_a)) } else { inc_b };
-                    if let Some((oth, odv)) = o {
-                        let (b2, v2) = frames[other].apply(angle[other], oth, odv);
-                        for i in 0..3 {
-                            bth[i] = 0.5 * (bth[i] + b2[i]);
-                            bdv[i] = 0.5 * (bdv[i] + v2[i]);
-                        }
-                        averaged += 1;
-                        averaged_now = true;
-                        row_flags |= NAV_FLAG_AVERAGED;
-                    }
-                }
-                let sys = if averaged_now { 2 } else { active };
+            while let Some(s) = feed.next()? {
+                counts.add(&s);
                 lever.push(
-                    BodyStep { t_ns: t, dt_s: (t - tp) as f64 * 1e-9, dth: bth, dv: bdv, sys, tag: row_flags },
+                    BodyStep { t_ns: s.t_ns, dt_s: s.dt_s, dth: s.dth, dv: s.dv, sys: s.sys, tag: s.flags },
                     &mut ready,
                 );
                 if ready.len() >= STEP_BATCH && !tx.send(std::mem::replace(&mut ready, tx.empty())) {
@@ -542,6 +551,8 @@ pub(super) fn run_with(
     });
     fused?;
     let (m, sink) = mechanized?;
+    let handovers = feed.splicer.handovers().to_vec();
+    let noise_used = feed.splicer.encoder_noise_rad().map(|x| x / ARCSEC);
     drop(feed);
     let joint_inputs = TABLES
         .iter()
@@ -550,6 +561,7 @@ pub(super) fn run_with(
             Ok(serde_json::json!({"path": p.display().to_string(), "sha256": inputs.sha256(&p)?}))
         })
         .collect::<Result<Vec<_>, ReplayError>>()?;
+    let gap_handovers = handovers.iter().filter(|h| h.gap).count();
     let prov = serde_json::json!({
         "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
         "producer": "rinspipe",
@@ -557,7 +569,7 @@ pub(super) fn run_with(
         "stage": "replay",
         "mode": "joint",
         "rule": joint.rule,
-        "averaged_epochs": averaged,
+        "averaged_epochs": counts.averaged,
         "table": "nav",
         "time_scale": time_scale.name(),
         "frames": {"navigation": "ENU", "attitude": "of the ship body (right-forward-up); aerospace ZYX Euler angles, heading clockwise from true north"},
@@ -568,11 +580,16 @@ pub(super) fn run_with(
         "joint": serde_json::to_value(joint).unwrap_or_default(),
         "lever_arms_m": {"a": arms[0], "b": arms[1], "window_intervals_each_side": half},
         "estimate": {"use": joint.estimate, "alignment": alignment, "mounting_b_applied_rad": mounts[1].scaled_axis().as_slice()},
-        "clock_offset_b_ns": {"value": clock_offset, "source": clock_source},
-        "samples_from_a": from[0],
-        "samples_from_b": from[1],
+        "clock_offset_b_ns": {"value": clock.offset_ns, "drift_ppm": clock.drift_ppm, "ref_ns": clock.ref_ns, "source": clock_source},
+        "encoder_noise_arcsec": {"a": noise_used[0], "b": noise_used[1], "source": if joint.encoder_noise_arcsec.is_some() { "config" } else { "ingest's measurement, else learned from still windows" }},
+        "samples_from_a": counts.from[0],
+        "samples_from_b": counts.from[1],
         "handovers": handovers.len(),
-        "fallback_epochs": fallbacks,
+        "handovers_at_gaps": gap_handovers,
+        "handovers_matched": handovers.iter().filter(|h| h.matched_rad != [0.0; 3]).count(),
+        "fallback_epochs": counts.fallbacks,
+        "epochs_a_missing": counts.missing[0],
+        "epochs_b_missing": counts.missing[1],
     });
     let prov_text = serde_json::to_string(&prov).unwrap_or_default();
     let output = sink.finish(prov_text.clone())?;
@@ -591,9 +608,11 @@ pub(super) fn run_with(
             Arc::new(Float64Array::from_iter(h.iter().map(|x| finite(x.angle_from_rad)))),
             Arc::new(Float64Array::from_iter(h.iter().map(|x| finite(x.angle_to_rad)))),
             Arc::new(UInt32Array::from_iter_values(h.iter().map(|x| x.fallback as u32))),
+            Arc::new(UInt32Array::from_iter_values(h.iter().map(|x| x.gap as u32))),
+            Arc::new(Float64Array::from_iter_values(h.iter().map(|x| x.matched_rad[2] / ARCSEC))),
         ];
         let b = RecordBatch::try_new(crate::schema::tables::HANDOVERS_TABLE.arrow_schema(), cols)
-            .expect("handover columns match their schema");
+            .map_err(|e| ReplayError::Config(format!("internal: handover columns do not match their schema: {e}")))?;
         w.write(b)?;
     }
     let handovers_output = w.finish(prov_text.replace("\"table\":\"nav\"", "\"table\":\"handovers\""))?;
@@ -610,7 +629,11 @@ pub(super) fn run_with(
                 "dataset_inputs": dataset_inputs(&meta),
                 "applied": joint.estimate == EstimateUse::Apply,
                 "frames": {"phi": "small rotation of B's base, ship body frame (right, forward, up): true mounting = exp([phi x]) * log mounting"},
-                "units": {"phi_arcsec": "arcsec", "sigma_arcsec": "arcsec", "clock_offset_b_ns": "ns (B's clock minus A's)", "clock_sigma_ns": "ns"},
+                "units": {"phi_arcsec": "arcsec", "sigma_arcsec": "arcsec", "clock_offset_b_ns": "ns (B's clock minus A's, at clock.ref_ns)", "clock_sigma_ns": "ns", "clock_drift_ppm": "ppm"},
+                "observable": {
+                    "mounting": "tilt through gravity always; heading through ship rates, on a static base only weakly through the horizontal Earth rate (see sigma_arcsec)",
+                    "clock": if a.clock_observable { "yes: from the ship motion" } else { "no: no ship motion in the both-stationary intervals; the clock model in use is kept" },
+                },
                 "alignment": a,
             });
             crate::dataset::atomic::write_atomic(&p, serde_json::to_string_pretty(&v).unwrap_or_default().as_bytes())
@@ -622,15 +645,37 @@ pub(super) fn run_with(
     Ok(JointReport {
         estimates_output,
         samples_integrated: m.steps,
-        from_a: from[0],
-        from_b: from[1],
-        fallback_epochs: fallbacks,
-        averaged_epochs: averaged,
+        from_a: counts.from[0],
+        from_b: counts.from[1],
+        fallback_epochs: counts.fallbacks,
+        averaged_epochs: counts.averaged,
         handovers,
         output,
         handovers_output,
-        clock_offset_b_ns: clock_offset,
+        clock_offset_b_ns: clock.offset_ns,
+        clock: clock,
         clock_offset_source: clock_source.to_string(),
         alignment,
     })
+}
+
+/// What the splice's steps were made of.
+#[derive(Default)]
+struct StepCounts {
+    from: [u64; 2],
+    fallbacks: u64,
+    averaged: u64,
+    missing: [u64; 2],
+}
+
+impl StepCounts {
+    fn add(&mut self, s: &SpliceStep) {
+        if s.sys < 2 {
+            self.from[s.sys] += 1;
+        }
+        self.fallbacks += (s.flags & NAV_FLAG_FALLBACK != 0) as u64;
+        self.averaged += (s.flags & NAV_FLAG_AVERAGED != 0) as u64;
+        self.missing[0] += (s.flags & NAV_FLAG_A_MISSING != 0) as u64;
+        self.missing[1] += (s.flags & NAV_FLAG_B_MISSING != 0) as u64;
+    }
 }

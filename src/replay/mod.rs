@@ -240,9 +240,10 @@ pub struct NavRow {
 }
 
 /// Nav row flags (the `nav_flags` column).
-pub const NAV_FLAG_FALLBACK: u32 = 1;
-pub const NAV_FLAG_AVERAGED: u32 = 2;
-pub const NAV_FLAG_B_MISSING: u32 = 4;
+pub use crate::fusion::splice::{
+    FLAG_AVERAGED as NAV_FLAG_AVERAGED, FLAG_A_MISSING as NAV_FLAG_A_MISSING, FLAG_B_MISSING as NAV_FLAG_B_MISSING,
+    FLAG_FALLBACK as NAV_FLAG_FALLBACK, FLAG_MATCHED as NAV_FLAG_MATCHED,
+};
 
 impl NavRow {
     pub fn of(p: &Pva) -> Self {

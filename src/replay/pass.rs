@@ -40,6 +40,9 @@ pub struct ImuBatch {
 pub struct EncoderBatch {
     pub t_ns: Int64Array,
     pub angle_rad: Float64Array,
+    /// Logged status bits and commanded angle (null where not logged).
+    pub status: UInt32Array,
+    pub commanded_rad: Float64Array,
 }
 
 /// Rows of a batch.
@@ -144,7 +147,8 @@ pub struct EncoderReader {
 
 impl EncoderReader {
     pub fn open(path: &Path, batch_rows: usize) -> Result<Self, ReplayError> {
-        Ok(Self { path: path.to_path_buf(), inner: open_columns(path, &["t_ns", "turntable_angle_rad"], batch_rows)? })
+        let names = ["t_ns", "turntable_angle_rad", "status", "commanded_angle_rad"];
+        Ok(Self { path: path.to_path_buf(), inner: open_columns(path, &names, batch_rows)? })
     }
 
     pub fn next_batch(&mut self) -> Result<Option<EncoderBatch>, ReplayError> {
@@ -153,6 +157,8 @@ impl EncoderReader {
         Ok(Some(EncoderBatch {
             t_ns: column(&b, &self.path, "t_ns", "int64")?,
             angle_rad: column(&b, &self.path, "turntable_angle_rad", "float64")?,
+            status: column(&b, &self.path, "status", "uint32")?,
+            commanded_rad: column(&b, &self.path, "commanded_angle_rad", "float64")?,
         }))
     }
 }
@@ -406,6 +412,8 @@ mod tests {
                 Ok((*i <= n).then(|| EncoderBatch {
                     t_ns: Int64Array::from_iter_values([*i as i64]),
                     angle_rad: Float64Array::from_iter_values([*i as f64]),
+                    status: UInt32Array::from_iter_values([0]),
+                    commanded_rad: Float64Array::from(vec![None::<f64>]),
                 }))
             },
         )

@@ -270,7 +270,7 @@ pub const NAV_COLUMNS: &[Column] = &[
         false,
         "",
         "",
-        "bit 0: neither system stationary (the one still for longer was used); bit 1: both averaged; bit 2: B had no data for the interval, A used",
+        "bit 0: neither system stationary (the usable one still for longer was used); bit 1: both averaged; bit 2: B had no data for the interval; bit 3: A had no data for the interval; bit 4: a change of source matched (fusion::splice)",
     ),
 ];
 
@@ -294,6 +294,15 @@ pub const HANDOVER_COLUMNS: &[Column] = &[
         "",
         "",
         "1 when neither system was stationary and the one still for longer was taken",
+    ),
+    col("gap", UInt32, false, "", "", "1 when the system handing over had no data (a dropout or its end)"),
+    col(
+        "matched_z_arcsec",
+        Float64,
+        false,
+        "arcsec",
+        "body_rfu",
+        "body-z angle removed at the change by the handover matching (0: no both-stationary window before it)",
     ),
 ];
 

@@ -94,9 +94,10 @@ fn joint_replay_of_perfect_sensors_follows_the_truth_across_handovers() {
         rep.from_b,
         rep.fallback_epochs
     );
-    // Fallbacks only in the first guard time, when neither encoder history is known yet.
+    // Fallbacks only in the first guard time (after the first fit window has filled), when
+    // neither encoder history is known yet: 5 s + 0.4 s at 200 Hz.
     assert!(
-        rep.handovers.len() >= 4 && rep.from_b > 10_000 && rep.fallback_epochs <= 1000,
+        rep.handovers.len() >= 4 && rep.from_b > 10_000 && rep.fallback_epochs <= 1100,
         "{:?}",
         rep.fallback_epochs
     );

@@ -1,17 +1,34 @@
-//! Joint stationary-only fusion of two RINS: per-system stationarity from the
-//! encoder, B's increments put on A's sample grid by interpolating its cumulative sums, the
-//! stationary system's increments rotated into the ship body frame with its encoder angle and
-//! base mounting, handovers at grid epochs with the coning/sculling history carried across
-//! (the history is in the body frame), one mechanization of the spliced stream.
-//!
-//! The spliced body-frame increments are moved to the ship reference point by the lever-arm
-//! compensator ([`LeverArm`]), with the ship rate estimated from the stationary gyros.
+//! Joint stationary-only fusion of two RINS. The splice itself — grid, gaps, B's clock,
+//! stationarity, body frame, the choice of system, handover matching — is one pure component,
+//! [`splice::Splicer`] (with [`stationarity::Turntable`]); `replay::joint` is its threading and
+//! I/O shell. The spliced body-frame increments are moved to the ship reference point by the
+//! lever-arm compensator ([`LeverArm`]), with the ship rate estimated from the spliced gyros,
+//! and mechanized once (the coning/sculling history is in the body frame, so it carries across
+//! handovers).
 
-use nalgebra::{UnitQuaternion, Vector3};
+pub mod splice;
+pub mod stationarity;
+
+pub use splice::{ClockModel, Handover, SpliceConfig, SpliceStep, Splicer};
+pub use stationarity::StationarityConfig;
+
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-/// Default stationarity threshold: 0.01 °/s (domain.md §5.5).
-pub const DEFAULT_STATIONARY_RATE_DPS: f64 = 0.01;
+/// Default "still again" threshold of the fitted encoder rate, °/s. domain.md §5.5 suggests
+/// 0.01 °/s for the rate itself; a fitted rate over 1 s also carries creep (up to 0.005 °/s on
+/// real tables), what hunting of ±5″ at 1 Hz leaves in a 1 s fit (≈ 0.003 °/s) and the noise of
+/// a 10 Hz encoder with 10″ RMS (σ ≈ 0.003 °/s), so the margin needs twice that.
+pub const DEFAULT_STATIONARY_RATE_DPS: f64 = 0.02;
+/// Default "moving" threshold (hysteresis above the still one), °/s: a move at 3 °/s² passes it
+/// within a quarter second of its start, inside a 1 s window centred before the start.
+pub const DEFAULT_MOVING_RATE_DPS: f64 = 0.05;
+/// Default window of the encoder angle/rate fit, s (≥ 0.5 s, issue 12).
+pub const DEFAULT_STATIONARITY_WINDOW_S: f64 = 1.0;
+/// Default handover matching window, s: long enough that the fitted line's own error is far
+/// below an encoder's noise (200 Hz × 10 s), short enough that the gyros' random walk over it
+/// stays below 0.1″.
+pub const DEFAULT_MATCH_WINDOW_S: f64 = 10.0;
 /// Default guard time after a stop before its data is used, s (domain.md §5.5: 5–10 s).
 pub const DEFAULT_GUARD_S: f64 = 5.0;
 
@@ -31,11 +48,32 @@ pub enum Rule {
 #[serde(default, deny_unknown_fields)]
 pub struct JointConfig {
     pub rule: Rule,
+    /// A moving turntable is still again below this fitted rate, °/s.
     pub stationary_rate_dps: f64,
+    /// A still turntable moves above this fitted rate, °/s.
+    pub moving_rate_dps: f64,
+    /// Window of the encoder's angle/rate least-squares fit, s.
+    pub stationarity_window_s: f64,
+    /// The thresholds are at least this many σ of the fitted rate (from the encoder noise).
+    pub noise_factor: f64,
+    /// Encoder noise per sample, arcsec, per system; None: as ingest measured it during stops
+    /// (`ingest.json`), else learned by the replay from its still windows.
+    pub encoder_noise_arcsec: Option<[f64; 2]>,
+    /// Use the logged turntable status (moving bit) and commanded angle where present.
+    pub use_turntable_status: bool,
+    /// Encoder samples further apart than this are a gap (the table's state unknown), s.
+    pub encoder_max_gap_s: f64,
+    /// An IMU sample interval longer than this many nominal intervals contains a gap.
+    pub gap_factor: f64,
+    /// Handover matching window (`fusion::splice`), s; 0 switches the matching off.
+    pub match_window_s: f64,
     pub guard_s: f64,
     /// System B's clock minus A's, ns, removed from B's time stamps. None: the estimate ingest
     /// made from the common ship motion (`ingest.json`), or 0 when it has none.
     pub clock_offset_b_ns: Option<i64>,
+    /// B's clock drift against A's, ppm (with `clock_offset_b_ns`, which then holds at the
+    /// dataset's first sample). None: ingest's estimate, or 0.
+    pub clock_drift_b_ppm: Option<f64>,
     /// Look-ahead of the offline stationarity test, s: an IMU is used at t only if its encoder
     /// shows no motion up to t + look-ahead, so the samples between the start of a move and the
     /// first encoder sample that shows it are never used (measured: without it each handover
@@ -54,8 +92,17 @@ impl Default for JointConfig {
         Self {
             rule: Rule::Alternate,
             stationary_rate_dps: DEFAULT_STATIONARY_RATE_DPS,
+            moving_rate_dps: DEFAULT_MOVING_RATE_DPS,
+            stationarity_window_s: DEFAULT_STATIONARITY_WINDOW_S,
+            noise_factor: 5.0,
+            encoder_noise_arcsec: None,
+            use_turntable_status: true,
+            encoder_max_gap_s: 0.5,
+            gap_factor: 1.5,
+            match_window_s: DEFAULT_MATCH_WINDOW_S,
             guard_s: DEFAULT_GUARD_S,
             clock_offset_b_ns: None,
+            clock_drift_b_ppm: None,
             lookahead_s: DEFAULT_LOOKAHEAD_S,
             lever_arm: LeverArmMode::Compensate,
             lever_arm_m: None,
@@ -98,181 +145,64 @@ pub enum EstimateUse {
 /// Default look-ahead: two encoder intervals at 50 Hz plus margin, s.
 pub const DEFAULT_LOOKAHEAD_S: f64 = 0.05;
 
-/// Stationarity of one turntable from successive encoder samples.
-#[derive(Debug, Clone)]
-pub struct Stationarity {
-    thr: f64,
-    guard_ns: i64,
-    prev: Option<(i64, f64)>,
-    /// Time of the last sample that showed motion.
-    last_motion_ns: Option<i64>,
-}
-
-impl Stationarity {
-    pub fn new(cfg: &JointConfig) -> Self {
-        Self {
-            thr: cfg.stationary_rate_dps.to_radians(),
-            guard_ns: (cfg.guard_s * 1e9) as i64,
-            prev: None,
-            last_motion_ns: None,
-        }
-    }
-
-    /// Feeds an encoder sample (time order).
-    pub fn push(&mut self, t_ns: i64, angle: f64) {
-        if let Some((pt, pa)) = self.prev {
-            let dt = (t_ns - pt) as f64 * 1e-9;
-            if dt > 0.0 && ((angle - pa) / dt).abs() > self.thr {
-                self.last_motion_ns = Some(t_ns);
+impl JointConfig {
+    /// Checks the values a splice cannot work with, naming the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |k: &str, x: f64| {
+            if x > 0.0 && x.is_finite() {
+                Ok(())
+            } else {
+                Err(format!("joint.{k} = {x}: must be > 0"))
             }
-        } else {
-            // Unknown history: treat the start as motion so the guard applies.
-            self.last_motion_ns = Some(t_ns);
-        }
-        self.prev = Some((t_ns, angle));
-    }
-
-    /// Stationary for the guard time at `t_ns`, and no motion in the samples already fed
-    /// beyond `t_ns` (the look-ahead).
-    pub fn stationary(&self, t_ns: i64) -> bool {
-        self.last_motion_ns.is_some_and(|m| t_ns - m >= self.guard_ns)
-    }
-
-    /// Time since the last motion, ns (for the fallback rule).
-    pub fn still_for(&self, t_ns: i64) -> i64 {
-        self.last_motion_ns.map(|m| t_ns - m).unwrap_or(0)
-    }
-}
-
-/// Interpolation of cumulative increments: the increment of a stream over any interval.
-#[derive(Debug, Clone, Default)]
-pub struct Cumulative {
-    /// (t_ns, Σdθ, Σdv) at sample times, oldest first; a short window is kept.
-    pts: std::collections::VecDeque<(i64, [f64; 3], [f64; 3])>,
-    sum: ([f64; 3], [f64; 3]),
-    /// The last interval end evaluated: the next interval starts there (one interpolation per
-    /// grid epoch instead of two, and the same bits: the bracketing samples are still kept).
-    last_end: Option<(i64, Sums)>,
-}
-
-/// Cumulative (Σdθ, Σdv) at one time.
-type Sums = ([f64; 3], [f64; 3]);
-
-impl Cumulative {
-    /// Adds a sample covering (previous t, t].
-    pub fn push(&mut self, t_ns: i64, dth: [f64; 3], dv: [f64; 3]) {
-        if self.pts.is_empty() {
-            // The interval of the first sample starts one sample before it: its start is unknown,
-            // so the first sample only anchors the sums.
-            self.pts.push_back((t_ns, self.sum.0, self.sum.1));
-            return;
-        }
-        for i in 0..3 {
-            self.sum.0[i] += dth[i];
-            self.sum.1[i] += dv[i];
-        }
-        self.pts.push_back((t_ns, self.sum.0, self.sum.1));
-        while self.pts.len() > 64 {
-            self.pts.pop_front();
-        }
-    }
-
-    /// Declares that the next sample's interval starts at `t_ns` (the initial time, when the
-    /// stream's first sample follows it by at most one interval).
-    pub fn anchor(&mut self, t_ns: i64) {
-        if self.pts.is_empty() {
-            self.pts.push_back((t_ns, self.sum.0, self.sum.1));
-        }
-    }
-
-    pub fn last_t(&self) -> Option<i64> {
-        self.pts.back().map(|p| p.0)
-    }
-
-    fn at(&self, t: i64) -> Option<([f64; 3], [f64; 3])> {
-        let n = self.pts.len();
-        if n < 2 || t < self.pts[0].0 || t > self.pts[n - 1].0 {
-            return None;
-        }
-        let i = self.pts.iter().rposition(|p| p.0 <= t)?;
-        let a = self.pts[i];
-        if a.0 == t || i + 1 == n {
-            return Some((a.1, a.2));
-        }
-        let b = self.pts[i + 1];
-        let w = (t - a.0) as f64 / (b.0 - a.0) as f64;
-        let mut th = [0.0; 3];
-        let mut v = [0.0; 3];
-        for k in 0..3 {
-            th[k] = a.1[k] + w * (b.1[k] - a.1[k]);
-            v[k] = a.2[k] + w * (b.2[k] - a.2[k]);
-        }
-        Some((th, v))
-    }
-
-    /// Increments over (t1, t2], or `None` when the samples do not cover it yet.
-    pub fn between(&mut self, t1: i64, t2: i64) -> Option<([f64; 3], [f64; 3])> {
-        let a = match self.last_end {
-            Some((t, v)) if t == t1 => v,
-            _ => self.at(t1)?,
         };
-        let b = self.at(t2)?;
-        self.last_end = Some((t2, b));
-        Some(([b.0[0] - a.0[0], b.0[1] - a.0[1], b.0[2] - a.0[2]], [b.1[0] - a.1[0], b.1[1] - a.1[1], b.1[2] - a.1[2]]))
-    }
-}
-
-/// A handover between the systems.
-#[derive(Debug, Clone, Serialize)]
-pub struct Handover {
-    pub t_ns: i64,
-    pub from: &'static str,
-    pub to: &'static str,
-    pub angle_from_rad: f64,
-    pub angle_to_rad: f64,
-    /// Neither system was stationary: the one stopped most recently was taken.
-    pub fallback: bool,
-}
-
-/// The alternate rule: keep the active system while it is stationary, else hand over to the
-/// other if it is; if neither is, the one still for longer (flagged).
-pub fn choose(active: usize, still: [bool; 2], still_for: [i64; 2]) -> (usize, bool) {
-    if still[active] {
-        (active, false)
-    } else if still[1 - active] {
-        (1 - active, false)
-    } else {
-        (if still_for[0] >= still_for[1] { 0 } else { 1 }, true)
-    }
-}
-
-/// Body-frame increments of a system at encoder angle `theta` on base `mount` (body ← base),
-/// the rotation kept while the encoder angle does not change (it changes only at encoder
-/// samples, and not at all while the turntable stands).
-pub struct BodyFrame {
-    mount: UnitQuaternion<f64>,
-    theta: f64,
-    m: nalgebra::Matrix3<f64>,
-}
-
-impl BodyFrame {
-    pub fn new(mount: UnitQuaternion<f64>) -> Self {
-        Self { mount, theta: f64::NAN, m: nalgebra::Matrix3::identity() }
-    }
-
-    pub fn mount(&self) -> &UnitQuaternion<f64> {
-        &self.mount
-    }
-
-    /// body ← IMU increments at encoder angle `theta`.
-    pub fn apply(&mut self, theta: f64, dth: [f64; 3], dv: [f64; 3]) -> ([f64; 3], [f64; 3]) {
-        if theta.to_bits() != self.theta.to_bits() {
-            let q = self.mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
-            self.m = *q.to_rotation_matrix().matrix();
-            self.theta = theta;
+        let nonneg = |k: &str, x: f64| {
+            if x >= 0.0 && x.is_finite() {
+                Ok(())
+            } else {
+                Err(format!("joint.{k} = {x}: must be ≥ 0"))
+            }
+        };
+        pos("stationary_rate_dps", self.stationary_rate_dps)?;
+        pos("moving_rate_dps", self.moving_rate_dps)?;
+        if self.moving_rate_dps < self.stationary_rate_dps {
+            return Err("joint.moving_rate_dps must be ≥ joint.stationary_rate_dps (hysteresis)".into());
         }
-        let (a, b) = (self.m * Vector3::from(dth), self.m * Vector3::from(dv));
-        ([a.x, a.y, a.z], [b.x, b.y, b.z])
+        pos("stationarity_window_s", self.stationarity_window_s)?;
+        pos("encoder_max_gap_s", self.encoder_max_gap_s)?;
+        nonneg("noise_factor", self.noise_factor)?;
+        nonneg("guard_s", self.guard_s)?;
+        nonneg("lookahead_s", self.lookahead_s)?;
+        nonneg("match_window_s", self.match_window_s)?;
+        nonneg("lever_arm_window_s", self.lever_arm_window_s)?;
+        if !(self.gap_factor >= 1.0 && self.gap_factor.is_finite()) {
+            return Err(format!("joint.gap_factor = {}: must be ≥ 1", self.gap_factor));
+        }
+        if let Some(n) = self.encoder_noise_arcsec {
+            for x in n {
+                nonneg("encoder_noise_arcsec", x)?;
+            }
+        }
+        if self.clock_drift_b_ppm.is_some_and(|d| !d.is_finite() || d.abs() > 1e3) {
+            return Err("joint.clock_drift_b_ppm must be finite and within ±1000 ppm".into());
+        }
+        Ok(())
+    }
+
+    /// The stationarity test of one turntable; `noise_rad`: the encoder noise to scale by.
+    pub fn stationarity(&self, noise_rad: Option<f64>) -> StationarityConfig {
+        let ns = |s: f64| (s * 1e9).round() as i64;
+        StationarityConfig {
+            window_ns: ns(self.stationarity_window_s),
+            still_radps: self.stationary_rate_dps.to_radians(),
+            moving_radps: self.moving_rate_dps.to_radians(),
+            noise_factor: self.noise_factor,
+            noise_rad,
+            guard_ns: ns(self.guard_s),
+            lookahead_ns: ns(self.lookahead_s),
+            max_gap_ns: ns(self.encoder_max_gap_s),
+            commanded_tol_rad: 0.01f64.to_radians(),
+            use_status: self.use_turntable_status,
+        }
     }
 }
 
@@ -446,41 +376,5 @@ mod tests {
         // reference point stays still to the rate estimate's accuracy.
         assert!(raw_max > 0.035, "{raw_max}");
         assert!(comp_max < 5e-5, "compensated velocity error {comp_max} m/s");
-    }
-
-    #[test]
-    fn stationarity_needs_the_guard_time() {
-        let mut s = Stationarity::new(&JointConfig::default());
-        let dt = 20_000_000i64;
-        // Moving for 1 s at 6°/s, then stopped.
-        for k in 0..50 {
-            s.push(k * dt, (k as f64 * 0.12).to_radians());
-        }
-        assert!(!s.stationary(50 * dt));
-        for k in 50..400 {
-            s.push(k * dt, 6f64.to_radians());
-        }
-        // The step to 6° at sample 50 is the last motion.
-        assert!(!s.stationary(50 * dt + 4_990_000_000));
-        assert!(s.stationary(50 * dt + 5_000_000_000));
-    }
-
-    #[test]
-    fn cumulative_interpolation_resamples_a_constant_rate_exactly() {
-        let mut c = Cumulative::default();
-        // B at 1.7 ms phase, 5 ms samples, constant rate 1e-3 per sample.
-        for k in 0..40 {
-            c.push(1_700_000 + k * 5_000_000, [1e-3, 0.0, 0.0], [0.0, 0.0, 0.049]);
-        }
-        let (th, dv) = c.between(10_000_000, 15_000_000).unwrap();
-        assert!((th[0] - 1e-3).abs() < 1e-15 && (dv[2] - 0.049).abs() < 1e-15);
-        assert!(c.between(0, 5_000_000).is_none(), "before the first sample: not covered");
-    }
-
-    #[test]
-    fn the_alternate_rule() {
-        assert_eq!(choose(0, [true, true], [1, 2]), (0, false));
-        assert_eq!(choose(0, [false, true], [0, 2]), (1, false));
-        assert_eq!(choose(1, [false, false], [5, 2]), (0, true));
     }
 }

@@ -1,0 +1,776 @@
+//! The splice of the joint scheme as one pure component (sans-I/O, in the manner of the mcap
+//! crate's reader): fed both systems' increments and encoder samples in time order, it yields
+//! ship-body-frame steps on a common grid with their provenance. Every rule lives here:
+//!
+//! - **Grid**: epochs `t0 + n·grid_dt` on A's clock; each system's increments over a grid
+//!   interval are the time-weighted parts of the samples that cover it (constant rate within a
+//!   sample — the same as interpolating cumulative sums, without their loss of precision over
+//!   days). A sample interval longer than `gap_factor` nominal intervals covers only its last
+//!   nominal interval: the rest is a **gap**, never interpolated across.
+//! - **B's clock**: offset plus linear drift (`ClockModel`), removed from B's stamps.
+//! - **Stationarity** per turntable (`stationarity::Turntable`).
+//! - **Body frame**: `Δθᵇ = M R_z(θ_mid) Δθᵖ − Δθ_enc M ẑ`, `Δvᵇ = M R_z(θ_mid) Δvᵖ`, θ at the
+//!   interval's ends from the encoder (domain.md §5.4): a table that turns inside an interval
+//!   (fallback, creep, hunting) never enters the ship attitude.
+//! - **Choice**: the active system while it is still and has data; else the other if it is
+//!   still and has data (a gap in the active system hands over at the gap's start); else the
+//!   usable one still for longer (fallback, flagged); neither usable is an error naming the time.
+//!   `average`: the mean of both while both are still.
+//! - **Handover matching**: at a change of source the cumulative body-frame angle difference of
+//!   the two systems over the preceding both-still window is fitted with a line; its residual at
+//!   the handover is the part of the two systems' difference that changes fast — encoder noise
+//!   and hunting misread at that instant, a residual clock offset times the ship rate — and is
+//!   removed, so these do not random-walk the heading from handover to handover (with 1–2″ per
+//!   handover, 4320 handovers in 72 h would be minutes of arc).
+
+use std::collections::VecDeque;
+
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+use super::stationarity::{StationarityConfig, Turntable};
+use super::Rule;
+
+/// Step flags (the nav table's `flags` bits).
+pub const FLAG_FALLBACK: u32 = 1;
+pub const FLAG_AVERAGED: u32 = 2;
+pub const FLAG_B_MISSING: u32 = 4;
+pub const FLAG_A_MISSING: u32 = 8;
+/// A change of source whose angle difference was matched.
+pub const FLAG_MATCHED: u32 = 16;
+
+/// B's clock minus A's: `offset_ns + drift_ppm·1e-6·(t − ref_ns)` (t on B's clock).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct ClockModel {
+    pub offset_ns: i64,
+    pub drift_ppm: f64,
+    pub ref_ns: i64,
+}
+
+impl ClockModel {
+    /// B's stamp on A's clock.
+    pub fn to_common(&self, t_b: i64) -> i64 {
+        let drift = (t_b.saturating_sub(self.ref_ns)) as f64 * self.drift_ppm * 1e-6;
+        t_b.saturating_sub(self.offset_ns).saturating_sub(drift.round() as i64)
+    }
+}
+
+/// Everything the splice needs to know beforehand.
+#[derive(Debug, Clone)]
+pub struct SpliceConfig {
+    pub rule: Rule,
+    /// The first grid epoch (the initial state's time), A's clock.
+    pub t0_ns: i64,
+    pub grid_dt_ns: i64,
+    /// Nominal sample interval of each system, ns.
+    pub imu_dt_ns: [i64; 2],
+    /// A sample interval longer than this many nominal intervals contains a gap.
+    pub gap_factor: f64,
+    /// body ← turntable base of each system.
+    pub mounts: [UnitQuaternion<f64>; 2],
+    pub clock_b: ClockModel,
+    pub turntable: [StationarityConfig; 2],
+    /// Fit window of the handover matching, ns (0: no matching).
+    pub match_window_ns: i64,
+    /// Also hand out both systems' body-frame increments where both have data.
+    pub pairs: bool,
+}
+
+type Inc = ([f64; 3], [f64; 3]);
+
+/// One body-frame interval of the splice.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpliceStep {
+    pub t_ns: i64,
+    pub dt_s: f64,
+    pub dth: [f64; 3],
+    pub dv: [f64; 3],
+    /// 0 = A, 1 = B, 2 = the mean of both.
+    pub sys: usize,
+    pub flags: u32,
+    pub still: [bool; 2],
+    /// Both systems' body-frame increments (`SpliceConfig::pairs`, where both have data).
+    pub pair: Option<[Inc; 2]>,
+}
+
+/// A change of the active system.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Handover {
+    pub t_ns: i64,
+    pub from: &'static str,
+    pub to: &'static str,
+    pub angle_from_rad: f64,
+    pub angle_to_rad: f64,
+    /// Neither system was still: the usable one still for longer was taken.
+    pub fallback: bool,
+    /// The system left had no data (a gap or its end).
+    pub gap: bool,
+    /// Body-frame angle removed by the matching, rad (0 when there was no both-still window).
+    pub matched_rad: [f64; 3],
+}
+
+/// An input the splice waits for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    Imu(usize),
+    Encoder(usize),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Poll {
+    Step(SpliceStep),
+    /// Feed the next sample of this source, or say it has ended.
+    Need(Source),
+    Done,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SpliceError {
+    #[error("neither system has usable data for the interval ending at t_ns {t_ns} (next data at {next_ns:?})")]
+    BothMissing { t_ns: i64, next_ns: Option<i64> },
+    #[error("system {sys}: IMU sample at t_ns {t_ns} is earlier than the one before ({prev_ns})")]
+    Order { sys: char, t_ns: i64, prev_ns: i64 },
+    #[error("system {sys}: non-finite increment at t_ns {t_ns}")]
+    NonFinite { sys: char, t_ns: i64 },
+}
+
+const NAMES: [&str; 2] = ["a", "b"];
+
+/// One system's IMU samples covering `(start, t]`.
+#[derive(Debug, Clone)]
+struct ImuStream {
+    dt_ns: i64,
+    gap_ns: i64,
+    samples: VecDeque<(i64, i64, [f64; 3], [f64; 3])>,
+    last_t: Option<i64>,
+    ended: bool,
+}
+
+impl ImuStream {
+    fn new(dt_ns: i64, gap_factor: f64) -> Self {
+        let gap_ns = (dt_ns as f64 * gap_factor).round() as i64;
+        Self { dt_ns, gap_ns, samples: VecDeque::new(), last_t: None, ended: false }
+    }
+
+    fn push(&mut self, t: i64, dth: [f64; 3], dv: [f64; 3]) {
+        let start = match self.last_t {
+            Some(p) if t - p <= self.gap_ns => p,
+            _ => t - self.dt_ns,
+        };
+        self.samples.push_back((start, t, dth, dv));
+        self.last_t = Some(t);
+    }
+
+    /// Increments over (a, b], or None where any of it is not covered.
+    fn between(&self, a: i64, b: i64) -> Option<Inc> {
+        let i = self.samples.partition_point(|s| s.1 <= a);
+        let s = self.samples.get(i)?;
+        if s.0 == a && s.1 == b {
+            return Some((s.2, s.3));
+        }
+        let (mut th, mut v) = ([0.0; 3], [0.0; 3]);
+        let mut covered = a;
+        for s in self.samples.range(i..) {
+            if s.0 > covered {
+                return None;
+            }
+            let (lo, hi) = (covered.max(s.0), b.min(s.1));
+            let w = (hi - lo) as f64 / (s.1 - s.0) as f64;
+            for k in 0..3 {
+                th[k] += w * s.2[k];
+                v[k] += w * s.3[k];
+            }
+            covered = hi;
+            if covered >= b {
+                return Some((th, v));
+            }
+        }
+        None
+    }
+
+    fn trim(&mut self, a: i64) {
+        while self.samples.front().is_some_and(|s| s.1 <= a) {
+            self.samples.pop_front();
+        }
+    }
+
+    /// The next instant with data after `t`.
+    fn next_data(&self, t: i64) -> Option<i64> {
+        self.samples.iter().find(|s| s.1 > t).map(|s| s.0.max(t))
+    }
+}
+
+/// body ← IMU rotation at a turntable angle, with sin/cos of small changes by series.
+#[derive(Debug, Clone)]
+struct Frame {
+    mount: Matrix3<f64>,
+    axis: Vector3<f64>,
+    base: f64,
+    cs: (f64, f64),
+}
+
+impl Frame {
+    fn new(mount: &UnitQuaternion<f64>) -> Self {
+        let m = *mount.to_rotation_matrix().matrix();
+        Self { mount: m, axis: m * Vector3::z(), base: f64::NAN, cs: (1.0, 0.0) }
+    }
+
+    fn cos_sin(&mut self, theta: f64) -> (f64, f64) {
+        let d = theta - self.base;
+        if d.abs() > 1e-3 || d.is_nan() {
+            self.base = theta;
+            self.cs = (theta.cos(), theta.sin());
+            return self.cs;
+        }
+        // |d| ≤ 1e-3: the series' error is below 1e-17.
+        let (cd, sd) = (1.0 - d * d / 2.0 + d.powi(4) / 24.0, d - d.powi(3) / 6.0);
+        let (c0, s0) = self.cs;
+        (c0 * cd - s0 * sd, s0 * cd + c0 * sd)
+    }
+
+    /// Body-frame increments of an IMU whose table is at θ_a and θ_b at the interval's ends.
+    fn apply(&mut self, th_a: f64, th_b: f64, inc: &Inc) -> Inc {
+        let (c, s) = self.cos_sin(0.5 * (th_a + th_b));
+        let rz = |x: &[f64; 3]| Vector3::new(c * x[0] - s * x[1], s * x[0] + c * x[1], x[2]);
+        let g = self.mount * rz(&inc.0) - (th_b - th_a) * self.axis;
+        let v = self.mount * rz(&inc.1);
+        ([g.x, g.y, g.z], [v.x, v.y, v.z])
+    }
+}
+
+/// The cumulative body-frame angle difference A − B over the current both-still run.
+#[derive(Debug, Clone, Default)]
+struct Matcher {
+    pts: VecDeque<(i64, [f64; 3])>,
+    cum: [f64; 3],
+}
+
+impl Matcher {
+    fn push(&mut self, t: i64, a: &[f64; 3], b: &[f64; 3], window_ns: i64) {
+        for k in 0..3 {
+            self.cum[k] += a[k] - b[k];
+        }
+        self.pts.push_back((t, self.cum));
+        while self.pts.front().is_some_and(|p| p.0 < t - window_ns) {
+            self.pts.pop_front();
+        }
+    }
+
+    fn clear(&mut self) {
+        self.pts.clear();
+        self.cum = [0.0; 3];
+    }
+
+    /// The residual of a line fit at the last point, per axis, once the run spans ≥ 1 s.
+    fn residual(&self) -> Option<[f64; 3]> {
+        let (first, last) = (self.pts.front()?, self.pts.back()?);
+        if last.0 - first.0 < 1_000_000_000 || self.pts.len() < 10 {
+            return None;
+        }
+        let n = self.pts.len() as f64;
+        let x = |p: &(i64, [f64; 3])| (p.0 - last.0) as f64 * 1e-9;
+        let xm = self.pts.iter().map(x).sum::<f64>() / n;
+        let sxx: f64 = self.pts.iter().map(|p| (x(p) - xm).powi(2)).sum();
+        let mut r = [0.0; 3];
+        for (k, rk) in r.iter_mut().enumerate() {
+            let ym = self.pts.iter().map(|p| p.1[k]).sum::<f64>() / n;
+            let sxy: f64 = self.pts.iter().map(|p| (x(p) - xm) * (p.1[k] - ym)).sum();
+            let beta = sxy / sxx;
+            // The line at the last point (x = 0).
+            *rk = last.1[k] - (ym - beta * xm);
+        }
+        Some(r)
+    }
+}
+
+/// The splice (see the module doc). Drive it with [`Splicer::poll`]: it says which input it
+/// needs next, or hands out the next step.
+pub struct Splicer {
+    cfg: SpliceConfig,
+    imu: [ImuStream; 2],
+    tt: [Turntable; 2],
+    frames: [Frame; 2],
+    n: i64,
+    active: usize,
+    /// Weight of A in the previous step (1, ½ or 0): a change is a change of source.
+    w_a: f64,
+    matcher: Matcher,
+    handovers: Vec<Handover>,
+}
+
+impl Splicer {
+    pub fn new(cfg: SpliceConfig) -> Self {
+        let g = cfg.gap_factor;
+        Self {
+            imu: [ImuStream::new(cfg.imu_dt_ns[0], g), ImuStream::new(cfg.imu_dt_ns[1], g)],
+            tt: [Turntable::new(cfg.turntable[0]), Turntable::new(cfg.turntable[1])],
+            frames: [Frame::new(&cfg.mounts[0]), Frame::new(&cfg.mounts[1])],
+            n: 0,
+            active: 0,
+            w_a: 1.0,
+            matcher: Matcher::default(),
+            handovers: Vec::new(),
+            cfg,
+        }
+    }
+
+    /// An IMU sample of system `sys` on its own clock.
+    pub fn push_imu(&mut self, sys: usize, t_ns: i64, dth: [f64; 3], dv: [f64; 3]) -> Result<(), SpliceError> {
+        let t = if sys == 1 { self.cfg.clock_b.to_common(t_ns) } else { t_ns };
+        let letter = if sys == 0 { 'a' } else { 'b' };
+        if !dth.iter().chain(&dv).all(|x| x.is_finite()) {
+            return Err(SpliceError::NonFinite { sys: letter, t_ns });
+        }
+        match self.imu[sys].last_t {
+            Some(p) if t == p => Ok(()),
+            Some(p) if t < p => Err(SpliceError::Order { sys: letter, t_ns, prev_ns: p }),
+            _ => {
+                self.imu[sys].push(t, dth, dv);
+                Ok(())
+            }
+        }
+    }
+
+    /// An encoder sample of system `sys` on its own clock, with its logged status bits and
+    /// commanded angle (0 and None where not logged).
+    pub fn push_encoder(&mut self, sys: usize, t_ns: i64, angle_rad: f64, status: u32, commanded: Option<f64>) {
+        let t = if sys == 1 { self.cfg.clock_b.to_common(t_ns) } else { t_ns };
+        self.tt[sys].push(t, angle_rad, status, commanded);
+    }
+
+    pub fn end(&mut self, s: Source) {
+        match s {
+            Source::Imu(k) => self.imu[k].ended = true,
+            Source::Encoder(k) => self.tt[k].end(),
+        }
+    }
+
+    pub fn handovers(&self) -> &[Handover] {
+        &self.handovers
+    }
+
+    /// The encoder noise each turntable's stationarity test uses, rad.
+    pub fn encoder_noise_rad(&self) -> [f64; 2] {
+        [self.tt[0].noise_rad(), self.tt[1].noise_rad()]
+    }
+
+    /// The next step, or the input it needs first.
+    pub fn poll(&mut self) -> Result<Poll, SpliceError> {
+        let dt = self.cfg.grid_dt_ns;
+        let (a, g) = (self.cfg.t0_ns + self.n * dt, self.cfg.t0_ns + (self.n + 1) * dt);
+        for k in 0..2 {
+            if !self.imu[k].ended && self.imu[k].last_t.is_none_or(|l| l < g) {
+                return Ok(Poll::Need(Source::Imu(k)));
+            }
+        }
+        for k in 0..2 {
+            let lead = self.cfg.turntable[k].lead_ns();
+            if !self.tt[k].ended() && self.tt[k].last_t().is_none_or(|l| l < g + lead) {
+                return Ok(Poll::Need(Source::Encoder(k)));
+            }
+        }
+        let inc = [0, 1].map(|k| self.usable(k, a, g));
+        if inc[0].is_none() && inc[1].is_none() {
+            let next = [self.imu[0].next_data(a), self.imu[1].next_data(a)].into_iter().flatten().min();
+            return match next {
+                None if self.imu.iter().all(|s| s.ended) => Ok(Poll::Done),
+                _ => Err(SpliceError::BothMissing { t_ns: g, next_ns: next }),
+            };
+        }
+        let still = [0, 1].map(|k| inc[k].is_some() && self.tt[k].stationary(g));
+        let step = self.step(a, g, inc, still);
+        self.n += 1;
+        for k in 0..2 {
+            self.imu[k].trim(g);
+            self.tt[k].trim(g);
+        }
+        Ok(Poll::Step(step))
+    }
+
+    /// A system's IMU increments and encoder angles over (a, g], when it has all three.
+    fn usable(&self, k: usize, a: i64, g: i64) -> Option<(Inc, f64, f64)> {
+        let inc = self.imu[k].between(a, g)?;
+        Some((inc, self.tt[k].angle_at(a)?, self.tt[k].angle_at(g)?))
+    }
+
+    fn step(&mut self, a: i64, g: i64, inc: [Option<(Inc, f64, f64)>; 2], still: [bool; 2]) -> SpliceStep {
+        let mut flags = 0;
+        for (k, f) in [FLAG_A_MISSING, FLAG_B_MISSING].into_iter().enumerate() {
+            if inc[k].is_none() {
+                flags |= f;
+            }
+        }
+        let prev = self.active;
+        let (next, fallback) = if still[prev] {
+            (prev, false)
+        } else if still[1 - prev] {
+            (1 - prev, false)
+        } else if inc[prev].is_some() && inc[1 - prev].is_some() {
+            let sf = [self.tt[0].still_for(g), self.tt[1].still_for(g)];
+            (if sf[prev] >= sf[1 - prev] { prev } else { 1 - prev }, true)
+        } else {
+            (if inc[prev].is_some() { prev } else { 1 - prev }, true)
+        };
+        if fallback {
+            flags |= FLAG_FALLBACK;
+        }
+        let need_both = self.cfg.pairs || (still[0] && still[1]);
+        let mut body: [Option<Inc>; 2] = [None, None];
+        for k in 0..2 {
+            if let Some((x, tha, thb)) = &inc[k] {
+                if k == next || need_both {
+                    body[k] = Some(self.frames[k].apply(*tha, *thb, x));
+                }
+            }
+        }
+        let averaged = self.cfg.rule == Rule::Average && still[0] && still[1];
+        let (sys, w_a) = if averaged {
+            flags |= FLAG_AVERAGED;
+            (2, 0.5)
+        } else {
+            (next, if next == 0 { 1.0 } else { 0.0 })
+        };
+        let (mut dth, dv) = match (sys, &body) {
+            (2, [Some(x), Some(y)]) => {
+                ([0, 1, 2].map(|i| 0.5 * (x.0[i] + y.0[i])), [0, 1, 2].map(|i| 0.5 * (x.1[i] + y.1[i])))
+            }
+            (k, b) => b[k.min(1)].unwrap_or(([0.0; 3], [0.0; 3])),
+        };
+        // A change of source: remove the fast part of the two systems' difference.
+        let mut matched = [0.0; 3];
+        if w_a != self.w_a && self.cfg.match_window_ns > 0 {
+            if let Some(r) = self.matcher.residual() {
+                let d = w_a - self.w_a;
+                for i in 0..3 {
+                    matched[i] = d * r[i];
+                    dth[i] += matched[i];
+                }
+                flags |= FLAG_MATCHED;
+            }
+        }
+        self.w_a = w_a;
+        if next != prev {
+            let angle = |k: usize| inc[k].as_ref().map_or(f64::NAN, |x| x.1);
+            self.handovers.push(Handover {
+                t_ns: a,
+                from: NAMES[prev],
+                to: NAMES[next],
+                angle_from_rad: angle(prev),
+                angle_to_rad: angle(next),
+                fallback,
+                gap: inc[prev].is_none(),
+                matched_rad: matched,
+            });
+            self.active = next;
+        }
+        match (&body, still[0] && still[1]) {
+            ([Some(x), Some(y)], true) if self.cfg.match_window_ns > 0 => {
+                self.matcher.push(g, &x.0, &y.0, self.cfg.match_window_ns)
+            }
+            _ => self.matcher.clear(),
+        }
+        let pair = match (self.cfg.pairs, body) {
+            (true, [Some(x), Some(y)]) => Some([x, y]),
+            _ => None,
+        };
+        SpliceStep { t_ns: g, dt_s: (g - a) as f64 * 1e-9, dth, dv, sys, flags, still, pair }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::errors::Rng;
+
+    const AS: f64 = std::f64::consts::PI / 648_000.0;
+    const DT: i64 = 5_000_000;
+
+    fn cfg() -> SpliceConfig {
+        let st = StationarityConfig {
+            window_ns: 1_000_000_000,
+            still_radps: 0.02f64.to_radians(),
+            moving_radps: 0.05f64.to_radians(),
+            noise_factor: 5.0,
+            noise_rad: None,
+            guard_ns: 5_000_000_000,
+            lookahead_ns: 50_000_000,
+            max_gap_ns: 500_000_000,
+            commanded_tol_rad: 0.01f64.to_radians(),
+            use_status: true,
+        };
+        SpliceConfig {
+            rule: Rule::Alternate,
+            t0_ns: 0,
+            grid_dt_ns: DT,
+            imu_dt_ns: [DT, DT],
+            gap_factor: 1.5,
+            mounts: [UnitQuaternion::identity(); 2],
+            clock_b: ClockModel::default(),
+            turntable: [st; 2],
+            match_window_ns: 10_000_000_000,
+            pairs: false,
+        }
+    }
+
+    /// A synthetic two-system world: ship yaw rate w(t) about body z and a specific force; each
+    /// IMU on a table whose angle is `table(k, t)`; exact increments of each IMU (its samples at
+    /// `phase + j·DT` on its own clock), encoders at 50 Hz with the given noise.
+    struct World {
+        ship_rate: fn(f64) -> f64,
+        table: fn(usize, f64) -> f64,
+        enc_noise_as: f64,
+        drop: [Vec<(f64, f64)>; 2],
+        phase_b_ns: i64,
+        clock_b: ClockModel,
+        end_s: f64,
+    }
+
+    /// The ship's yaw over (t1, t2] by Simpson's rule, and each IMU's z increment: ship yaw plus
+    /// table turn (the IMU turns with both); the horizontal increments of a constant body-frame
+    /// rate (1e-5, 2e-5) rad/s rotated into the turning IMU frame (second order).
+    fn imu_inc(w: &World, k: usize, t1: f64, t2: f64) -> Inc {
+        let yaw = |t1: f64, t2: f64| {
+            (t2 - t1) / 6.0 * ((w.ship_rate)(t1) + 4.0 * (w.ship_rate)(0.5 * (t1 + t2)) + (w.ship_rate)(t2))
+        };
+        let th = |t: f64| (w.table)(k, t);
+        let mid = th(0.5 * (t1 + t2));
+        let (c, s) = (mid.cos(), mid.sin());
+        let (bx, by) = (1e-5 * (t2 - t1), 2e-5 * (t2 - t1));
+        let (fx, fy, fz) = (0.01 * (t2 - t1), -0.02 * (t2 - t1), 9.8 * (t2 - t1));
+        // IMU ← body is R_z(−θ).
+        ([c * bx + s * by, -s * bx + c * by, yaw(t1, t2) + th(t2) - th(t1)], [c * fx + s * fy, -s * fx + c * fy, fz])
+    }
+
+    /// Runs the splice over the world; returns the steps and the handovers.
+    fn run(w: &World, cfg: SpliceConfig) -> Result<(Vec<SpliceStep>, Vec<Handover>), SpliceError> {
+        let mut sp = Splicer::new(cfg);
+        let mut rng = Rng::new(3);
+        let mut next_imu = [1i64, 1];
+        let mut next_enc = [0i64, 0];
+        let end = (w.end_s * 1e9) as i64;
+        let mut out = Vec::new();
+        loop {
+            match sp.poll()? {
+                Poll::Step(s) => out.push(s),
+                Poll::Done => break,
+                Poll::Need(Source::Imu(k)) => {
+                    let phase = if k == 1 { w.phase_b_ns } else { 0 };
+                    loop {
+                        let t_true = phase + next_imu[k] * DT;
+                        next_imu[k] += 1;
+                        if t_true > end {
+                            sp.end(Source::Imu(k));
+                            break;
+                        }
+                        let ts = t_true as f64 * 1e-9;
+                        if w.drop[k].iter().any(|&(s, l)| ts > s && ts <= s + l) {
+                            continue;
+                        }
+                        let inc = imu_inc(w, k, ts - DT as f64 * 1e-9, ts);
+                        // B stamps on its own clock: true + offset + drift.
+                        let stamp = if k == 1 {
+                            t_true + w.clock_b.offset_ns + (t_true as f64 * w.clock_b.drift_ppm * 1e-6).round() as i64
+                        } else {
+                            t_true
+                        };
+                        sp.push_imu(k, stamp, inc.0, inc.1)?;
+                        break;
+                    }
+                }
+                Poll::Need(Source::Encoder(k)) => {
+                    let t_true = next_enc[k] * 20_000_000;
+                    next_enc[k] += 1;
+                    if t_true > end + 2_000_000_000 {
+                        sp.end(Source::Encoder(k));
+                        continue;
+                    }
+                    let a = (w.table)(k, t_true as f64 * 1e-9) + w.enc_noise_as * AS * rng.gauss();
+                    let stamp = if k == 1 {
+                        t_true + w.clock_b.offset_ns + (t_true as f64 * w.clock_b.drift_ppm * 1e-6).round() as i64
+                    } else {
+                        t_true
+                    };
+                    sp.push_encoder(k, stamp, a, 0, None);
+                }
+            }
+        }
+        Ok((out, sp.handovers().to_vec()))
+    }
+
+    /// The joint slot timing in miniature: A turns 90° in 0 … 17 s of every 60 s slot pair,
+    /// B in 30 … 47 s; both hunt ±2″ at 3 Hz and creep at 0.002 °/s.
+    fn table(k: usize, t: f64) -> f64 {
+        let start = if k == 0 { 0.0 } else { 30.0 };
+        let cycle = ((t - start) / 60.0).floor();
+        let tc = t - start - cycle * 60.0;
+        let (m, _, _) = crate::sim::schedule::trapezoid(90f64.to_radians(), 6f64.to_radians(), 3f64.to_radians(), tc);
+        let stops = cycle.max(0.0) * 90f64.to_radians() + if t < start { 0.0 } else { m };
+        stops + 0.002f64.to_radians() * t + 2.0 * AS * (std::f64::consts::TAU * 3.0 * t + k as f64).sin()
+    }
+
+    fn world(noise: f64) -> World {
+        World {
+            ship_rate: |t| 2e-3 * (0.3 * t).sin(),
+            table,
+            enc_noise_as: noise,
+            drop: [vec![], vec![]],
+            phase_b_ns: 1_700_000,
+            clock_b: ClockModel { offset_ns: 500_000, drift_ppm: 0.0, ref_ns: 0 },
+            end_s: 300.0,
+        }
+    }
+
+    /// The spliced yaw against the ship's after the first minute, arcsec, relative to its
+    /// mean error over 19 … 20 s: the largest |mean| over 1 s blocks (an encoder's own noise at an instant
+    /// averages out; what handovers leave behind does not). The reference at 20 s leaves out
+    /// the start-up, when neither guard time has passed and the moving table's encoder
+    /// interpolation error at the first handover (up to ½·3 °/s²·(10 ms)² ≈ 0.5″ at 50 Hz) stays.
+    fn yaw_error(steps: &[SpliceStep]) -> f64 {
+        let (mut yaw, mut worst, mut block, mut n, mut at20) = (0.0, 0.0f64, 0.0, 0, 0.0);
+        for s in steps {
+            yaw += s.dth[2];
+            let t = s.t_ns as f64 * 1e-9;
+            let truth = -2e-3 / 0.3 * ((0.3 * t).cos() - 1.0);
+            if s.t_ns > 19_000_000_000 && s.t_ns <= 20_000_000_000 {
+                at20 += (yaw - truth) / 200.0;
+            }
+            let truth = truth + at20;
+            if t > 60.0 {
+                block += yaw - truth;
+                n += 1;
+                if n == 200 {
+                    if std::env::var_os("SPLICE_DEBUG").is_some() && (block / n as f64).abs() / AS > worst {
+                        eprintln!("t {t:.2}: {:.3}″", block / n as f64 / AS);
+                    }
+                    worst = worst.max((block / n as f64).abs() / AS);
+                    (block, n) = (0.0, 0);
+                }
+            }
+        }
+        worst
+    }
+
+    fn cfg_b(w: &World) -> SpliceConfig {
+        SpliceConfig { clock_b: w.clock_b, ..cfg() }
+    }
+
+    #[test]
+    fn exact_encoders_splice_to_the_ship_motion_with_scheduled_handovers() {
+        let w = world(0.0);
+        let (steps, ho) = run(&w, cfg_b(&w)).unwrap();
+        assert_eq!(steps.len(), 60_000);
+        // Two handovers a minute after the first guard time, none a fallback.
+        // Nine handovers after the first guard time (the log's end aside), none a fallback.
+        let late: Vec<_> = ho.iter().filter(|h| h.t_ns > 25_000_000_000 && h.t_ns < 299_000_000_000).collect();
+        assert!(late.len() == 9 && late.iter().all(|h| !h.fallback), "{ho:?}");
+        let e = yaw_error(&steps);
+        eprintln!("exact encoders: yaw error {e}″");
+        assert!(e < 0.05, "yaw error {e}″");
+        // Horizontal rate and specific force come out in the body frame.
+        let s = steps[30_000];
+        assert!((s.dth[0] / s.dt_s - 1e-5).abs() < 1e-9 && (s.dv[1] / s.dt_s + 0.02).abs() < 1e-7, "{s:?}");
+    }
+
+    #[test]
+    fn noisy_encoders_neither_storm_nor_random_walk_the_heading() {
+        let w = world(5.0);
+        let (steps, ho) = run(&w, cfg_b(&w)).unwrap();
+        let late: Vec<_> = ho.iter().filter(|h| h.t_ns > 25_000_000_000 && h.t_ns < 299_000_000_000).collect();
+        assert!(late.len() == 9 && late.iter().all(|h| !h.fallback), "{ho:?}");
+        let matched = yaw_error(&steps);
+        // Without the matching, each handover carries the two encoders' noise at that instant.
+        let (raw, _) = run(&w, SpliceConfig { match_window_ns: 0, ..cfg_b(&w) }).unwrap();
+        let unmatched = yaw_error(&raw);
+        eprintln!("5″ encoder noise, hunting, creep: yaw error {matched:.2}″ matched, {unmatched:.2}″ unmatched");
+        assert!(matched < 4.0 && unmatched > 2.0 * matched, "{matched}″ matched, {unmatched}″ unmatched");
+        assert!(late.iter().all(|h| h.matched_rad[2] != 0.0));
+    }
+
+    #[test]
+    fn the_table_turning_inside_an_interval_never_enters_the_ship_attitude() {
+        // Neither system ever still (both turn continuously, slowly): every step is a fallback,
+        // and the table's own turn is removed, to second order in the interval.
+        let mut w = world(0.0);
+        w.table = |k, t| 0.3 * t + k as f64;
+        w.end_s = 60.0;
+        let (steps, _) = run(&w, cfg_b(&w)).unwrap();
+        assert!(steps.iter().all(|s| s.flags & FLAG_FALLBACK != 0));
+        let (mut yaw, mut worst) = (0.0, 0.0f64);
+        for s in &steps {
+            yaw += s.dth[2];
+            let t = s.t_ns as f64 * 1e-9;
+            worst = worst.max((yaw + 2e-3 / 0.3 * ((0.3 * t).cos() - 1.0)).abs());
+        }
+        assert!(worst / AS < 0.01, "table turn leaked: {}″", worst / AS);
+        // The horizontal increments are the body's: second order in the interval.
+        for s in &steps[100..] {
+            assert!((s.dth[0] / s.dt_s - 1e-5).abs() < 1e-10 && (s.dth[1] / s.dt_s - 2e-5).abs() < 1e-10, "{s:?}");
+        }
+    }
+
+    #[test]
+    fn gaps_hand_over_at_their_start_and_are_never_interpolated() {
+        for (len, sys) in [(0.1, 0usize), (2.0, 0), (60.0, 0), (0.1, 1), (2.0, 1), (60.0, 1)] {
+            for start in [100.0, 119.99, 148.0] {
+                let mut w = world(0.0);
+                w.drop[sys] = vec![(start, len)];
+                let (steps, ho) = run(&w, cfg_b(&w)).unwrap();
+                assert_eq!(steps.len(), 60_000, "{len} s gap in {sys} at {start} s");
+                let in_gap = |t: i64| {
+                    let t = t as f64 * 1e-9;
+                    t > start - 0.006 && t < start + len + 0.006
+                };
+                let missing = if sys == 0 { FLAG_A_MISSING } else { FLAG_B_MISSING };
+                for s in &steps {
+                    // (B's first sample starts 1.7 ms after t0; the log ends.)
+                    let edge = s.t_ns < 10_000_000 || s.t_ns > 299_990_000_000;
+                    if s.flags & missing != 0 && !edge {
+                        assert!(in_gap(s.t_ns), "{s:?}");
+                        assert_ne!(s.sys, sys, "the missing system is never used");
+                    }
+                }
+                // A gap of seconds may force fallbacks onto a moving table: a handover from it keeps the
+                // 50 Hz encoder's interpolation error where the rate profile has a kink (bounded, ≲ 0.3″).
+                let e = yaw_error(&steps);
+                assert!(
+                    e < if len >= 2.0 { 0.6 } else { 0.05 },
+                    "{len} s gap in {sys} at {start} s: yaw error {e}″ ({} handovers)",
+                    ho.len()
+                );
+            }
+        }
+        // Both missing: an error naming the time.
+        let mut w = world(0.0);
+        w.drop = [vec![(100.0, 2.0)], vec![(101.0, 2.0)]];
+        match run(&w, cfg_b(&w)) {
+            Err(SpliceError::BothMissing { t_ns, next_ns }) => {
+                assert!((t_ns - 101_000_000_000).abs() <= 10_000_000, "{t_ns}");
+                assert!(next_ns.is_some());
+            }
+            other => panic!("{:?}", other.map(|x| x.0.len())),
+        }
+    }
+
+    #[test]
+    fn b_clock_offset_and_drift_are_removed() {
+        let mut w = world(0.0);
+        w.clock_b = ClockModel { offset_ns: 2_000_000, drift_ppm: 5.0, ref_ns: 0 };
+        let (steps, _) = run(&w, cfg_b(&w)).unwrap();
+        let e = yaw_error(&steps);
+        assert!(e < 0.05, "{e}″");
+        assert_eq!(
+            ClockModel { offset_ns: 1000, drift_ppm: 1.0, ref_ns: 0 }.to_common(1_000_000_000 + 1000),
+            1_000_000_000 - 1000
+        );
+    }
+
+    #[test]
+    fn the_average_rule_means_both_while_both_are_still() {
+        let w = world(0.0);
+        let (steps, _) = run(&w, SpliceConfig { rule: Rule::Average, ..cfg_b(&w) }).unwrap();
+        let n = steps.iter().filter(|s| s.sys == 2).count();
+        // Both still 16 s of every 30 s slot (60 − 2 × (17 s move + 5 s guard) per minute).
+        assert!(n > 13_000, "{n}");
+        let e = yaw_error(&steps);
+        assert!(e < 0.05, "{e}″");
+    }
+}
