@@ -151,9 +151,13 @@ impl ImuStream {
         Self { dt_ns, gap_ns, samples: VecDeque::new(), last_t: None, ended: false }
     }
 
-    fn push(&mut self, t: i64, dth: [f64; 3], dv: [f64; 3]) {
+    /// A sample; `t0`: the splice's first instant. The stream's first sample, when it follows
+    /// t0 by no more than the gap threshold, covers (t0, t]: an IMU started with the recording
+    /// integrates from there (the simulator's logs do; replays start at the log's start).
+    fn push(&mut self, t: i64, dth: [f64; 3], dv: [f64; 3], t0: i64) {
         let start = match self.last_t {
             Some(p) if t - p <= self.gap_ns => p,
+            None if t > t0 && t - t0 <= self.gap_ns => t0,
             _ => t - self.dt_ns,
         };
         self.samples.push_back((start, t, dth, dv));
@@ -295,6 +299,14 @@ pub struct Splicer {
     w_a: f64,
     matcher: Matcher,
     handovers: Vec<Handover>,
+    /// Each encoder's angle at the last grid epoch: the next interval starts from exactly it,
+    /// so the table angles removed over a run of intervals telescope whatever the encoder
+    /// samples that arrived in between.
+    last_angle: [Option<(i64, f64)>; 2],
+    /// Per system, for the current stop: angles from the window fit (decided once when the
+    /// system becomes still, so a run of intervals never mixes the two estimates).
+    fitted: [bool; 2],
+    was_still: [bool; 2],
 }
 
 impl Splicer {
@@ -309,6 +321,9 @@ impl Splicer {
             w_a: 1.0,
             matcher: Matcher::default(),
             handovers: Vec::new(),
+            last_angle: [None, None],
+            fitted: [false, false],
+            was_still: [false, false],
             cfg,
         }
     }
@@ -324,7 +339,7 @@ impl Splicer {
             Some(p) if t == p => Ok(()),
             Some(p) if t < p => Err(SpliceError::Order { sys: letter, t_ns, prev_ns: p }),
             _ => {
-                self.imu[sys].push(t, dth, dv);
+                self.imu[sys].push(t, dth, dv, self.cfg.t0_ns);
                 Ok(())
             }
         }
@@ -364,11 +379,25 @@ impl Splicer {
         }
         for k in 0..2 {
             let lead = self.cfg.turntable[k].lead_ns();
-            if !self.tt[k].ended() && self.tt[k].last_t().is_none_or(|l| l < g + lead) {
+            // At the start, until a first full window is judged, read as far as that takes: the
+            // first choice of system then knows which table moves.
+            let short = self.tt[k].last_t().is_none_or(|l| l < g + lead);
+            if !self.tt[k].ended() && (short || (self.n == 0 && !self.tt[k].judged())) {
                 return Ok(Poll::Need(Source::Encoder(k)));
             }
         }
-        let inc = [0, 1].map(|k| self.usable(k, a, g));
+        let covered = [0, 1].map(|k| self.imu[k].between(a, g).is_some() && self.tt[k].angle_at(g).is_some());
+        let still = [0, 1].map(|k| covered[k] && self.tt[k].stationary(g));
+        for k in 0..2 {
+            self.fitted[k] = match (still[k], self.was_still[k]) {
+                (true, false) => self.tt[k].noise_dominated(),
+                (true, true) => self.fitted[k],
+                (false, _) => false,
+            };
+        }
+        self.was_still = still;
+        let ends = [0, 1].map(|k| self.angle(k, g));
+        let inc = [0, 1].map(|k| self.usable(k, a, g, ends[k]));
         if inc[0].is_none() && inc[1].is_none() {
             let next = [self.imu[0].next_data(a), self.imu[1].next_data(a)].into_iter().flatten().min();
             return match next {
@@ -376,8 +405,9 @@ impl Splicer {
                 _ => Err(SpliceError::BothMissing { t_ns: g, next_ns: next }),
             };
         }
-        let still = [0, 1].map(|k| inc[k].is_some() && self.tt[k].stationary(g));
+        let still = [0, 1].map(|k| still[k] && inc[k].is_some());
         let step = self.step(a, g, inc, still);
+        self.last_angle = [0, 1].map(|k| ends[k].map(|x| (g, x)));
         self.n += 1;
         for k in 0..2 {
             self.imu[k].trim(g);
@@ -386,10 +416,22 @@ impl Splicer {
         Ok(Poll::Step(step))
     }
 
-    /// A system's IMU increments and encoder angles over (a, g], when it has all three.
-    fn usable(&self, k: usize, a: i64, g: i64) -> Option<(Inc, f64, f64)> {
+    /// A system's IMU increments and encoder angles over (a, g], when it has all three (the
+    /// angle at `a` as the last interval ended, `end` at g).
+    fn usable(&self, k: usize, a: i64, g: i64, end: Option<f64>) -> Option<(Inc, f64, f64)> {
         let inc = self.imu[k].between(a, g)?;
-        Some((inc, self.tt[k].angle_at(a)?, self.tt[k].angle_at(g)?))
+        let start = match self.last_angle[k] {
+            Some((t, x)) if t == a => x,
+            _ => self.angle(k, a)?,
+        };
+        Some((inc, start, end?))
+    }
+
+    /// The table angle of system `k` at `t`: the window fit where the table stands and its
+    /// encoder's error is mostly white noise (averaged over the window instead of entering each
+    /// interval), else the interpolated reading (which follows hunting and moves).
+    fn angle(&self, k: usize, t: i64) -> Option<f64> {
+        self.fitted[k].then(|| self.tt[k].fitted_at(t)).flatten().or_else(|| self.tt[k].angle_at(t))
     }
 
     fn step(&mut self, a: i64, g: i64, inc: [Option<(Inc, f64, f64)>; 2], still: [bool; 2]) -> SpliceStep {
@@ -405,8 +447,9 @@ impl Splicer {
         } else if still[1 - prev] {
             (1 - prev, false)
         } else if inc[prev].is_some() && inc[1 - prev].is_some() {
-            let sf = [self.tt[0].still_for(g), self.tt[1].still_for(g)];
-            (if sf[prev] >= sf[1 - prev] { prev } else { 1 - prev }, true)
+            // A table not moving now first, then the one still for longer.
+            let key = |k: usize| (!self.tt[k].moving(), self.tt[k].still_for(g));
+            (if key(prev) >= key(1 - prev) { prev } else { 1 - prev }, true)
         } else {
             (if inc[prev].is_some() { prev } else { 1 - prev }, true)
         };
@@ -435,13 +478,40 @@ impl Splicer {
             }
             (k, b) => b[k.min(1)].unwrap_or(([0.0; 3], [0.0; 3])),
         };
-        // A change of source: remove the fast part of the two systems' difference.
+        // A change of source (or the first step): remove the fast part of the two systems'
+        // difference; without a both-still window before it, replace each encoder's reading at
+        // the change by its window fit (where the table is still), so its noise at that one
+        // instant does not stay in the heading.
         let mut matched = [0.0; 3];
-        if w_a != self.w_a && self.cfg.match_window_ns > 0 {
-            if let Some(r) = self.matcher.residual() {
-                let d = w_a - self.w_a;
+        let first = self.n == 0;
+        if (w_a != self.w_a || first) && self.cfg.match_window_ns > 0 {
+            let d = w_a - if first { w_a } else { self.w_a };
+            match self.matcher.residual().filter(|_| !first) {
+                Some(r) => {
+                    for i in 0..3 {
+                        matched[i] = d * r[i];
+                    }
+                }
+                None => {
+                    // Weight change of each system: into the new source, out of the old one.
+                    let dw = if first { [w_a, 1.0 - w_a] } else { [d, -d] };
+                    for (k, dwk) in dw.into_iter().enumerate() {
+                        let raw = inc[k].as_ref().map(|x| x.1);
+                        let use_fit = dwk != 0.0 && self.tt[k].noise_dominated();
+                        // The trailing fit ends at `a`; before it exists (the log's start), the
+                        // newest window's.
+                        let fit = self.tt[k].fitted_at(a).or_else(|| self.tt[k].forward_fitted_at(a));
+                        if let (Some(raw), Some(fit), true) = (raw, fit, use_fit) {
+                            let axis = self.frames[k].axis;
+                            for i in 0..3 {
+                                matched[i] += dwk * (fit - raw) * axis[i];
+                            }
+                        }
+                    }
+                }
+            }
+            if matched != [0.0; 3] {
                 for i in 0..3 {
-                    matched[i] = d * r[i];
                     dth[i] += matched[i];
                 }
                 flags |= FLAG_MATCHED;

@@ -104,6 +104,18 @@ impl Fit {
         }
     }
 
+    /// The fitted line at `t`.
+    fn line_at(&self, t: i64) -> Option<f64> {
+        if self.n < 3.0 {
+            return None;
+        }
+        let sxx = self.stt - self.st * self.st / self.n;
+        let beta = (self.sta - self.st * self.sa / self.n) / sxx;
+        let (xm, ym) = (self.st / self.n, self.sa / self.n);
+        let x = (t - self.base_t) as f64 * 1e-9;
+        (sxx > 0.0).then(|| self.base_a + ym + beta * (x - xm))
+    }
+
     /// (rate rad/s, Σ(τ−τ̄)² s², residual variance rad²) of the window.
     fn rate(&self) -> Option<(f64, f64, f64)> {
         if self.n < 3.0 {
@@ -135,6 +147,16 @@ pub struct Turntable {
     noise_var: f64,
     noise_n: f64,
     ended: bool,
+    /// A full window has been judged since the start or the last gap.
+    judged: bool,
+    /// White-noise variance from second differences of still samples (hunting hardly shows
+    /// there), rad², and the samples behind it: tells noise from hunting in the fit residual.
+    d2_var: f64,
+    d2_n: f64,
+    /// The angle fit: a window that trails the newest sample by half a window, so it ends at
+    /// the instants the splice is deciding (samples wait in `pending` until then).
+    afit: Fit,
+    pending: VecDeque<(i64, f64)>,
 }
 
 impl Turntable {
@@ -148,6 +170,11 @@ impl Turntable {
             noise_var: 0.0,
             noise_n: 0.0,
             ended: false,
+            judged: false,
+            d2_var: 0.0,
+            d2_n: 0.0,
+            afit: Fit::default(),
+            pending: VecDeque::new(),
         }
     }
 
@@ -195,7 +222,10 @@ impl Turntable {
             // A gap: nothing is known in between; start afresh after it.
             Some(p) if t_ns - p > self.cfg.max_gap_ns => {
                 self.fit.clear();
+                self.afit.clear();
+                self.pending.clear();
                 self.moving = true;
+                self.judged = false;
                 self.mark_motion(t_ns);
             }
             _ => {}
@@ -203,8 +233,24 @@ impl Turntable {
         if flagged {
             self.mark_motion(t_ns);
         }
+        if let (Some(&(t1, a1)), Some(&(t2, a2))) =
+            (self.pts.len().checked_sub(2).map(|i| &self.pts[i]), self.pts.back())
+        {
+            let (d1, d2) = (t2 - t1, t_ns - t2);
+            let slow = ((angle - a1) / ((t_ns - t1) as f64 * 1e-9)).abs() < self.cfg.moving_radps;
+            if d1 > 0 && (d2 - d1).abs() * 10 <= d1 && d2 <= self.cfg.max_gap_ns && slow {
+                let dd = angle - 2.0 * a2 + a1;
+                self.d2_n = (self.d2_n + 1.0).min(200.0);
+                self.d2_var += (dd * dd / 6.0 - self.d2_var) / self.d2_n;
+            }
+        }
         self.pts.push_back((t_ns, angle));
         self.fit.push(t_ns, angle, self.cfg.window_ns);
+        self.pending.push_back((t_ns, angle));
+        while self.pending.front().is_some_and(|p| p.0 <= t_ns - self.cfg.window_ns / 2) {
+            let (pt, pa) = self.pending.pop_front().unwrap_or((t_ns, angle));
+            self.afit.push(pt, pa, self.cfg.window_ns);
+        }
         let Some(first) = self.fit.pts.front().map(|p| p.0) else { return };
         // Only a window at least 90 % full is judged.
         if (t_ns - first) * 10 < self.cfg.window_ns * 9 {
@@ -212,6 +258,7 @@ impl Turntable {
             return;
         }
         let Some((beta, sxx, var)) = self.fit.rate() else { return };
+        self.judged = true;
         let sigma_beta = (self.noise_rad().powi(2) / sxx).sqrt();
         let k = self.cfg.noise_factor;
         let (still, moving) =
@@ -236,6 +283,16 @@ impl Turntable {
     pub fn stationary(&self, t_ns: i64) -> bool {
         let known = self.ended || self.last_t().is_some_and(|l| l >= t_ns + self.cfg.lead_ns() - 1);
         known && self.last_motion_ns.is_some_and(|m| t_ns - m >= self.cfg.guard_ns)
+    }
+
+    /// Whether a full window has been judged (since the start or the last gap).
+    pub fn judged(&self) -> bool {
+        self.judged
+    }
+
+    /// The table's current state (hysteresis) at the newest window.
+    pub fn moving(&self) -> bool {
+        self.moving
     }
 
     /// Time since the last motion at `t_ns`, ns (the fallback rule); 0 while moving.
@@ -280,9 +337,32 @@ impl Turntable {
         Some(a.1 * l(xa, xb, xc) + b.1 * l(xb, xa, xc) + c.1 * l(xc, xa, xb))
     }
 
-    /// Drops interpolation samples no longer needed for instants at or after `t_ns`.
+    /// The angle at `t_ns` from a straight-line fit over the window ending half a window before
+    /// the newest sample (the instants the splice decides, when it has fed samples a lead
+    /// ahead): the encoder noise averaged over the window, hunting not followed. None before a
+    /// full window.
+    pub fn fitted_at(&self, t_ns: i64) -> Option<f64> {
+        let (first, last) = (self.afit.pts.front()?.0, self.afit.pts.back()?.0);
+        ((last - first) * 10 >= self.cfg.window_ns * 9).then(|| self.afit.line_at(t_ns)).flatten()
+    }
+
+    /// Whether the still table's reading is mostly white noise, so the fit is the better angle:
+    /// the fit's residual variance below twice the second-difference noise (hunting and other
+    /// real motion show in the residual, hardly in second differences).
+    pub fn noise_dominated(&self) -> bool {
+        self.d2_n >= 20.0 && !self.moving && self.fit.rate().is_some_and(|(_, _, resid)| resid < 2.0 * self.d2_var)
+    }
+
+    /// The angle at `t_ns` from the newest window's fit (ahead of the instants the splice
+    /// decides): the best estimate at the log's first instant, before a trailing window exists.
+    pub fn forward_fitted_at(&self, t_ns: i64) -> Option<f64> {
+        self.judged.then(|| self.fit.line_at(t_ns)).flatten()
+    }
+
+    /// Drops interpolation samples no longer needed for instants at or after `t_ns` (two at or
+    /// before it stay: the quadratic interpolation there needs the one before).
     pub fn trim(&mut self, t_ns: i64) {
-        while self.pts.len() > 2 && self.pts[1].0 <= t_ns {
+        while self.pts.len() > 3 && self.pts[2].0 <= t_ns {
             self.pts.pop_front();
         }
     }

@@ -156,6 +156,8 @@ pub struct IngestReport {
     pub inputs: Vec<FileAccount>,
     pub streams: Vec<StreamReport>,
     pub clock_offset_b_vs_a: Option<ClockSummary>,
+    /// Encoder noise per turntable (`a`, `b`), measured while the tables stood.
+    pub encoder_noise: BTreeMap<String, crate::qc::encoder::EncoderNoise>,
     pub log_metadata: BTreeMap<String, String>,
     pub metadata_conflicts: Vec<String>,
     pub psins_header: Option<PsinsHeader>,
@@ -202,6 +204,7 @@ struct Ingest<'o> {
     st: States,
     events: EventLog,
     clock: ClockOffsetEstimator,
+    encoder_noise: [crate::qc::encoder::EncoderNoiseEstimator; 2],
     time_scale: TimeScale,
     time_scale_fixed: bool,
     rejected: Vec<Rejected>,
@@ -306,6 +309,7 @@ impl<'o> Ingest<'o> {
                 self.st.imu[sys_idx(sy)].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
             }
             (Stream::Turntable(sy), AnyMsg::Turntable(m)) => {
+                self.encoder_noise[sys_idx(sy)].push(m.t_ns, m.angle_rad);
                 self.st.tt[sys_idx(sy)].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
             }
             (Stream::Reference, AnyMsg::Nav(m)) => {
@@ -675,6 +679,7 @@ pub fn run(
         },
         events: EventLog::default(),
         clock: ClockOffsetEstimator::new(opts.clock_window_s, opts.clock_every_nth_window, opts.clock_max_lag_s),
+        encoder_noise: Default::default(),
         time_scale: forced_ts.unwrap_or(TimeScale::Unknown),
         time_scale_fixed: forced_ts.is_some(),
         rejected: Vec::new(),
@@ -913,6 +918,11 @@ pub fn run(
         inputs: accounts,
         streams: reports,
         clock_offset_b_vs_a: clock_summary,
+        encoder_noise: ["a", "b"]
+            .iter()
+            .zip(&ing.encoder_noise)
+            .filter_map(|(k, e)| e.finish().map(|n| (k.to_string(), n)))
+            .collect(),
         log_metadata: ing.log_metadata.clone(),
         metadata_conflicts: ing.metadata_conflicts.clone(),
         psins_header: ing.psins.clone(),

@@ -3,6 +3,7 @@
 
 pub mod accounting;
 pub mod clock;
+pub mod encoder;
 pub mod flags;
 pub mod series;
 pub mod values;

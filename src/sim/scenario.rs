@@ -55,10 +55,43 @@ pub struct SystemSpec {
     /// Encoder quantum (rad; default 21 bits per turn) and white noise (arcsec).
     pub encoder_quantum_rad: f64,
     pub encoder_noise_arcsec: f64,
+    /// Encoder zero offset, arcsec: reading = true angle + offset (indistinguishable from a
+    /// mounting rotation about the table axis).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub encoder_offset_arcsec: f64,
+    /// Encoder cyclic (harmonic) errors `[n, amplitude arcsec, phase °]`: reading += A·sin(nθ + φ).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub encoder_cyclic: Vec<[f64; 3]>,
+    /// Whether the turntable messages carry the status bits and the measured rate (a real
+    /// controller may log the angle only).
+    #[serde(skip_serializing_if = "is_true")]
+    pub turntable_status_logged: bool,
+    /// A further lever-arm offset (m, body frame) that is *not* written to the log metadata:
+    /// the recorded lever arm is known only to calibration accuracy.
+    #[serde(skip_serializing_if = "is_zero3")]
+    pub unrecorded_lever_arm_m: [f64; 3],
+    /// Per-seed Gaussian draws (1σ per axis) added to `unrecorded_mounting_arcsec` and
+    /// `unrecorded_lever_arm_m`: the calibration error as a random quantity of the ensemble.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub unrecorded_mounting_sigma_arcsec: f64,
+    #[serde(skip_serializing_if = "is_zero")]
+    pub unrecorded_lever_arm_sigma_m: f64,
     /// IMU samples in these windows `[start_s, length_s]` are not written (dropouts).
     pub dropouts: Vec<[f64; 2]>,
     /// Every n-th IMU message is written twice (0: never).
     pub duplicate_every: u64,
+}
+
+// Fields added after logs were first written are left out of the scenario TOML in the log
+// metadata while they hold their defaults, so an older scenario still gives the same bytes.
+pub(crate) fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+fn is_zero3(x: &[f64; 3]) -> bool {
+    x.iter().all(|v| *v == 0.0)
+}
+fn is_true(x: &bool) -> bool {
+    *x
 }
 
 impl Default for SystemSpec {
@@ -74,6 +107,12 @@ impl Default for SystemSpec {
             phase_ns: 0,
             encoder_quantum_rad: std::f64::consts::TAU / (1u64 << 21) as f64,
             encoder_noise_arcsec: 0.0,
+            encoder_offset_arcsec: 0.0,
+            encoder_cyclic: Vec::new(),
+            turntable_status_logged: true,
+            unrecorded_lever_arm_m: [0.0; 3],
+            unrecorded_mounting_sigma_arcsec: 0.0,
+            unrecorded_lever_arm_sigma_m: 0.0,
             dropouts: Vec::new(),
             duplicate_every: 0,
         }
@@ -216,6 +255,37 @@ fn metadata(s: &Scenario) -> BTreeMap<String, String> {
     m.insert("trial.seed".into(), s.seed.to_string());
     m.insert("trial.scenario_toml".into(), toml::to_string(s).unwrap_or_default());
     m
+}
+
+/// A system's true base mounting (body ← base) and lever arm: the recorded values plus the
+/// unrecorded calibration errors, fixed and drawn for this seed.
+fn true_geometry(sp: &SystemSpec, seed: u64) -> (UnitQuaternion<f64>, Vector3<f64>) {
+    let mut rng = Rng::new(seed ^ 0xca1b_0000_0000_0001);
+    let mut draw = |sigma: f64| [0; 3].map(|_| if sigma > 0.0 { sigma * rng.gauss() } else { 0.0 });
+    let (dm, dl) = (draw(sp.unrecorded_mounting_sigma_arcsec), draw(sp.unrecorded_lever_arm_sigma_m));
+    let m = sp.mounting_arcsec.map(|x| x.to_radians() / 3600.0);
+    let u = [0, 1, 2].map(|k| (sp.unrecorded_mounting_arcsec[k] + dm[k]).to_radians() / 3600.0);
+    let mount = UnitQuaternion::from_scaled_axis(Vector3::new(u[0], u[1], u[2]))
+        * UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]));
+    let lever = Vector3::from([0, 1, 2].map(|k| sp.lever_arm_m[k] + sp.unrecorded_lever_arm_m[k] + dl[k]));
+    (mount, lever)
+}
+
+/// An encoder reading of the true table angle: zero offset, cyclic errors, white noise, then
+/// the quantizer.
+fn encoder_reading(sp: &SystemSpec, angle: f64, rng: &mut Rng) -> f64 {
+    let mut e = sp.encoder_offset_arcsec;
+    for &[n, amp, phase_deg] in &sp.encoder_cyclic {
+        e += amp * (n * angle + phase_deg.to_radians()).sin();
+    }
+    let read = if e != 0.0 { angle + e.to_radians() / 3600.0 } else { angle };
+    let noisy = read + sp.encoder_noise_arcsec.to_radians() / 3600.0 * rng.gauss();
+    let q = sp.encoder_quantum_rad;
+    if q > 0.0 {
+        (noisy / q).round() * q
+    } else {
+        noisy
+    }
 }
 
 /// An IMU sample's exact increments (dθ, dv).
@@ -443,13 +513,10 @@ fn generate<'scope>(
     for (i, (k, sp)) in s.systems.iter().enumerate() {
         let sys = System::parse(k).ok_or_else(|| SimError::Scenario(format!("system {k}")))?;
         let sched = Schedule::new(&sp.turntable).map_err(SimError::Scenario)?;
-        let m = sp.mounting_arcsec.map(|x| x.to_radians() / 3600.0);
-        let u = sp.unrecorded_mounting_arcsec.map(|x| x.to_radians() / 3600.0);
-        let mount = UnitQuaternion::from_scaled_axis(Vector3::new(u[0], u[1], u[2]))
-            * UnitQuaternion::from_scaled_axis(Vector3::new(m[0], m[1], m[2]));
-        let truth = ImuTruth::new(&start, s.motion.clone(), Vector3::from(sp.lever_arm_m), mount, Some(sched.clone()));
-        let truth = TruthFeed::start(sc, format!("truth-{k}"), truth, (sp.phase_ns, dt_ns, end, t0))?;
         let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1);
+        let (mount, lever) = true_geometry(sp, seed);
+        let truth = ImuTruth::new(&start, s.motion.clone(), lever, mount, Some(sched.clone()));
+        let truth = TruthFeed::start(sc, format!("truth-{k}"), truth, (sp.phase_ns, dt_ns, end, t0))?;
         gens.push(SysGen {
             sys,
             spec: sp.clone(),
@@ -593,16 +660,18 @@ fn generate<'scope>(
                 let g = &mut gens[i];
                 g.next_tt += 1;
                 let (a, r, moving) = g.schedule.at(t_next as f64 * 1e-9);
-                let q = g.spec.encoder_quantum_rad;
-                let noisy = a + g.spec.encoder_noise_arcsec.to_radians() / 3600.0 * g.rng.gauss();
-                let angle = if q > 0.0 { (noisy / q).round() * q } else { noisy };
-                let status = turntable_status::RATE_VALID
-                    | if moving { turntable_status::MOVING } else { turntable_status::STOPPED };
+                let angle = encoder_reading(&g.spec, a, &mut g.rng);
+                let (status, rate) = if g.spec.turntable_status_logged {
+                    let st = if moving { turntable_status::MOVING } else { turntable_status::STOPPED };
+                    (turntable_status::RATE_VALID | st, r)
+                } else {
+                    (0, f64::NAN)
+                };
                 let m = TurntableAngle {
                     t_ns: g.stamp(t_next, t0),
                     seq: g.next_tt as u64,
                     angle_rad: angle,
-                    rate_radps: r,
+                    rate_radps: rate,
                     commanded_angle_rad: f64::NAN,
                     status,
                 };

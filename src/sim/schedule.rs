@@ -66,6 +66,16 @@ pub struct ScheduleSpec {
     pub start_deg: f64,
     /// The move table of `custom`.
     pub moves: Vec<MoveSpec>,
+    /// Servo hunting: the table's true angle oscillates by this amplitude, arcsec (0: none) …
+    #[serde(skip_serializing_if = "crate::sim::scenario::is_zero")]
+    pub hunting_arcsec: f64,
+    /// … at this frequency, Hz.
+    #[serde(skip_serializing_if = "is_default_hunting_hz")]
+    pub hunting_hz: f64,
+    /// Servo creep while stopped: the table drifts off its stop at this rate, °/s; the next move
+    /// starts from where it crept to and ends on its commanded stop.
+    #[serde(skip_serializing_if = "crate::sim::scenario::is_zero")]
+    pub creep_dps: f64,
 }
 
 impl Default for ScheduleSpec {
@@ -80,8 +90,15 @@ impl Default for ScheduleSpec {
             reverse_every_s: 0.0,
             start_deg: 0.0,
             moves: Vec::new(),
+            hunting_arcsec: 0.0,
+            hunting_hz: 3.0,
+            creep_dps: 0.0,
         }
     }
+}
+
+fn is_default_hunting_hz(x: &f64) -> bool {
+    *x == 3.0
 }
 
 /// Position and rate of a trapezoidal move of `angle` (rad) at `rate` (rad/s), `acc` (rad/s²),
@@ -183,8 +200,54 @@ impl Schedule {
         Ok(Self { spec: spec.clone(), moves, cycle_s })
     }
 
-    /// (angle rad, rate rad/s, moving) at `t` s.
+    /// The table's true (angle rad, rate rad/s, moving) at `t` s: the commanded profile with the
+    /// servo's hunting and creep.
     pub fn at(&self, t: f64) -> (f64, f64, bool) {
+        let (mut a, mut r, moving, creep) = self.commanded_at(t);
+        a += creep.0;
+        r += creep.1;
+        let sp = &self.spec;
+        if sp.hunting_arcsec != 0.0 {
+            let w = std::f64::consts::TAU * sp.hunting_hz;
+            let amp = sp.hunting_arcsec.to_radians() / 3600.0;
+            a += amp * (w * t).sin();
+            r += amp * w * (w * t).cos();
+        }
+        (a, r, moving)
+    }
+
+    /// The commanded profile (angle, rate, moving) and the creep's (angle, rate) at `t`.
+    fn commanded_at(&self, t: f64) -> (f64, f64, bool, (f64, f64)) {
+        let creep = self.spec.creep_dps.to_radians();
+        if creep == 0.0 || self.moves.is_empty() || self.cycle_s <= 0.0 {
+            let (a, r, m) = self.nominal_at(t);
+            return (a, r, m, (0.0, 0.0));
+        }
+        let k = (t / self.cycle_s).floor();
+        let tc = t - k * self.cycle_s;
+        // The end of the move before the one at or after tc (in this cycle or the last one).
+        let i = self.moves.iter().rposition(|m| m.start_s <= tc);
+        let prev_end = |j: Option<usize>| match j {
+            Some(j) => self.moves[j].start_s + self.moves[j].duration_s,
+            None if k > 0.0 => self.moves.last().map_or(0.0, |m| m.start_s + m.duration_s) - self.cycle_s,
+            None => 0.0,
+        };
+        let (a, r, moving) = self.nominal_at(t);
+        let c = match i {
+            Some(j) if tc - self.moves[j].start_s < self.moves[j].duration_s => {
+                // Moving: the crept offset at the move's start fades with the move's progress.
+                let m = &self.moves[j];
+                let held = (m.start_s - prev_end(j.checked_sub(1))).max(0.0) * creep;
+                let f = 1.0 - (tc - m.start_s) / m.duration_s;
+                (held * f, -held / m.duration_s)
+            }
+            _ => ((tc - prev_end(i)).max(0.0) * creep, creep),
+        };
+        (a, r, moving, c)
+    }
+
+    /// (angle rad, rate rad/s, moving) of the commanded profile at `t` s.
+    fn nominal_at(&self, t: f64) -> (f64, f64, bool) {
         let (rate, acc) = (self.spec.rate_dps.to_radians(), self.spec.acc_dps2.to_radians());
         let a0 = self.spec.start_deg.to_radians();
         match self.spec.preset {

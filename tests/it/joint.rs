@@ -331,3 +331,88 @@ fn modes_sharing_one_pass_equal_each_mode_alone() {
         }
     }
 }
+
+/// The paper's static scenario cut to `seconds` (same seed), with `systems` lines added to both
+/// systems and `top` lines to the scenario; only the joint mode, against the truth.
+fn paper_static(seconds: f64, top: &str, systems: &str, joint: &str) -> String {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-typical-static.toml");
+    let text = std::fs::read_to_string(p).unwrap();
+    let scenario = text.split("\n# The pipeline sections").next().unwrap();
+    let s = scenario
+        .replace("duration_s = 259200.0", &format!("duration_s = {seconds}\n{top}"))
+        .replace("[systems.a]\n", &format!("[systems.a]\n{systems}\n"))
+        .replace("[systems.b]\n", &format!("[systems.b]\n{systems}\n"));
+    format!(
+        "{s}\n[run]\nmodes = [\"joint\"]\nkeep_log = false\n[joint]\n{joint}\n[replay]\nvertical = {{ mode = \"hold\", height_m = 0.0 }}\n[replay.initial]\nsource = \"truth\"\n[report]\nplots = false\n"
+    )
+}
+
+/// Issue 12's table: 1 h of the static paper scenario, identical but for the turntable
+/// encoders. Before the splice was rebuilt, 0.5″ of noise at 50 Hz gave 151 n mile and 51 095
+/// fallback handovers, 2″ gave 1046 n mile; now each stays within 1.2× of exact encoders, with
+/// the handovers the schedule makes (one per 60 s slot) and fallbacks only in the first guard
+/// time. The stationarity test runs on the encoder alone (the log's status bits not used).
+#[test]
+fn joint_fusion_holds_with_noisy_encoders() {
+    let case = |rate: f64, noise: f64| {
+        let text = paper_static(3600.0, "", &format!("encoder_noise_arcsec = {noise}"), "use_turntable_status = false")
+            .replace("turntable_rate_hz = 50.0", &format!("turntable_rate_hz = {rate}"));
+        let (r, prov) = pipeline_joint(&text);
+        let (ho, fb) = (prov["handovers"].as_u64().unwrap(), prov["fallback_epochs"].as_u64().unwrap());
+        eprintln!("1 h static, encoders {noise}″ RMS at {rate} Hz: joint max radial {r:.1} m, {ho} handovers, {fb} fallback epochs");
+        (r, ho, fb)
+    };
+    let (exact, ho0, _) = case(50.0, 0.0);
+    for (rate, noise) in [(50.0, 0.5), (50.0, 2.0), (200.0, 2.0)] {
+        let (r, ho, fb) = case(rate, noise);
+        assert!(r <= 1.2 * exact, "{noise}″ at {rate} Hz: {r} m vs exact {exact} m");
+        assert!((58..=62).contains(&ho) && ho.abs_diff(ho0) <= 1, "{ho} handovers (exact: {ho0})");
+        assert!(fb <= 1100, "{fb} fallback epochs");
+    }
+}
+
+/// Real tables: noise up to 10″, 16–24-bit quantization, 10–1000 Hz, hunting ±5″ at 1–10 Hz,
+/// creep 0.005 °/s, a zero offset, cyclic errors, no status bits logged; 20 min of the static
+/// paper scenario. The splice schedules as with exact encoders (no fallback past the start).
+/// The error bound is looser than 1.2× here: a 16-bit encoder reads each stop up to ±10″ off
+/// and its cyclic errors add 5″ more — per-position angle errors that act like a mounting
+/// error of the stationary IMU (domain.md §5.4) and that no splice can see.
+#[test]
+fn joint_fusion_holds_on_hunting_creeping_quantized_encoders() {
+    let base = |sys: &str, rate: f64| {
+        let text = paper_static(1200.0, "", sys, "")
+            .replace("turntable_rate_hz = 50.0", &format!("turntable_rate_hz = {rate}"));
+        pipeline_joint(&text)
+    };
+    let (exact, p0) = base("", 50.0);
+    let mut worst: f64 = 0.0;
+    for (rate, bits, noise, hunt, hz) in
+        [(10.0, 16, 10.0, 5.0, 1.0), (1000.0, 24, 10.0, 5.0, 10.0), (200.0, 21, 2.0, 2.0, 3.0)]
+    {
+        let q = std::f64::consts::TAU / (1u64 << bits) as f64;
+        let sys = format!(
+            "encoder_quantum_rad = {q}\nencoder_noise_arcsec = {noise}\nencoder_offset_arcsec = 4.0\nencoder_cyclic = [[1.0, 3.0, 20.0], [2.0, 1.5, 70.0], [4.0, 1.0, 0.0]]\nturntable_status_logged = false"
+        );
+        let text = paper_static(1200.0, "", &sys, "")
+            .replace("turntable_rate_hz = 50.0", &format!("turntable_rate_hz = {rate}"));
+        let text = text.replace(
+            "rate_dps = 6.0, acc_dps2 = 3.0 }",
+            &format!(
+                "rate_dps = 6.0, acc_dps2 = 3.0, hunting_arcsec = {hunt}, hunting_hz = {hz}, creep_dps = 0.005 }}"
+            ),
+        );
+        assert!(text.contains("creep_dps"));
+        let (r, prov) = pipeline_joint(&text);
+        let (ho, fb) = (prov["handovers"].as_u64().unwrap(), prov["fallback_epochs"].as_u64().unwrap());
+        eprintln!(
+            "20 min static, {bits}-bit {rate} Hz, {noise}″, hunting ±{hunt}″ at {hz} Hz, creep 0.005 °/s, cyclic: {r:.1} m ({exact:.1} m exact), {ho} handovers ({}), {fb} fallback epochs, noise used {}",
+            p0["handovers"], prov["encoder_noise_arcsec"]
+        );
+        assert!(
+            ho.abs_diff(p0["handovers"].as_u64().unwrap()) <= 2 && fb <= 1100,
+            "{ho} handovers, {fb} fallback epochs"
+        );
+        worst = worst.max(r / exact);
+    }
+    assert!(worst <= 1.5, "{worst}× the exact-encoder error");
+}
