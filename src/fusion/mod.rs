@@ -85,6 +85,9 @@ pub struct JointConfig {
     pub lever_arm_m: Option<[[f64; 3]; 2]>,
     pub lever_arm_window_s: f64,
     pub estimate: EstimateUse,
+    /// Accuracy of B's recorded mounting (1σ per axis, arcsec): the prior of the mounting
+    /// estimate, which keeps axes the log cannot observe at the recorded value.
+    pub mounting_prior_arcsec: f64,
 }
 
 impl Default for JointConfig {
@@ -108,6 +111,7 @@ impl Default for JointConfig {
             lever_arm_m: None,
             lever_arm_window_s: DEFAULT_LEVER_ARM_WINDOW_S,
             estimate: EstimateUse::None,
+            mounting_prior_arcsec: 30.0,
         }
     }
 }
@@ -174,6 +178,7 @@ impl JointConfig {
         nonneg("lookahead_s", self.lookahead_s)?;
         nonneg("match_window_s", self.match_window_s)?;
         nonneg("lever_arm_window_s", self.lever_arm_window_s)?;
+        pos("mounting_prior_arcsec", self.mounting_prior_arcsec)?;
         if !(self.gap_factor >= 1.0 && self.gap_factor.is_finite()) {
             return Err(format!("joint.gap_factor = {}: must be ≥ 1", self.gap_factor));
         }

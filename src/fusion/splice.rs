@@ -388,22 +388,23 @@ impl Splicer {
         }
         let covered = [0, 1].map(|k| self.imu[k].between(a, g).is_some() && self.tt[k].angle_at(g).is_some());
         let still = [0, 1].map(|k| covered[k] && self.tt[k].stationary(g));
-        for k in 0..2 {
-            self.fitted[k] = match (still[k], self.was_still[k]) {
-                (true, false) => self.tt[k].noise_dominated(),
-                (true, true) => self.fitted[k],
-                (false, _) => false,
-            };
-        }
+        self.fitted = [0, 1].map(|k| match (still[k], self.was_still[k]) {
+            (true, false) => self.tt[k].noise_dominated(),
+            (true, true) => self.fitted[k],
+            (false, _) => false,
+        });
         self.was_still = still;
         let ends = [0, 1].map(|k| self.angle(k, g));
         let inc = [0, 1].map(|k| self.usable(k, a, g, ends[k]));
         if inc[0].is_none() && inc[1].is_none() {
+            // Both streams ended and neither reaches the end of this interval: the log's end
+            // (a last sample that covers part of it is not a gap).
+            let last = self.imu.iter().filter_map(|s| s.last_t).max();
+            if self.imu.iter().all(|s| s.ended) && last.is_none_or(|l| l < g) {
+                return Ok(Poll::Done);
+            }
             let next = [self.imu[0].next_data(a), self.imu[1].next_data(a)].into_iter().flatten().min();
-            return match next {
-                None if self.imu.iter().all(|s| s.ended) => Ok(Poll::Done),
-                _ => Err(SpliceError::BothMissing { t_ns: g, next_ns: next }),
-            };
+            return Err(SpliceError::BothMissing { t_ns: g, next_ns: next });
         }
         let still = [0, 1].map(|k| still[k] && inc[k].is_some());
         let step = self.step(a, g, inc, still);
@@ -554,19 +555,9 @@ mod tests {
     const AS: f64 = std::f64::consts::PI / 648_000.0;
     const DT: i64 = 5_000_000;
 
+    /// The default joint configuration's splice at 200 Hz.
     fn cfg() -> SpliceConfig {
-        let st = StationarityConfig {
-            window_ns: 1_000_000_000,
-            still_radps: 0.02f64.to_radians(),
-            moving_radps: 0.05f64.to_radians(),
-            noise_factor: 5.0,
-            noise_rad: None,
-            guard_ns: 5_000_000_000,
-            lookahead_ns: 50_000_000,
-            max_gap_ns: 500_000_000,
-            commanded_tol_rad: 0.01f64.to_radians(),
-            use_status: true,
-        };
+        let st = crate::fusion::JointConfig::default().stationarity(None);
         SpliceConfig {
             rule: Rule::Alternate,
             t0_ns: 0,
@@ -817,6 +808,16 @@ mod tests {
                 assert!(next_ns.is_some());
             }
             other => panic!("{:?}", other.map(|x| x.0.len())),
+        }
+    }
+
+    #[test]
+    fn the_logs_end_is_not_a_gap() {
+        // A ends on the grid, B's last sample covers part of the next interval only.
+        for end in [300.0, 300.0021, 299.9989] {
+            let w = World { end_s: end, ..world(0.0) };
+            let (steps, _) = run(&w, cfg_b(&w)).unwrap();
+            assert!(steps.len() >= 59_999, "{end}: {}", steps.len());
         }
     }
 

@@ -113,7 +113,7 @@ impl Fit {
         let beta = (self.sta - self.st * self.sa / self.n) / sxx;
         let (xm, ym) = (self.st / self.n, self.sa / self.n);
         let x = (t - self.base_t) as f64 * 1e-9;
-        (sxx > 0.0).then(|| self.base_a + ym + beta * (x - xm))
+        (sxx > 0.0).then_some(self.base_a + ym + beta * (x - xm))
     }
 
     /// (rate rad/s, Σ(τ−τ̄)² s², residual variance rad²) of the window.
@@ -375,19 +375,14 @@ mod tests {
 
     const AS: f64 = std::f64::consts::PI / 648_000.0;
 
+    /// The default joint configuration's test (1 s window, 0.02/0.05 °/s, 5 s guard).
     fn cfg() -> StationarityConfig {
-        StationarityConfig {
-            window_ns: 1_000_000_000,
-            still_radps: 0.02f64.to_radians(),
-            moving_radps: 0.05f64.to_radians(),
-            noise_factor: 5.0,
-            noise_rad: None,
-            guard_ns: 5_000_000_000,
-            lookahead_ns: 50_000_000,
-            max_gap_ns: 500_000_000,
-            commanded_tol_rad: 0.01f64.to_radians(),
-            use_status: true,
-        }
+        let c = crate::fusion::JointConfig::default().stationarity(None);
+        assert_eq!(
+            (c.window_ns, c.guard_ns, c.lookahead_ns, c.max_gap_ns),
+            (1_000_000_000, 5_000_000_000, 50_000_000, 500_000_000)
+        );
+        c
     }
 
     /// A table that stands for 60 s, turns 90° (6 °/s, 3 °/s²) and stands again, seen by an
@@ -419,7 +414,7 @@ mod tests {
                 still += 1;
                 let t = probe as f64 * 1e-9;
                 // The true move is 60 s … 77 s; still only before it and from 77 + guard on.
-                if !(t < 60.0 || t >= 77.0 + 5.0) {
+                if (60.0..77.0 + 5.0).contains(&t) {
                     wrong += 1;
                 }
             }

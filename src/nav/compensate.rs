@@ -125,10 +125,13 @@ mod tests {
             let comp = Compensator::new(&ImuCalibration { gyro: c, accel: c });
             let meas = Compensator::corrupt(&c, [x, y, z], 0.005);
             let (back, _) = comp.apply(meas, [0.0; 3], 0.005);
-            // Exact except where the sign of a component near zero flips under the bias.
+            // Exact except where the sign of a component near zero flips under the bias or the
+            // misalignment (up to 2 × 4.8e-5 of the other components: then the asymmetric
+            // scale factor of the other sign applies).
+            let norm = (x * x + y * y + z * z).sqrt();
             for i in 0..3 {
                 let t = [x, y, z][i];
-                if t.abs() > 1e-6 {
+                if t.abs() > 1e-6 + 1e-4 * norm {
                     prop_assert!((back[i] - t).abs() < 1e-15 + 1e-12 * t.abs(), "{i}: {} vs {t}", back[i]);
                 }
             }

@@ -40,9 +40,12 @@ fn pop_imu(c: &mut Cursor<ImuBatch>) -> Result<Option<(i64, Inc, u32)>, ReplayEr
     Ok(Some(s))
 }
 
-/// The next encoder sample of a cursor: (t_ns, angle, status, commanded angle).
+/// An encoder sample: (t_ns, angle, status, commanded angle).
+type EncoderSample = (i64, f64, u32, Option<f64>);
+
+/// The next encoder sample of a cursor.
 #[inline]
-fn pop_encoder(c: &mut Cursor<EncoderBatch>) -> Result<Option<(i64, f64, u32, Option<f64>)>, ReplayError> {
+fn pop_encoder(c: &mut Cursor<EncoderBatch>) -> Result<Option<EncoderSample>, ReplayError> {
     let Some((b, i)) = c.current()? else { return Ok(None) };
     let cmd = (b.commanded_rad.is_valid(i)).then(|| b.commanded_rad.values()[i]).filter(|x| x.is_finite());
     let s = (b.t_ns.values()[i], b.angle_rad.values()[i], b.status.values()[i], cmd);
@@ -253,8 +256,12 @@ pub struct AlignmentEstimate {
     pub sigma_arcsec: [f64; 3],
     /// The clock model the pass used (config or ingest's).
     pub clock_used: ClockModel,
-    /// Whether the ship's motion made the clock observable (σ of the offset below 1 ms).
+    /// Whether the ship's motion made the clock observable (RMS angular acceleration in the
+    /// used intervals ≥ `MIN_CLOCK_MOTION_RADPS2`), and that acceleration, rad/s².
     pub clock_observable: bool,
+    pub ship_angular_accel_rms_radps2: f64,
+    /// The prior on φ (the mounting calibration's accuracy), arcsec per axis.
+    pub mounting_prior_arcsec: f64,
     /// The refined offset (at `clock.ref_ns`) and drift; the used ones when not observable.
     pub clock: ClockModel,
     pub clock_offset_b_ns: i64,
@@ -271,6 +278,9 @@ const ARCSEC: f64 = std::f64::consts::PI / (180.0 * 3600.0);
 
 type Pair = (BodyStep<bool>, BodyStep<bool>);
 
+/// (φ, σ_φ, clock (τ₀, τ₁, σ₀, σ₁) when observable), radians and seconds.
+type Solution = ([f64; 3], [f64; 3], Option<[f64; 4]>);
+
 /// Normal equations of the alignment estimate; rows are added at the middle of three
 /// consecutive both-stationary intervals (the rate derivative is their central difference).
 #[derive(Default)]
@@ -282,6 +292,8 @@ struct AlignmentLs {
     used: u64,
     secs: f64,
     t_first: Option<i64>,
+    /// Σ|v̇|² of the rate rows (the ship's angular acceleration).
+    vdot2: f64,
     last: std::collections::VecDeque<Pair>,
 }
 
@@ -310,6 +322,9 @@ impl AlignmentLs {
             h.fixed_view_mut::<3, 3>(0, 0).copy_from(&va.cross_matrix());
             h.set_column(3, &vdot);
             h.set_column(4, &(vdot * hours));
+            if rate {
+                self.vdot2 += vdot.norm_squared();
+            }
             self.n += w * h.transpose() * h;
             self.rhs += w * h.transpose() * d;
             self.sdd += w * d.norm_squared();
@@ -319,34 +334,47 @@ impl AlignmentLs {
         self.secs += mid.0.dt_s;
     }
 
-    /// (φ, σ_φ, clock (τ₀, τ₁, σ₀, σ₁) when observable).
-    fn solve(&self) -> Option<([f64; 3], [f64; 3], Option<[f64; 4]>)> {
-        let full = self.n.try_inverse();
-        let sigma2 = |x: &nalgebra::DVector<f64>, n: &nalgebra::DMatrix<f64>, rhs: &nalgebra::DVector<f64>| {
-            let rss = (self.sdd - 2.0 * x.dot(rhs) + (x.transpose() * n * x)[0]).max(0.0);
-            rss / (self.eqs.saturating_sub(x.len() as u64).max(1)) as f64
-        };
+    /// RMS ship angular acceleration seen in the used intervals, rad/s².
+    fn motion_rms(&self) -> f64 {
+        (self.vdot2 / self.used.max(1) as f64).sqrt()
+    }
+
+    /// (φ, σ_φ, clock (τ₀, τ₁, σ₀, σ₁) when observable). φ is the posterior mean with the
+    /// calibration's prior (zero mean, `prior_rad` per axis): where the log carries no
+    /// information on an axis (heading on a static base) the recorded mounting stands instead
+    /// of a number with a huge σ. The clock needs ship motion (RMS angular acceleration ≥
+    /// `MIN_CLOCK_MOTION_RADPS2`; a static base gives only noise there).
+    fn solve(&self, prior_rad: f64) -> Option<Solution> {
         let dn = nalgebra::DMatrix::from_iterator(5, 5, self.n.iter().copied());
         let dr = nalgebra::DVector::from_iterator(5, self.rhs.iter().copied());
-        if let Some(inv) = full {
-            let di = nalgebra::DMatrix::from_iterator(5, 5, inv.iter().copied());
-            let x = &di * &dr;
-            let s2 = sigma2(&x, &dn, &dr);
-            let sd = |i: usize| (di[(i, i)] * s2).sqrt();
-            if sd(3) < 1e-3 && sd(4).is_finite() {
-                return Some(([x[0], x[1], x[2]], [sd(0), sd(1), sd(2)], Some([x[3], x[4], sd(3), sd(4)])));
+        let clock = self.motion_rms() >= MIN_CLOCK_MOTION_RADPS2;
+        let k = if clock { 5 } else { 3 };
+        let (n, r) = (dn.view((0, 0), (k, k)).into_owned(), dr.rows(0, k).into_owned());
+        // The residual scale from the unconstrained fit (or the constrained one where singular).
+        let prior = |scale: f64| {
+            let mut m = n.clone();
+            for i in 0..3 {
+                m[(i, i)] += scale / (prior_rad * prior_rad);
             }
-        }
-        // The clock is not observable: the mounting alone.
-        let n3 = dn.view((0, 0), (3, 3)).into_owned();
-        let r3 = dr.rows(0, 3).into_owned();
-        let inv = n3.clone().try_inverse()?;
-        let x = &inv * &r3;
-        let s2 = sigma2(&x, &n3, &r3);
+            m
+        };
+        let x0 = prior(1e-12).try_inverse().map(|i| &i * &r)?;
+        let rss = (self.sdd - 2.0 * x0.dot(&r) + (x0.transpose() * &n * &x0)[0]).max(0.0);
+        let s2 = (rss / self.eqs.saturating_sub(k as u64).max(1) as f64).max(f64::MIN_POSITIVE);
+        // Information in units of the residual variance; the prior in radians.
+        let inv = prior(s2).try_inverse()?;
+        let x = &inv * &r;
         let sd = |i: usize| (inv[(i, i)] * s2).sqrt();
-        Some(([x[0], x[1], x[2]], [sd(0), sd(1), sd(2)], None))
+        let phi = ([x[0], x[1], x[2]], [sd(0), sd(1), sd(2)]);
+        Some((phi.0, phi.1, clock.then(|| [x[3], x[4], sd(3), sd(4)])))
     }
 }
+
+/// Angular acceleration (RMS over the both-stationary intervals) below which B's clock offset
+/// counts as not observable, rad/s²: on a static base gyro noise differences to ~3e-4 rad/s² at
+/// 200 Hz and tables hunting ±2″ at 3 Hz add ~4e-3 (measured: 6e-3 in total); sway of 3–5° at
+/// 8–10 s gives ~0.03.
+pub const MIN_CLOCK_MOTION_RADPS2: f64 = 0.015;
 
 /// Estimates B's mounting and clock offset relative to A (one pass over both systems).
 pub fn estimate_alignment(
@@ -381,7 +409,7 @@ pub fn estimate_alignment(
     la[1].flush(&mut rb);
     ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
     let (used, secs) = (ls.used, ls.secs);
-    let (phi, sigma, clk) = ls.solve().filter(|_| used > 10).ok_or_else(|| {
+    let (phi, sigma, clk) = ls.solve(joint.mounting_prior_arcsec * ARCSEC).filter(|_| used > 10).ok_or_else(|| {
         ReplayError::Config(format!(
             "mounting/clock estimate: {used} intervals with both systems stationary ({secs:.1} s): not enough to estimate"
         ))
@@ -403,6 +431,8 @@ pub fn estimate_alignment(
         sigma_arcsec: sigma.map(|x| x / ARCSEC),
         clock_used: clock,
         clock_observable: clk.is_some(),
+        ship_angular_accel_rms_radps2: ls.motion_rms(),
+        mounting_prior_arcsec: joint.mounting_prior_arcsec,
         clock: refined,
         clock_offset_b_ns: refined.offset_ns,
         clock_sigma_ns: clk.map(|c| c[2] * 1e9),
@@ -653,7 +683,7 @@ pub(super) fn run_with(
         output,
         handovers_output,
         clock_offset_b_ns: clock.offset_ns,
-        clock: clock,
+        clock,
         clock_offset_source: clock_source.to_string(),
         alignment,
     })

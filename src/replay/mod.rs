@@ -162,8 +162,12 @@ pub struct ReplayConfig {
     pub earth: Option<EarthModel>,
     pub coning: Coning,
     pub vertical: Vertical,
-    /// Largest sample interval accepted, s; a longer gap stops the replay with an error.
+    /// Largest sample interval accepted, s; a longer gap stops the replay with an error …
     pub max_dt_s: f64,
+    /// … unless it is at most this long (s; 0: never): a single-system replay then bridges it
+    /// by holding the last sample's rate and specific force (the IMU's data there is lost;
+    /// the rows after it are flagged). The joint replay hands such a gap to the other system.
+    pub bridge_gaps_s: f64,
     pub initial: InitialState,
     pub output: OutputEpochs,
     pub calibration: ImuCalibration,
@@ -191,6 +195,7 @@ impl Default for ReplayConfig {
             coning: Coning::OnePlusPrevious,
             vertical: Vertical::Free,
             max_dt_s: 0.1,
+            bridge_gaps_s: 0.0,
             initial: InitialState::default(),
             output: OutputEpochs::default(),
             calibration: ImuCalibration::default(),
@@ -240,6 +245,9 @@ pub struct NavRow {
 }
 
 /// Nav row flags (the `nav_flags` column).
+/// Samples were missing before this row and bridged by holding the last rates (single mode).
+pub const NAV_FLAG_BRIDGED: u32 = 32;
+
 pub use crate::fusion::splice::{
     FLAG_AVERAGED as NAV_FLAG_AVERAGED, FLAG_A_MISSING as NAV_FLAG_A_MISSING, FLAG_B_MISSING as NAV_FLAG_B_MISSING,
     FLAG_FALLBACK as NAV_FLAG_FALLBACK, FLAG_MATCHED as NAV_FLAG_MATCHED,
@@ -483,6 +491,9 @@ fn run_single(
     if cfg.output.period_s.is_nan() || cfg.output.period_s < 0.0 || cfg.max_dt_s.is_nan() || cfg.max_dt_s <= 0.0 {
         return Err(ReplayError::Config("replay.output.period_s must be ≥ 0 and replay.max_dt_s > 0".into()));
     }
+    if !(cfg.bridge_gaps_s >= 0.0 && cfg.bridge_gaps_s.is_finite()) {
+        return Err(ReplayError::Config(format!("replay.bridge_gaps_s = {}: must be ≥ 0", cfg.bridge_gaps_s)));
+    }
     let k = usize::from(sys == "b");
     let input = dataset.join(format!("imu_{sys}.parquet"));
     let (time_scale, meta) = dataset_meta(dataset);
@@ -498,10 +509,44 @@ fn run_single(
     finish(&input, cfg, sys, time_scale, &meta, m, sink, stats, sha, ship_attitude)
 }
 
+/// A sample's angular rate (rad/s), specific force (m/s²) and interval (s).
+type Rates = ([f64; 3], [f64; 3], f64);
+
+/// Bridges a gap before the sample at `t`: steps of the last interval's length (the sample at
+/// `t` covers its own interval) with the last rate and specific force held, output rows at the
+/// epochs inside the gap.
+fn bridge(
+    m: &mut Mechanizer,
+    t: i64,
+    rates: Option<Rates>,
+    at_epoch: &mut impl FnMut(i64) -> bool,
+    row: &mut impl FnMut(&Pva) -> Result<NavRow, ReplayError>,
+    sink: &mut NavSink,
+) -> Result<(), ReplayError> {
+    let Some((w, f, dt)) = rates else {
+        return Err(ReplayError::Config(format!("a gap before t_ns {t} before any sample to bridge it with")));
+    };
+    let dt_ns = ((dt * 1e9).round() as i64).max(1);
+    let end = t - dt_ns;
+    while m.pva.t_ns < end {
+        let next = (m.pva.t_ns + dt_ns).min(end);
+        let h = (next - m.pva.t_ns) as f64 * 1e-9;
+        m.step(next, w.map(|x| x * h), f.map(|x| x * h))?;
+        if at_epoch(next) {
+            let mut r = row(&m.pva)?;
+            r.flags |= NAV_FLAG_BRIDGED;
+            sink.push(r)?;
+        }
+    }
+    Ok(())
+}
+
 /// Counters of one replay pass.
 struct PassStats {
     read: u64,
     dups: u64,
+    /// Gaps bridged by holding the last rates (`replay.bridge_gaps_s`).
+    bridged: u64,
     first_t: Option<i64>,
     last_t: Option<i64>,
 }
@@ -534,6 +579,10 @@ fn integrate(
     let (mut sum_f, mut sum_w, mut sum_t) = (Vector3::zeros(), Vector3::zeros(), 0.0f64);
     let mut align_start = init.t_ns;
     let table = input.display().to_string();
+    let bridge_ns = (cfg.bridge_gaps_s * 1e9).round() as i64;
+    // The last sample's rate and specific force (per second) and interval, for bridging.
+    let mut last_rates: Option<Rates> = None;
+    let (mut bridged, mut bridged_total) = (0u32, 0u64);
     while let Some(b) = next_batch(rx, &table)? {
         let (tv, fl) = (b.t_ns.values(), b.flags.values());
         let (gx, gy, gz) = (b.dtheta[0].values(), b.dtheta[1].values(), b.dtheta[2].values());
@@ -555,9 +604,20 @@ fn integrate(
             let (dth, dv) = comp.apply([gx[i], gy[i], gz[i]], [ax[i], ay[i], az[i]], dt);
             match m.as_mut() {
                 Some(m) => {
+                    let gap = t - m.pva.t_ns;
+                    if gap > mech.max_dt_ns && gap <= bridge_ns {
+                        bridge(m, t, last_rates, &mut at_epoch, &mut |p| row(p, &mut track), &mut sink)?;
+                        bridged = NAV_FLAG_BRIDGED;
+                        bridged_total += 1;
+                    }
                     m.step(t, dth, dv)?;
+                    if dt > 0.0 {
+                        last_rates = Some(([0, 1, 2].map(|k| dth[k] / dt), [0, 1, 2].map(|k| dv[k] / dt), dt));
+                    }
                     if at_epoch(t) {
-                        sink.push(row(&m.pva, &mut track)?)?;
+                        let mut r = row(&m.pva, &mut track)?;
+                        r.flags |= std::mem::take(&mut bridged);
+                        sink.push(r)?;
                     }
                 }
                 None => match init.source {
@@ -643,7 +703,7 @@ fn integrate(
     let Some(m) = m else {
         return Err(ReplayError::Config(format!("{}: no sample at or after the initial time", input.display())));
     };
-    Ok((m, sink, PassStats { read, dups, first_t, last_t }))
+    Ok((m, sink, PassStats { read, dups, bridged: bridged_total, first_t, last_t }))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -681,6 +741,7 @@ fn finish(
         "config": serde_json::to_value(cfg).unwrap_or_default(),
         "samples_integrated": m.steps,
         "duplicates_skipped": st.dups,
+        "gaps_bridged": st.bridged,
     });
     let output = sink.finish(serde_json::to_string(&prov).unwrap_or_default())?;
     Ok(ReplayReport {

@@ -416,3 +416,27 @@ fn joint_fusion_holds_on_hunting_creeping_quantized_encoders() {
     }
     assert!(worst <= 1.5, "{worst}× the exact-encoder error");
 }
+
+/// B's clock 0.5 ms ahead drifting 1 ppm, 10 h sailing (typical errors): the clock model the
+/// replay uses — ingest's offset-and-drift fit refined by the estimate pass — is within 50 µs of
+/// the truth at every hour. Long (10 h log): `cargo test --release --test it -- --ignored`.
+#[test]
+#[ignore = "10 h log; run in release with --ignored"]
+fn b_clock_offset_and_drift_are_recovered_over_ten_hours_of_sailing() {
+    let text = sailing(36_000.0, "", "estimate = \"apply\"")
+        .replace("clock_offset_ns = 500_000", "clock_offset_ns = 500_000\nclock_drift_ppm = 1.0");
+    assert!(text.contains("clock_drift_ppm = 1.0"));
+    let (_, prov) = pipeline_joint(&text);
+    let c = &prov["clock_offset_b_ns"];
+    let (off, drift, reference) =
+        (c["value"].as_f64().unwrap(), c["drift_ppm"].as_f64().unwrap(), c["ref_ns"].as_i64().unwrap());
+    eprintln!("clock model used: {c}; estimate {}", prov["estimate"]["alignment"]);
+    let t0 = 1_767_225_618_000_000_000i64;
+    for h in 0..=10 {
+        let t = t0 + h * 3_600_000_000_000;
+        let truth = 500_000.0 + 1e-6 * (t - t0) as f64;
+        let model = off + drift * 1e-6 * (t - reference) as f64;
+        eprintln!("hour {h}: model {model:.0} ns, truth {truth:.0} ns");
+        assert!((model - truth).abs() < 50_000.0, "hour {h}: {model} vs {truth} ns");
+    }
+}

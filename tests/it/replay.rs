@@ -139,3 +139,44 @@ fn cli_replay_rejects_unknown_keys_and_bad_initial_times() {
     assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stderr).contains("not a sample time"));
 }
+
+#[test]
+fn a_single_system_replay_bridges_a_dropout_only_when_asked() {
+    // Perfect sensors on a static base, A's IMU silent for 2 s at 40 s (its table stands).
+    use rinspipe::sim::scenario::{simulate, Scenario};
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml");
+    let mut s = Scenario::from_toml(&std::fs::read_to_string(p).unwrap()).unwrap();
+    s.duration_s = 90.0;
+    s.motion = Default::default();
+    for sys in s.systems.values_mut() {
+        sys.errors = Default::default();
+        sys.lever_arm_m = [0.0; 3];
+    }
+    s.systems.get_mut("a").unwrap().dropouts = vec![[40.0, 2.0]];
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("s.mcap");
+    drop(simulate(&s, std::io::BufWriter::new(std::fs::File::create(&log).unwrap())).unwrap());
+    let (r, ds) = ingest_with(&[log], &IngestOptions::default());
+    r.unwrap();
+    let cfg = ReplayConfig {
+        initial: InitialState { source: InitialSource::Truth, ..Default::default() },
+        vertical: Vertical::Hold { height_m: 0.0 },
+        output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
+        ..Default::default()
+    };
+    let e = replay::run(ds.path(), &cfg, &ds.path().join("nav.parquet")).unwrap_err();
+    assert!(e.to_string().contains("not bridged"), "{e}");
+    let cfg = ReplayConfig { bridge_gaps_s: 5.0, ..cfg };
+    replay::run(ds.path(), &cfg, &ds.path().join("nav.parquet")).unwrap();
+    let (n, t) = (read_table(&ds.path().join("nav.parquet")), read_table(&ds.path().join("truth.parquet")));
+    let flags = col_u32(&n, "nav_flags");
+    let bridged: Vec<usize> = (0..flags.len()).filter(|&i| flags[i] & replay::NAV_FLAG_BRIDGED != 0).collect();
+    // Samples in [40 s, 42 s) are missing: the rows at 40 and 41 s are bridged, 42 s follows it.
+    assert_eq!(bridged, vec![40, 41, 42], "the rows inside and right after the gap are flagged");
+    // Holding the last rates on a still base loses almost nothing.
+    let (nl, tl) = (col_f64(&n, "lat_deg"), col_f64(&t, "lat_deg"));
+    let worst = nl.iter().zip(&tl).map(|(a, b)| ((a - b).to_radians() * 6.4e6).abs()).fold(0.0, f64::max);
+    assert!(worst < 0.01, "{worst} m");
+    let prov = rinspipe::dataset::read_provenance(&ds.path().join("nav.parquet")).unwrap().unwrap();
+    assert_eq!(prov["gaps_bridged"], 1);
+}
