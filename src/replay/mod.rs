@@ -357,6 +357,21 @@ impl TurntableTrack {
         Ok(self.a[i] + w * (self.a[i + 1] - self.a[i]))
     }
 
+    /// Encoder rate at `t` (rad/s): the slope of the encoder segment there (or the last one).
+    pub fn rate_at(&mut self, t: i64) -> Result<f64, ReplayError> {
+        self.advance_to(t)?;
+        let (n, i) = (self.t.len(), self.i);
+        let (j, k) = if i + 1 < n {
+            (i, i + 1)
+        } else if i >= 1 && i < n {
+            (i - 1, i)
+        } else {
+            return Ok(0.0);
+        };
+        let dt = (self.t[k] - self.t[j]) as f64 * 1e-9;
+        Ok(if dt > 0.0 { (self.a[k] - self.a[j]) / dt } else { 0.0 })
+    }
+
     /// `imu ← body` at `t`: (C_bt · R_z(θ))ᵀ.
     pub fn imu_from_body(&mut self, t: i64) -> Result<UnitQuaternion<f64>, ReplayError> {
         let th = self.angle_at(t)?;
@@ -513,27 +528,50 @@ fn run_single(
 type Rates = ([f64; 3], [f64; 3], f64);
 
 /// Bridges a gap before the sample at `t`: steps of the last interval's length (the sample at
-/// `t` covers its own interval) with the last rate and specific force held, output rows at the
-/// epochs inside the gap.
+/// `t` covers its own interval) with the ship's last rate and specific force held; where the
+/// turntable is known, the table's own turn during the gap comes from its encoder (the IMU
+/// turns with it: holding the IMU's rate through a move would integrate degrees of error).
+/// Output rows at the epochs inside the gap are flagged.
+#[allow(clippy::too_many_arguments)]
 fn bridge(
     m: &mut Mechanizer,
     t: i64,
     rates: Option<Rates>,
     at_epoch: &mut impl FnMut(i64) -> bool,
-    row: &mut impl FnMut(&Pva) -> Result<NavRow, ReplayError>,
+    row: &impl Fn(&Pva, &mut Option<&mut TurntableTrack>) -> Result<NavRow, ReplayError>,
+    track: &mut Option<&mut TurntableTrack>,
     sink: &mut NavSink,
 ) -> Result<(), ReplayError> {
     let Some((w, f, dt)) = rates else {
         return Err(ReplayError::Config(format!("a gap before t_ns {t} before any sample to bridge it with")));
     };
+    let rz = |a: f64, v: [f64; 3]| {
+        let (c, s) = (a.cos(), a.sin());
+        [c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]]
+    };
+    let t_last = m.pva.t_ns;
+    // The held rates in the turntable base frame, the table's own rate taken out.
+    let (th_last, rate_last) = match track.as_deref_mut() {
+        Some(tr) => (tr.angle_at(t_last)?, tr.rate_at(t_last)?),
+        None => (0.0, 0.0),
+    };
+    let (wb, fb) = (rz(th_last, [w[0], w[1], w[2] - rate_last]), rz(th_last, f));
     let dt_ns = ((dt * 1e9).round() as i64).max(1);
     let end = t - dt_ns;
+    let mut th0 = th_last;
     while m.pva.t_ns < end {
         let next = (m.pva.t_ns + dt_ns).min(end);
         let h = (next - m.pva.t_ns) as f64 * 1e-9;
-        m.step(next, w.map(|x| x * h), f.map(|x| x * h))?;
+        let th1 = match track.as_deref_mut() {
+            Some(tr) => tr.angle_at(next)?,
+            None => th0,
+        };
+        let mid = 0.5 * (th0 + th1);
+        let (g, a) = (rz(-mid, wb), rz(-mid, fb));
+        m.step(next, [g[0] * h, g[1] * h, g[2] * h + th1 - th0], a.map(|x| x * h))?;
+        th0 = th1;
         if at_epoch(next) {
-            let mut r = row(&m.pva)?;
+            let mut r = row(&m.pva, track)?;
             r.flags |= NAV_FLAG_BRIDGED;
             sink.push(r)?;
         }
@@ -606,7 +644,7 @@ fn integrate(
                 Some(m) => {
                     let gap = t - m.pva.t_ns;
                     if gap > mech.max_dt_ns && gap <= bridge_ns {
-                        bridge(m, t, last_rates, &mut at_epoch, &mut |p| row(p, &mut track), &mut sink)?;
+                        bridge(m, t, last_rates, &mut at_epoch, &row, &mut track, &mut sink)?;
                         bridged = NAV_FLAG_BRIDGED;
                         bridged_total += 1;
                     }

@@ -180,3 +180,43 @@ fn a_single_system_replay_bridges_a_dropout_only_when_asked() {
     let prov = rinspipe::dataset::read_provenance(&ds.path().join("nav.parquet")).unwrap().unwrap();
     assert_eq!(prov["gaps_bridged"], 1);
 }
+
+#[test]
+fn a_dropout_while_the_table_turns_is_bridged_with_the_encoder() {
+    // As above, but A's IMU is silent over 29.5 … 31.5 s, as its table decelerates from 6 °/s to
+    // its stop at 32 s: the table's turn comes from the encoder, the ship's rate is held.
+    use rinspipe::sim::scenario::{simulate, Scenario};
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml");
+    let mut s = Scenario::from_toml(&std::fs::read_to_string(p).unwrap()).unwrap();
+    s.duration_s = 60.0;
+    s.motion = Default::default();
+    for sys in s.systems.values_mut() {
+        sys.errors = Default::default();
+        sys.lever_arm_m = [0.0; 3];
+    }
+    s.systems.get_mut("a").unwrap().dropouts = vec![[29.5, 2.0]];
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("s.mcap");
+    drop(simulate(&s, std::io::BufWriter::new(std::fs::File::create(&log).unwrap())).unwrap());
+    let (r, ds) = ingest_with(&[log], &IngestOptions::default());
+    r.unwrap();
+    let cfg = ReplayConfig {
+        initial: InitialState { source: InitialSource::Truth, ..Default::default() },
+        vertical: Vertical::Hold { height_m: 0.0 },
+        output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
+        bridge_gaps_s: 5.0,
+        ..Default::default()
+    };
+    replay::run(ds.path(), &cfg, &ds.path().join("nav.parquet")).unwrap();
+    let (n, t) = (read_table(&ds.path().join("nav.parquet")), read_table(&ds.path().join("truth.parquet")));
+    assert_eq!(col_u32(&n, "nav_flags").iter().filter(|f| *f & replay::NAV_FLAG_BRIDGED != 0).count(), 3);
+    let (nh, th) = (col_f64(&n, "heading_deg"), col_f64(&t, "heading_deg"));
+    let worst =
+        nh.iter().zip(&th).map(|(a, b)| ((a - b + 540.0).rem_euclid(360.0) - 180.0).abs() * 3600.0).fold(0.0, f64::max);
+    let (nl, tl) = (col_f64(&n, "lat_deg"), col_f64(&t, "lat_deg"));
+    let pos = nl.iter().zip(&tl).map(|(a, b)| ((a - b).to_radians() * 6.4e6).abs()).fold(0.0, f64::max);
+    eprintln!("dropout through a table stop: heading error ≤ {worst:.2}″, position ≤ {pos:.3} m");
+    // What stays: the ship's z rate held is the last IMU rate minus the encoder's slope over a
+    // 20 ms segment, which lags the decelerating table's rate (3 °/s² × ≤ 10 ms), for 2 s.
+    assert!(worst < 5.0 && pos < 0.05, "{worst}″ {pos} m");
+}
