@@ -155,11 +155,11 @@ fn splice_config(
     joint.validate().map_err(ReplayError::Config)?;
     let dt = |k: &str| {
         super::metadata_f64(meta, "imu_rate_hz", k)
-            .filter(|r| *r > 0.0 && r.is_finite())
+            .filter(|r| *r > 0.0 && *r <= 1e6)
             .map(|r| (1e9 / r).round() as i64)
             .ok_or_else(|| {
                 ReplayError::Config(format!(
-                    "joint replay: the log metadata has no imu_rate_hz.{k} (the nominal IMU rate sets the grid and the gap test)"
+                    "joint replay: the log metadata has no imu_rate_hz.{k} in (0, 1 MHz] (the nominal IMU rate sets the grid and the gap test)"
                 ))
             })
     };

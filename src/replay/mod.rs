@@ -528,15 +528,34 @@ fn run_single(
 type Rates = ([f64; 3], [f64; 3], f64);
 
 /// Bridges a gap before the sample at `t`: steps of the last interval's length (the sample at
-/// `t` covers its own interval) with the ship's last rate and specific force held; where the
-/// turntable is known, the table's own turn during the gap comes from its encoder (the IMU
-/// turns with it: holding the IMU's rate through a move would integrate degrees of error).
+/// `t` covers its own interval) with the ship's last rate and specific force held (its z rate
+/// over the last second, `ship_z`: one encoder interval's slope carries the encoder's noise,
+/// 0.16 °/s for 2″ at 200 Hz); where the turntable is known, the table's own turn during the gap
+/// comes from its encoder (the IMU turns with it: holding the IMU's rate through a move would
+/// integrate degrees of error).
 /// Output rows at the epochs inside the gap are flagged.
+/// The ship's z rate (the IMU's minus the table's) over the last second or so before `t_last`,
+/// rad/s; None without a mark that old.
+fn ship_z_rate(
+    marks: &std::collections::VecDeque<(i64, f64, f64)>,
+    t_last: i64,
+    sum_z: f64,
+    track: &mut Option<&mut TurntableTrack>,
+) -> Result<Option<f64>, ReplayError> {
+    let Some(&(t0, z0, th0)) = marks.iter().find(|m| t_last - m.0 >= 750_000_000) else { return Ok(None) };
+    let th = match track.as_deref_mut() {
+        Some(tr) => tr.angle_at(t_last)?,
+        None => th0,
+    };
+    Ok(Some(((sum_z - z0) - (th - th0)) / ((t_last - t0) as f64 * 1e-9)))
+}
+
 #[allow(clippy::too_many_arguments)]
 fn bridge(
     m: &mut Mechanizer,
     t: i64,
     rates: Option<Rates>,
+    ship_z: Option<f64>,
     at_epoch: &mut impl FnMut(i64) -> bool,
     row: &impl Fn(&Pva, &mut Option<&mut TurntableTrack>) -> Result<NavRow, ReplayError>,
     track: &mut Option<&mut TurntableTrack>,
@@ -555,7 +574,8 @@ fn bridge(
         Some(tr) => (tr.angle_at(t_last)?, tr.rate_at(t_last)?),
         None => (0.0, 0.0),
     };
-    let (wb, fb) = (rz(th_last, [w[0], w[1], w[2] - rate_last]), rz(th_last, f));
+    let wz = ship_z.unwrap_or(w[2] - rate_last);
+    let (wb, fb) = (rz(th_last, [w[0], w[1], wz]), rz(th_last, f));
     let dt_ns = ((dt * 1e9).round() as i64).max(1);
     let end = t - dt_ns;
     let mut th0 = th_last;
@@ -620,6 +640,10 @@ fn integrate(
     let bridge_ns = (cfg.bridge_gaps_s * 1e9).round() as i64;
     // The last sample's rate and specific force (per second) and interval, for bridging.
     let mut last_rates: Option<Rates> = None;
+    // (t, Σdθ_z, encoder angle) every 0.25 s over the last 1.5 s: the ship's z rate for a bridge,
+    // from a baseline long enough that the encoder's noise does not matter.
+    let mut z_marks: std::collections::VecDeque<(i64, f64, f64)> = Default::default();
+    let mut sum_z = 0.0f64;
     let (mut bridged, mut bridged_total) = (0u32, 0u64);
     while let Some(b) = next_batch(rx, &table)? {
         let (tv, fl) = (b.t_ns.values(), b.flags.values());
@@ -644,13 +668,25 @@ fn integrate(
                 Some(m) => {
                     let gap = t - m.pva.t_ns;
                     if gap > mech.max_dt_ns && gap <= bridge_ns {
-                        bridge(m, t, last_rates, &mut at_epoch, &row, &mut track, &mut sink)?;
+                        let ship_z = ship_z_rate(&z_marks, m.pva.t_ns, sum_z, &mut track)?;
+                        bridge(m, t, last_rates, ship_z, &mut at_epoch, &row, &mut track, &mut sink)?;
                         bridged = NAV_FLAG_BRIDGED;
                         bridged_total += 1;
                     }
                     m.step(t, dth, dv)?;
                     if dt > 0.0 {
                         last_rates = Some(([0, 1, 2].map(|k| dth[k] / dt), [0, 1, 2].map(|k| dv[k] / dt), dt));
+                    }
+                    sum_z += dth[2];
+                    if z_marks.back().is_none_or(|b: &(i64, f64, f64)| t - b.0 >= 250_000_000) {
+                        let th = match track.as_deref_mut() {
+                            Some(tr) => tr.angle_at(t)?,
+                            None => 0.0,
+                        };
+                        z_marks.push_back((t, sum_z, th));
+                        while z_marks.len() > 6 {
+                            z_marks.pop_front();
+                        }
                     }
                     if at_epoch(t) {
                         let mut r = row(&m.pva, &mut track)?;

@@ -184,15 +184,28 @@ fn a_single_system_replay_bridges_a_dropout_only_when_asked() {
 #[test]
 fn a_dropout_while_the_table_turns_is_bridged_with_the_encoder() {
     // As above, but A's IMU is silent over 29.5 … 31.5 s, as its table decelerates from 6 °/s to
-    // its stop at 32 s: the table's turn comes from the encoder, the ship's rate is held.
+    // its stop at 32 s: the table's turn comes from the encoder, the ship's rate is held. Also
+    // with a 200 Hz encoder of 2″ noise, whose one-interval slope would be 0.16 °/s off.
+    for (rate, noise, bound) in [(50.0, 0.0, 5.0), (200.0, 2.0, 12.0)] {
+        let (worst, pos) = bridged_through_a_move(rate, noise);
+        eprintln!("dropout through a table stop, {rate} Hz encoder, {noise}″: heading error ≤ {worst:.2}″, position ≤ {pos:.3} m");
+        // What stays: the ship's z rate held and, with noise, the output heading's own encoder
+        // noise at each epoch (angle type: 2″ RMS).
+        assert!(worst < bound && pos < 0.05, "{worst}″ {pos} m");
+    }
+}
+
+fn bridged_through_a_move(rate: f64, noise: f64) -> (f64, f64) {
     use rinspipe::sim::scenario::{simulate, Scenario};
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml");
     let mut s = Scenario::from_toml(&std::fs::read_to_string(p).unwrap()).unwrap();
     s.duration_s = 60.0;
+    s.turntable_rate_hz = rate;
     s.motion = Default::default();
     for sys in s.systems.values_mut() {
         sys.errors = Default::default();
         sys.lever_arm_m = [0.0; 3];
+        sys.encoder_noise_arcsec = noise;
     }
     s.systems.get_mut("a").unwrap().dropouts = vec![[29.5, 2.0]];
     let d = tempfile::tempdir().unwrap();
@@ -215,8 +228,5 @@ fn a_dropout_while_the_table_turns_is_bridged_with_the_encoder() {
         nh.iter().zip(&th).map(|(a, b)| ((a - b + 540.0).rem_euclid(360.0) - 180.0).abs() * 3600.0).fold(0.0, f64::max);
     let (nl, tl) = (col_f64(&n, "lat_deg"), col_f64(&t, "lat_deg"));
     let pos = nl.iter().zip(&tl).map(|(a, b)| ((a - b).to_radians() * 6.4e6).abs()).fold(0.0, f64::max);
-    eprintln!("dropout through a table stop: heading error ≤ {worst:.2}″, position ≤ {pos:.3} m");
-    // What stays: the ship's z rate held is the last IMU rate minus the encoder's slope over a
-    // 20 ms segment, which lags the decelerating table's rate (3 °/s² × ≤ 10 ms), for 2 s.
-    assert!(worst < 5.0 && pos < 0.05, "{worst}″ {pos} m");
+    (worst, pos)
 }
