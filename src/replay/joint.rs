@@ -257,9 +257,12 @@ pub struct AlignmentEstimate {
     /// The clock model the pass used (config or ingest's).
     pub clock_used: ClockModel,
     /// Whether the ship's motion made the clock observable (RMS angular acceleration in the
-    /// used intervals ≥ `MIN_CLOCK_MOTION_RADPS2`), and that acceleration, rad/s².
+    /// used intervals ≥ `MIN_CLOCK_MOTION_RADPS2` and common to both IMUs), and that
+    /// acceleration, rad/s².
     pub clock_observable: bool,
     pub ship_angular_accel_rms_radps2: f64,
+    /// Correlation of A's and B's angular accelerations (≥ `MIN_CLOCK_MOTION_CORRELATION`).
+    pub angular_accel_correlation: f64,
     /// The prior on φ (the mounting calibration's accuracy), arcsec per axis.
     pub mounting_prior_arcsec: f64,
     /// The refined offset (at `clock.ref_ns`) and drift; the used ones when not observable.
@@ -292,8 +295,10 @@ struct AlignmentLs {
     used: u64,
     secs: f64,
     t_first: Option<i64>,
-    /// Σ|v̇|² of the rate rows (the ship's angular acceleration).
+    /// Σ|v̇_A|², Σ|v̇_B|², Σ v̇_A·v̇_B of the rate rows: the angular accelerations both IMUs see.
     vdot2: f64,
+    vdot2_b: f64,
+    vdot_ab: f64,
     last: std::collections::VecDeque<Pair>,
 }
 
@@ -323,7 +328,10 @@ impl AlignmentLs {
             h.set_column(3, &vdot);
             h.set_column(4, &(vdot * hours));
             if rate {
+                let vdot_b = (v(&next.1, rate) - v(&prev.1, rate)) / span;
                 self.vdot2 += vdot.norm_squared();
+                self.vdot2_b += vdot_b.norm_squared();
+                self.vdot_ab += vdot.dot(&vdot_b);
             }
             self.n += w * h.transpose() * h;
             self.rhs += w * h.transpose() * d;
@@ -334,9 +342,20 @@ impl AlignmentLs {
         self.secs += mid.0.dt_s;
     }
 
-    /// RMS ship angular acceleration seen in the used intervals, rad/s².
+    /// RMS angular acceleration A sees in the used intervals, rad/s².
     fn motion_rms(&self) -> f64 {
         (self.vdot2 / self.used.max(1) as f64).sqrt()
+    }
+
+    /// Correlation of the angular accelerations the two IMUs see: near 1 when the ship's motion
+    /// dominates, near 0 when each IMU's own noise and table hunting do (a static base).
+    fn motion_correlation(&self) -> f64 {
+        let d = (self.vdot2 * self.vdot2_b).sqrt();
+        if d > 0.0 {
+            self.vdot_ab / d
+        } else {
+            0.0
+        }
     }
 
     /// (φ, σ_φ, clock (τ₀, τ₁, σ₀, σ₁) when observable). φ is the posterior mean with the
@@ -347,7 +366,8 @@ impl AlignmentLs {
     fn solve(&self, prior_rad: f64) -> Option<Solution> {
         let dn = nalgebra::DMatrix::from_iterator(5, 5, self.n.iter().copied());
         let dr = nalgebra::DVector::from_iterator(5, self.rhs.iter().copied());
-        let clock = self.motion_rms() >= MIN_CLOCK_MOTION_RADPS2;
+        let clock =
+            self.motion_rms() >= MIN_CLOCK_MOTION_RADPS2 && self.motion_correlation() >= MIN_CLOCK_MOTION_CORRELATION;
         let k = if clock { 5 } else { 3 };
         let (n, r) = (dn.view((0, 0), (k, k)).into_owned(), dr.rows(0, k).into_owned());
         // The residual scale from the unconstrained fit (or the constrained one where singular).
@@ -375,6 +395,10 @@ impl AlignmentLs {
 /// 200 Hz and tables hunting ±2″ at 3 Hz add ~4e-3 (measured: 6e-3 in total); sway of 3–5° at
 /// 8–10 s gives ~0.03.
 pub const MIN_CLOCK_MOTION_RADPS2: f64 = 0.015;
+/// … and below which correlation of A's and B's angular accelerations: on the realistic static
+/// scenario over 72 h the RMS alone reached 0.024 rad/s² (noise and hunting, uncorrelated
+/// between the systems) and a −107 µs "estimate" with σ 1.3 µs was applied.
+pub const MIN_CLOCK_MOTION_CORRELATION: f64 = 0.9;
 
 /// Estimates B's mounting and clock offset relative to A (one pass over both systems).
 pub fn estimate_alignment(
@@ -432,6 +456,7 @@ pub fn estimate_alignment(
         clock_used: clock,
         clock_observable: clk.is_some(),
         ship_angular_accel_rms_radps2: ls.motion_rms(),
+        angular_accel_correlation: ls.motion_correlation(),
         mounting_prior_arcsec: joint.mounting_prior_arcsec,
         clock: refined,
         clock_offset_b_ns: refined.offset_ns,
