@@ -143,27 +143,7 @@ fn cli_replay_rejects_unknown_keys_and_bad_initial_times() {
 #[test]
 fn a_single_system_replay_bridges_a_dropout_only_when_asked() {
     // Perfect sensors on a static base, A's IMU silent for 2 s at 40 s (its table stands).
-    use rinspipe::sim::scenario::{simulate, Scenario};
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml");
-    let mut s = Scenario::from_toml(&std::fs::read_to_string(p).unwrap()).unwrap();
-    s.duration_s = 90.0;
-    s.motion = Default::default();
-    for sys in s.systems.values_mut() {
-        sys.errors = Default::default();
-        sys.lever_arm_m = [0.0; 3];
-    }
-    s.systems.get_mut("a").unwrap().dropouts = vec![[40.0, 2.0]];
-    let d = tempfile::tempdir().unwrap();
-    let log = d.path().join("s.mcap");
-    drop(simulate(&s, std::io::BufWriter::new(std::fs::File::create(&log).unwrap())).unwrap());
-    let (r, ds) = ingest_with(&[log], &IngestOptions::default());
-    r.unwrap();
-    let cfg = ReplayConfig {
-        initial: InitialState { source: InitialSource::Truth, ..Default::default() },
-        vertical: Vertical::Hold { height_m: 0.0 },
-        output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
-        ..Default::default()
-    };
+    let (ds, cfg) = dropout_log(90.0, 50.0, 0.0, [40.0, 2.0]);
     let e = replay::run(ds.path(), &cfg, &ds.path().join("nav.parquet")).unwrap_err();
     assert!(e.to_string().contains("not bridged"), "{e}");
     let cfg = ReplayConfig { bridge_gaps_s: 5.0, ..cfg };
@@ -195,11 +175,13 @@ fn a_dropout_while_the_table_turns_is_bridged_with_the_encoder() {
     }
 }
 
-fn bridged_through_a_move(rate: f64, noise: f64) -> (f64, f64) {
+/// The sample scenario on a static base with perfect IMUs, encoders at `rate` Hz with `noise`″,
+/// A's IMU silent over `dropout` ([start, length] s); the dataset and a replay config from the truth.
+fn dropout_log(seconds: f64, rate: f64, noise: f64, dropout: [f64; 2]) -> (tempfile::TempDir, ReplayConfig) {
     use rinspipe::sim::scenario::{simulate, Scenario};
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml");
     let mut s = Scenario::from_toml(&std::fs::read_to_string(p).unwrap()).unwrap();
-    s.duration_s = 60.0;
+    s.duration_s = seconds;
     s.turntable_rate_hz = rate;
     s.motion = Default::default();
     for sys in s.systems.values_mut() {
@@ -207,7 +189,7 @@ fn bridged_through_a_move(rate: f64, noise: f64) -> (f64, f64) {
         sys.lever_arm_m = [0.0; 3];
         sys.encoder_noise_arcsec = noise;
     }
-    s.systems.get_mut("a").unwrap().dropouts = vec![[29.5, 2.0]];
+    s.systems.get_mut("a").unwrap().dropouts = vec![dropout];
     let d = tempfile::tempdir().unwrap();
     let log = d.path().join("s.mcap");
     drop(simulate(&s, std::io::BufWriter::new(std::fs::File::create(&log).unwrap())).unwrap());
@@ -217,9 +199,14 @@ fn bridged_through_a_move(rate: f64, noise: f64) -> (f64, f64) {
         initial: InitialState { source: InitialSource::Truth, ..Default::default() },
         vertical: Vertical::Hold { height_m: 0.0 },
         output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
-        bridge_gaps_s: 5.0,
         ..Default::default()
     };
+    (ds, cfg)
+}
+
+fn bridged_through_a_move(rate: f64, noise: f64) -> (f64, f64) {
+    let (ds, cfg) = dropout_log(60.0, rate, noise, [29.5, 2.0]);
+    let cfg = ReplayConfig { bridge_gaps_s: 5.0, ..cfg };
     replay::run(ds.path(), &cfg, &ds.path().join("nav.parquet")).unwrap();
     let (n, t) = (read_table(&ds.path().join("nav.parquet")), read_table(&ds.path().join("truth.parquet")));
     assert_eq!(col_u32(&n, "nav_flags").iter().filter(|f| *f & replay::NAV_FLAG_BRIDGED != 0).count(), 3);
