@@ -946,7 +946,7 @@ fn run_modes_in(
 ) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
     enum Planned {
         Single(Box<ReplayConfig>, ModeInputs),
-        Joint(ModeInputs, Option<AlignmentEstimate>),
+        Joint(ModeInputs, Option<Box<AlignmentEstimate>>),
     }
     let t_start = std::time::Instant::now();
     let planned: Vec<Result<Planned, ReplayError>> = modes
@@ -954,7 +954,7 @@ fn run_modes_in(
         .map(|(mode, _)| match mode.as_str() {
             "joint" => {
                 let est = joint::estimate_if_configured(dataset, cfg, joint)?;
-                Ok(Planned::Joint(joint::subscribe(&mut pass), est))
+                Ok(Planned::Joint(joint::subscribe(&mut pass), est.map(Box::new)))
             }
             "single-a" | "single-b" => {
                 let mut c = cfg.clone();
@@ -979,8 +979,10 @@ fn run_modes_in(
                     let t = std::time::Instant::now();
                     let r = p.and_then(|p| match p {
                         Planned::Single(c, inputs) => run_single(dataset, &c, out, inputs).map(ModeReport::Single),
-                        Planned::Joint(inputs, est) => joint::run_with(dataset, cfg, joint, out, inputs, est)
-                            .map(|j| ModeReport::Joint(Box::new(j))),
+                        Planned::Joint(inputs, est) => {
+                            joint::run_with(dataset, cfg, joint, out, inputs, est.map(|e| *e))
+                                .map(|j| ModeReport::Joint(Box::new(j)))
+                        }
                     });
                     (r, setup_s + t.elapsed().as_secs_f64())
                 })
