@@ -340,6 +340,9 @@ impl Splicer {
             Some(p) if t < p => Err(SpliceError::Order { sys: letter, t_ns, prev_ns: p }),
             _ => {
                 self.imu[sys].push(t, dth, dv, self.cfg.t0_ns);
+                // Nothing ending before the current interval is used again: memory stays
+                // bounded also when the replay starts hours into the log.
+                self.imu[sys].trim(self.interval_start());
                 Ok(())
             }
         }
@@ -350,6 +353,12 @@ impl Splicer {
     pub fn push_encoder(&mut self, sys: usize, t_ns: i64, angle_rad: f64, status: u32, commanded: Option<f64>) {
         let t = if sys == 1 { self.cfg.clock_b.to_common(t_ns) } else { t_ns };
         self.tt[sys].push(t, angle_rad, status, commanded);
+        self.tt[sys].trim(self.interval_start());
+    }
+
+    /// The start of the next interval the splice hands out.
+    fn interval_start(&self) -> i64 {
+        self.cfg.t0_ns + self.n * self.cfg.grid_dt_ns
     }
 
     pub fn end(&mut self, s: Source) {
@@ -370,8 +379,8 @@ impl Splicer {
 
     /// The next step, or the input it needs first.
     pub fn poll(&mut self) -> Result<Poll, SpliceError> {
-        let dt = self.cfg.grid_dt_ns;
-        let (a, g) = (self.cfg.t0_ns + self.n * dt, self.cfg.t0_ns + (self.n + 1) * dt);
+        let a = self.interval_start();
+        let g = a + self.cfg.grid_dt_ns;
         for k in 0..2 {
             if !self.imu[k].ended && self.imu[k].last_t.is_none_or(|l| l < g) {
                 return Ok(Poll::Need(Source::Imu(k)));
@@ -386,7 +395,9 @@ impl Splicer {
                 return Ok(Poll::Need(Source::Encoder(k)));
             }
         }
-        let covered = [0, 1].map(|k| self.imu[k].between(a, g).is_some() && self.tt[k].angle_at(g).is_some());
+        // Each system's increments over the interval, once (the hot path: every grid epoch).
+        let raw = [0, 1].map(|k| self.imu[k].between(a, g));
+        let covered = [0, 1].map(|k| raw[k].is_some() && self.tt[k].angle_at(g).is_some());
         let still = [0, 1].map(|k| covered[k] && self.tt[k].stationary(g));
         self.fitted = [0, 1].map(|k| match (still[k], self.was_still[k]) {
             (true, false) => self.tt[k].noise_dominated(),
@@ -395,7 +406,7 @@ impl Splicer {
         });
         self.was_still = still;
         let ends = [0, 1].map(|k| self.angle(k, g));
-        let inc = [0, 1].map(|k| self.usable(k, a, g, ends[k]));
+        let inc = [0, 1].map(|k| self.usable(k, a, raw[k], ends[k]));
         if inc[0].is_none() && inc[1].is_none() {
             // Both streams ended and neither reaches the end of this interval: the log's end
             // (a last sample that covers part of it is not a gap).
@@ -417,10 +428,10 @@ impl Splicer {
         Ok(Poll::Step(step))
     }
 
-    /// A system's IMU increments and encoder angles over (a, g], when it has all three (the
-    /// angle at `a` as the last interval ended, `end` at g).
-    fn usable(&self, k: usize, a: i64, g: i64, end: Option<f64>) -> Option<(Inc, f64, f64)> {
-        let inc = self.imu[k].between(a, g)?;
+    /// A system's IMU increments `raw` and encoder angles over (a, g], when it has all three
+    /// (the angle at `a` as the last interval ended, `end` at g).
+    fn usable(&self, k: usize, a: i64, raw: Option<Inc>, end: Option<f64>) -> Option<(Inc, f64, f64)> {
+        let inc = raw?;
         let start = match self.last_angle[k] {
             Some((t, x)) if t == a => x,
             _ => self.angle(k, a)?,

@@ -142,9 +142,8 @@ fn encoder_noise(joint: &JointConfig, meta: &serde_json::Value) -> [Option<f64>;
     }
 }
 
-/// The splice's configuration from the replay's, the joint section's and the dataset's.
+/// The splice's configuration from the joint section and the dataset.
 fn splice_config(
-    cfg: &ReplayConfig,
     joint: &JointConfig,
     meta: &serde_json::Value,
     t0: i64,
@@ -164,7 +163,6 @@ fn splice_config(
             })
     };
     let imu_dt_ns = [dt("a")?, dt("b")?];
-    let _ = cfg;
     let noise = encoder_noise(joint, meta);
     Ok(SpliceConfig {
         rule: joint.rule,
@@ -416,7 +414,7 @@ pub fn estimate_alignment(
     let mut pass = Pass::new(dataset);
     let mut inputs = subscribe(&mut pass);
     pass.start()?;
-    let splice = splice_config(cfg, joint, &meta, t0, mounts, clock, true)?;
+    let splice = splice_config(joint, &meta, t0, mounts, clock, true)?;
     let mut feed = Feed::new(dataset, &mut inputs, splice)?;
     let mut ls = AlignmentLs::default();
     let (mut ra, mut rb) = (Vec::new(), Vec::new());
@@ -546,7 +544,7 @@ pub(super) fn run_with(
     let half = lever_half(joint, &meta);
     let mut lever = LeverArm::new(&[arms[0], arms[1], mean_arm], half);
     let mech = cfg.mech();
-    let splice = splice_config(cfg, joint, &meta, t0, mounts, clock, false)?;
+    let splice = splice_config(joint, &meta, t0, mounts, clock, false)?;
     let mut feed = Feed::new(dataset, &mut inputs, splice)?;
     let mut epochs = OutputClock::new(&cfg.output);
     let mut sink = NavSink::create(out, time_scale, "a")?;
