@@ -88,8 +88,6 @@ pub struct SpliceStep {
     pub sys: usize,
     pub flags: u32,
     pub still: [bool; 2],
-    /// Both systems' body-frame increments (`SpliceConfig::pairs`, where both have data).
-    pub pair: Option<[Inc; 2]>,
 }
 
 /// A change of the active system.
@@ -135,6 +133,15 @@ pub enum SpliceError {
 
 const NAMES: [&str; 2] = ["a", "b"];
 
+/// The index of the first element whose key is after `t` in a time-ordered deque: a short
+/// scan from the front (where the splice's queries fall, the deques being trimmed to the
+/// current interval), else a binary search.
+#[inline]
+pub(super) fn first_after<T>(d: &VecDeque<T>, t: i64, key: impl Fn(&T) -> i64) -> usize {
+    let near = d.len().min(8);
+    (0..near).find(|&j| key(&d[j]) > t).unwrap_or_else(|| d.partition_point(|x| key(x) <= t))
+}
+
 /// One system's IMU samples covering `(start, t]`.
 #[derive(Debug, Clone)]
 struct ImuStream {
@@ -166,7 +173,7 @@ impl ImuStream {
 
     /// Increments over (a, b], or None where any of it is not covered.
     fn between(&self, a: i64, b: i64) -> Option<Inc> {
-        let i = self.samples.partition_point(|s| s.1 <= a);
+        let i = first_after(&self.samples, a, |s| s.1);
         let s = self.samples.get(i)?;
         if s.0 == a && s.1 == b {
             return Some((s.2, s.3));
@@ -210,12 +217,13 @@ struct Frame {
     axis: Vector3<f64>,
     base: f64,
     cs: (f64, f64),
+    cs_mid: (f64, f64),
 }
 
 impl Frame {
     fn new(mount: &UnitQuaternion<f64>) -> Self {
         let m = *mount.to_rotation_matrix().matrix();
-        Self { mount: m, axis: m * Vector3::z(), base: f64::NAN, cs: (1.0, 0.0) }
+        Self { mount: m, axis: m * Vector3::z(), base: f64::NAN, cs: (1.0, 0.0), cs_mid: (1.0, 0.0) }
     }
 
     fn cos_sin(&mut self, theta: f64) -> (f64, f64) {
@@ -233,11 +241,24 @@ impl Frame {
 
     /// Body-frame increments of an IMU whose table is at θ_a and θ_b at the interval's ends.
     fn apply(&mut self, th_a: f64, th_b: f64, inc: &Inc) -> Inc {
-        let (c, s) = self.cos_sin(0.5 * (th_a + th_b));
-        let rz = |x: &[f64; 3]| Vector3::new(c * x[0] - s * x[1], s * x[0] + c * x[1], x[2]);
-        let g = self.mount * rz(&inc.0) - (th_b - th_a) * self.axis;
-        let v = self.mount * rz(&inc.1);
-        ([g.x, g.y, g.z], [v.x, v.y, v.z])
+        let g = self.angle(th_a, th_b, &inc.0);
+        let v = self.mount * self.rz(&inc.1);
+        (g, [v.x, v.y, v.z])
+    }
+
+    /// The angle increment alone (what the handover matcher needs of the other system).
+    #[inline]
+    fn angle(&mut self, th_a: f64, th_b: f64, dth: &[f64; 3]) -> [f64; 3] {
+        self.cs_mid = self.cos_sin(0.5 * (th_a + th_b));
+        let g = self.mount * self.rz(dth) - (th_b - th_a) * self.axis;
+        [g.x, g.y, g.z]
+    }
+
+    /// R_z at the mid-interval angle of the last `angle` call.
+    #[inline]
+    fn rz(&self, x: &[f64; 3]) -> Vector3<f64> {
+        let (c, s) = self.cs_mid;
+        Vector3::new(c * x[0] - s * x[1], s * x[0] + c * x[1], x[2])
     }
 }
 
@@ -307,6 +328,8 @@ pub struct Splicer {
     /// system becomes still, so a run of intervals never mixes the two estimates).
     fitted: [bool; 2],
     was_still: [bool; 2],
+    /// The last step's body-frame increments of both systems (`SpliceConfig::pairs`).
+    pair: Option<[Inc; 2]>,
 }
 
 impl Splicer {
@@ -324,6 +347,7 @@ impl Splicer {
             last_angle: [None, None],
             fitted: [false, false],
             was_still: [false, false],
+            pair: None,
             cfg,
         }
     }
@@ -368,6 +392,12 @@ impl Splicer {
         }
     }
 
+    /// Both systems' body-frame increments of the last step, where both had data
+    /// (`SpliceConfig::pairs`; kept out of the step, which the hot path copies).
+    pub fn pair(&self) -> Option<[Inc; 2]> {
+        self.pair
+    }
+
     pub fn handovers(&self) -> &[Handover] {
         &self.handovers
     }
@@ -378,12 +408,21 @@ impl Splicer {
     }
 
     /// The next step, or the input it needs first.
+    #[inline]
     pub fn poll(&mut self) -> Result<Poll, SpliceError> {
-        let a = self.interval_start();
-        let g = a + self.cfg.grid_dt_ns;
+        match self.need() {
+            Some(s) => Ok(Poll::Need(s)),
+            None => self.advance(),
+        }
+    }
+
+    /// The input the next interval waits for (the path taken once per input sample: kept small).
+    #[inline]
+    fn need(&self) -> Option<Source> {
+        let g = self.interval_start() + self.cfg.grid_dt_ns;
         for k in 0..2 {
             if !self.imu[k].ended && self.imu[k].last_t.is_none_or(|l| l < g) {
-                return Ok(Poll::Need(Source::Imu(k)));
+                return Some(Source::Imu(k));
             }
         }
         for k in 0..2 {
@@ -392,21 +431,35 @@ impl Splicer {
             // first choice of system then knows which table moves.
             let short = self.tt[k].last_t().is_none_or(|l| l < g + lead);
             if !self.tt[k].ended() && (short || (self.n == 0 && !self.tt[k].judged())) {
-                return Ok(Poll::Need(Source::Encoder(k)));
+                return Some(Source::Encoder(k));
             }
         }
-        // Each system's increments over the interval, once (the hot path: every grid epoch).
-        let raw = [0, 1].map(|k| self.imu[k].between(a, g));
-        let covered = [0, 1].map(|k| raw[k].is_some() && self.tt[k].angle_at(g).is_some());
-        let still = [0, 1].map(|k| covered[k] && self.tt[k].stationary(g));
-        self.fitted = [0, 1].map(|k| match (still[k], self.was_still[k]) {
-            (true, false) => self.tt[k].noise_dominated(),
-            (true, true) => self.fitted[k],
-            (false, _) => false,
-        });
-        self.was_still = still;
-        let ends = [0, 1].map(|k| self.angle(k, g));
-        let inc = [0, 1].map(|k| self.usable(k, a, raw[k], ends[k]));
+        None
+    }
+
+    /// The next interval, all inputs for it being there.
+    #[inline(never)]
+    fn advance(&mut self) -> Result<Poll, SpliceError> {
+        let a = self.interval_start();
+        let g = a + self.cfg.grid_dt_ns;
+        // Each system's increments and encoder reading over the interval, once per epoch.
+        let mut inc: [Option<(Inc, f64, f64)>; 2] = [None, None];
+        let mut still = [false; 2];
+        let mut ends = [None; 2];
+        for k in 0..2 {
+            let raw = self.imu[k].between(a, g);
+            let reading = self.tt[k].angle_at(g);
+            let s = raw.is_some() && reading.is_some() && self.tt[k].stationary(g);
+            self.fitted[k] = match (s, self.was_still[k]) {
+                (true, false) => self.tt[k].noise_dominated(),
+                (true, true) => self.fitted[k],
+                (false, _) => false,
+            };
+            self.was_still[k] = s;
+            ends[k] = if self.fitted[k] { self.tt[k].fitted_at(g).or(reading) } else { reading };
+            inc[k] = self.usable(k, a, raw, ends[k]);
+            still[k] = s && inc[k].is_some();
+        }
         if inc[0].is_none() && inc[1].is_none() {
             // Both streams ended and neither reaches the end of this interval: the log's end
             // (a last sample that covers part of it is not a gap).
@@ -417,7 +470,6 @@ impl Splicer {
             let next = [self.imu[0].next_data(a), self.imu[1].next_data(a)].into_iter().flatten().min();
             return Err(SpliceError::BothMissing { t_ns: g, next_ns: next });
         }
-        let still = [0, 1].map(|k| still[k] && inc[k].is_some());
         let step = self.step(a, g, inc, still);
         self.last_angle = [0, 1].map(|k| ends[k].map(|x| (g, x)));
         self.n += 1;
@@ -468,16 +520,20 @@ impl Splicer {
         if fallback {
             flags |= FLAG_FALLBACK;
         }
-        let need_both = self.cfg.pairs || (still[0] && still[1]);
+        let averaged = self.cfg.rule == Rule::Average && still[0] && still[1];
+        // Both systems in full where both are used; the other one's angles only where the
+        // matcher alone needs them (both still).
+        let full_both = self.cfg.pairs || averaged;
         let mut body: [Option<Inc>; 2] = [None, None];
         for k in 0..2 {
             if let Some((x, tha, thb)) = &inc[k] {
-                if k == next || need_both {
+                if k == next || full_both {
                     body[k] = Some(self.frames[k].apply(*tha, *thb, x));
+                } else if still[0] && still[1] {
+                    body[k] = Some((self.frames[k].angle(*tha, *thb, &x.0), [f64::NAN; 3]));
                 }
             }
         }
-        let averaged = self.cfg.rule == Rule::Average && still[0] && still[1];
         let (sys, w_a) = if averaged {
             flags |= FLAG_AVERAGED;
             (2, 0.5)
@@ -550,11 +606,11 @@ impl Splicer {
             }
             _ => self.matcher.clear(),
         }
-        let pair = match (self.cfg.pairs, body) {
+        self.pair = match (self.cfg.pairs, body) {
             (true, [Some(x), Some(y)]) => Some([x, y]),
             _ => None,
         };
-        SpliceStep { t_ns: g, dt_s: (g - a) as f64 * 1e-9, dth, dv, sys, flags, still, pair }
+        SpliceStep { t_ns: g, dt_s: (g - a) as f64 * 1e-9, dth, dv, sys, flags, still }
     }
 }
 

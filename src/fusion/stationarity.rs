@@ -109,9 +109,9 @@ impl Fit {
         if self.n < 3.0 {
             return None;
         }
-        let sxx = self.stt - self.st * self.st / self.n;
-        let beta = (self.sta - self.st * self.sa / self.n) / sxx;
         let (xm, ym) = (self.st / self.n, self.sa / self.n);
+        let sxx = self.stt - self.st * xm;
+        let beta = (self.sta - self.st * ym) / sxx;
         let x = (t - self.base_t) as f64 * 1e-9;
         (sxx > 0.0).then_some(self.base_a + ym + beta * (x - xm))
     }
@@ -314,7 +314,7 @@ impl Turntable {
         if t_ns > self.pts[n - 1].0 {
             return (t_ns - self.pts[n - 1].0 <= hold).then(|| self.pts[n - 1].1);
         }
-        let i = self.pts.partition_point(|p| p.0 <= t_ns) - 1;
+        let i = super::splice::first_after(&self.pts, t_ns, |p| p.0) - 1;
         let a = self.pts[i];
         if a.0 == t_ns || i + 1 == n {
             return Some(a.1);

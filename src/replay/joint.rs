@@ -419,7 +419,7 @@ pub fn estimate_alignment(
     let mut ls = AlignmentLs::default();
     let (mut ra, mut rb) = (Vec::new(), Vec::new());
     while let Some(s) = feed.next()? {
-        let Some(pair) = s.pair else { continue };
+        let Some(pair) = feed.splicer.pair() else { continue };
         let both = s.still[0] && s.still[1];
         for (k, (th, dv)) in pair.into_iter().enumerate() {
             let out = if k == 0 { &mut ra } else { &mut rb };
