@@ -35,6 +35,10 @@ pub struct Args {
     /// Output period, s (0: every sample).
     #[arg(long)]
     output_period_s: Option<f64>,
+    /// Hash the input tables in full and compare with ingest.json (default: its sha256 after
+    /// checking each file's size and row count).
+    #[arg(long)]
+    verify_inputs: bool,
     /// What to do when the output exists.
     #[arg(long, value_parser = ["error", "skip", "overwrite"], default_value = "error")]
     if_exists: String,
@@ -73,6 +77,7 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
     if let Some(p) = a.output_period_s {
         cfg.output.period_s = p;
     }
+    cfg.verify_inputs |= a.verify_inputs;
     let _: GravityModel = cfg.gravity;
     let joint_cfg = joint_config(&resolved, &a);
     if !a.modes.is_empty() {

@@ -50,8 +50,9 @@ pub enum DatasetError {
     WriterGone { path: String },
 }
 
-/// A written table file.
-#[derive(Debug, Clone, Serialize)]
+/// A written table file (also what ingest.json's `outputs` lists: the dataset's manifest).
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct TableOutput {
     pub table: String,
     pub path: String,
@@ -243,6 +244,32 @@ pub fn file_sha256(path: &Path) -> std::io::Result<(u64, String)> {
 
 pub fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+/// The tables ingest wrote into `dir`, as its `ingest.json` lists them (`outputs`): name, rows,
+/// bytes, sha256. `Ok(None)` where there is no ingest.json or it lists no outputs (a dataset
+/// assembled by hand); a file or an `outputs` entry that does not parse is an error naming it.
+pub fn manifest_tables(dir: &Path) -> Result<Option<Vec<TableOutput>>, String> {
+    let p = dir.join("ingest.json");
+    let bytes = match std::fs::read(&p) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(format!("{}: {e}", p.display())),
+    };
+    let v: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", p.display()))?;
+    match v.get("outputs") {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(o) => serde_json::from_value(o.clone()).map(Some).map_err(|e| format!("{}: key `outputs`: {e}", p.display())),
+    }
+}
+
+/// Rows of a Parquet file, from its footer.
+pub fn parquet_rows(path: &Path) -> Result<u64, DatasetError> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let ps = path.display().to_string();
+    let f = File::open(path).map_err(|source| DatasetError::Io { path: ps.clone(), source })?;
+    let r = SerializedFileReader::new(f).map_err(|source| DatasetError::Parquet { path: ps, source })?;
+    Ok(r.metadata().file_metadata().num_rows().max(0) as u64)
 }
 
 /// Reads the `rinspipe` provenance JSON of a Parquet file.

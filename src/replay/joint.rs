@@ -411,7 +411,7 @@ pub fn estimate_alignment(
     let half = lever_half(joint, &meta);
     let mut la = [LeverArm::new(&[arms[0]], half), LeverArm::new(&[arms[1]], half)];
     let (clock, _) = clock_model(joint, &meta, t0);
-    let mut pass = Pass::new(dataset);
+    let mut pass = Pass::new(dataset, cfg.verify_inputs);
     let mut inputs = subscribe(&mut pass);
     pass.start()?;
     let splice = splice_config(joint, &meta, t0, mounts, clock, true)?;
@@ -512,7 +512,7 @@ pub fn run_joint(
     out: &Path,
 ) -> Result<JointReport, ReplayError> {
     let alignment = estimate_if_configured(dataset, cfg, joint)?;
-    let mut pass = Pass::new(dataset);
+    let mut pass = Pass::new(dataset, cfg.verify_inputs);
     let inputs = subscribe(&mut pass);
     pass.start()?;
     run_with(dataset, cfg, joint, out, inputs, alignment)
@@ -611,7 +611,8 @@ pub(super) fn run_with(
         .iter()
         .map(|f| {
             let p = dataset.join(f);
-            Ok(serde_json::json!({"path": p.display().to_string(), "sha256": inputs.sha256(&p)?}))
+            let d = inputs.sha256(&p)?;
+            Ok(serde_json::json!({"path": p.display().to_string(), "sha256": d.sha256, "sha256_check": d.check}))
         })
         .collect::<Result<Vec<_>, ReplayError>>()?;
     let gap_handovers = handovers.iter().filter(|h| h.gap).count();

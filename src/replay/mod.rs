@@ -176,6 +176,9 @@ pub struct ReplayConfig {
     /// encoder angle θ interpolated at the epoch and the base mounting from the log metadata.
     /// `off`: the attitude of the mechanized IMU frame.
     pub turntable: TurntableUse,
+    /// Hash every input table in full and compare with ingest.json's sha256 (else its sha256 is
+    /// taken after checking the file's size and row count; the provenance says which).
+    pub verify_inputs: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -200,6 +203,7 @@ impl Default for ReplayConfig {
             output: OutputEpochs::default(),
             calibration: ImuCalibration::default(),
             turntable: TurntableUse::Auto,
+            verify_inputs: false,
         }
     }
 }
@@ -488,7 +492,7 @@ fn subscribe_single(pass: &mut Pass, dataset: &Path, cfg: &ReplayConfig) -> Resu
 
 /// Runs a single-system replay of `dataset` into `out`.
 pub fn run(dataset: &Path, cfg: &ReplayConfig, out: &Path) -> Result<ReplayReport, ReplayError> {
-    let mut pass = Pass::new(dataset);
+    let mut pass = Pass::new(dataset, cfg.verify_inputs);
     let inputs = subscribe_single(&mut pass, dataset, cfg)?;
     pass.start()?;
     run_single(dataset, cfg, out, inputs)
@@ -790,7 +794,7 @@ fn finish(
     m: Mechanizer,
     sink: NavSink,
     st: PassStats,
-    sha256: String,
+    digest: pass::InputDigest,
     ship_attitude: bool,
 ) -> Result<ReplayReport, ReplayError> {
     let prov = serde_json::json!({
@@ -810,7 +814,7 @@ fn finish(
             },
         },
         "units": nav_units(),
-        "inputs": [{"path": input.display().to_string(), "sha256": sha256}],
+        "inputs": [{"path": input.display().to_string(), "sha256": digest.sha256, "sha256_check": digest.check}],
         "dataset_inputs": dataset_inputs(meta),
         "config": serde_json::to_value(cfg).unwrap_or_default(),
         "samples_integrated": m.steps,
@@ -933,7 +937,7 @@ pub fn run_modes(
     joint: &crate::fusion::JointConfig,
     modes: &[(String, PathBuf)],
 ) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
-    run_modes_in(Pass::new(dataset), dataset, cfg, joint, modes)
+    run_modes_in(Pass::new(dataset, cfg.verify_inputs), dataset, cfg, joint, modes)
 }
 
 /// [`run_modes`] on a given (not yet started) pass.
@@ -1045,7 +1049,7 @@ mod tests {
         let (tx, rx) = std::sync::mpsc::channel();
         let (ds2, cfg2, small2) = (ds.clone(), cfg.clone(), small.clone());
         std::thread::spawn(move || {
-            let r = run_modes_in(Pass::new(&ds2).with_imu_batch_rows(256), &ds2, &cfg2, &joint, &small2);
+            let r = run_modes_in(Pass::new(&ds2, false).with_imu_batch_rows(256), &ds2, &cfg2, &joint, &small2);
             let _ = tx.send(r.into_iter().map(|(r, _)| r.map(|_| ()).map_err(|e| e.to_string())).collect::<Vec<_>>());
         });
         let results = rx.recv_timeout(std::time::Duration::from_secs(120)).expect("the shared pass stalled");

@@ -232,8 +232,60 @@ impl<B: Clone + Send + 'static> Fanout<B> {
     }
 }
 
-/// sha256 of each input table (file name → hex), or why hashing failed.
-pub type Hashes = Result<BTreeMap<String, String>, String>;
+/// How an input table's sha256 in the provenance was established.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DigestCheck {
+    /// The manifest's (ingest.json `outputs`), with the file's size and row count checked
+    /// against it: hashing the 4.6 GB of a 72 h dataset's IMU tables again on every replay cost
+    /// more CPU than the joint splice (BENCHMARKS.md). A change that keeps both is caught only
+    /// by `verify_inputs`.
+    Manifest,
+    /// Computed from the file and equal to the manifest's (`verify_inputs`).
+    Verified,
+    /// Computed from the file: the dataset has no manifest entry for it.
+    Computed,
+}
+
+/// An input table's sha256 and how it was established.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct InputDigest {
+    pub sha256: String,
+    pub check: DigestCheck,
+}
+
+/// Each input table's digest (by file name), or why one could not be established.
+pub type Hashes = Result<BTreeMap<String, InputDigest>, String>;
+
+/// The digest of the table at `p`: the manifest's after checking size and rows, or (with
+/// `verify`, or without a manifest entry) computed, and then equal to the manifest's.
+fn digest(p: &Path, manifest: Option<&dataset::TableOutput>, verify: bool) -> Result<InputDigest, String> {
+    let at = |e: &dyn std::fmt::Display| format!("{}: {e}", p.display());
+    let changed = "the file changed after ingest (ingest it again)";
+    match manifest {
+        Some(m) if !verify => {
+            let bytes = std::fs::metadata(p).map_err(|e| at(&e))?.len();
+            if bytes != m.bytes {
+                return Err(at(&format!("{bytes} bytes where ingest.json records {}: {changed}", m.bytes)));
+            }
+            let rows = dataset::parquet_rows(p).map_err(|e| e.to_string())?;
+            if rows != m.rows {
+                return Err(at(&format!("{rows} rows where ingest.json records {}: {changed}", m.rows)));
+            }
+            Ok(InputDigest { sha256: m.sha256.clone(), check: DigestCheck::Manifest })
+        }
+        _ => {
+            let (_, sha256) = dataset::file_sha256(p).map_err(|e| at(&e))?;
+            match manifest {
+                Some(m) if m.sha256 != sha256 => {
+                    Err(at(&format!("sha256 {sha256} where ingest.json records {}: {changed}", m.sha256)))
+                }
+                Some(_) => Ok(InputDigest { sha256, check: DigestCheck::Verified }),
+                None => Ok(InputDigest { sha256, check: DigestCheck::Computed }),
+            }
+        }
+    }
+}
 
 /// What one mode reads: its queues (None for tables it does not read) and the input hashes.
 pub struct ModeInputs {
@@ -244,14 +296,14 @@ pub struct ModeInputs {
 }
 
 impl ModeInputs {
-    /// The sha256 of `table` (a file of the dataset), when the hashing thread is done.
-    pub fn sha256(&self, table: &Path) -> Result<String, ReplayError> {
+    /// The digest of `table` (a file of the dataset), when the checking thread is done.
+    pub fn sha256(&self, table: &Path) -> Result<InputDigest, ReplayError> {
         let name = table.file_name().and_then(|s| s.to_str()).unwrap_or_default();
         let bad = |what: String| ReplayError::Input { path: table.display().to_string(), what };
         let h = self
             .got
             .get_or_init(|| self.hashes.recv().unwrap_or_else(|_| Err("the hashing thread ended early".into())));
-        let h = h.as_ref().map_err(|e| bad(format!("hashing: {e}")))?;
+        let h = h.as_ref().map_err(|e| bad(format!("checking the inputs: {e}")))?;
         h.get(name).cloned().ok_or_else(|| bad("not hashed".into()))
     }
 }
@@ -264,6 +316,8 @@ pub struct Pass {
     encoder: [Fanout<EncoderBatch>; 2],
     hashes: Vec<SyncSender<Hashes>>,
     hash: [bool; 4],
+    /// Hash the inputs in full even where the manifest has their sha256.
+    verify: bool,
     imu_batch_rows: usize,
 }
 
@@ -271,13 +325,16 @@ pub struct Pass {
 pub(super) const TABLES: [&str; 4] = ["imu_a.parquet", "imu_b.parquet", "turntable_a.parquet", "turntable_b.parquet"];
 
 impl Pass {
-    pub fn new(dataset: &Path) -> Self {
+    /// A pass over `dataset`; `verify`: hash every input in full (else the manifest's sha256
+    /// after checking size and rows, see [`DigestCheck`]).
+    pub fn new(dataset: &Path, verify: bool) -> Self {
         Self {
             dataset: dataset.to_path_buf(),
             imu: Default::default(),
             encoder: Default::default(),
             hashes: Vec::new(),
             hash: [false; 4],
+            verify,
             imu_batch_rows: IMU_BATCH_ROWS,
         }
     }
@@ -322,18 +379,20 @@ impl Pass {
             let rows = encoder_batch_rows(&meta, ["a", "b"][k], self.imu_batch_rows);
             fan.start(p, move || EncoderReader::open(&q, rows), EncoderReader::next_batch)?;
         }
-        let files: Vec<PathBuf> = (0..4).filter(|&i| self.hash[i]).map(|i| self.dataset.join(TABLES[i])).collect();
-        let txs = self.hashes;
+        let files: Vec<&str> = (0..4).filter(|&i| self.hash[i]).map(|i| TABLES[i]).collect();
+        let (dir, verify, txs) = (self.dataset, self.verify, self.hashes);
         std::thread::Builder::new()
             .name("hash-inputs".into())
             .spawn(move || {
-                let h: Hashes = files
-                    .iter()
-                    .map(|p| {
-                        let name = p.file_name().and_then(|s| s.to_str()).unwrap_or_default().to_string();
-                        dataset::file_sha256(p).map(|x| (name, x.1)).map_err(|e| format!("{}: {e}", p.display()))
-                    })
-                    .collect();
+                let h: Hashes = dataset::manifest_tables(&dir).and_then(|manifest| {
+                    let entry = |name: &str| {
+                        manifest.iter().flatten().find(|t| Path::new(&t.path).file_name().is_some_and(|f| f == name))
+                    };
+                    files
+                        .iter()
+                        .map(|&name| Ok((name.to_string(), digest(&dir.join(name), entry(name), verify)?)))
+                        .collect()
+                });
                 for tx in txs {
                     let _ = tx.send(h.clone());
                 }

@@ -217,3 +217,41 @@ fn bridged_through_a_move(rate: f64, noise: f64) -> (f64, f64) {
     let pos = nl.iter().zip(&tl).map(|(a, b)| ((a - b).to_radians() * 6.4e6).abs()).fold(0.0, f64::max);
     (worst, pos)
 }
+
+#[test]
+fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
+    let d = ingest(fixtures::path("good.mcap"));
+    let imu = d.path().join("imu_a.parquet");
+    let (_, sha) = rinspipe::dataset::file_sha256(&imu).unwrap();
+    let run = |verify: bool, name: &str| {
+        let cfg = ReplayConfig { verify_inputs: verify, ..Default::default() };
+        let out = d.path().join(name);
+        replay::run(d.path(), &cfg, &out).map(|_| rinspipe::dataset::read_provenance(&out).unwrap().unwrap())
+    };
+    for (verify, check) in [(false, "manifest"), (true, "verified")] {
+        let prov = run(verify, &format!("nav_{check}.parquet")).unwrap();
+        assert_eq!(prov["inputs"][0]["sha256"], sha.as_str(), "the manifest's sha256 is the file's");
+        assert_eq!(prov["inputs"][0]["sha256_check"], check);
+    }
+    // Another log's IMU table in its place (valid Parquet, other size and rows): refused at the
+    // size check, or at the full hash with verify_inputs; nothing under the final name.
+    let other = ingest(fixtures::path("gaps.mcap"));
+    std::fs::copy(other.path().join("imu_a.parquet"), &imu).unwrap();
+    for (verify, what) in [(false, "bytes where ingest.json records"), (true, "sha256 ")] {
+        let e = run(verify, "nav_changed.parquet").unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, ReplayError::Input { .. }), "{msg}");
+        assert!(msg.contains("imu_a.parquet") && msg.contains(what) && msg.contains("changed after ingest"), "{msg}");
+        assert!(!d.path().join("nav_changed.parquet").exists());
+    }
+    // A manifest entry that does not parse names the key; no manifest at all: hashed.
+    let manifest = d.path().join("ingest.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    v["outputs"][0]["rows"] = serde_json::json!("many");
+    std::fs::write(&manifest, v.to_string()).unwrap();
+    let msg = run(false, "nav_bad_manifest.parquet").unwrap_err().to_string();
+    assert!(msg.contains("ingest.json") && msg.contains("`outputs`"), "{msg}");
+    std::fs::remove_file(&manifest).unwrap();
+    let prov = run(false, "nav_no_manifest.parquet").unwrap();
+    assert_eq!(prov["inputs"][0]["sha256_check"], "computed");
+}
