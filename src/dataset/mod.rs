@@ -259,7 +259,9 @@ pub fn manifest_tables(dir: &Path) -> Result<Option<Vec<TableOutput>>, String> {
     let v: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", p.display()))?;
     match v.get("outputs") {
         None | Some(serde_json::Value::Null) => Ok(None),
-        Some(o) => serde_json::from_value(o.clone()).map(Some).map_err(|e| format!("{}: key `outputs`: {e}", p.display())),
+        Some(o) => {
+            serde_json::from_value(o.clone()).map(Some).map_err(|e| format!("{}: key `outputs`: {e}", p.display()))
+        }
     }
 }
 

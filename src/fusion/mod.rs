@@ -88,6 +88,21 @@ pub struct JointConfig {
     /// Accuracy of B's recorded mounting (1σ per axis, arcsec): the prior of the mounting
     /// estimate, which keeps axes the log cannot observe at the recorded value.
     pub mounting_prior_arcsec: f64,
+    /// Where neither system has data: stop with the time, or start a new segment.
+    pub both_missing: BothMissing,
+}
+
+/// What the joint replay does where neither system has data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum BothMissing {
+    /// Stop with an error naming the interval and where data resumes.
+    #[default]
+    Stop,
+    /// Navigate on in a new segment, initialised from the first reference (or truth) fix after
+    /// the data resumes (`replay.initial.source` names the table); nothing is carried across
+    /// the gap, and the segment's first row is flagged (`NAV_FLAG_NEW_SEGMENT`).
+    NewSegment,
 }
 
 impl Default for JointConfig {
@@ -112,6 +127,7 @@ impl Default for JointConfig {
             lever_arm_window_s: DEFAULT_LEVER_ARM_WINDOW_S,
             estimate: EstimateUse::None,
             mounting_prior_arcsec: 30.0,
+            both_missing: BothMissing::Stop,
         }
     }
 }

@@ -123,7 +123,9 @@ pub enum Poll {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SpliceError {
-    #[error("neither system has usable data for the interval ending at t_ns {t_ns} (next data at {next_ns:?})")]
+    /// `next_ns`: where either system's data resumes after the interval (None: it does not in
+    /// what has been read).
+    #[error("neither system has usable data for the interval ending at t_ns {t_ns} (data resumes at t_ns {next_ns:?})")]
     BothMissing { t_ns: i64, next_ns: Option<i64> },
     #[error("system {sys}: IMU sample at t_ns {t_ns} is earlier than the one before ({prev_ns})")]
     Order { sys: char, t_ns: i64, prev_ns: i64 },
@@ -392,6 +394,25 @@ impl Splicer {
         }
     }
 
+    /// Starts a new segment at `t0_ns` (A's clock) after neither system had data: the grid,
+    /// the choice of system, the matching and the table angles start afresh there, as at the
+    /// log's start; the samples before it are dropped (the shell re-initialises the navigation).
+    pub fn restart_at(&mut self, t0_ns: i64) {
+        self.cfg.t0_ns = t0_ns;
+        self.n = 0;
+        self.active = 0;
+        self.w_a = 1.0;
+        self.matcher.clear();
+        self.last_angle = [None, None];
+        self.fitted = [false; 2];
+        self.was_still = [false; 2];
+        self.pair = None;
+        for k in 0..2 {
+            self.imu[k].trim(t0_ns);
+            self.tt[k].trim(t0_ns);
+        }
+    }
+
     /// Both systems' body-frame increments of the last step, where both had data
     /// (`SpliceConfig::pairs`; kept out of the step, which the hot path copies).
     pub fn pair(&self) -> Option<[Inc; 2]> {
@@ -467,7 +488,7 @@ impl Splicer {
             if self.imu.iter().all(|s| s.ended) && last.is_none_or(|l| l < g) {
                 return Ok(Poll::Done);
             }
-            let next = [self.imu[0].next_data(a), self.imu[1].next_data(a)].into_iter().flatten().min();
+            let next = [self.imu[0].next_data(g), self.imu[1].next_data(g)].into_iter().flatten().min();
             return Err(SpliceError::BothMissing { t_ns: g, next_ns: next });
         }
         let step = self.step(a, g, inc, still);
@@ -670,6 +691,16 @@ mod tests {
 
     /// Runs the splice over the world; returns the steps and the handovers.
     fn run(w: &World, cfg: SpliceConfig) -> Result<(Vec<SpliceStep>, Vec<Handover>), SpliceError> {
+        run_restarting(w, cfg, &mut None)
+    }
+
+    /// `run`, restarting the splice where data resumes after both systems' data ended (the
+    /// restart instants into `restarts`) instead of failing, when `restarts` is Some.
+    fn run_restarting(
+        w: &World,
+        cfg: SpliceConfig,
+        restarts: &mut Option<Vec<i64>>,
+    ) -> Result<(Vec<SpliceStep>, Vec<Handover>), SpliceError> {
         let mut sp = Splicer::new(cfg);
         let mut rng = Rng::new(3);
         let mut next_imu = [1i64, 1];
@@ -677,7 +708,15 @@ mod tests {
         let end = (w.end_s * 1e9) as i64;
         let mut out = Vec::new();
         loop {
-            match sp.poll()? {
+            let poll = match (sp.poll(), restarts.as_mut()) {
+                (Err(SpliceError::BothMissing { next_ns: Some(t), .. }), Some(r)) => {
+                    r.push(t);
+                    sp.restart_at(t);
+                    continue;
+                }
+                (p, _) => p?,
+            };
+            match poll {
                 Poll::Step(s) => out.push(s),
                 Poll::Done => break,
                 Poll::Need(Source::Imu(k)) => {
@@ -876,6 +915,27 @@ mod tests {
             }
             other => panic!("{:?}", other.map(|x| x.0.len())),
         }
+    }
+
+    #[test]
+    fn a_new_segment_starts_where_data_resumes_and_carries_nothing_across() {
+        let mut w = world(0.0);
+        w.drop = [vec![(100.0, 2.0)], vec![(101.0, 2.0)]];
+        let mut restarts = Some(Vec::new());
+        let (steps, _) = run_restarting(&w, cfg_b(&w), &mut restarts).unwrap();
+        let r = restarts.unwrap();
+        assert_eq!(r.len(), 1, "{r:?}");
+        // A resumes at 102 s (its first sample after the gap ends 102.005 s).
+        assert!((r[0] - 102_000_000_000).abs() <= 5_000_000, "{r:?}");
+        let after: Vec<_> = steps.iter().filter(|s| s.t_ns > r[0]).collect();
+        assert_eq!(after[0].t_ns, r[0] + DT, "the new grid starts at the restart");
+        assert!(steps.iter().all(|s| s.t_ns <= 101_010_000_000 || s.t_ns > r[0]), "nothing inside the gap");
+        // The ship's yaw over the new segment (exact encoders): to the truth's change.
+        let truth = |t: f64| -2e-3 / 0.3 * ((0.3 * t).cos() - 1.0);
+        let yaw: f64 = after.iter().map(|s| s.dth[2]).sum();
+        let t_end = after.last().unwrap().t_ns as f64 * 1e-9;
+        let e = (yaw - (truth(t_end) - truth(r[0] as f64 * 1e-9))) / AS;
+        assert!(e.abs() < 0.5, "{e}″ over {} steps", after.len());
     }
 
     #[test]

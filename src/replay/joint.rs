@@ -11,13 +11,15 @@ use serde::Serialize;
 
 use super::pass::{Cursor, EncoderBatch, ImuBatch, ModeInputs, Pass, TABLES};
 use super::{
-    base_mount, dataset_inputs, dataset_meta, lever_arm, nav_units, resolve_initial, NavRow, NavSink, OutputClock,
-    ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_A_MISSING, NAV_FLAG_B_MISSING, NAV_FLAG_FALLBACK,
+    base_mount, dataset_inputs, dataset_meta, lever_arm, nav_units, resolve_initial, InitialSource, NavRow, NavSink,
+    OutputClock, ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_A_MISSING, NAV_FLAG_B_MISSING,
+    NAV_FLAG_FALLBACK, NAV_FLAG_NEW_SEGMENT,
 };
 use crate::dataset::{TableOutput, TableWriter};
 use crate::fusion::splice::{Poll, Source, SpliceError};
 use crate::fusion::{
-    BodyStep, ClockModel, EstimateUse, JointConfig, LeverArm, LeverArmMode, SpliceConfig, SpliceStep, Splicer,
+    BodyStep, BothMissing, ClockModel, EstimateUse, JointConfig, LeverArm, LeverArmMode, SpliceConfig, SpliceStep,
+    Splicer,
 };
 use crate::nav::attitude::q_of_euler;
 use crate::nav::mech::{Mechanizer, Pva};
@@ -59,10 +61,28 @@ struct Feed {
     enc: [Cursor<EncoderBatch>; 2],
     splicer: Splicer,
     dataset: std::path::PathBuf,
+    /// Neither system having data is a [`Item::Gap`] (`BothMissing::NewSegment`), else an error.
+    new_segments: bool,
+}
+
+/// What the feed hands out.
+enum Item {
+    Step(SpliceStep),
+    /// Neither system had data for the interval ending at `t_ns`; data resumes at `next_ns`.
+    /// The splice waits for `Splicer::restart_at`.
+    Gap {
+        t_ns: i64,
+        next_ns: i64,
+    },
 }
 
 impl Feed {
-    fn new(dataset: &Path, inputs: &mut ModeInputs, splice: SpliceConfig) -> Result<Self, ReplayError> {
+    fn new(
+        dataset: &Path,
+        inputs: &mut ModeInputs,
+        splice: SpliceConfig,
+        new_segments: bool,
+    ) -> Result<Self, ReplayError> {
         let path = |k: usize| dataset.join(TABLES[k]);
         let missing = || ReplayError::Config("joint replay: tables not subscribed".into());
         let [ia, ib] = [inputs.imu[0].take(), inputs.imu[1].take()];
@@ -72,14 +92,21 @@ impl Feed {
             enc: [Cursor::new(ea.ok_or_else(missing)?, &path(2)), Cursor::new(eb.ok_or_else(missing)?, &path(3))],
             splicer: Splicer::new(splice),
             dataset: dataset.to_path_buf(),
+            new_segments,
         })
     }
 
-    fn next(&mut self) -> Result<Option<SpliceStep>, ReplayError> {
+    fn next(&mut self) -> Result<Option<Item>, ReplayError> {
         loop {
-            let poll = self.splicer.poll().map_err(|e| self.error(e))?;
+            let poll = match self.splicer.poll() {
+                Ok(p) => p,
+                Err(SpliceError::BothMissing { t_ns, next_ns: Some(next_ns) }) if self.new_segments => {
+                    return Ok(Some(Item::Gap { t_ns, next_ns }))
+                }
+                Err(e) => return Err(self.error(e)),
+            };
             match poll {
-                Poll::Step(s) => return Ok(Some(s)),
+                Poll::Step(s) => return Ok(Some(Item::Step(s))),
                 Poll::Done => return Ok(None),
                 Poll::Need(Source::Imu(k)) => match pop_imu(&mut self.imu[k])? {
                     Some((t, (g, a), f)) if f & flags::DUPLICATE == 0 => {
@@ -182,28 +209,87 @@ fn splice_config(
 const STEP_BATCH: usize = 4096;
 const STEP_BATCHES_IN_FLIGHT: usize = 4;
 
+/// A released step's tag that is no step: a new segment starts at its `t_ns`, its initial
+/// state waiting in `StepOut::segments` (outside the nav flag bits).
+const SEGMENT_START: u32 = 1 << 31;
+
+/// The mechanization thread's state between batches.
+struct StepOut {
+    /// Flags of the steps since the last row.
+    since: u32,
+    /// Steps integrated in the segments before the current one.
+    steps_before: u64,
+    segments: std::sync::mpsc::Receiver<Pva>,
+    mech: crate::nav::mech::MechConfig,
+}
+
 /// Mechanizes the released steps; at output epochs writes a row naming the system of the last
-/// step and the flags of every step since the previous row.
+/// step and the flags of every step since the previous row. A segment start re-initialises the
+/// mechanization (its row, or the next one, flagged).
 fn step_out(
     m: &mut Mechanizer,
     ready: &mut Vec<BodyStep<u32>>,
     sink: &mut NavSink,
     at_epoch: &mut impl FnMut(i64) -> bool,
-    since: &mut u32,
+    o: &mut StepOut,
 ) -> Result<(), ReplayError> {
     const NAMES: [&str; 3] = ["a", "b", "a+b"];
     for s in ready.drain(..) {
+        if s.tag == SEGMENT_START {
+            let pva =
+                o.segments.recv().map_err(|_| ReplayError::Config("internal: a segment without its state".into()))?;
+            o.steps_before += m.steps;
+            *m = Mechanizer::new(o.mech, pva);
+            o.since |= NAV_FLAG_NEW_SEGMENT;
+            if at_epoch(s.t_ns) {
+                let mut row = NavRow::of(&m.pva);
+                row.flags = std::mem::take(&mut o.since);
+                sink.push(row)?;
+            }
+            continue;
+        }
         m.step(s.t_ns, s.dth, s.dv)?;
-        *since |= s.tag;
+        o.since |= s.tag;
         if at_epoch(s.t_ns) {
             let mut row = NavRow::of(&m.pva);
             row.system = NAMES[s.sys.min(2)];
-            row.flags = *since;
+            row.flags = std::mem::take(&mut o.since);
             sink.push(row)?;
-            *since = 0;
         }
     }
     Ok(())
+}
+
+/// The initial state of the navigation from `q` at `t_ns`.
+fn pva_of(q: &super::InitialState, t_ns: i64) -> Pva {
+    Pva {
+        t_ns,
+        lat: q.lat_deg.to_radians(),
+        lon: q.lon_deg.to_radians(),
+        h: q.height_m,
+        v_n: Vector3::from(q.v_enu_mps),
+        q_nb: q_of_euler(q.roll_deg.to_radians(), q.pitch_deg.to_radians(), q.heading_deg.to_radians()),
+    }
+}
+
+/// A new segment's initial state: the first fix of the initial-state table at or after the
+/// instant data resumes (`gap_ns`: the end of the interval neither system covered).
+fn segment_start(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    gap_ns: i64,
+    next_ns: i64,
+) -> Result<super::InitialState, ReplayError> {
+    let at = super::InitialState { t_ns: Some(next_ns), ..cfg.initial.clone() };
+    resolve_initial(dataset, &at).map_err(|e| match e {
+        ReplayError::Input { path, what } => ReplayError::Input {
+            path,
+            what: format!(
+                "new segment after neither system had data at t_ns {gap_ns} (data resumes at {next_ns}): {what}"
+            ),
+        },
+        other => other,
+    })
 }
 
 /// Lever arms of A and B as configured.
@@ -415,10 +501,22 @@ pub fn estimate_alignment(
     let mut inputs = subscribe(&mut pass);
     pass.start()?;
     let splice = splice_config(joint, &meta, t0, mounts, clock, true)?;
-    let mut feed = Feed::new(dataset, &mut inputs, splice)?;
+    let mut feed = Feed::new(dataset, &mut inputs, splice, joint.both_missing == BothMissing::NewSegment)?;
     let mut ls = AlignmentLs::default();
     let (mut ra, mut rb) = (Vec::new(), Vec::new());
-    while let Some(s) = feed.next()? {
+    while let Some(item) = feed.next()? {
+        let s = match item {
+            Item::Step(s) => s,
+            Item::Gap { next_ns, .. } => {
+                // Nothing is paired across the gap: the rate windows end at it.
+                la[0].flush(&mut ra);
+                la[1].flush(&mut rb);
+                ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
+                la = [LeverArm::new(&[arms[0]], half), LeverArm::new(&[arms[1]], half)];
+                feed.splicer.restart_at(next_ns);
+                continue;
+            }
+        };
         let Some(pair) = feed.splicer.pair() else { continue };
         let both = s.still[0] && s.still[1];
         for (k, (th, dv)) in pair.into_iter().enumerate() {
@@ -545,19 +643,16 @@ pub(super) fn run_with(
     let mut lever = LeverArm::new(&[arms[0], arms[1], mean_arm], half);
     let mech = cfg.mech();
     let splice = splice_config(joint, &meta, t0, mounts, clock, false)?;
-    let mut feed = Feed::new(dataset, &mut inputs, splice)?;
+    let new_segments = joint.both_missing == BothMissing::NewSegment;
+    if new_segments && !matches!(cfg.initial.source, InitialSource::Reference | InitialSource::Truth) {
+        return Err(ReplayError::Config(
+            "joint.both_missing = \"new-segment\" initialises each segment from a fix: it needs replay.initial.source = \"reference\" or \"truth\"".into(),
+        ));
+    }
+    let mut feed = Feed::new(dataset, &mut inputs, splice, new_segments)?;
     let mut epochs = OutputClock::new(&cfg.output);
     let mut sink = NavSink::create(out, time_scale, "a")?;
-    let q0 = q_of_euler(init.roll_deg.to_radians(), init.pitch_deg.to_radians(), init.heading_deg.to_radians());
-    let pva = Pva {
-        t_ns: t0,
-        lat: init.lat_deg.to_radians(),
-        lon: init.lon_deg.to_radians(),
-        h: init.height_m,
-        v_n: Vector3::from(init.v_enu_mps),
-        q_nb: q0,
-    };
-    let mut m = Mechanizer::new(mech, pva);
+    let mut m = Mechanizer::new(mech, pva_of(&init, t0));
     if epochs.due(t0) {
         sink.push(NavRow::of(&m.pva))?;
     }
@@ -567,19 +662,46 @@ pub(super) fn run_with(
     // arms) is the other half of the work, so the two halves overlap.
     // Room for a batch plus what the lever-arm window releases at once.
     let (tx, rx) = crate::batches::batch_channel::<BodyStep<u32>>(STEP_BATCHES_IN_FLIGHT, 2 * STEP_BATCH);
+    // Each new segment's initial state, in the order of their SEGMENT_START markers.
+    let (seg_tx, seg_rx) = std::sync::mpsc::channel::<Pva>();
+    let mut segments: Vec<(i64, i64)> = Vec::new();
     let (fused, mechanized) = std::thread::scope(|sc| {
         let mechanizer = std::thread::Builder::new().name("mechanize".into()).spawn_scoped(sc, move || {
-            let mut since_output = 0u32;
+            let mut out = StepOut { since: 0, steps_before: 0, segments: seg_rx, mech };
             let mut at_epoch = |t: i64| epochs.due(t);
             while let Some(mut batch) = rx.recv() {
-                step_out(&mut m, &mut batch, &mut sink, &mut at_epoch, &mut since_output)?;
+                step_out(&mut m, &mut batch, &mut sink, &mut at_epoch, &mut out)?;
                 rx.recycle(batch);
             }
+            m.steps += out.steps_before;
             Ok::<_, ReplayError>((m, sink))
         });
         let fused = (|| -> Result<(), ReplayError> {
             let mut ready = tx.empty();
-            while let Some(s) = feed.next()? {
+            while let Some(item) = feed.next()? {
+                let s = match item {
+                    Item::Step(s) => s,
+                    Item::Gap { t_ns, next_ns } => {
+                        // A new segment: the lever-arm windows end at the gap, the navigation
+                        // starts again from the first fix after it.
+                        let fix = segment_start(dataset, cfg, t_ns, next_ns)?;
+                        let t = fix.t_ns.unwrap_or(next_ns);
+                        lever.flush(&mut ready);
+                        let _ = seg_tx.send(pva_of(&fix, t));
+                        ready.push(BodyStep {
+                            t_ns: t,
+                            dt_s: 0.0,
+                            dth: [0.0; 3],
+                            dv: [0.0; 3],
+                            sys: 0,
+                            tag: SEGMENT_START,
+                        });
+                        lever = LeverArm::new(&[arms[0], arms[1], mean_arm], half);
+                        feed.splicer.restart_at(t);
+                        segments.push((t_ns, t));
+                        continue;
+                    }
+                };
                 counts.add(&s);
                 lever.push(
                     BodyStep { t_ns: s.t_ns, dt_s: s.dt_s, dth: s.dth, dv: s.dv, sys: s.sys, tag: s.flags },
@@ -644,6 +766,7 @@ pub(super) fn run_with(
         "fallback_epochs": counts.fallbacks,
         "epochs_a_missing": counts.missing[0],
         "epochs_b_missing": counts.missing[1],
+        "segments": segments.iter().map(|&(gap, start)| serde_json::json!({"gap_at_ns": gap, "start_ns": start})).collect::<Vec<_>>(),
     });
     let prov_text = serde_json::to_string(&prov).unwrap_or_default();
     let output = sink.finish(prov_text.clone())?;

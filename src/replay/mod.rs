@@ -251,6 +251,9 @@ pub struct NavRow {
 /// Nav row flags (the `nav_flags` column).
 /// Samples were missing before this row and bridged by holding the last rates (single mode).
 pub const NAV_FLAG_BRIDGED: u32 = 32;
+/// The first row of a new segment (joint, `both_missing = "new-segment"`): re-initialised from
+/// a fix after neither system had data; nothing is carried across.
+pub const NAV_FLAG_NEW_SEGMENT: u32 = 64;
 
 pub use crate::fusion::splice::{
     FLAG_AVERAGED as NAV_FLAG_AVERAGED, FLAG_A_MISSING as NAV_FLAG_A_MISSING, FLAG_B_MISSING as NAV_FLAG_B_MISSING,

@@ -270,7 +270,7 @@ pub const NAV_COLUMNS: &[Column] = &[
         false,
         "",
         "",
-        "bit 0: neither system stationary (the usable one still for longer was used); bit 1: both averaged; bit 2: B had no data for the interval; bit 3: A had no data for the interval; bit 4: a change of source matched (fusion::splice)",
+        "bit 0: neither system stationary (the usable one still for longer was used); bit 1: both averaged; bit 2: B had no data for the interval; bit 3: A had no data for the interval; bit 4: a change of source matched (fusion::splice); bit 5: samples missing before this row were bridged by holding the last rates (single mode); bit 6: the first row of a new segment, re-initialised from a fix after neither system had data (joint)",
     ),
 ];
 

@@ -440,3 +440,52 @@ fn b_clock_offset_and_drift_are_recovered_over_ten_hours_of_sailing() {
         assert!((model - truth).abs() < 50_000.0, "hour {h}: {model} vs {truth} ns");
     }
 }
+
+#[test]
+fn both_systems_missing_stops_or_starts_a_new_segment_from_the_next_fix() {
+    let mut s = scenario(200.0);
+    s.systems.get_mut("a").unwrap().dropouts = vec![[100.0, 5.0]];
+    s.systems.get_mut("b").unwrap().dropouts = vec![[102.0, 5.0]];
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("s.mcap");
+    drop(simulate(&s, std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap());
+    let ds = d.path().join("ds");
+    rinspipe::ingest::run(&[p], &ds, &IngestOptions::default(), &mut |_, _, _| {}).unwrap();
+    let tr = read_table(&ds.join("truth.parquet"));
+    let (tt, tl, tlo, th) =
+        (col_i64(&tr, "t_ns"), col_f64(&tr, "lat_deg"), col_f64(&tr, "lon_deg"), col_f64(&tr, "heading_deg"));
+    let at = |s: i64| tt[0] + s * 1_000_000_000;
+    // Default: an error naming both tables and the time (B's last sample before its dropout
+    // ends 3.3 ms before 102 s: the interval ending at 102 s is the first neither covers).
+    let e = replay::run_joint(&ds, &cfg(), &JointConfig::default(), &ds.join("nav_stop.parquet")).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("imu_a.parquet + imu_b.parquet") && msg.contains(&format!("t_ns {} ", at(102))), "{msg}");
+    // A new segment needs a fix to start from.
+    let seg = JointConfig { both_missing: rinspipe::fusion::BothMissing::NewSegment, ..Default::default() };
+    let explicit = ReplayConfig { initial: InitialState { t_ns: Some(0), ..Default::default() }, ..cfg() };
+    let e = replay::run_joint(&ds, &explicit, &seg, &ds.join("nav_x.parquet")).unwrap_err();
+    assert!(matches!(e, replay::ReplayError::Config(_)) && e.to_string().contains("new-segment"), "{e}");
+    // By config: a second segment from the first reference fix after A's data resumes (105 s).
+    let out = ds.join("nav_joint.parquet");
+    replay::run_joint(&ds, &cfg(), &seg, &out).unwrap();
+    let n = read_table(&out);
+    let (t, flags) = (col_i64(&n, "t_ns"), col_u32(&n, "nav_flags"));
+    let firsts: Vec<i64> =
+        t.iter().zip(&flags).filter(|(_, f)| *f & replay::NAV_FLAG_NEW_SEGMENT != 0).map(|x| *x.0).collect();
+    assert_eq!(firsts, vec![at(105)], "the fix where A's data resumes starts the segment");
+    assert!(t.iter().all(|&x| x <= at(102) || x >= at(105)), "no rows inside the gap");
+    assert!(t.len() > 190, "{} rows", t.len());
+    let prov = rinspipe::dataset::read_provenance(&out).unwrap().unwrap();
+    assert_eq!(prov["segments"].as_array().unwrap().len(), 1, "{}", prov["segments"]);
+    // Perfect sensors: both segments follow the truth (joined on time).
+    let (nl, nlo, nh) = (col_f64(&n, "lat_deg"), col_f64(&n, "lon_deg"), col_f64(&n, "heading_deg"));
+    let mut worst = (0.0f64, 0.0f64);
+    for i in 0..t.len() {
+        let j = tt.binary_search(&t[i]).unwrap();
+        let dn = (nl[i] - tl[j]).to_radians() * 6.35e6;
+        let de = (nlo[i] - tlo[j]).to_radians() * 6.38e6 * 0.866;
+        let dh = ((nh[i] - th[j] + 540.0).rem_euclid(360.0) - 180.0) * 3600.0;
+        worst = (worst.0.max(dn.hypot(de)), worst.1.max(dh.abs()));
+    }
+    assert!(worst.0 < 0.1 && worst.1 < 0.5, "{worst:?} (m, ″)");
+}
