@@ -248,20 +248,18 @@ pub fn hex(b: &[u8]) -> String {
 
 /// The tables ingest wrote into `dir`, as its `ingest.json` lists them (`outputs`): name, rows,
 /// bytes, sha256. `Ok(None)` where there is no ingest.json or it lists no outputs (a dataset
-/// assembled by hand); a file or an `outputs` entry that does not parse is an error naming it.
+/// assembled by hand); a file or an `outputs` entry that does not parse is an error (the
+/// message names the key; the file is `dir/ingest.json`).
 pub fn manifest_tables(dir: &Path) -> Result<Option<Vec<TableOutput>>, String> {
-    let p = dir.join("ingest.json");
-    let bytes = match std::fs::read(&p) {
+    let bytes = match std::fs::read(dir.join("ingest.json")) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(format!("{}: {e}", p.display())),
+        Err(e) => return Err(e.to_string()),
     };
-    let v: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", p.display()))?;
+    let v: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| e.to_string())?;
     match v.get("outputs") {
         None | Some(serde_json::Value::Null) => Ok(None),
-        Some(o) => {
-            serde_json::from_value(o.clone()).map(Some).map_err(|e| format!("{}: key `outputs`: {e}", p.display()))
-        }
+        Some(o) => serde_json::from_value(o.clone()).map(Some).map_err(|e| format!("key `outputs`: {e}")),
     }
 }
 

@@ -125,7 +125,9 @@ pub enum Poll {
 pub enum SpliceError {
     /// `next_ns`: where either system's data resumes after the interval (None: it does not in
     /// what has been read).
-    #[error("neither system has usable data for the interval ending at t_ns {t_ns} (data resumes at t_ns {next_ns:?})")]
+    #[error(
+        "neither system has usable data for the interval ending at t_ns {t_ns} (data resumes at t_ns {next_ns:?})"
+    )]
     BothMissing { t_ns: i64, next_ns: Option<i64> },
     #[error("system {sys}: IMU sample at t_ns {t_ns} is earlier than the one before ({prev_ns})")]
     Order { sys: char, t_ns: i64, prev_ns: i64 },
@@ -206,9 +208,10 @@ impl ImuStream {
         }
     }
 
-    /// The next instant with data after `t`.
+    /// The next instant with data from `t` on (`t` itself when a sample ends there: a stream
+    /// read only up to `t` may resume right after it).
     fn next_data(&self, t: i64) -> Option<i64> {
-        self.samples.iter().find(|s| s.1 > t).map(|s| s.0.max(t))
+        self.samples.iter().find(|s| s.1 >= t).map(|s| s.0.max(t))
     }
 }
 

@@ -109,9 +109,9 @@ impl Fit {
         if self.n < 3.0 {
             return None;
         }
+        let sxx = self.stt - self.st * self.st / self.n;
+        let beta = (self.sta - self.st * self.sa / self.n) / sxx;
         let (xm, ym) = (self.st / self.n, self.sa / self.n);
-        let sxx = self.stt - self.st * xm;
-        let beta = (self.sta - self.st * ym) / sxx;
         let x = (t - self.base_t) as f64 * 1e-9;
         (sxx > 0.0).then_some(self.base_a + ym + beta * (x - xm))
     }

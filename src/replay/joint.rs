@@ -240,7 +240,8 @@ fn step_out(
                 o.segments.recv().map_err(|_| ReplayError::Config("internal: a segment without its state".into()))?;
             o.steps_before += m.steps;
             *m = Mechanizer::new(o.mech, pva);
-            o.since |= NAV_FLAG_NEW_SEGMENT;
+            // Flags of the old segment's steps after its last row end with it.
+            o.since = NAV_FLAG_NEW_SEGMENT;
             if at_epoch(s.t_ns) {
                 let mut row = NavRow::of(&m.pva);
                 row.flags = std::mem::take(&mut o.since);
@@ -269,6 +270,17 @@ fn pva_of(q: &super::InitialState, t_ns: i64) -> Pva {
         h: q.height_m,
         v_n: Vector3::from(q.v_enu_mps),
         q_nb: q_of_euler(q.roll_deg.to_radians(), q.pitch_deg.to_radians(), q.heading_deg.to_radians()),
+    }
+}
+
+/// New segments start from a fix: `both_missing = "new-segment"` needs the initial state from
+/// the reference or truth table.
+fn check_segments(cfg: &ReplayConfig, joint: &JointConfig) -> Result<(), ReplayError> {
+    match (joint.both_missing, cfg.initial.source) {
+        (BothMissing::NewSegment, InitialSource::Reference | InitialSource::Truth) | (BothMissing::Stop, _) => Ok(()),
+        _ => Err(ReplayError::Config(
+            "joint.both_missing = \"new-segment\" initialises each segment from a fix: it needs replay.initial.source = \"reference\" or \"truth\"".into(),
+        )),
     }
 }
 
@@ -513,6 +525,7 @@ pub fn estimate_alignment(
                 la[1].flush(&mut rb);
                 ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
                 la = [LeverArm::new(&[arms[0]], half), LeverArm::new(&[arms[1]], half)];
+                ls.last.clear();
                 feed.splicer.restart_at(next_ns);
                 continue;
             }
@@ -595,6 +608,8 @@ pub(super) fn estimate_if_configured(
     cfg: &ReplayConfig,
     joint: &JointConfig,
 ) -> Result<Option<AlignmentEstimate>, ReplayError> {
+    // Checked before the estimate's pass over the log, not after it.
+    check_segments(cfg, joint)?;
     match joint.estimate {
         EstimateUse::None => Ok(None),
         EstimateUse::Report | EstimateUse::Apply => estimate_alignment(dataset, cfg, joint).map(Some),
@@ -644,11 +659,7 @@ pub(super) fn run_with(
     let mech = cfg.mech();
     let splice = splice_config(joint, &meta, t0, mounts, clock, false)?;
     let new_segments = joint.both_missing == BothMissing::NewSegment;
-    if new_segments && !matches!(cfg.initial.source, InitialSource::Reference | InitialSource::Truth) {
-        return Err(ReplayError::Config(
-            "joint.both_missing = \"new-segment\" initialises each segment from a fix: it needs replay.initial.source = \"reference\" or \"truth\"".into(),
-        ));
-    }
+    check_segments(cfg, joint)?;
     let mut feed = Feed::new(dataset, &mut inputs, splice, new_segments)?;
     let mut epochs = OutputClock::new(&cfg.output);
     let mut sink = NavSink::create(out, time_scale, "a")?;

@@ -254,31 +254,42 @@ pub struct InputDigest {
     pub check: DigestCheck,
 }
 
-/// Each input table's digest (by file name), or why one could not be established.
-pub type Hashes = Result<BTreeMap<String, InputDigest>, String>;
+/// Each input table's digest, or why it could not be established (by file name).
+pub type Hashes = BTreeMap<String, Result<InputDigest, String>>;
 
-/// The digest of the table at `p`: the manifest's after checking size and rows, or (with
-/// `verify`, or without a manifest entry) computed, and then equal to the manifest's.
+/// The manifest's entry for table `name`: `None` without a manifest, `Some(None)` where the
+/// manifest does not list it.
+fn entry<'m>(manifest: &'m Option<Vec<dataset::TableOutput>>, name: &str) -> Option<Option<&'m dataset::TableOutput>> {
+    manifest.as_ref().map(|m| m.iter().find(|t| Path::new(&t.path).file_name().is_some_and(|f| f == name)))
+}
+
+const CHANGED: &str = "the file changed after ingest (ingest it again)";
+
+/// The cheap check of a table against its manifest entry: size, then the row count in its
+/// footer (run before anything is decoded).
+fn check_size_rows(p: &Path, m: &dataset::TableOutput) -> Result<(), String> {
+    let bytes = std::fs::metadata(p).map_err(|e| e.to_string())?.len();
+    if bytes != m.bytes {
+        return Err(format!("{bytes} bytes where ingest.json records {}: {CHANGED}", m.bytes));
+    }
+    let rows = dataset::parquet_rows(p).map_err(|e| e.to_string())?;
+    if rows != m.rows {
+        return Err(format!("{rows} rows where ingest.json records {}: {CHANGED}", m.rows));
+    }
+    Ok(())
+}
+
+/// The digest of the table at `p` (its size and rows already checked against `manifest`): the
+/// manifest's, or (with `verify`, or without a manifest entry) computed, and then equal to the
+/// manifest's.
 fn digest(p: &Path, manifest: Option<&dataset::TableOutput>, verify: bool) -> Result<InputDigest, String> {
-    let at = |e: &dyn std::fmt::Display| format!("{}: {e}", p.display());
-    let changed = "the file changed after ingest (ingest it again)";
     match manifest {
-        Some(m) if !verify => {
-            let bytes = std::fs::metadata(p).map_err(|e| at(&e))?.len();
-            if bytes != m.bytes {
-                return Err(at(&format!("{bytes} bytes where ingest.json records {}: {changed}", m.bytes)));
-            }
-            let rows = dataset::parquet_rows(p).map_err(|e| e.to_string())?;
-            if rows != m.rows {
-                return Err(at(&format!("{rows} rows where ingest.json records {}: {changed}", m.rows)));
-            }
-            Ok(InputDigest { sha256: m.sha256.clone(), check: DigestCheck::Manifest })
-        }
+        Some(m) if !verify => Ok(InputDigest { sha256: m.sha256.clone(), check: DigestCheck::Manifest }),
         _ => {
-            let (_, sha256) = dataset::file_sha256(p).map_err(|e| at(&e))?;
+            let (_, sha256) = dataset::file_sha256(p).map_err(|e| e.to_string())?;
             match manifest {
                 Some(m) if m.sha256 != sha256 => {
-                    Err(at(&format!("sha256 {sha256} where ingest.json records {}: {changed}", m.sha256)))
+                    Err(format!("sha256 {sha256} where ingest.json records {}: {CHANGED}", m.sha256))
                 }
                 Some(_) => Ok(InputDigest { sha256, check: DigestCheck::Verified }),
                 None => Ok(InputDigest { sha256, check: DigestCheck::Computed }),
@@ -292,7 +303,7 @@ pub struct ModeInputs {
     pub imu: [Option<BatchRx<ImuBatch>>; 2],
     pub encoder: [Option<BatchRx<EncoderBatch>>; 2],
     hashes: Receiver<Hashes>,
-    got: std::cell::OnceCell<Hashes>,
+    got: std::cell::OnceCell<Option<Hashes>>,
 }
 
 impl ModeInputs {
@@ -300,11 +311,13 @@ impl ModeInputs {
     pub fn sha256(&self, table: &Path) -> Result<InputDigest, ReplayError> {
         let name = table.file_name().and_then(|s| s.to_str()).unwrap_or_default();
         let bad = |what: String| ReplayError::Input { path: table.display().to_string(), what };
-        let h = self
-            .got
-            .get_or_init(|| self.hashes.recv().unwrap_or_else(|_| Err("the hashing thread ended early".into())));
-        let h = h.as_ref().map_err(|e| bad(format!("checking the inputs: {e}")))?;
-        h.get(name).cloned().ok_or_else(|| bad("not hashed".into()))
+        let h = self.got.get_or_init(|| self.hashes.recv().ok());
+        match h.as_ref().and_then(|h| h.get(name)) {
+            Some(Ok(d)) => Ok(d.clone()),
+            Some(Err(e)) => Err(bad(format!("checking the input: {e}"))),
+            None if h.is_none() => Err(ReplayError::Config("internal: the hashing thread ended early".into())),
+            None => Err(bad("not hashed".into())),
+        }
     }
 }
 
@@ -364,6 +377,26 @@ impl Pass {
 
     /// Starts the decoders and the hashing thread.
     pub fn start(self) -> Result<(), ReplayError> {
+        let files: Vec<&str> = (0..4).filter(|&i| self.hash[i]).map(|i| TABLES[i]).collect();
+        let dir = self.dataset.clone();
+        let manifest = dataset::manifest_tables(&dir)
+            .map_err(|what| ReplayError::Input { path: dir.join("ingest.json").display().to_string(), what })?;
+        // The cheap checks before anything is read: a stale or changed table stops every mode.
+        for name in &files {
+            let p = dir.join(name);
+            let bad = |what: String| ReplayError::Input { path: p.display().to_string(), what };
+            match entry(&manifest, name) {
+                // A missing file: its decoder says so.
+                _ if !p.exists() => {}
+                Some(None) => {
+                    return Err(bad(
+                        "not among the tables ingest.json lists: not written by the ingest that made this dataset (a stale file?)".into(),
+                    ))
+                }
+                Some(Some(m)) => check_size_rows(&p, m).map_err(bad)?,
+                None => {}
+            }
+        }
         let meta = super::dataset_meta(&self.dataset).1;
         let [ia, ib] = self.imu;
         for (k, fan) in [ia, ib].into_iter().enumerate() {
@@ -379,20 +412,14 @@ impl Pass {
             let rows = encoder_batch_rows(&meta, ["a", "b"][k], self.imu_batch_rows);
             fan.start(p, move || EncoderReader::open(&q, rows), EncoderReader::next_batch)?;
         }
-        let files: Vec<&str> = (0..4).filter(|&i| self.hash[i]).map(|i| TABLES[i]).collect();
-        let (dir, verify, txs) = (self.dataset, self.verify, self.hashes);
+        let (verify, txs) = (self.verify, self.hashes);
         std::thread::Builder::new()
             .name("hash-inputs".into())
             .spawn(move || {
-                let h: Hashes = dataset::manifest_tables(&dir).and_then(|manifest| {
-                    let entry = |name: &str| {
-                        manifest.iter().flatten().find(|t| Path::new(&t.path).file_name().is_some_and(|f| f == name))
-                    };
-                    files
-                        .iter()
-                        .map(|&name| Ok((name.to_string(), digest(&dir.join(name), entry(name), verify)?)))
-                        .collect()
-                });
+                let h: Hashes = files
+                    .iter()
+                    .map(|&name| (name.to_string(), digest(&dir.join(name), entry(&manifest, name).flatten(), verify)))
+                    .collect();
                 for tx in txs {
                     let _ = tx.send(h.clone());
                 }

@@ -233,20 +233,38 @@ fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
         assert_eq!(prov["inputs"][0]["sha256"], sha.as_str(), "the manifest's sha256 is the file's");
         assert_eq!(prov["inputs"][0]["sha256_check"], check);
     }
-    // Another log's IMU table in its place (valid Parquet, other size and rows): refused at the
-    // size check, or at the full hash with verify_inputs; nothing under the final name.
+    // One byte of the footer's provenance changed (same size and rows, still valid Parquet):
+    // taken on the manifest's word by default (the documented limit), refused with verify_inputs.
+    let original = std::fs::read(&imu).unwrap();
+    let mut bytes = original.clone();
+    let at = bytes.windows(21).position(|w| w == b"\"producer\":\"rinspipe\"").unwrap();
+    bytes[at + 19] = b'X';
+    std::fs::write(&imu, &bytes).unwrap();
+    assert_eq!(run(false, "nav_flipped.parquet").unwrap()["inputs"][0]["sha256_check"], "manifest");
+    let msg = run(true, "nav_flipped2.parquet").unwrap_err().to_string();
+    assert!(msg.contains("imu_a.parquet") && msg.contains("sha256 ") && msg.contains("changed after ingest"), "{msg}");
+    // Another log's IMU table in its place (other size and rows): refused before anything is
+    // read, with or without verify_inputs; nothing under the final name.
     let other = ingest(fixtures::path("gaps.mcap"));
     std::fs::copy(other.path().join("imu_a.parquet"), &imu).unwrap();
-    for (verify, what) in [(false, "bytes where ingest.json records"), (true, "sha256 ")] {
+    for verify in [false, true] {
         let e = run(verify, "nav_changed.parquet").unwrap_err();
         let msg = e.to_string();
         assert!(matches!(e, ReplayError::Input { .. }), "{msg}");
-        assert!(msg.contains("imu_a.parquet") && msg.contains(what) && msg.contains("changed after ingest"), "{msg}");
+        assert!(msg.contains("imu_a.parquet") && msg.contains("bytes where ingest.json records"), "{msg}");
         assert!(!d.path().join("nav_changed.parquet").exists());
     }
-    // A manifest entry that does not parse names the key; no manifest at all: hashed.
+    // A table the manifest does not list (left by an earlier ingest into the same directory).
+    std::fs::write(&imu, &original).unwrap();
     let manifest = d.path().join("ingest.json");
     let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    let listed = v["outputs"].clone();
+    v["outputs"].as_array_mut().unwrap().retain(|t| t["table"] != "imu_a");
+    std::fs::write(&manifest, v.to_string()).unwrap();
+    let msg = run(false, "nav_stale.parquet").unwrap_err().to_string();
+    assert!(msg.contains("imu_a.parquet") && msg.contains("not among the tables ingest.json lists"), "{msg}");
+    v["outputs"] = listed;
+    // A manifest entry that does not parse names the key; no manifest at all: hashed.
     v["outputs"][0]["rows"] = serde_json::json!("many");
     std::fs::write(&manifest, v.to_string()).unwrap();
     let msg = run(false, "nav_bad_manifest.parquet").unwrap_err().to_string();
