@@ -17,10 +17,12 @@ pub fn thread_cpu_s() -> f64 {
 mod tests {
     #[test]
     fn a_busy_thread_uses_cpu_time_and_an_idle_one_hardly_any() {
+        // Spin until 30 ms of this thread's CPU time have passed (a loaded machine gives it less
+        // than its wall time): a clock that does not count a busy thread never gets there.
         let t0 = super::thread_cpu_s();
         let mut x = 0u64;
         let start = std::time::Instant::now();
-        while start.elapsed().as_millis() < 50 {
+        while super::thread_cpu_s() - t0 < 0.03 && start.elapsed().as_secs() < 20 {
             x = std::hint::black_box(x.wrapping_add(1));
         }
         let busy = super::thread_cpu_s() - t0;
