@@ -527,8 +527,11 @@ fn run_single(
     let sink = NavSink::create(out, time_scale, sys)?;
     let (m, sink, stats) = integrate(&input, init, cfg, &rx, sink, track.as_mut())?;
     drop(rx);
-    let sha = inputs.sha256(&input)?;
-    finish(&input, cfg, sys, time_scale, &meta, m, sink, stats, sha, ship_attitude)
+    let mut read = vec![(input.clone(), inputs.sha256(&input)?)];
+    if ship_attitude {
+        read.push((tt_path.clone(), inputs.sha256(&tt_path)?));
+    }
+    finish(&input, &read, cfg, sys, time_scale, &meta, m, sink, stats, ship_attitude)
 }
 
 /// A sample's angular rate (rad/s), specific force (m/s²) and interval (s).
@@ -790,6 +793,7 @@ fn integrate(
 #[allow(clippy::too_many_arguments)]
 fn finish(
     input: &Path,
+    read: &[(PathBuf, pass::InputDigest)],
     cfg: &ReplayConfig,
     sys: &str,
     time_scale: TimeScale,
@@ -797,7 +801,6 @@ fn finish(
     m: Mechanizer,
     sink: NavSink,
     st: PassStats,
-    digest: pass::InputDigest,
     ship_attitude: bool,
 ) -> Result<ReplayReport, ReplayError> {
     let prov = serde_json::json!({
@@ -817,7 +820,7 @@ fn finish(
             },
         },
         "units": nav_units(),
-        "inputs": [{"path": input.display().to_string(), "sha256": digest.sha256, "sha256_check": digest.check}],
+        "inputs": read.iter().map(|(p, d)| serde_json::json!({"path": p.display().to_string(), "sha256": d.sha256, "sha256_check": d.check})).collect::<Vec<_>>(),
         "dataset_inputs": dataset_inputs(meta),
         "config": serde_json::to_value(cfg).unwrap_or_default(),
         "samples_integrated": m.steps,

@@ -323,7 +323,8 @@ fn modes_sharing_one_pass_equal_each_mode_alone() {
         // Every input named with its sha256, the same as ingest recorded.
         let prov = rinspipe::dataset::read_provenance(path).unwrap().unwrap();
         let inputs = prov["inputs"].as_array().unwrap();
-        assert_eq!(inputs.len(), if m == "joint" { 4 } else { 1 }, "{m}");
+        // A single mode reads its IMU and turntable tables.
+        assert_eq!(inputs.len(), if m == "joint" { 4 } else { 2 }, "{m}");
         for i in inputs {
             let file = Path::new(i["path"].as_str().unwrap()).file_name().unwrap().to_str().unwrap().to_string();
             let recorded = r.outputs.iter().find(|o| o.path.ends_with(&file)).unwrap();

@@ -232,6 +232,9 @@ fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
         let prov = run(verify, &format!("nav_{check}.parquet")).unwrap();
         assert_eq!(prov["inputs"][0]["sha256"], sha.as_str(), "the manifest's sha256 is the file's");
         assert_eq!(prov["inputs"][0]["sha256_check"], check);
+        // The turntable table the ship attitude was composed with is an input too.
+        assert!(prov["inputs"][1]["path"].as_str().unwrap().ends_with("turntable_a.parquet"), "{}", prov["inputs"]);
+        assert_eq!(prov["inputs"][1]["sha256_check"], check);
     }
     // One byte of the footer's provenance changed (same size and rows, still valid Parquet):
     // taken on the manifest's word by default (the documented limit), refused with verify_inputs.
