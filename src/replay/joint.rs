@@ -235,25 +235,25 @@ fn step_out(
 ) -> Result<(), ReplayError> {
     const NAMES: [&str; 3] = ["a", "b", "a+b"];
     for s in ready.drain(..) {
-        if s.tag == SEGMENT_START {
+        // The system named in the row: none at a segment's first instant.
+        let system = if s.tag == SEGMENT_START {
             let pva =
                 o.segments.recv().map_err(|_| ReplayError::Config("internal: a segment without its state".into()))?;
             o.steps_before += m.steps;
             *m = Mechanizer::new(o.mech, pva);
             // Flags of the old segment's steps after its last row end with it.
             o.since = NAV_FLAG_NEW_SEGMENT;
-            if at_epoch(s.t_ns) {
-                let mut row = NavRow::of(&m.pva);
-                row.flags = std::mem::take(&mut o.since);
-                sink.push(row)?;
-            }
-            continue;
-        }
-        m.step(s.t_ns, s.dth, s.dv)?;
-        o.since |= s.tag;
+            None
+        } else {
+            m.step(s.t_ns, s.dth, s.dv)?;
+            o.since |= s.tag;
+            Some(NAMES[s.sys.min(2)])
+        };
         if at_epoch(s.t_ns) {
             let mut row = NavRow::of(&m.pva);
-            row.system = NAMES[s.sys.min(2)];
+            if let Some(name) = system {
+                row.system = name;
+            }
             row.flags = std::mem::take(&mut o.since);
             sink.push(row)?;
         }
@@ -496,6 +496,18 @@ pub const MIN_CLOCK_MOTION_RADPS2: f64 = 0.015;
 /// between the systems) and a −107 µs "estimate" with σ 1.3 µs was applied.
 pub const MIN_CLOCK_MOTION_CORRELATION: f64 = 0.9;
 
+/// Releases what the two lever-arm compensators still hold and adds the pairs to the fit.
+fn flush_pairs(
+    la: &mut [LeverArm<bool>; 2],
+    ra: &mut Vec<BodyStep<bool>>,
+    rb: &mut Vec<BodyStep<bool>>,
+    ls: &mut AlignmentLs,
+) {
+    la[0].flush(ra);
+    la[1].flush(rb);
+    ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
+}
+
 /// Estimates B's mounting and clock offset relative to A (one pass over both systems).
 pub fn estimate_alignment(
     dataset: &Path,
@@ -521,9 +533,7 @@ pub fn estimate_alignment(
             Item::Step(s) => s,
             Item::Gap { next_ns, .. } => {
                 // Nothing is paired across the gap: the rate windows end at it.
-                la[0].flush(&mut ra);
-                la[1].flush(&mut rb);
-                ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
+                flush_pairs(&mut la, &mut ra, &mut rb, &mut ls);
                 la = [LeverArm::new(&[arms[0]], half), LeverArm::new(&[arms[1]], half)];
                 ls.last.clear();
                 feed.splicer.restart_at(next_ns);
@@ -538,9 +548,7 @@ pub fn estimate_alignment(
         }
         ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
     }
-    la[0].flush(&mut ra);
-    la[1].flush(&mut rb);
-    ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
+    flush_pairs(&mut la, &mut ra, &mut rb, &mut ls);
     let (used, secs) = (ls.used, ls.secs);
     let (phi, sigma, clk) = ls.solve(joint.mounting_prior_arcsec * ARCSEC).filter(|_| used > 10).ok_or_else(|| {
         ReplayError::Config(format!(

@@ -537,13 +537,14 @@ fn run_single(
 /// A sample's angular rate (rad/s), specific force (m/s²) and interval (s).
 type Rates = ([f64; 3], [f64; 3], f64);
 
-/// Bridges a gap before the sample at `t`: steps of the last interval's length (the sample at
-/// `t` covers its own interval) with the ship's last rate and specific force held (its z rate
-/// over the last second, `ship_z`: one encoder interval's slope carries the encoder's noise,
-/// 0.16 °/s for 2″ at 200 Hz); where the turntable is known, the table's own turn during the gap
-/// comes from its encoder (the IMU turns with it: holding the IMU's rate through a move would
-/// integrate degrees of error).
-/// Output rows at the epochs inside the gap are flagged.
+/// The table angle at `t` from the encoder track, `otherwise` without one.
+fn table_angle(track: &mut Option<&mut TurntableTrack>, t: i64, otherwise: f64) -> Result<f64, ReplayError> {
+    match track.as_deref_mut() {
+        Some(tr) => tr.angle_at(t),
+        None => Ok(otherwise),
+    }
+}
+
 /// The ship's z rate (the IMU's minus the table's) over the last second or so before `t_last`,
 /// rad/s; None without a mark that old.
 fn ship_z_rate(
@@ -553,13 +554,16 @@ fn ship_z_rate(
     track: &mut Option<&mut TurntableTrack>,
 ) -> Result<Option<f64>, ReplayError> {
     let Some(&(t0, z0, th0)) = marks.iter().find(|m| t_last - m.0 >= 750_000_000) else { return Ok(None) };
-    let th = match track.as_deref_mut() {
-        Some(tr) => tr.angle_at(t_last)?,
-        None => th0,
-    };
+    let th = table_angle(track, t_last, th0)?;
     Ok(Some(((sum_z - z0) - (th - th0)) / ((t_last - t0) as f64 * 1e-9)))
 }
 
+/// Bridges a gap before the sample at `t`: steps of the last interval's length (the sample at
+/// `t` covers its own interval) with the ship's last rate and specific force held (its z rate
+/// over the last second, `ship_z`: one encoder interval's slope carries the encoder's noise,
+/// 0.16 °/s for 2″ at 200 Hz); where the turntable is known, the table's own turn during the gap
+/// comes from its encoder (the IMU turns with it: holding the IMU's rate through a move would
+/// integrate degrees of error). Output rows at the epochs inside the gap are flagged.
 #[allow(clippy::too_many_arguments)]
 fn bridge(
     m: &mut Mechanizer,
@@ -592,10 +596,7 @@ fn bridge(
     while m.pva.t_ns < end {
         let next = (m.pva.t_ns + dt_ns).min(end);
         let h = (next - m.pva.t_ns) as f64 * 1e-9;
-        let th1 = match track.as_deref_mut() {
-            Some(tr) => tr.angle_at(next)?,
-            None => th0,
-        };
+        let th1 = table_angle(track, next, th0)?;
         let mid = 0.5 * (th0 + th1);
         let (g, a) = (rz(-mid, wb), rz(-mid, fb));
         m.step(next, [g[0] * h, g[1] * h, g[2] * h + th1 - th0], a.map(|x| x * h))?;
@@ -689,10 +690,7 @@ fn integrate(
                     }
                     sum_z += dth[2];
                     if z_marks.back().is_none_or(|b: &(i64, f64, f64)| t - b.0 >= 250_000_000) {
-                        let th = match track.as_deref_mut() {
-                            Some(tr) => tr.angle_at(t)?,
-                            None => 0.0,
-                        };
+                        let th = table_angle(&mut track, t, 0.0)?;
                         z_marks.push_back((t, sum_z, th));
                         while z_marks.len() > 6 {
                             z_marks.pop_front();
