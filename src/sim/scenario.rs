@@ -273,7 +273,7 @@ fn true_geometry(sp: &SystemSpec, seed: u64) -> (UnitQuaternion<f64>, Vector3<f6
 
 /// An encoder reading of the true table angle: zero offset, cyclic errors, white noise, then
 /// the quantizer.
-fn encoder_reading(sp: &SystemSpec, angle: f64, rng: &mut Rng) -> f64 {
+pub fn encoder_reading(sp: &SystemSpec, angle: f64, rng: &mut Rng) -> f64 {
     let mut e = sp.encoder_offset_arcsec;
     for &[n, amp, phase_deg] in &sp.encoder_cyclic {
         e += amp * (n * angle + phase_deg.to_radians()).sin();
