@@ -1,7 +1,7 @@
 //! The joint splice alone (`fusion::splice::Splicer`), on in-memory streams: prints figures
 //! (BENCHMARKS.md), asserts nothing about time.
 //!
-//! `cargo bench --bench splice [-- MINUTES]` (default 60): both systems' 200 Hz IMU samples
+//! `cargo bench --bench splice [-- MINUTES] [typical|realistic]` (default 60 min, both): both systems' 200 Hz IMU samples
 //! and encoder samples of a bundled scenario's schedules, generated beforehand so only the
 //! splice is timed, fed the way the replay's shell feeds it (`Poll::Need` → push). Two cases:
 //! the paper's scenario (exact 21-bit encoders at 50 Hz) and the realistic one (2″ noise, cyclic
@@ -64,7 +64,8 @@ fn streams(s: &Scenario, seconds: f64) -> Streams {
     Streams { imu, enc }
 }
 
-/// The splice as the joint replay configures it for this scenario (the clock model known).
+/// The splice as the joint replay configures it for this scenario (the clock model and the
+/// encoder noise known).
 fn config(s: &Scenario) -> SpliceConfig {
     let joint = JointConfig::default();
     let b = &s.systems["b"];
@@ -77,14 +78,16 @@ fn config(s: &Scenario) -> SpliceConfig {
         gap_factor: joint.gap_factor,
         mounts: [UnitQuaternion::identity(); 2],
         clock_b: rinspipe::fusion::splice::ClockModel { offset_ns: b.clock_offset_ns, drift_ppm: 0.0, ref_ns: 0 },
-        turntable: [joint.stationarity(None), joint.stationarity(None)],
+        // The encoder noise as ingest measures it during stops (the scenario's).
+        turntable: ["a", "b"]
+            .map(|k| joint.stationarity(Some(s.systems[k].encoder_noise_arcsec.to_radians() / 3600.0))),
         match_window_ns: (joint.match_window_s * 1e9).round() as i64,
         pairs: false,
     }
 }
 
 /// One pass of the splice over the streams: (steps, seconds, handovers, a fingerprint of every
-/// step's bits: a change that should not alter the output shows here).
+/// step's bits (±0 alike): a change that should not alter the output shows here).
 fn run(st: &Streams, cfg: &SpliceConfig) -> (u64, f64, usize, u64) {
     let mut sp = Splicer::new(cfg.clone());
     let (mut ii, mut ei) = ([0usize; 2], [0usize; 2]);
@@ -94,10 +97,11 @@ fn run(st: &Streams, cfg: &SpliceConfig) -> (u64, f64, usize, u64) {
     loop {
         match sp.poll().unwrap() {
             Poll::Step(s) => {
+                // FNV-1a over the bits (±0 alike), rotated so every bit mixes into all.
                 for x in s.dth.iter().chain(&s.dv) {
-                    print = (print ^ x.to_bits()).wrapping_mul(0x100_0000_01b3);
+                    print = (print ^ (x + 0.0).to_bits()).wrapping_mul(0x100_0000_01b3).rotate_left(29);
                 }
-                print = (print ^ (s.sys as u64) << 32 ^ s.flags as u64).wrapping_mul(0x100_0000_01b3);
+                print = (print ^ (s.sys as u64) << 32 ^ s.flags as u64).wrapping_mul(0x100_0000_01b3).rotate_left(29);
                 steps += 1;
             }
             Poll::Done => break,
@@ -125,10 +129,15 @@ fn main() {
         return;
     }
     let minutes: f64 = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(60.0);
+    // A word among the arguments picks the cases whose file contains it.
+    let only = std::env::args().skip(1).find(|a| a.parse::<f64>().is_err() && !a.starts_with('-'));
     for (file, what) in [
         ("paper-typical-static.toml", "exact 21-bit encoders at 50 Hz"),
         ("paper-realistic-static.toml", "21-bit, 2″ noise, cyclic errors, hunting, creep at 200 Hz"),
     ] {
+        if only.as_ref().is_some_and(|w| !file.contains(w.as_str())) {
+            continue;
+        }
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data").join(file);
         let s = rinspipe::pipeline::load(Some(&path), &[]).unwrap().scenario.unwrap();
         let st = streams(&s, minutes * 60.0);

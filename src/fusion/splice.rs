@@ -50,7 +50,21 @@ impl ClockModel {
     /// B's stamp on A's clock.
     pub fn to_common(&self, t_b: i64) -> i64 {
         let drift = (t_b.saturating_sub(self.ref_ns)) as f64 * self.drift_ppm * 1e-6;
-        t_b.saturating_sub(self.offset_ns).saturating_sub(drift.round() as i64)
+        t_b.saturating_sub(self.offset_ns).saturating_sub(round_i64(drift))
+    }
+}
+
+/// `x.round() as i64` without the libm call `f64::round` is on baseline x86-64 (no SSE4.1):
+/// B's every stamp goes through it. Halves round away from zero, as `f64::round`.
+#[inline]
+fn round_i64(x: f64) -> i64 {
+    // Below 2^52 the truncation and the fraction are exact; above it x is an integer.
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let i = x as i64;
+        let f = x - i as f64;
+        i + (f >= 0.5) as i64 - (f <= -0.5) as i64
+    } else {
+        x as i64
     }
 }
 
@@ -219,19 +233,44 @@ impl ImuStream {
 #[derive(Debug, Clone)]
 struct Frame {
     mount: Matrix3<f64>,
+    /// The mount is the identity (A's usually): its product is skipped.
+    unmounted: bool,
     axis: Vector3<f64>,
     base: f64,
     cs: (f64, f64),
     cs_mid: (f64, f64),
+    /// The last angle asked and its (cos, sin): a still table's angle repeats from interval
+    /// to interval.
+    last: (f64, (f64, f64)),
 }
 
 impl Frame {
     fn new(mount: &UnitQuaternion<f64>) -> Self {
         let m = *mount.to_rotation_matrix().matrix();
-        Self { mount: m, axis: m * Vector3::z(), base: f64::NAN, cs: (1.0, 0.0), cs_mid: (1.0, 0.0) }
+        Self {
+            mount: m,
+            unmounted: m == Matrix3::identity(),
+            axis: m * Vector3::z(),
+            base: f64::NAN,
+            cs: (1.0, 0.0),
+            cs_mid: (1.0, 0.0),
+            last: (f64::NAN, (1.0, 0.0)),
+        }
     }
 
+    /// (cos θ, sin θ): the last answer again for the same θ (the series below depends only
+    /// on θ and the base, which only a different θ moves).
+    #[inline]
     fn cos_sin(&mut self, theta: f64) -> (f64, f64) {
+        if theta == self.last.0 {
+            return self.last.1;
+        }
+        let cs = self.cos_sin_new(theta);
+        self.last = (theta, cs);
+        cs
+    }
+
+    fn cos_sin_new(&mut self, theta: f64) -> (f64, f64) {
         let d = theta - self.base;
         if d.abs() > 1e-3 || d.is_nan() {
             self.base = theta;
@@ -247,15 +286,24 @@ impl Frame {
     /// Body-frame increments of an IMU whose table is at θ_a and θ_b at the interval's ends.
     fn apply(&mut self, th_a: f64, th_b: f64, inc: &Inc) -> Inc {
         let g = self.angle(th_a, th_b, &inc.0);
-        let v = self.mount * self.rz(&inc.1);
+        let v = self.mounted(self.rz(&inc.1));
         (g, [v.x, v.y, v.z])
+    }
+
+    #[inline]
+    fn mounted(&self, x: Vector3<f64>) -> Vector3<f64> {
+        if self.unmounted {
+            x
+        } else {
+            self.mount * x
+        }
     }
 
     /// The angle increment alone (what the handover matcher needs of the other system).
     #[inline]
     fn angle(&mut self, th_a: f64, th_b: f64, dth: &[f64; 3]) -> [f64; 3] {
         self.cs_mid = self.cos_sin(0.5 * (th_a + th_b));
-        let g = self.mount * self.rz(dth) - (th_b - th_a) * self.axis;
+        let g = self.mounted(self.rz(dth)) - (th_b - th_a) * self.axis;
         [g.x, g.y, g.z]
     }
 
@@ -472,15 +520,16 @@ impl Splicer {
         let mut ends = [None; 2];
         for k in 0..2 {
             let raw = self.imu[k].between(a, g);
-            let reading = self.tt[k].angle_at(g);
-            let s = raw.is_some() && reading.is_some() && self.tt[k].stationary(g);
+            let s = raw.is_some() && self.tt[k].covers(g) && self.tt[k].stationary(g);
             self.fitted[k] = match (s, self.was_still[k]) {
                 (true, false) => self.tt[k].noise_dominated(),
                 (true, true) => self.fitted[k],
                 (false, _) => false,
             };
             self.was_still[k] = s;
-            ends[k] = if self.fitted[k] { self.tt[k].fitted_at(g).or(reading) } else { reading };
+            // The reading interpolated only where the fit does not stand in for it.
+            let fit = if self.fitted[k] { self.tt[k].fitted_at(g) } else { None };
+            ends[k] = fit.or_else(|| self.tt[k].angle_at(g));
             inc[k] = self.usable(k, a, raw, ends[k]);
             still[k] = s && inc[k].is_some();
         }
@@ -494,7 +543,7 @@ impl Splicer {
             let next = [self.imu[0].next_data(g), self.imu[1].next_data(g)].into_iter().flatten().min();
             return Err(SpliceError::BothMissing { t_ns: g, next_ns: next });
         }
-        let step = self.step(a, g, inc, still);
+        let step = self.step(a, g, &inc, still);
         self.last_angle = [0, 1].map(|k| ends[k].map(|x| (g, x)));
         self.n += 1;
         for k in 0..2 {
@@ -522,7 +571,7 @@ impl Splicer {
         self.fitted[k].then(|| self.tt[k].fitted_at(t)).flatten().or_else(|| self.tt[k].angle_at(t))
     }
 
-    fn step(&mut self, a: i64, g: i64, inc: [Option<(Inc, f64, f64)>; 2], still: [bool; 2]) -> SpliceStep {
+    fn step(&mut self, a: i64, g: i64, inc: &[Option<(Inc, f64, f64)>; 2], still: [bool; 2]) -> SpliceStep {
         let mut flags = 0;
         for (k, f) in [FLAG_A_MISSING, FLAG_B_MISSING].into_iter().enumerate() {
             if inc[k].is_none() {
@@ -641,6 +690,35 @@ impl Splicer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn round_i64_is_f64_round() {
+        let mut rng = crate::sim::errors::Rng::new(3);
+        let edge = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4503599627370495.5,
+            -4503599627370495.5,
+            4503599627370496.0,
+            9.3e18,
+            -9.3e18,
+            1e300,
+            f64::NAN,
+            f64::INFINITY,
+            -f64::INFINITY,
+        ];
+        let random = (0..100_000).map(|k| rng.gauss() * 10f64.powi(k % 17));
+        for x in edge.into_iter().chain(random) {
+            assert_eq!(round_i64(x), x.round() as i64, "{x:e}");
+        }
+    }
     use crate::sim::errors::Rng;
 
     const AS: f64 = std::f64::consts::PI / 648_000.0;

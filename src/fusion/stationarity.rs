@@ -60,6 +60,10 @@ struct Fit {
     sa: f64,
     sta: f64,
     saa: f64,
+    /// The line (base_a + ȳ, slope, x̄) of the current sums, computed at the first query after
+    /// a change: the splice asks at every grid epoch (200 Hz), the sums change at the encoder's
+    /// rate, and the divisions are most of the query's cost.
+    line: std::cell::Cell<Option<(f64, f64, f64)>>,
 }
 
 impl Fit {
@@ -68,6 +72,7 @@ impl Fit {
     }
 
     fn add(&mut self, t: i64, a: f64, sign: f64) {
+        self.line.set(None);
         let (x, y) = self.terms(t, a);
         self.n += sign;
         self.st += sign * x;
@@ -109,11 +114,20 @@ impl Fit {
         if self.n < 3.0 {
             return None;
         }
-        let sxx = self.stt - self.st * self.st / self.n;
-        let beta = (self.sta - self.st * self.sa / self.n) / sxx;
-        let (xm, ym) = (self.st / self.n, self.sa / self.n);
+        let (c, beta, xm) = match self.line.get() {
+            Some(l) => l,
+            None => {
+                let sxx = self.stt - self.st * self.st / self.n;
+                let beta = (self.sta - self.st * self.sa / self.n) / sxx;
+                let (xm, ym) = (self.st / self.n, self.sa / self.n);
+                // NaN (no line) where the window has no spread in time.
+                let l = if sxx > 0.0 { (self.base_a + ym, beta, xm) } else { (f64::NAN, 0.0, 0.0) };
+                self.line.set(Some(l));
+                l
+            }
+        };
         let x = (t - self.base_t) as f64 * 1e-9;
-        (sxx > 0.0).then_some(self.base_a + ym + beta * (x - xm))
+        (!c.is_nan()).then_some(c + beta * (x - xm))
     }
 
     /// (rate rad/s, Σ(τ−τ̄)² s², residual variance rad²) of the window.
@@ -300,8 +314,9 @@ impl Turntable {
         self.last_motion_ns.map(|m| (t_ns - m).max(0)).unwrap_or(0)
     }
 
-    /// Encoder angle at `t_ns`, linearly interpolated; `None` outside the samples or inside a gap.
-    pub fn angle_at(&self, t_ns: i64) -> Option<f64> {
+    /// Where `t_ns` falls among the samples: a held or exact sample's angle, the index of the
+    /// bracketing pair's first sample, or nothing (outside the samples or inside a gap).
+    fn locate(&self, t_ns: i64) -> Option<Result<f64, usize>> {
         let n = self.pts.len();
         let hold = self.cfg.max_gap_ns / 2;
         if n == 0 {
@@ -309,20 +324,31 @@ impl Turntable {
         }
         // Just outside the samples (the replay's first instant, the log's end) the nearest holds.
         if t_ns < self.pts[0].0 {
-            return (self.pts[0].0 - t_ns <= hold).then(|| self.pts[0].1);
+            return (self.pts[0].0 - t_ns <= hold).then_some(Ok(self.pts[0].1));
         }
         if t_ns > self.pts[n - 1].0 {
-            return (t_ns - self.pts[n - 1].0 <= hold).then(|| self.pts[n - 1].1);
+            return (t_ns - self.pts[n - 1].0 <= hold).then_some(Ok(self.pts[n - 1].1));
         }
         let i = super::splice::first_after(&self.pts, t_ns, |p| p.0) - 1;
-        let a = self.pts[i];
-        if a.0 == t_ns || i + 1 == n {
-            return Some(a.1);
+        if self.pts[i].0 == t_ns || i + 1 == n {
+            return Some(Ok(self.pts[i].1));
         }
-        let b = self.pts[i + 1];
-        if b.0 - a.0 > self.cfg.max_gap_ns {
-            return None;
-        }
+        (self.pts[i + 1].0 - self.pts[i].0 <= self.cfg.max_gap_ns).then_some(Err(i))
+    }
+
+    /// Whether [`Turntable::angle_at`] has an angle at `t_ns` (without interpolating it).
+    pub fn covers(&self, t_ns: i64) -> bool {
+        self.locate(t_ns).is_some()
+    }
+
+    /// Encoder angle at `t_ns`, interpolated; `None` outside the samples or inside a gap.
+    pub fn angle_at(&self, t_ns: i64) -> Option<f64> {
+        let i = match self.locate(t_ns)? {
+            Ok(angle) => return Some(angle),
+            Err(i) => i,
+        };
+        let n = self.pts.len();
+        let (a, b) = (self.pts[i], self.pts[i + 1]);
         // Quadratic through the bracketing pair and the nearer neighbour: exact on a table
         // accelerating at a constant rate, where the linear interpolation is off by up to
         // ½·θ̈·(Δt/2)² (0.5″ at 3 °/s² and 50 Hz) — which a handover from a moving table keeps.
