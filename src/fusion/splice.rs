@@ -130,7 +130,10 @@ pub enum Source {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Poll {
     Step(SpliceStep),
-    /// Feed the next sample of this source, or say it has ended.
+    /// Feed the next sample of this source, or say it has ended. IMU samples may be fed
+    /// further ahead (they are only queued, and a run of them per request saves a poll per
+    /// sample); encoder samples only as asked: the stationarity test's look-ahead is how far
+    /// the encoder has been read.
     Need(Source),
     Done,
 }
@@ -744,6 +747,7 @@ mod tests {
     /// A synthetic two-system world: ship yaw rate w(t) about body z and a specific force; each
     /// IMU on a table whose angle is `table(k, t)`; exact increments of each IMU (its samples at
     /// `phase + j·DT` on its own clock), encoders at 50 Hz with the given noise.
+    #[derive(Clone)]
     struct World {
         ship_rate: fn(f64) -> f64,
         table: fn(usize, f64) -> f64,
@@ -752,6 +756,8 @@ mod tests {
         phase_b_ns: i64,
         clock_b: ClockModel,
         end_s: f64,
+        /// IMU samples fed per `Poll::Need` (the shell may feed them ahead).
+        imu_run: usize,
     }
 
     /// The ship's yaw over (t1, t2] by Simpson's rule, and each IMU's z increment: ship yaw plus
@@ -802,7 +808,8 @@ mod tests {
                 Poll::Done => break,
                 Poll::Need(Source::Imu(k)) => {
                     let phase = if k == 1 { w.phase_b_ns } else { 0 };
-                    loop {
+                    let mut fed = 0;
+                    while fed < w.imu_run {
                         let t_true = phase + next_imu[k] * DT;
                         next_imu[k] += 1;
                         if t_true > end {
@@ -821,7 +828,7 @@ mod tests {
                             t_true
                         };
                         sp.push_imu(k, stamp, inc.0, inc.1)?;
-                        break;
+                        fed += 1;
                     }
                 }
                 Poll::Need(Source::Encoder(k)) => {
@@ -864,6 +871,7 @@ mod tests {
             phase_b_ns: 1_700_000,
             clock_b: ClockModel { offset_ns: 500_000, drift_ppm: 0.0, ref_ns: 0 },
             end_s: 300.0,
+            imu_run: 1,
         }
     }
 
@@ -916,6 +924,21 @@ mod tests {
         // Horizontal rate and specific force come out in the body frame.
         let s = steps[30_000];
         assert!((s.dth[0] / s.dt_s - 1e-5).abs() < 1e-9 && (s.dv[1] / s.dt_s + 0.02).abs() < 1e-7, "{s:?}");
+    }
+
+    #[test]
+    fn imu_samples_fed_ahead_change_nothing() {
+        // Noise, gaps in each system and in both at once, a new segment after the latter.
+        let mut w = world(3.0);
+        w.drop = [vec![(100.0, 2.0), (200.0, 60.0)], vec![(130.0, 0.1), (230.0, 10.0)]];
+        let cfg = || SpliceConfig { clock_b: w.clock_b, ..cfg() };
+        let (mut r1, mut r64) = (Some(Vec::new()), Some(Vec::new()));
+        let one = run_restarting(&w, cfg(), &mut r1).unwrap();
+        let ahead = run_restarting(&World { imu_run: 64, ..w.clone() }, cfg(), &mut r64).unwrap();
+        assert_eq!(r1.as_ref().map(Vec::len), Some(1));
+        assert_eq!((one.0.len(), one.1.len(), &r1), (ahead.0.len(), ahead.1.len(), &r64));
+        assert!(one.0 == ahead.0, "steps differ");
+        assert!(format!("{:?}", one.1) == format!("{:?}", ahead.1), "handovers differ");
     }
 
     #[test]

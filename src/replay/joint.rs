@@ -55,6 +55,9 @@ fn pop_encoder(c: &mut Cursor<EncoderBatch>) -> Result<Option<EncoderSample>, Re
     Ok(Some(s))
 }
 
+/// IMU samples fed per request of the splice (`Poll::Need`: they may run ahead).
+const IMU_RUN: usize = 64;
+
 /// The splice's I/O shell: feeds a [`Splicer`] from the four tables as it asks.
 struct Feed {
     imu: [Cursor<ImuBatch>; 2],
@@ -108,13 +111,20 @@ impl Feed {
             match poll {
                 Poll::Step(s) => return Ok(Some(Item::Step(s))),
                 Poll::Done => return Ok(None),
-                Poll::Need(Source::Imu(k)) => match pop_imu(&mut self.imu[k])? {
-                    Some((t, (g, a), f)) if f & flags::DUPLICATE == 0 => {
-                        self.splicer.push_imu(k, t, g, a).map_err(|e| self.error(e))?
+                Poll::Need(Source::Imu(k)) => {
+                    for _ in 0..IMU_RUN {
+                        match pop_imu(&mut self.imu[k])? {
+                            Some((t, (g, a), f)) if f & flags::DUPLICATE == 0 => {
+                                self.splicer.push_imu(k, t, g, a).map_err(|e| self.error(e))?
+                            }
+                            Some(_) => {}
+                            None => {
+                                self.splicer.end(Source::Imu(k));
+                                break;
+                            }
+                        }
                     }
-                    Some(_) => {}
-                    None => self.splicer.end(Source::Imu(k)),
-                },
+                }
                 Poll::Need(Source::Encoder(k)) => match pop_encoder(&mut self.enc[k])? {
                     Some((t, a, st, cmd)) => self.splicer.push_encoder(k, t, a, st, cmd),
                     None => self.splicer.end(Source::Encoder(k)),
