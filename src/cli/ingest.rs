@@ -77,9 +77,8 @@ pub fn options(a: &Args) -> Result<IngestOptions, Failure> {
     o.end_ns = a.end_ns.or(o.end_ns);
     o.gravity_lat_deg = a.gravity_lat_deg.or(o.gravity_lat_deg);
     o.gravity_height_m = a.gravity_height_m.or(o.gravity_height_m);
-    if o.reorder_window == 0 {
-        return Err(usage("reorder_window must be at least 1"));
-    }
+    // Checked whole (and the key named) by `IngestOptions::validate` before anything is read.
+    o.validate().map_err(usage)?;
     Ok(o)
 }
 

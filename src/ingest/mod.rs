@@ -129,6 +129,63 @@ impl Default for IngestOptions {
     }
 }
 
+impl IngestOptions {
+    /// Every value ingest computes with, checked before anything is read: a zero, negative or
+    /// non-finite window, limit or tolerance would divide by zero or overflow the time
+    /// arithmetic (issue 13). The error names the key as the config spells it.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = |key: &str, x: f64, max: f64| {
+            if x.is_finite() && x > 0.0 && x <= max {
+                Ok(())
+            } else {
+                Err(format!("ingest.{key} must be a finite number in (0, {max}], not {x}"))
+            }
+        };
+        let at_least_one = |key: &str, n: u64| {
+            if n >= 1 {
+                Ok(())
+            } else {
+                Err(format!("ingest.{key} must be at least 1"))
+            }
+        };
+        at_least_one("reorder_window", self.reorder_window as u64)?;
+        at_least_one("segment_gap_samples", self.segment_gap_samples)?;
+        at_least_one("clock_every_nth_window", self.clock_every_nth_window)?;
+        at_least_one("imu.stuck_axis_run", self.imu.stuck_axis_run)?;
+        at_least_one("imu.stuck_record_run", self.imu.stuck_record_run)?;
+        // Windows and lags in seconds become nanoseconds: at most about 30 years.
+        const MAX_S: f64 = 1e9;
+        // The clock estimate's windows must hold samples: at least a microsecond.
+        if !(1e-6..=MAX_S).contains(&self.clock_window_s) {
+            return Err(format!("ingest.clock_window_s must be in [1e-6, {MAX_S}] s, not {}", self.clock_window_s));
+        }
+        if !(self.clock_max_lag_s.is_finite() && (0.0..=MAX_S).contains(&self.clock_max_lag_s)) {
+            return Err(format!(
+                "ingest.clock_max_lag_s must be finite and in [0, {MAX_S}], not {}",
+                self.clock_max_lag_s
+            ));
+        }
+        positive("imu.gyro_limit_radps", self.imu.gyro_limit_radps, f64::MAX)?;
+        positive("imu.accel_limit_mps2", self.imu.accel_limit_mps2, f64::MAX)?;
+        positive("imu.gravity_window_s", self.imu.gravity_window_s, MAX_S)?;
+        positive("imu.gravity_tolerance_mps2", self.imu.gravity_tolerance_mps2, f64::MAX)?;
+        positive("turntable.rate_limit_radps", self.turntable.rate_limit_radps, f64::MAX)?;
+        positive("turntable.jump_rad", self.turntable.jump_rad, f64::MAX)?;
+        if let Some(lat) = self.gravity_lat_deg.filter(|l| !(l.is_finite() && l.abs() <= 90.0)) {
+            return Err(format!("ingest.gravity_lat_deg must be within ±90°, not {lat}"));
+        }
+        if let Some(h) = self.gravity_height_m.filter(|h| !(h.is_finite() && h.abs() <= 1e5)) {
+            return Err(format!("ingest.gravity_height_m must be finite and within ±100 km, not {h}"));
+        }
+        if let (Some(a), Some(b)) = (self.start_ns, self.end_ns) {
+            if a >= b {
+                return Err(format!("ingest.start_ns ({a}) must be before ingest.end_ns ({b})"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A rejected record (a row of `rejected.parquet`).
 #[derive(Debug, Clone, Serialize)]
 pub struct Rejected {
@@ -618,6 +675,7 @@ pub fn run(
     if inputs.is_empty() {
         return Err(IngestError::Usage("no input logs given".into()));
     }
+    opts.validate().map_err(IngestError::Usage)?;
     let text_system = System::parse(&opts.text_system)
         .ok_or_else(|| IngestError::Usage(format!("text_system must be \"a\" or \"b\", not {:?}", opts.text_system)))?;
     let forced_ts = match &opts.time_scale {

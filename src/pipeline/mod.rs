@@ -169,6 +169,7 @@ impl Resolved {
             return Err(PipelineError::Config(format!("{source}: run.modes is empty")));
         }
         self.config.report.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
+        self.config.ingest.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
         if self.config.study.seeds == 0 {
             return Err(PipelineError::Config(format!("{source}: study.seeds must be at least 1")));
         }

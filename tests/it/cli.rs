@@ -143,3 +143,49 @@ fn log_file_keeps_json_lines_at_debug_level() {
     assert!(lines.iter().any(|l| l["fields"]["message"].as_str().unwrap().contains("replay joint")));
     assert!(err.is_empty(), "-q: {err}");
 }
+
+/// Config values ingest computes with that would divide by zero or overflow (issue 13: a zero
+/// or NaN `clock_window_s` panicked): refused before anything is read, exit 2, the key named —
+/// from a config file, from the environment, and in a pipeline config before it simulates.
+#[test]
+fn degenerate_ingest_values_are_refused_naming_the_key() {
+    let d = tempfile::tempdir().unwrap();
+    let good = fixtures::path("good.mcap");
+    let out = d.path().join("ds");
+    let cfg = d.path().join("c.toml");
+    for (toml, key) in [
+        ("clock_window_s = 0.0", "ingest.clock_window_s"),
+        ("clock_window_s = nan", "ingest.clock_window_s"),
+        ("clock_max_lag_s = -1.0", "ingest.clock_max_lag_s"),
+        ("segment_gap_samples = 0", "ingest.segment_gap_samples"),
+        ("imu = { gravity_window_s = inf }", "ingest.imu.gravity_window_s"),
+        ("turntable = { jump_rad = 0.0 }", "ingest.turntable.jump_rad"),
+        ("start_ns = 10\nend_ns = 5", "ingest.start_ns"),
+    ] {
+        std::fs::write(&cfg, format!("[ingest]\n{toml}\n")).unwrap();
+        let (code, _, err) =
+            run(&["ingest", good.to_str().unwrap(), "--out", out.to_str().unwrap(), "--config", cfg.to_str().unwrap()]);
+        assert_eq!(code, 2, "{toml}: {err}");
+        assert!(err.contains(key), "{toml}: {err}");
+        assert!(!out.exists(), "{toml}: nothing may be written");
+    }
+    let o = bin()
+        .env("RINSPIPE_INGEST__CLOCK_WINDOW_S", "0")
+        .args(["ingest", good.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("ingest.clock_window_s"), "{err}");
+    // The pipeline checks its whole plan first: no log is simulated.
+    let run_cfg = d.path().join("run.toml");
+    let scenario = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/dual-rins-sample.toml");
+    std::fs::write(
+        &run_cfg,
+        format!("[run]\nscenario = {:?}\nout = {:?}\n[ingest]\nclock_window_s = 0.0\n", scenario, d.path().join("r")),
+    )
+    .unwrap();
+    let (code, _, err) = run(&["run", run_cfg.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("ingest.clock_window_s") && !d.path().join("r").exists(), "{err}");
+}
