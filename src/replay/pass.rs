@@ -243,8 +243,6 @@ pub enum DigestCheck {
     Manifest,
     /// Computed from the file and equal to the manifest's (`verify_inputs`).
     Verified,
-    /// Computed from the file: the dataset has no manifest entry for it.
-    Computed,
 }
 
 /// An input table's sha256 and how it was established.
@@ -257,10 +255,9 @@ pub struct InputDigest {
 /// Each input table's digest, or why it could not be established (by file name).
 pub type Hashes = BTreeMap<String, Result<InputDigest, String>>;
 
-/// The manifest's entry for table `name`: `None` without a manifest, `Some(None)` where the
-/// manifest does not list it.
-fn entry<'m>(manifest: &'m Option<Vec<dataset::TableOutput>>, name: &str) -> Option<Option<&'m dataset::TableOutput>> {
-    manifest.as_ref().map(|m| m.iter().find(|t| Path::new(&t.path).file_name().is_some_and(|f| f == name)))
+/// The manifest's entry for table `name` (None where it does not list it).
+fn entry<'m>(manifest: &'m [dataset::TableOutput], name: &str) -> Option<&'m dataset::TableOutput> {
+    manifest.iter().find(|t| Path::new(&t.path).file_name().is_some_and(|f| f == name))
 }
 
 const CHANGED: &str = "the file changed after ingest (ingest it again)";
@@ -279,23 +276,18 @@ fn check_size_rows(p: &Path, m: &dataset::TableOutput) -> Result<(), String> {
     Ok(())
 }
 
-/// The digest of the table at `p` (its size and rows already checked against `manifest`): the
-/// manifest's, or (with `verify`, or without a manifest entry) computed, and then equal to the
-/// manifest's.
-fn digest(p: &Path, manifest: Option<&dataset::TableOutput>, verify: bool) -> Result<InputDigest, String> {
-    match manifest {
-        Some(m) if !verify => Ok(InputDigest { sha256: m.sha256.clone(), check: DigestCheck::Manifest }),
-        _ => {
-            let (_, sha256) = dataset::file_sha256(p).map_err(|e| e.to_string())?;
-            match manifest {
-                Some(m) if m.sha256 != sha256 => {
-                    Err(format!("sha256 {sha256} where ingest.json records {}: {CHANGED}", m.sha256))
-                }
-                Some(_) => Ok(InputDigest { sha256, check: DigestCheck::Verified }),
-                None => Ok(InputDigest { sha256, check: DigestCheck::Computed }),
-            }
-        }
+/// The digest of the table at `p` (its size and rows already checked against its manifest
+/// entry `m`): the manifest's, or with `verify` computed and then equal to the manifest's.
+fn digest(p: &Path, m: Option<&dataset::TableOutput>, verify: bool) -> Result<InputDigest, String> {
+    let m = m.ok_or("not among the tables ingest.json lists")?;
+    if !verify {
+        return Ok(InputDigest { sha256: m.sha256.clone(), check: DigestCheck::Manifest });
     }
+    let (_, sha256) = dataset::file_sha256(p).map_err(|e| e.to_string())?;
+    if m.sha256 != sha256 {
+        return Err(format!("sha256 {sha256} where ingest.json records {}: {CHANGED}", m.sha256));
+    }
+    Ok(InputDigest { sha256, check: DigestCheck::Verified })
 }
 
 /// What one mode reads: its queues (None for tables it does not read) and the input hashes.
@@ -381,6 +373,13 @@ impl Pass {
         let dir = self.dataset.clone();
         let manifest = dataset::manifest_tables(&dir)
             .map_err(|what| ReplayError::Input { path: dir.join("ingest.json").display().to_string(), what })?;
+        // No manifest: not a dataset ingest finished (killed, or tables copied together).
+        let Some(manifest) = manifest else {
+            return Err(ReplayError::Config(format!(
+                "{}: no ingest.json listing the tables (`outputs`): not a dataset that ingest completed (ingest the log again)",
+                dir.display()
+            )));
+        };
         // The cheap checks before anything is read: a stale or changed table stops every mode.
         for name in &files {
             let p = dir.join(name);
@@ -388,13 +387,12 @@ impl Pass {
             match entry(&manifest, name) {
                 // A missing file: its decoder says so.
                 _ if !p.exists() => {}
-                Some(None) => {
+                None => {
                     return Err(bad(
                         "not among the tables ingest.json lists: not written by the ingest that made this dataset (a stale file?)".into(),
                     ))
                 }
-                Some(Some(m)) => check_size_rows(&p, m).map_err(bad)?,
-                None => {}
+                Some(m) => check_size_rows(&p, m).map_err(bad)?,
             }
         }
         let meta = super::dataset_meta(&self.dataset).1;
@@ -418,7 +416,7 @@ impl Pass {
             .spawn(move || {
                 let h: Hashes = files
                     .iter()
-                    .map(|&name| (name.to_string(), digest(&dir.join(name), entry(&manifest, name).flatten(), verify)))
+                    .map(|&name| (name.to_string(), digest(&dir.join(name), entry(&manifest, name), verify)))
                     .collect();
                 for tx in txs {
                     let _ = tx.send(h.clone());

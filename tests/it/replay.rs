@@ -267,12 +267,14 @@ fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
     let msg = run(false, "nav_stale.parquet").unwrap_err().to_string();
     assert!(msg.contains("imu_a.parquet") && msg.contains("not among the tables ingest.json lists"), "{msg}");
     v["outputs"] = listed;
-    // A manifest entry that does not parse names the key; no manifest at all: hashed.
+    // A manifest entry that does not parse names the key; no manifest at all (a killed
+    // ingest, tables copied together): refused as a configuration error (exit 2).
     v["outputs"][0]["rows"] = serde_json::json!("many");
     std::fs::write(&manifest, v.to_string()).unwrap();
     let msg = run(false, "nav_bad_manifest.parquet").unwrap_err().to_string();
     assert!(msg.contains("ingest.json") && msg.contains("`outputs`"), "{msg}");
     std::fs::remove_file(&manifest).unwrap();
-    let prov = run(false, "nav_no_manifest.parquet").unwrap();
-    assert_eq!(prov["inputs"][0]["sha256_check"], "computed");
+    let e = run(false, "nav_no_manifest.parquet").unwrap_err();
+    assert!(matches!(e, ReplayError::Config(_)) && e.to_string().contains("no ingest.json"), "{e}");
+    assert!(!d.path().join("nav_no_manifest.parquet").exists());
 }
