@@ -172,3 +172,31 @@ fn init_logging(cli: &Cli) {
     });
     tracing_subscriber::registry().with(stderr_layer).with(file_layer).init();
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rinspipe::{ingest::IngestError, pipeline::PipelineError, replay::ReplayError, sim::scenario::SimError};
+
+    /// A thread that panicked or could not start is a failure (1), never a usage error (2):
+    /// the class of the error decides the code, wherever it is wrapped.
+    #[test]
+    fn internal_errors_exit_1_and_config_errors_2() {
+        let code = |e: anyhow::Error| Failure::from(e).code;
+        let replay = |source| PipelineError::Replay { mode: "joint".into(), source };
+        assert_eq!(code(ReplayError::Internal("the mechanization thread panicked".into()).into()), EXIT_FAILURE);
+        assert_eq!(code(replay(ReplayError::Internal("x".into())).into()), EXIT_FAILURE);
+        assert_eq!(code(replay(ReplayError::Config("x".into())).into()), EXIT_USAGE);
+        assert_eq!(code(IngestError::Internal("x".into()).into()), EXIT_FAILURE);
+        assert_eq!(code(PipelineError::Ingest(IngestError::Internal("x".into())).into()), EXIT_FAILURE);
+        assert_eq!(code(PipelineError::Ingest(IngestError::Usage("x".into())).into()), EXIT_USAGE);
+        assert_eq!(code(PipelineError::Sim(SimError::Internal("x".into())).into()), EXIT_FAILURE);
+        assert_eq!(code(PipelineError::Sim(SimError::Scenario("x".into())).into()), EXIT_USAGE);
+        assert_eq!(code(PipelineError::Internal("x".into()).into()), EXIT_FAILURE);
+        // A real panic, joined the way the replay joins its threads.
+        let joined = std::thread::spawn(|| -> Result<(), ReplayError> { panic!("boom") })
+            .join()
+            .unwrap_or_else(|_| Err(ReplayError::Internal("a replay thread panicked".into())));
+        assert_eq!(code(joined.unwrap_err().into()), EXIT_FAILURE);
+    }
+}

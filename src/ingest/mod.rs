@@ -46,6 +46,9 @@ pub enum IngestError {
     Io { path: String, source: std::io::Error },
     #[error("{0}")]
     Usage(String),
+    /// A thread that panicked, a broken invariant: exit 1, not a usage error.
+    #[error("internal error: {0}")]
+    Internal(String),
 }
 
 /// Input formats ingest reads.
@@ -852,7 +855,7 @@ pub fn run(
         }
     }
 
-    let hashes = hasher.join().map_err(|_| IngestError::Usage("input hashing thread panicked".into()))?;
+    let hashes = hasher.join().map_err(|_| IngestError::Internal("the input hashing thread panicked".into()))?;
     let mut text_hash: BTreeMap<String, String> = BTreeMap::new();
     for h in hashes {
         match h {

@@ -435,10 +435,11 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
     let results: Vec<Result<Outcome, PipelineError>> = slots
         .into_iter()
         .map(|m| {
-            m.into_inner()
-                .ok()
-                .flatten()
-                .unwrap_or_else(|| Err(PipelineError::Config("study: a seed did not run (no worker thread)".into())))
+            m.into_inner().ok().flatten().unwrap_or_else(|| {
+                Err(PipelineError::Internal(
+                    "study: a seed did not run (its worker thread panicked or none started)".into(),
+                ))
+            })
         })
         .collect();
     let mut seeds_out = Vec::new();

@@ -37,6 +37,9 @@ pub enum PipelineError {
     /// Outputs exist and `--if-exists` says not to touch them (exit 2).
     #[error("{0}")]
     Exists(String),
+    /// A thread that panicked or could not start (exit 1).
+    #[error("internal error: {0}")]
+    Internal(String),
     #[error(transparent)]
     Sim(#[from] crate::sim::scenario::SimError),
     #[error(transparent)]

@@ -748,8 +748,10 @@ pub(super) fn run_with(
         })();
         drop(tx);
         let mechanized = match mechanizer {
-            Ok(h) => h.join().unwrap_or_else(|_| Err(ReplayError::Config("the mechanization thread panicked".into()))),
-            Err(e) => Err(ReplayError::Config(format!("starting the mechanization thread: {e}"))),
+            Ok(h) => {
+                h.join().unwrap_or_else(|_| Err(ReplayError::Internal("the mechanization thread panicked".into())))
+            }
+            Err(e) => Err(ReplayError::Internal(format!("starting the mechanization thread: {e}"))),
         };
         (fused, mechanized)
     });

@@ -34,6 +34,9 @@ pub enum ReplayError {
     Mech(#[from] MechError),
     #[error("{0}")]
     Config(String),
+    /// A thread that panicked or could not start, a broken invariant: exit 1, not a usage error.
+    #[error("internal error: {0}")]
+    Internal(String),
 }
 
 /// Where the initial state comes from.
@@ -998,7 +1001,7 @@ fn run_modes_in(
             .collect();
         handles
             .into_iter()
-            .map(|h| h.join().unwrap_or_else(|_| (Err(ReplayError::Config("replay thread panicked".into())), 0.0)))
+            .map(|h| h.join().unwrap_or_else(|_| (Err(ReplayError::Internal("a replay thread panicked".into())), 0.0)))
             .collect()
     })
 }

@@ -228,7 +228,7 @@ impl<B: Clone + Send + 'static> Fanout<B> {
                 }
             }
         });
-        spawned.map(|_| ()).map_err(|e| ReplayError::Config(format!("starting a decoder thread: {e}")))
+        spawned.map(|_| ()).map_err(|e| ReplayError::Internal(format!("starting a decoder thread: {e}")))
     }
 }
 
@@ -307,7 +307,7 @@ impl ModeInputs {
         match h.as_ref().and_then(|h| h.get(name)) {
             Some(Ok(d)) => Ok(d.clone()),
             Some(Err(e)) => Err(bad(format!("checking the input: {e}"))),
-            None if h.is_none() => Err(ReplayError::Config("internal: the hashing thread ended early".into())),
+            None if h.is_none() => Err(ReplayError::Internal("the input hashing thread ended early".into())),
             None => Err(bad("not hashed".into())),
         }
     }
@@ -423,7 +423,7 @@ impl Pass {
                 }
             })
             .map(|_| ())
-            .map_err(|e| ReplayError::Config(format!("starting the hashing thread: {e}")))
+            .map_err(|e| ReplayError::Internal(format!("starting the hashing thread: {e}")))
     }
 }
 

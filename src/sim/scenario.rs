@@ -32,6 +32,9 @@ pub enum SimError {
     Mech(#[from] crate::nav::mech::MechError),
     #[error("the log writer stopped")]
     WriterStopped,
+    /// A thread that panicked: exit 1, not a scenario (usage) error.
+    #[error("internal error: {0}")]
+    Internal(String),
 }
 
 /// One system of the scenario.
@@ -485,7 +488,7 @@ pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimRep
         let generated = generate(s, &mut em, sc).and_then(|r| em.send().map(|_| r));
         tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "simulator generator done");
         drop(em);
-        let written = writer.join().map_err(|_| SimError::Scenario("the writer thread panicked".into()))?;
+        let written = writer.join().map_err(|_| SimError::Internal("the log writer thread panicked".into()))?;
         match (generated, written) {
             // The writer's own error explains a generator stopped by it.
             (Err(SimError::WriterStopped), Err(e)) | (Ok(_), Err(e)) => Err(e),
