@@ -223,6 +223,7 @@ impl Scenario {
             }
             Schedule::new(&s.turntable).map_err(|e| SimError::Scenario(format!("systems.{k}.turntable: {e}")))?;
         }
+        self.motion.validate().map_err(SimError::Scenario)?;
         let l = self.compression_level;
         match self.compression.as_str() {
             "zstd" if !(-7..=19).contains(&l) => bad(format!("compression_level {l}: zstd levels are −7 … 19")),
@@ -512,13 +513,15 @@ fn generate<'scope>(
     let dt_ns = (1e9 / s.imu_rate_hz).round() as i64;
     let tt_dt_ns = (1e9 / s.turntable_rate_hz).round() as i64;
     let start = TruthStart { earth, lat, lon, h: s.height_m, t0_ns: t0 };
+    // One sea for the seed, the same for both systems and the reference.
+    let motion = s.motion.realized(s.seed);
     let mut gens = Vec::new();
     for (i, (k, sp)) in s.systems.iter().enumerate() {
         let sys = System::parse(k).ok_or_else(|| SimError::Scenario(format!("system {k}")))?;
         let sched = Schedule::new(&sp.turntable).map_err(SimError::Scenario)?;
         let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1);
         let (mount, lever) = true_geometry(sp, seed);
-        let truth = ImuTruth::new(&start, s.motion.clone(), lever, mount, Some(sched.clone()));
+        let truth = ImuTruth::new(&start, motion.clone(), lever, mount, Some(sched.clone()));
         let truth = TruthFeed::start(sc, format!("truth-{k}"), truth, (sp.phase_ns, dt_ns, end, t0))?;
         gens.push(SysGen {
             sys,
@@ -536,7 +539,7 @@ fn generate<'scope>(
             duplicated: 0,
         });
     }
-    let mut reference = PointTruth::new(&start, s.motion.clone());
+    let mut reference = PointTruth::new(&start, motion.clone());
     let ref_dt = if s.reference_rate_hz > 0.0 { (1e9 / s.reference_rate_hz).round() as i64 } else { i64::MAX };
     let truth_dt = if s.truth_rate_hz > 0.0 { (1e9 / s.truth_rate_hz).round() as i64 } else { i64::MAX };
     if ref_dt != i64::MAX && ref_dt % dt_ns != 0 || truth_dt != i64::MAX && truth_dt % dt_ns != 0 {

@@ -198,7 +198,7 @@ pub(crate) mod tests {
 
     /// 10 kn at 45° with roll, pitch, yaw and heave (shared by the simulator's tests).
     pub(crate) fn sailing() -> MotionSpec {
-        let w = |a: f64, p: f64| Wave { amplitude: a, period_s: p, phase_deg: 0.0 };
+        let w = |a: f64, p: f64| Wave::sine(a, p, 0.0);
         MotionSpec {
             speed_kn: 10.0,
             heading_deg: 45.0,
@@ -208,12 +208,11 @@ pub(crate) mod tests {
     }
 
     /// Perfect sensors, sailing with sway, joint schedule: a replay reproduces the truth.
-    fn perfect_replay(seconds: f64, lever: Vector3<f64>, slot_offset: u32) -> (f64, f64) {
+    fn perfect_replay(seconds: f64, lever: Vector3<f64>, slot_offset: u32, mut motion: MotionSpec) -> (f64, f64) {
         let earth = EarthModel::default();
         let (lat, lon) = (30f64.to_radians(), 114f64.to_radians());
         let sched = Schedule::new(&ScheduleSpec { preset: Preset::Joint, slot_offset, ..Default::default() }).unwrap();
         let t0 = 1_000_000_000i64;
-        let mut motion = sailing();
         // A turn to 135° at 10 kn → 12 kn after two minutes.
         motion.legs.push(crate::sim::motion::Leg { start_s: 120.0, speed_kn: 12.0, heading_deg: 135.0 });
         motion.turn_rate_dps = 1.0;
@@ -254,8 +253,20 @@ pub(crate) mod tests {
 
     #[test]
     fn perfect_sensors_sailing_with_sway_replay_to_the_truth() {
-        for (lever, off) in [(Vector3::zeros(), 0), (Vector3::new(2.0, -3.0, 0.5), 1)] {
-            let (h, a) = perfect_replay(300.0, lever, off);
+        // An irregular sea: every axis the sum of 8 sinusoids (motion::Wave).
+        let mut irregular = sailing();
+        for w in
+            [&mut irregular.sway.roll, &mut irregular.sway.pitch, &mut irregular.sway.yaw, &mut irregular.sway.heave]
+        {
+            (w.components, w.spread) = (8, 0.25);
+        }
+        let irregular = irregular.realized(7);
+        for (lever, off, motion) in [
+            (Vector3::zeros(), 0, sailing()),
+            (Vector3::new(2.0, -3.0, 0.5), 1, sailing()),
+            (Vector3::new(2.0, -3.0, 0.5), 1, irregular),
+        ] {
+            let (h, a) = perfect_replay(300.0, lever, off, motion);
             eprintln!("5 min sailing, lever {lever:?}: max horizontal {h:.2e} m, max attitude {a:.2e}″");
             assert!(h < 0.01 && a < 0.01, "{h} m {a}″");
         }
@@ -264,7 +275,7 @@ pub(crate) mod tests {
     #[test]
     #[ignore = "72 h at 200 Hz (52 M samples): run with --ignored in release"]
     fn perfect_sensors_sailing_72_hours() {
-        let (h, a) = perfect_replay(72.0 * 3600.0, Vector3::new(2.0, -3.0, 0.5), 1);
+        let (h, a) = perfect_replay(72.0 * 3600.0, Vector3::new(2.0, -3.0, 0.5), 1, sailing());
         eprintln!("72 h sailing: max horizontal {h:.3e} m, max attitude {a:.3e}″");
         assert!(h < 5.0 && a < 1.0, "{h} m {a}″");
     }
