@@ -65,30 +65,62 @@ pub struct PsinsHeader {
     pub comments: Vec<String>,
 }
 
-/// Lines of a text file with their 1-based number and byte offset.
+/// Lines of a text file with their 1-based number and byte offset, read as bytes: a line that
+/// is not UTF-8 is damage of that line alone, not of the file.
 struct Lines {
     r: BufReader<File>,
-    buf: String,
+    buf: Vec<u8>,
     offset: u64,
     lineno: u64,
 }
 
-impl Lines {
-    fn open(path: &Path) -> std::io::Result<Self> {
-        Ok(Self { r: BufReader::with_capacity(1 << 16, File::open(path)?), buf: String::new(), offset: 0, lineno: 0 })
+/// One line: its number, byte offset, text (trimmed; `Err` when it is not UTF-8) and whether a
+/// newline ended it (only the last line of a file may lack one: a file cut mid-line).
+struct Line<'a> {
+    raw: &'a [u8],
+    no: u64,
+    at: u64,
+    text: Result<&'a str, std::str::Utf8Error>,
+    terminated: bool,
+}
+
+impl<'a> Line<'a> {
+    /// A comment (`#` or `%` its first non-blank byte): its damage does not matter.
+    fn is_comment(&self, marks: &[u8]) -> bool {
+        self.raw.iter().find(|b| !b.is_ascii_whitespace()).is_some_and(|b| marks.contains(b))
     }
 
-    /// The next line, trimmed, with its number and offset; `None` at the end.
-    fn next_line(&mut self) -> std::io::Result<Option<(u64, u64, &str)>> {
+    /// The line's text, or why a data line cannot be used.
+    fn data(&self) -> Result<&'a str, TextReject> {
+        let reject = |reason, detail: String| TextReject { line: self.no, byte_offset: self.at, reason, detail };
+        match self.text {
+            Err(e) => Err(reject("invalid_utf8", format!("not UTF-8 from byte {} of the line", e.valid_up_to()))),
+            Ok(t) if !self.terminated => {
+                Err(reject("unterminated_last_line", format!("the file ends inside this line (cut mid-value?): {t:?}")))
+            }
+            Ok(t) => Ok(t),
+        }
+    }
+}
+
+impl Lines {
+    fn open(path: &Path) -> std::io::Result<Self> {
+        Ok(Self { r: BufReader::with_capacity(1 << 16, File::open(path)?), buf: Vec::new(), offset: 0, lineno: 0 })
+    }
+
+    /// The next line; `None` at the end.
+    fn next_line(&mut self) -> std::io::Result<Option<Line<'_>>> {
         self.buf.clear();
-        let n = self.r.read_line(&mut self.buf)?;
+        let n = self.r.read_until(b'\n', &mut self.buf)?;
         if n == 0 {
             return Ok(None);
         }
         self.lineno += 1;
         let at = self.offset;
         self.offset += n as u64;
-        Ok(Some((self.lineno, at, self.buf.trim())))
+        let terminated = self.buf.last() == Some(&b'\n');
+        let text = std::str::from_utf8(&self.buf).map(str::trim);
+        Ok(Some(Line { raw: &self.buf, no: self.lineno, at, text, terminated }))
     }
 }
 
@@ -105,17 +137,20 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
     let mut header: Vec<Vec<f64>> = Vec::new();
     let mut hdr: Option<PsinsHeader> = None;
     let mut k: i64 = 0;
-    while let Some((lineno, at, t)) = lines.next_line().map_err(io)? {
-        if t.is_empty() {
+    while let Some(line) = lines.next_line().map_err(io)? {
+        let (lineno, at) = (line.no, line.at);
+        if line.text.is_ok_and(str::is_empty) {
             continue;
         }
-        if let Some(c) = t.strip_prefix('%') {
-            if hdr.is_none() {
-                comments.push(c.trim().to_string());
-                continue;
-            }
+        if hdr.is_none() && line.is_comment(b"%") {
+            let c = String::from_utf8_lossy(line.raw);
+            comments.push(c.trim().trim_start_matches('%').trim().to_string());
+            continue;
         }
         let Some(h) = hdr.as_ref() else {
+            let header_line = |what: String| TextError::Header { path: p.clone(), line: lineno, offset: at, what };
+            let t =
+                line.data().map_err(|r| header_line(format!("PSINS header row {}: {}", header.len() + 1, r.detail)))?;
             let v = parse_floats(t).filter(|v| v.len() == 6).ok_or_else(|| TextError::Header {
                 path: p.clone(),
                 line: lineno,
@@ -127,6 +162,14 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
                 hdr = Some(psins_header(&p, lineno, at, &header, std::mem::take(&mut comments))?);
             }
             continue;
+        };
+        k += 1;
+        let t = match line.data() {
+            Ok(t) => t,
+            Err(r) => {
+                on(TextEvent::Reject(r));
+                continue;
+            }
         };
         let mut counts = [0i64; 6];
         let mut bad = None;
@@ -143,7 +186,6 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
         if bad.is_none() && cols != 6 {
             bad = Some(format!("{cols} columns, expected 6 (gx gy gz ax ay az)"));
         }
-        k += 1;
         if let Some(detail) = bad {
             on(TextEvent::Reject(TextReject { line: lineno, byte_offset: at, reason: "parse_error", detail }));
             continue;
@@ -242,11 +284,19 @@ pub fn read_kfgins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<u64, Te
     let io = |source| TextError::Io { path: p.clone(), source };
     let mut lines = Lines::open(path).map_err(io)?;
     let mut k = 0u64;
-    while let Some((lineno, at, t)) = lines.next_line().map_err(io)? {
-        if t.is_empty() || t.starts_with('#') || t.starts_with('%') {
+    while let Some(line) = lines.next_line().map_err(io)? {
+        let (lineno, at) = (line.no, line.at);
+        if line.text.is_ok_and(str::is_empty) || line.is_comment(b"#%") {
             continue;
         }
         k += 1;
+        let t = match line.data() {
+            Ok(t) => t,
+            Err(r) => {
+                on(TextEvent::Reject(r));
+                continue;
+            }
+        };
         let toks: Vec<&str> = t.split(|c: char| c.is_whitespace() || c == ',').filter(|s| !s.is_empty()).collect();
         let reject = |detail: String| {
             TextEvent::Reject(TextReject { line: lineno, byte_offset: at, reason: "parse_error", detail })
@@ -311,5 +361,34 @@ mod tests {
         assert_eq!(s.dv_mps, [0.2, 0.1, 0.098]);
         let TextEvent::Reject(r) = &ev[1] else { panic!() };
         assert_eq!((r.line, r.byte_offset, r.reason), (3, 52, "parse_error"));
+    }
+
+    #[test]
+    fn kfgins_damage_is_per_line_and_a_cut_last_line_is_rejected() {
+        let mut f = tempfile::NamedTempFile::new().unwrap();
+        f.write_all(b"# caf\xe9 comment in Latin-1\n").unwrap();
+        f.write_all(b"1000.01 1e-5 2e-5 3e-5 0.1 0.2 -0.098\n").unwrap();
+        f.write_all(b"1000.02 1e-5 2\xff-5 3e-5 0.1 0.2 -0.098\n").unwrap();
+        f.write_all(b"1000.03 1e-5 2e-5 3e-5 0.1 0.2 -0.098\n").unwrap();
+        f.write_all(b"1000.04 1e-5 2e-5 3e-5 0.1 0.2 -0.0").unwrap();
+        f.flush().unwrap();
+        let mut ev = Vec::new();
+        assert_eq!(read_kfgins(f.path(), |e| ev.push(e)).unwrap(), 4);
+        let kinds: Vec<_> = ev
+            .iter()
+            .map(|e| match e {
+                TextEvent::Sample(s) => format!("sample {}", s.t_ns),
+                TextEvent::Reject(r) => format!("{} line {} at {}", r.reason, r.line, r.byte_offset),
+            })
+            .collect();
+        assert_eq!(
+            kinds,
+            [
+                "sample 1000010000000",
+                "invalid_utf8 line 3 at 64",
+                "sample 1000030000000",
+                "unterminated_last_line line 5 at 140"
+            ]
+        );
     }
 }

@@ -116,3 +116,37 @@ fn kfgins_text_of_the_same_log_matches_the_psins_ingest() {
         assert!((ax[k] - c[k][3] as f64 * s_a).abs() <= 1e-12 * s_a.max(ax[k].abs()), "row {k}");
     }
 }
+
+#[test]
+fn a_damaged_text_line_is_rejected_alone_and_a_cut_last_line_is_not_taken() {
+    // The real log with one byte of a data line replaced by an invalid UTF-8 byte and the file
+    // cut in the middle of its last number (a recorder that died mid-line).
+    let mut bytes = std::fs::read(shared_data().join("psins-lasergyro/lasergyro.imu")).unwrap();
+    let starts: Vec<usize> =
+        std::iter::once(0).chain(bytes.iter().enumerate().filter(|(_, &b)| b == b'\n').map(|(i, _)| i + 1)).collect();
+    // Line 1001 (1-based) is a data line well after the header.
+    let (line, at) = (1001u64, starts[1000]);
+    bytes[at + 2] = 0xff;
+    let last = starts[starts.len() - 2];
+    let cut = last + (bytes.len() - 1 - last) / 2;
+    bytes.truncate(cut);
+    let d = tempfile::tempdir().unwrap();
+    let path = d.path().join("damaged.imu");
+    std::fs::write(&path, &bytes).unwrap();
+    let (r, out) = ingest_with(&[path], &IngestOptions::default());
+    let r = r.unwrap();
+    assert_eq!(r.exit_code, 3, "something seen was not decoded: {:?}", r.losses);
+    let b = read_table(&out.path().join("imu_a.parquet"));
+    assert_eq!(rows(&b), 184_718 - 2, "only the two damaged lines are missing");
+    let rej = read_table(&out.path().join("rejected.parquet"));
+    let reasons = col_str(&rej, "reason");
+    assert_eq!(reasons, ["invalid_utf8", "unterminated_last_line"]);
+    let offsets = col_i64(&rej, "byte_offset");
+    assert_eq!(offsets, [at as i64, last as i64]);
+    assert!(col_str(&rej, "detail")[0].starts_with(&format!("line {line}:")), "{:?}", col_str(&rej, "detail"));
+    // The samples keep their stamps: the lines after the damaged one are where they were.
+    let t = col_i64(&b, "t_ns");
+    let k = t.windows(2).position(|w| w[1] - w[0] != 10_000_000).expect("a hole where the line was");
+    assert_eq!(t[k + 1] - t[k], 20_000_000);
+    assert_eq!(t[k + 1..].windows(2).filter(|w| w[1] - w[0] != 10_000_000).count(), 0);
+}
