@@ -88,7 +88,12 @@ pub fn run(a: Args, common: &Common) -> Result<i32, Failure> {
     if summary.exists() {
         match a.if_exists.as_str() {
             "skip" => {
-                tracing::info!("{} exists; skipped (--if-exists skip)", summary.display());
+                // Only the same job is skipped: the same inputs with the same options.
+                ingest::check_same_job(&a.inputs, &a.out, &opts)?;
+                tracing::info!(
+                    "{} exists from the same inputs and options; skipped (--if-exists skip)",
+                    summary.display()
+                );
                 return Ok(EXIT_OK);
             }
             "overwrite" => {}

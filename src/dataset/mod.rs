@@ -8,6 +8,7 @@
 
 pub mod atomic;
 pub mod direct;
+pub mod unit;
 
 use std::fs::File;
 use std::io::{BufWriter, Read};

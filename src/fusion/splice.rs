@@ -318,19 +318,27 @@ impl Frame {
     }
 }
 
-/// The cumulative body-frame angle difference A − B over the current both-still run.
+/// A matching point: time, cumulative A − B angle, sway deviation.
+type MatchPoint = (i64, [f64; 3], [f64; 3]);
+
+/// The cumulative body-frame angle difference A − B over the current both-still run, with
+/// the ship's sway deviation at each point (see [`Sway`]).
 #[derive(Debug, Clone, Default)]
 struct Matcher {
-    pts: VecDeque<(i64, [f64; 3])>,
+    pts: VecDeque<MatchPoint>,
     cum: [f64; 3],
 }
 
+/// Smallest sway deviation (RMS over the matching window, rad) worth a regressor: 20″, far
+/// above what a static base's residual Earth rate and noise leave, far below a swaying ship's.
+const SWAY_REGRESSOR_MIN_RAD: f64 = 1e-4;
+
 impl Matcher {
-    fn push(&mut self, t: i64, a: &[f64; 3], b: &[f64; 3], window_ns: i64) {
+    fn push(&mut self, t: i64, a: &[f64; 3], b: &[f64; 3], sway: [f64; 3], window_ns: i64) {
         for k in 0..3 {
             self.cum[k] += a[k] - b[k];
         }
-        self.pts.push_back((t, self.cum));
+        self.pts.push_back((t, self.cum, sway));
         while self.pts.front().is_some_and(|p| p.0 < t - window_ns) {
             self.pts.pop_front();
         }
@@ -341,14 +349,95 @@ impl Matcher {
         self.cum = [0.0; 3];
     }
 
-    /// The residual of a line fit at the last point, per axis, once the run spans ≥ 1 s.
+    /// The fast part of the difference at the last point, per axis, once the run spans ≥ 1 s:
+    /// its departure from the slow line (bias and mounting differences integrating), the line
+    /// fitted together with the sway deviation as regressors where the ship sways. The two
+    /// systems' relative misalignment times the sway angle oscillates with the sway; a line
+    /// fitted alone over a window of one or two sway periods takes part of that oscillation
+    /// in, differently at every handover, and what it leaves random-walks the attitude.
     fn residual(&self) -> Option<[f64; 3]> {
         let (first, last) = (self.pts.front()?, self.pts.back()?);
         if last.0 - first.0 < 1_000_000_000 || self.pts.len() < 10 {
             return None;
         }
         let n = self.pts.len() as f64;
-        let x = |p: &(i64, [f64; 3])| (p.0 - last.0) as f64 * 1e-9;
+        let x = |p: &MatchPoint| (p.0 - last.0) as f64 * 1e-9;
+        // The regressors: 1, t, and each sway axis that moves enough over the window.
+        let mean = |f: &dyn Fn(&MatchPoint) -> f64| self.pts.iter().map(f).sum::<f64>() / n;
+        let sm = [0, 1, 2].map(|j| mean(&|p| p.2[j]));
+        let axes: Vec<usize> =
+            (0..3).filter(|&j| (mean(&|p| (p.2[j] - sm[j]).powi(2))).sqrt() > SWAY_REGRESSOR_MIN_RAD).collect();
+        if axes.is_empty() {
+            return Some(self.line_residual(last));
+        }
+        let m = 2 + axes.len();
+        let row = |p: &MatchPoint| {
+            let mut r = [0.0; 5];
+            r[0] = 1.0;
+            r[1] = x(p);
+            // Not centred: the deviation is from the long trend already, and the part of the
+            // difference at the handover is C·s(t_h), not C·(s(t_h) − window mean).
+            for (i, &j) in axes.iter().enumerate() {
+                r[2 + i] = p.2[j];
+            }
+            r
+        };
+        let mut ata = nalgebra::DMatrix::<f64>::zeros(m, m);
+        let mut aty = nalgebra::DMatrix::<f64>::zeros(m, 3);
+        for p in &self.pts {
+            let r = row(p);
+            for i in 0..m {
+                for j in 0..m {
+                    ata[(i, j)] += r[i] * r[j];
+                }
+                for k in 0..3 {
+                    aty[(i, k)] += r[i] * p.1[k];
+                }
+            }
+        }
+        // A prior on the coefficients (the relative misalignment, `MISALIGNMENT_PRIOR_RAD`)
+        // against what the line alone leaves per point: where noise dominates the window (an
+        // encoder's, or a sway too slow to tell from the line) the fit stays the line's.
+        let spread = self.line_spread();
+        let mut r = [0.0; 3];
+        for k in 0..3 {
+            let mut a = ata.clone();
+            let ridge = spread[k] / (MISALIGNMENT_PRIOR_RAD * MISALIGNMENT_PRIOR_RAD);
+            for i in 2..m {
+                a[(i, i)] += ridge;
+            }
+            let coef = a.cholesky()?.solve(&aty.column(k));
+            // The slow line at the last point (t = 0): the intercept.
+            r[k] = last.1[k] - coef[0];
+        }
+        Some(r)
+    }
+}
+
+/// Prior of the two systems' relative misalignment in the matching (1σ per element, rad):
+/// 20″, two IMUs' misalignments of ~10″ each (domain.md §6.4) and what the mounting estimate
+/// leaves.
+const MISALIGNMENT_PRIOR_RAD: f64 = 1e-4;
+
+impl Matcher {
+    /// Mean squared departure of the points from the line fitted alone, per axis.
+    fn line_spread(&self) -> [f64; 3] {
+        let Some(last) = self.pts.back() else { return [0.0; 3] };
+        let n = self.pts.len() as f64;
+        let x = |p: &MatchPoint| (p.0 - last.0) as f64 * 1e-9;
+        let xm = self.pts.iter().map(x).sum::<f64>() / n;
+        let sxx: f64 = self.pts.iter().map(|p| (x(p) - xm).powi(2)).sum();
+        [0, 1, 2].map(|k| {
+            let ym = self.pts.iter().map(|p| p.1[k]).sum::<f64>() / n;
+            let beta = self.pts.iter().map(|p| (x(p) - xm) * (p.1[k] - ym)).sum::<f64>() / sxx;
+            self.pts.iter().map(|p| (p.1[k] - ym - beta * (x(p) - xm)).powi(2)).sum::<f64>() / n
+        })
+    }
+
+    /// The residual of a line fitted alone (a base that does not sway).
+    fn line_residual(&self, last: &MatchPoint) -> [f64; 3] {
+        let n = self.pts.len() as f64;
+        let x = |p: &MatchPoint| (p.0 - last.0) as f64 * 1e-9;
         let xm = self.pts.iter().map(x).sum::<f64>() / n;
         let sxx: f64 = self.pts.iter().map(|p| (x(p) - xm).powi(2)).sum();
         let mut r = [0.0; 3];
@@ -359,7 +448,71 @@ impl Matcher {
             // The line at the last point (x = 0).
             *rk = last.1[k] - (ym - beta * xm);
         }
-        Some(r)
+        r
+    }
+}
+
+/// The ship's sway deviation: the spliced body-frame angle accumulated since the start, less
+/// its trailing 5-minute trend line (Earth rate and turns are slow; roll, pitch and yaw of the
+/// hull, with periods of seconds, remain), sampled once a second for the trend.
+#[derive(Debug, Clone, Default)]
+struct Sway {
+    phi: [f64; 3],
+    trend: VecDeque<(i64, [f64; 3])>,
+    line: Option<(i64, [f64; 3], [f64; 3])>,
+}
+
+const SWAY_TREND_NS: i64 = 300_000_000_000;
+const SWAY_SAMPLE_NS: i64 = 1_000_000_000;
+
+impl Sway {
+    fn add(&mut self, t: i64, dth: &[f64; 3]) {
+        for (p, d) in self.phi.iter_mut().zip(dth) {
+            *p += d;
+        }
+        if self.trend.back().is_none_or(|b| t - b.0 >= SWAY_SAMPLE_NS) {
+            self.trend.push_back((t, self.phi));
+            while self.trend.front().is_some_and(|f| f.0 < t - SWAY_TREND_NS) {
+                self.trend.pop_front();
+            }
+            self.line = self.fit();
+        }
+    }
+
+    /// The trend line (t_ref, value at t_ref, slope per s) of the trailing samples.
+    fn fit(&self) -> Option<(i64, [f64; 3], [f64; 3])> {
+        let last = self.trend.back()?;
+        if self.trend.len() < 3 {
+            return None;
+        }
+        let n = self.trend.len() as f64;
+        let x = |p: &(i64, [f64; 3])| (p.0 - last.0) as f64 * 1e-9;
+        let xm = self.trend.iter().map(x).sum::<f64>() / n;
+        let sxx: f64 = self.trend.iter().map(|p| (x(p) - xm).powi(2)).sum();
+        let mut at = [0.0; 3];
+        let mut slope = [0.0; 3];
+        for k in 0..3 {
+            let ym = self.trend.iter().map(|p| p.1[k]).sum::<f64>() / n;
+            let sxy: f64 = self.trend.iter().map(|p| (x(p) - xm) * (p.1[k] - ym)).sum();
+            slope[k] = sxy / sxx;
+            at[k] = ym - slope[k] * xm;
+        }
+        Some((last.0, at, slope))
+    }
+
+    /// The deviation at `t` (zero before a trend exists).
+    fn deviation(&self, t: i64) -> [f64; 3] {
+        match self.line {
+            Some((t0, at, slope)) => {
+                let dt = (t - t0) as f64 * 1e-9;
+                [0, 1, 2].map(|k| self.phi[k] - (at[k] + slope[k] * dt))
+            }
+            None => [0.0; 3],
+        }
+    }
+
+    fn clear(&mut self) {
+        *self = Self::default();
     }
 }
 
@@ -375,6 +528,7 @@ pub struct Splicer {
     /// Weight of A in the previous step (1, ½ or 0): a change is a change of source.
     w_a: f64,
     matcher: Matcher,
+    sway: Sway,
     handovers: Vec<Handover>,
     /// Each encoder's angle at the last grid epoch: the next interval starts from exactly it,
     /// so the table angles removed over a run of intervals telescope whatever the encoder
@@ -399,6 +553,7 @@ impl Splicer {
             active: 0,
             w_a: 1.0,
             matcher: Matcher::default(),
+            sway: Sway::default(),
             handovers: Vec::new(),
             last_angle: [None, None],
             fitted: [false, false],
@@ -457,6 +612,7 @@ impl Splicer {
         self.active = 0;
         self.w_a = 1.0;
         self.matcher.clear();
+        self.sway.clear();
         self.last_angle = [None, None];
         self.fitted = [false; 2];
         self.was_still = [false; 2];
@@ -676,9 +832,12 @@ impl Splicer {
             });
             self.active = next;
         }
+        if self.cfg.match_window_ns > 0 {
+            self.sway.add(g, &dth);
+        }
         match (&body, still[0] && still[1]) {
             ([Some(x), Some(y)], true) if self.cfg.match_window_ns > 0 => {
-                self.matcher.push(g, &x.0, &y.0, self.cfg.match_window_ns)
+                self.matcher.push(g, &x.0, &y.0, self.sway.deviation(g), self.cfg.match_window_ns)
             }
             _ => self.matcher.clear(),
         }
@@ -693,6 +852,53 @@ impl Splicer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_matcher_removes_the_relative_misalignment_times_the_sway_not_a_window_dependent_part() {
+        // Two systems whose body-frame rates differ by a bias (slow) and a relative
+        // misalignment C times the sway rate (fast): the cumulative difference is
+        // b·t + C·s(t). At each handover the fast part is C·s(t_h).
+        let sway = |t: f64| {
+            [
+                0.08 * (std::f64::consts::TAU * t / 10.0 + 0.3).sin() + 0.03 * (std::f64::consts::TAU * t / 7.3).sin(),
+                0.05 * (std::f64::consts::TAU * t / 8.1 + 1.0).sin(),
+                0.0,
+            ]
+        };
+        let c = [[0.0, 1e-4, 0.0], [-1e-4, 0.0, 0.0], [5e-5, 5e-5, 0.0]];
+        let bias = [2e-9, -1e-9, 3e-9];
+        let diff = |t: f64| {
+            let s = sway(t);
+            [0, 1, 2].map(|k| bias[k] * t + c[k][0] * s[0] + c[k][1] * s[1] + c[k][2] * s[2])
+        };
+        let (mut worst_new, mut worst_line, mut scale) = (0.0f64, 0.0f64, 0.0f64);
+        for h in 0..20 {
+            // Handovers at irregular sway phases, a 10 s both-still window before each.
+            let t_h = 100.0 + 61.7 * h as f64;
+            let mut m = Matcher::default();
+            let n = 2000;
+            let mut prev = diff(t_h - 10.0);
+            for i in 1..=n {
+                let t = t_h - 10.0 + 10.0 * i as f64 / n as f64;
+                let d = diff(t);
+                let inc = [0, 1, 2].map(|k| d[k] - prev[k]);
+                prev = d;
+                m.push((t * 1e9) as i64, &inc, &[0.0; 3], sway(t), 10_000_000_000);
+            }
+            let r = m.residual().unwrap();
+            let line = m.line_residual(m.pts.back().unwrap());
+            let s = sway(t_h);
+            for k in 0..3 {
+                let want = c[k][0] * s[0] + c[k][1] * s[1];
+                worst_new = worst_new.max((r[k] - want).abs());
+                worst_line = worst_line.max((line[k] - want).abs());
+                scale = scale.max(want.abs());
+            }
+        }
+        eprintln!("fast part up to {scale:.2e} rad: error with the sway regressors {worst_new:.2e}, line alone {worst_line:.2e}");
+        assert!(worst_new < 3e-2 * scale, "{worst_new:e} vs {scale:e}");
+        assert!(worst_line > 0.1 * scale, "the line alone takes part of the sway in: {worst_line:e}");
+    }
 
     #[test]
     fn round_i64_is_f64_round() {

@@ -13,7 +13,7 @@ use arrow_array::{ArrayRef, Int64Array, RecordBatch, StringArray};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::dataset::{self, DatasetError, TableOutput, TableWriter};
+use crate::dataset::{self, unit, DatasetError, TableOutput, TableWriter};
 use crate::log::mcap_read::{self, ChannelInfo, McapReadError, RawMessage, Visitor};
 use crate::log::text::{self, PsinsHeader, TextError, TextEvent};
 use crate::log::{Stream, System};
@@ -49,6 +49,16 @@ pub enum IngestError {
     /// A thread that panicked, a broken invariant: exit 1, not a usage error.
     #[error("internal error: {0}")]
     Internal(String),
+}
+
+/// A locked or foreign output directory is the user's to resolve (exit 2); I/O is I/O.
+impl From<unit::UnitError> for IngestError {
+    fn from(e: unit::UnitError) -> Self {
+        match e {
+            unit::UnitError::Io { path, source } => IngestError::Io { path, source },
+            e => IngestError::Usage(e.to_string()),
+        }
+    }
 }
 
 /// Input formats ingest reads.
@@ -667,18 +677,90 @@ fn sha256_file(path: &Path) -> std::io::Result<String> {
     dataset::file_sha256(path).map(|(_, h)| h)
 }
 
-/// Runs ingest of `inputs` into `out_dir`.
+/// Runs ingest of `inputs` into the dataset directory `out_dir`, as one unit
+/// (`dataset::unit`): a second writer of the directory is refused, the tables are written
+/// into a staging directory beside it, and the complete dataset replaces whatever dataset the
+/// directory held (a directory holding other files is refused before anything is read).
 pub fn run(
     inputs: &[PathBuf],
     out_dir: &Path,
     opts: &IngestOptions,
     progress: Progress<'_>,
 ) -> Result<IngestReport, IngestError> {
-    let started = std::time::Instant::now();
     if inputs.is_empty() {
         return Err(IngestError::Usage("no input logs given".into()));
     }
     opts.validate().map_err(IngestError::Usage)?;
+    let lock = unit::WriteLock::acquire(out_dir)?;
+    unit::check_replaceable(out_dir)?;
+    let staging = unit::Staging::create(out_dir, &lock)?;
+    let report = run_staged(inputs, out_dir, staging.path(), opts, progress)?;
+    staging.commit()?;
+    Ok(report)
+}
+
+/// The options' fingerprint recorded in `ingest.json` (`config_sha256`).
+fn options_sha256(opts: &IngestOptions) -> String {
+    let config = serde_json::to_value(opts).unwrap_or_default();
+    dataset::hex(&Sha256::digest(serde_json::to_string(&config).unwrap_or_default().as_bytes()))
+}
+
+/// What `--if-exists skip` compares: the dataset in `out_dir` came from these inputs (the same
+/// files by canonical path, of the same size) with the same options. `Ok(())` means skip.
+pub fn check_same_job(inputs: &[PathBuf], out_dir: &Path, opts: &IngestOptions) -> Result<(), IngestError> {
+    #[derive(Deserialize)]
+    struct Input {
+        path: String,
+        bytes: u64,
+    }
+    #[derive(Deserialize)]
+    struct Recorded {
+        inputs: Vec<Input>,
+        config_sha256: String,
+    }
+    let manifest = out_dir.join("ingest.json");
+    let bytes =
+        std::fs::read(&manifest).map_err(|source| IngestError::Io { path: manifest.display().to_string(), source })?;
+    let old: Recorded = serde_json::from_slice(&bytes).map_err(|e| {
+        IngestError::Usage(format!("{}: not an ingest manifest ({e}): not skipped", manifest.display()))
+    })?;
+    let canon = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
+    let mut want: Vec<(PathBuf, Option<u64>)> =
+        inputs.iter().map(|p| (canon(p), std::fs::metadata(p).ok().map(|m| m.len()))).collect();
+    let mut have: Vec<(PathBuf, Option<u64>)> =
+        old.inputs.iter().map(|i| (canon(Path::new(&i.path)), Some(i.bytes))).collect();
+    want.sort();
+    have.sort();
+    let differs = |what: String| {
+        Err(IngestError::Usage(format!(
+            "{} holds a dataset of {what}: not skipped (pass --if-exists overwrite or another --out)",
+            out_dir.display()
+        )))
+    };
+    if want != have {
+        let list = |v: &[(PathBuf, Option<u64>)]| {
+            v.iter()
+                .map(|(p, n)| format!("{} ({} bytes)", p.display(), n.map_or("?".into(), |n| n.to_string())))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        return differs(format!("other inputs: {} instead of {}", list(&have), list(&want)));
+    }
+    if old.config_sha256 != options_sha256(opts) {
+        return differs("the same inputs ingested with other options".into());
+    }
+    Ok(())
+}
+
+/// The ingest itself, writing into `stage` what will be `out_dir` (the paths recorded).
+fn run_staged(
+    inputs: &[PathBuf],
+    out_dir: &Path,
+    stage: &Path,
+    opts: &IngestOptions,
+    progress: Progress<'_>,
+) -> Result<IngestReport, IngestError> {
+    let started = std::time::Instant::now();
     let text_system = System::parse(&opts.text_system)
         .ok_or_else(|| IngestError::Usage(format!("text_system must be \"a\" or \"b\", not {:?}", opts.text_system)))?;
     let forced_ts = match &opts.time_scale {
@@ -717,8 +799,6 @@ pub fn run(
             (if *f == InputFormat::Mcap { first_log_time(p) } else { None }, p.clone())
         });
     }
-    std::fs::create_dir_all(out_dir)
-        .map_err(|source| IngestError::Io { path: out_dir.display().to_string(), source })?;
     let bytes_total: u64 = files.iter().map(|f| f.2).sum();
 
     // MCAP inputs are hashed by the scan itself; text inputs on a second thread meanwhile.
@@ -730,7 +810,7 @@ pub fn run(
     let w = opts.reorder_window;
     let mut ing = Ingest {
         opts,
-        out_dir: out_dir.to_path_buf(),
+        out_dir: stage.to_path_buf(),
         st: States {
             imu: [StreamState::new(Stream::Imu(System::A), w), StreamState::new(Stream::Imu(System::B), w)],
             tt: [StreamState::new(Stream::Turntable(System::A), w), StreamState::new(Stream::Turntable(System::B), w)],
@@ -882,7 +962,7 @@ pub fn run(
 
     let config = serde_json::to_value(opts).unwrap_or_default();
     let config_text = serde_json::to_string(&config).unwrap_or_default();
-    let config_sha256 = dataset::hex(&Sha256::digest(config_text.as_bytes()));
+    let config_sha256 = options_sha256(opts);
     let inputs_json: Vec<serde_json::Value> = accounts
         .iter()
         .map(|a| serde_json::json!({"path": a.path, "bytes": a.bytes, "sha256": a.sha256, "format": a.format}))
@@ -998,6 +1078,13 @@ pub fn run(
             messages_per_s: if wall > 0.0 { messages as f64 / wall } else { 0.0 },
         },
     };
+    // The tables' paths as they will be once the staging directory is in place.
+    let mut report = report;
+    for o in &mut report.outputs {
+        if let Some(name) = Path::new(&o.path).file_name() {
+            o.path = out_dir.join(name).display().to_string();
+        }
+    }
     // The run summary is written last.
     let json = serde_json::to_vec_pretty(&report).unwrap_or_default();
     dataset::atomic::write_atomic(&ing.out_dir.join("ingest.json"), &json)

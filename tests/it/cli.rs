@@ -189,3 +189,56 @@ fn degenerate_ingest_values_are_refused_naming_the_key() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("ingest.clock_window_s") && !d.path().join("r").exists(), "{err}");
 }
+
+/// `dataset::unit`: a dataset is replaced whole, skipped only for the same job, written by one
+/// process at a time, and never written over other files.
+#[test]
+fn a_dataset_is_one_unit_replaced_whole_skipped_only_for_the_same_job_and_locked() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("ds");
+    let o = out.to_str().unwrap();
+    let good = fixtures::path("good.mcap");
+    let psins = crate::util::shared_data().join("psins-lasergyro/lasergyro.imu");
+    let (code, _, err) = run(&["ingest", good.to_str().unwrap(), "--out", o]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.join("imu_b.parquet").exists() && out.join("turntable_b.parquet").exists());
+    // skip with another input: refused, naming both.
+    let (code, _, err) = run(&["ingest", psins.to_str().unwrap(), "--out", o, "--if-exists", "skip"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("other inputs") && err.contains("good.mcap") && err.contains("lasergyro.imu"), "{err}");
+    // skip with the same input and other options: refused.
+    let (code, _, err) =
+        run(&["ingest", good.to_str().unwrap(), "--out", o, "--if-exists", "skip", "--reorder-window", "7"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("other options"), "{err}");
+    // A second writer while one holds the dataset's lock: refused before anything is read.
+    let lock = rinspipe::dataset::unit::WriteLock::acquire(&out).unwrap();
+    let (code, _, err) = run(&["ingest", psins.to_str().unwrap(), "--out", o, "--if-exists", "overwrite"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("another process is writing"), "{err}");
+    assert!(out.join("imu_b.parquet").exists(), "the dataset is untouched");
+    drop(lock);
+    // overwrite with a one-system log: the whole two-system dataset goes, no stale imu_b.
+    let (code, _, err) = run(&["ingest", psins.to_str().unwrap(), "--out", o, "--if-exists", "overwrite"]);
+    assert_eq!(code, 0, "{err}");
+    let mut names: Vec<String> =
+        std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    assert_eq!(names, ["imu_a.parquet", "ingest.json", "qc_events.parquet", "rejected.parquet"], "{names:?}");
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("ingest.json")).unwrap()).unwrap();
+    let paths: Vec<&str> = m["outputs"].as_array().unwrap().iter().map(|t| t["path"].as_str().unwrap()).collect();
+    assert!(paths.iter().all(|p| p.starts_with(o)), "the manifest names the final paths: {paths:?}");
+    // Nothing left beside it but the lock file; the same job is skipped.
+    let beside: Vec<String> =
+        std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(beside.len(), 2, "{beside:?}");
+    let (code, _, err) = run(&["ingest", psins.to_str().unwrap(), "--out", o, "--if-exists", "skip"]);
+    assert_eq!(code, 0, "{err}");
+    // A directory with other files is not a dataset to replace.
+    let other = d.path().join("notes");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("thesis.tex"), "").unwrap();
+    let (code, _, err) = run(&["ingest", good.to_str().unwrap(), "--out", other.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("thesis.tex") && other.join("thesis.tex").exists(), "{err}");
+}
