@@ -253,7 +253,20 @@ pub struct InputDigest {
 }
 
 /// Each input table's digest, or why it could not be established (by file name).
-pub type Hashes = BTreeMap<String, Result<InputDigest, String>>;
+pub type Hashes = BTreeMap<String, Result<InputDigest, DigestFailure>>;
+
+/// Why a table's digest is not the manifest's: a dataset that does not match its manifest is
+/// refused as a usage error (exit 2: ingest it again), an unreadable file is I/O (exit 1).
+#[derive(Debug, Clone)]
+pub enum DigestFailure {
+    Mismatch(String),
+    Io(String),
+}
+
+/// A dataset whose table does not match its manifest (exit 2, naming the table).
+fn mismatch(p: &Path, what: &str) -> ReplayError {
+    ReplayError::Config(format!("{}: {what}", p.display()))
+}
 
 /// The manifest's entry for table `name` (None where it does not list it).
 fn entry<'m>(manifest: &'m [dataset::TableOutput], name: &str) -> Option<&'m dataset::TableOutput> {
@@ -278,14 +291,17 @@ fn check_size_rows(p: &Path, m: &dataset::TableOutput) -> Result<(), String> {
 
 /// The digest of the table at `p` (its size and rows already checked against its manifest
 /// entry `m`): the manifest's, or with `verify` computed and then equal to the manifest's.
-fn digest(p: &Path, m: Option<&dataset::TableOutput>, verify: bool) -> Result<InputDigest, String> {
-    let m = m.ok_or("not among the tables ingest.json lists")?;
+fn digest(p: &Path, m: Option<&dataset::TableOutput>, verify: bool) -> Result<InputDigest, DigestFailure> {
+    let m = m.ok_or_else(|| DigestFailure::Mismatch("not among the tables ingest.json lists".into()))?;
     if !verify {
         return Ok(InputDigest { sha256: m.sha256.clone(), check: DigestCheck::Manifest });
     }
-    let (_, sha256) = dataset::file_sha256(p).map_err(|e| e.to_string())?;
+    let (_, sha256) = dataset::file_sha256(p).map_err(|e| DigestFailure::Io(e.to_string()))?;
     if m.sha256 != sha256 {
-        return Err(format!("sha256 {sha256} where ingest.json records {}: {CHANGED}", m.sha256));
+        return Err(DigestFailure::Mismatch(format!(
+            "sha256 {sha256} where ingest.json records {}: {CHANGED}",
+            m.sha256
+        )));
     }
     Ok(InputDigest { sha256, check: DigestCheck::Verified })
 }
@@ -306,7 +322,8 @@ impl ModeInputs {
         let h = self.got.get_or_init(|| self.hashes.recv().ok());
         match h.as_ref().and_then(|h| h.get(name)) {
             Some(Ok(d)) => Ok(d.clone()),
-            Some(Err(e)) => Err(bad(format!("checking the input: {e}"))),
+            Some(Err(DigestFailure::Mismatch(e))) => Err(mismatch(table, e)),
+            Some(Err(DigestFailure::Io(e))) => Err(bad(format!("checking the input: {e}"))),
             None if h.is_none() => Err(ReplayError::Internal("the input hashing thread ended early".into())),
             None => Err(bad("not hashed".into())),
         }
@@ -371,8 +388,7 @@ impl Pass {
     pub fn start(self) -> Result<(), ReplayError> {
         let files: Vec<&str> = (0..4).filter(|&i| self.hash[i]).map(|i| TABLES[i]).collect();
         let dir = self.dataset.clone();
-        let manifest = dataset::manifest_tables(&dir)
-            .map_err(|what| ReplayError::Input { path: dir.join("ingest.json").display().to_string(), what })?;
+        let manifest = dataset::manifest_tables(&dir).map_err(|what| mismatch(&dir.join("ingest.json"), &what))?;
         // No manifest: not a dataset ingest finished (killed, or tables copied together).
         let Some(manifest) = manifest else {
             return Err(ReplayError::Config(format!(
@@ -383,7 +399,7 @@ impl Pass {
         // The cheap checks before anything is read: a stale or changed table stops every mode.
         for name in &files {
             let p = dir.join(name);
-            let bad = |what: String| ReplayError::Input { path: p.display().to_string(), what };
+            let bad = |what: String| mismatch(&p, &what);
             match entry(&manifest, name) {
                 // A missing file: its decoder says so.
                 _ if !p.exists() => {}

@@ -244,7 +244,9 @@ fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
     bytes[at + 19] = b'X';
     std::fs::write(&imu, &bytes).unwrap();
     assert_eq!(run(false, "nav_flipped.parquet").unwrap()["inputs"][0]["sha256_check"], "manifest");
-    let msg = run(true, "nav_flipped2.parquet").unwrap_err().to_string();
+    let e = run(true, "nav_flipped2.parquet").unwrap_err();
+    assert!(matches!(e, ReplayError::Config(_)), "{e}");
+    let msg = e.to_string();
     assert!(msg.contains("imu_a.parquet") && msg.contains("sha256 ") && msg.contains("changed after ingest"), "{msg}");
     // Another log's IMU table in its place (other size and rows): refused before anything is
     // read, with or without verify_inputs; nothing under the final name.
@@ -253,7 +255,8 @@ fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
     for verify in [false, true] {
         let e = run(verify, "nav_changed.parquet").unwrap_err();
         let msg = e.to_string();
-        assert!(matches!(e, ReplayError::Input { .. }), "{msg}");
+        // A dataset that does not match its manifest is the user's to mend: exit 2.
+        assert!(matches!(e, ReplayError::Config(_)), "{msg}");
         assert!(msg.contains("imu_a.parquet") && msg.contains("bytes where ingest.json records"), "{msg}");
         assert!(!d.path().join("nav_changed.parquet").exists());
     }
