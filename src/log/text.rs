@@ -103,6 +103,13 @@ impl<'a> Line<'a> {
     }
 }
 
+impl<'a> Line<'a> {
+    /// The data line's text, or `None` once its rejection went to `on`.
+    fn data_or_reject(&self, on: &mut impl FnMut(TextEvent)) -> Option<&'a str> {
+        self.data().map_err(|r| on(TextEvent::Reject(r))).ok()
+    }
+}
+
 impl Lines {
     fn open(path: &Path) -> std::io::Result<Self> {
         Ok(Self { r: BufReader::with_capacity(1 << 16, File::open(path)?), buf: Vec::new(), offset: 0, lineno: 0 })
@@ -164,13 +171,7 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
             continue;
         };
         k += 1;
-        let t = match line.data() {
-            Ok(t) => t,
-            Err(r) => {
-                on(TextEvent::Reject(r));
-                continue;
-            }
-        };
+        let Some(t) = line.data_or_reject(&mut on) else { continue };
         let mut counts = [0i64; 6];
         let mut bad = None;
         let mut cols = 0;
@@ -290,13 +291,7 @@ pub fn read_kfgins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<u64, Te
             continue;
         }
         k += 1;
-        let t = match line.data() {
-            Ok(t) => t,
-            Err(r) => {
-                on(TextEvent::Reject(r));
-                continue;
-            }
-        };
+        let Some(t) = line.data_or_reject(&mut on) else { continue };
         let toks: Vec<&str> = t.split(|c: char| c.is_whitespace() || c == ',').filter(|s| !s.is_empty()).collect();
         let reject = |detail: String| {
             TextEvent::Reject(TextReject { line: lineno, byte_offset: at, reason: "parse_error", detail })
