@@ -461,6 +461,9 @@ struct McapVisitor<'a, 'o> {
     routes: BTreeMap<u16, Route>,
     id_topic: BTreeMap<u16, String>,
     by_id: BTreeMap<u16, ChannelAccount>,
+    /// Accounts of channel ids the file defined again with another topic: their messages so
+    /// far stay under the old topic, the later ones go to the new definition's account.
+    redefined: Vec<ChannelAccount>,
     progress: &'a mut dyn FnMut(u64, u64, u64),
     bytes_before: u64,
     bytes_total: u64,
@@ -596,6 +599,18 @@ impl McapVisitor<'_, '_> {
 
 impl Visitor for McapVisitor<'_, '_> {
     fn channel(&mut self, ch: &ChannelInfo) {
+        if self.by_id.get(&ch.id).is_some_and(|a| a.topic != ch.topic) {
+            if let Some(old) = self.by_id.remove(&ch.id) {
+                tracing::warn!(
+                    "{}: channel id {} redefined from {} to {}: its messages are accounted under each in turn",
+                    self.acct.path,
+                    ch.id,
+                    old.topic,
+                    ch.topic
+                );
+                self.redefined.push(old);
+            }
+        }
         let r = self.route(ch);
         if let Route::Stream(s) = r {
             self.ing.st.present.insert(s);
@@ -853,6 +868,7 @@ fn run_staged(
                     routes: BTreeMap::new(),
                     id_topic: BTreeMap::new(),
                     by_id: BTreeMap::new(),
+                    redefined: Vec::new(),
                     progress: &mut *progress,
                     bytes_before,
                     bytes_total,
@@ -864,8 +880,9 @@ fn run_staged(
                 }
                 let id_topic = std::mem::take(&mut v.id_topic);
                 let by_id = std::mem::take(&mut v.by_id);
+                let redefined = std::mem::take(&mut v.redefined);
                 drop(v);
-                merge_by_topic(&mut acct, by_id);
+                merge_by_topic(&mut acct, by_id.into_values().chain(redefined));
                 settle_mcap(&mut acct, scan, &id_topic);
             }
             InputFormat::Psins | InputFormat::KfGins => {
@@ -1093,8 +1110,8 @@ fn run_staged(
 }
 
 /// Channel accounts per id → per topic (a topic declared twice in one file is one account).
-fn merge_by_topic(acct: &mut FileAccount, by_id: BTreeMap<u16, ChannelAccount>) {
-    for (_, c) in by_id {
+fn merge_by_topic(acct: &mut FileAccount, accounts: impl Iterator<Item = ChannelAccount>) {
+    for c in accounts {
         match acct.channels.get_mut(&c.topic) {
             None => {
                 acct.channels.insert(c.topic.clone(), c);

@@ -393,6 +393,16 @@ impl<W: Write + Seek> LogWriter<W> {
         self.add_channel(sid, topic, message_encoding)
     }
 
+    /// Writes a Channel record that reuses channel `id` for stream `s` (MCAP forbids it: a
+    /// damaged log's fixture). Later messages to `id` belong to it.
+    pub fn redefine_channel(&mut self, id: u16, s: Stream) -> McapResult<()> {
+        let k = s.kind();
+        let schema_id = self.add_schema(k.schema_name, SCHEMA_ENCODING, k.definition.as_bytes());
+        let c = ChannelRec { id, schema_id, topic: s.topic().into(), message_encoding: MESSAGE_ENCODING.into() };
+        c.write(&mut self.chunk.records);
+        Ok(())
+    }
+
     /// Writes a message body to a channel from `add_raw_channel` (or any declared channel).
     pub fn write_raw(&mut self, channel_id: u16, log_time_ns: u64, data: &[u8]) -> McapResult<()> {
         self.push_message(channel_id, log_time_ns, |r| r.extend_from_slice(data))

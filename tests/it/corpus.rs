@@ -348,3 +348,39 @@ fn not_an_mcap_file() {
     assert!(s.contains("not an MCAP file: byte 0 holds [74, 2c, 64, 74"), "{s}");
     let _ = Path::new(&s);
 }
+
+/// A channel id the file defines again with another topic (MCAP forbids it): each message is
+/// accounted, decoded and written under the definition in force when it came, never under the
+/// other topic's table.
+#[test]
+fn a_channel_id_redefined_with_another_topic_is_accounted_under_each_in_turn() {
+    use rinspipe::log::mcap_write::{LogWriter, LogWriterOptions};
+    use rinspipe::log::{Stream, System};
+    use rinspipe::schema::messages::{ImuIncrement, TurntableAngle};
+    let mut w = LogWriter::new(std::io::Cursor::new(Vec::new()), &LogWriterOptions::default()).unwrap();
+    let t0 = 1_767_225_618_000_000_000i64;
+    let id = w.declare(Stream::Imu(System::A)).unwrap();
+    for i in 1..=10 {
+        let m = ImuIncrement { t_ns: t0 + i * 5_000_000, seq: i as u64, ..Default::default() };
+        w.write(Stream::Imu(System::A), m.t_ns as u64, &m).unwrap();
+    }
+    w.redefine_channel(id, Stream::Turntable(System::A)).unwrap();
+    for i in 1..=4 {
+        let m = TurntableAngle { t_ns: t0 + i * 20_000_000, seq: i as u64, ..Default::default() };
+        let mut b = Vec::new();
+        rinspipe::schema::messages::CdrMessage::encode(&m, &mut b);
+        w.write_raw(id, m.t_ns as u64, &b).unwrap();
+    }
+    let bytes = w.finish().unwrap().into_inner();
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("redefined.mcap");
+    std::fs::write(&log, bytes).unwrap();
+    let (r, out) = ingest_with(&[log], &IngestOptions::default());
+    let r = r.unwrap();
+    let imu = channel(&r, "/rins_a/imu");
+    assert_eq!((imu.seen, imu.decoded, imu.table.as_deref()), (10, 10, Some("imu_a")), "{imu:?}");
+    let tt = channel(&r, "/rins_a/turntable");
+    assert_eq!((tt.seen, tt.decoded, tt.table.as_deref()), (4, 4, Some("turntable_a")), "{tt:?}");
+    assert_eq!(rows(&read_table(&out.path().join("imu_a.parquet"))), 10);
+    assert_eq!(rows(&read_table(&out.path().join("turntable_a.parquet"))), 4);
+}
