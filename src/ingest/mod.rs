@@ -964,10 +964,18 @@ fn run_staged(
     }
     for acct in accounts.iter_mut() {
         let h = match acct.scan.as_ref() {
-            Some(scan) => scan.sha256.clone(),
+            // A scan that could not read the file in order (it resynchronised over damage, or
+            // stopped in a cut tail) did not hash it: the file is hashed again, whole.
+            Some(scan) => match scan.sha256.clone() {
+                Some(h) => Some(h),
+                None => Some(
+                    sha256_file(Path::new(&acct.path))
+                        .map_err(|source| IngestError::Io { path: acct.path.clone(), source })?,
+                ),
+            },
             None => text_hash.get(&acct.path).cloned(),
         };
-        acct.sha256 = h.ok_or_else(|| IngestError::Usage(format!("{}: no sha256 (scan incomplete)", acct.path)))?;
+        acct.sha256 = h.ok_or_else(|| IngestError::Internal(format!("{}: no sha256 computed", acct.path)))?;
     }
     for a in &mut accounts {
         a.settle();

@@ -384,3 +384,26 @@ fn a_channel_id_redefined_with_another_topic_is_accounted_under_each_in_turn() {
     assert_eq!(rows(&read_table(&out.path().join("imu_a.parquet"))), 10);
     assert_eq!(rows(&read_table(&out.path().join("turntable_a.parquet"))), 4);
 }
+
+/// A recorder that died while closing the file: cut inside the message index after the last
+/// chunk. Every message is in the complete chunks; the file is hashed whole, and the missing
+/// end of the file is reported.
+#[test]
+fn a_log_cut_in_its_closing_indexes_keeps_every_message_and_its_hash() {
+    let bytes = fixtures::good_bytes();
+    let (off, len) = *fixtures::chunk_offsets(&bytes).last().unwrap();
+    let cut = (off + len) as usize + 12;
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("cut.mcap");
+    std::fs::write(&log, &bytes[..cut]).unwrap();
+    let (r, _out) = ingest_with(&[log.clone()], &IngestOptions::default());
+    let r = r.unwrap();
+    for (topic, n) in [("/rins_a/imu", 200), ("/rins_b/imu", 200), ("/rins_a/turntable", 50)] {
+        let c = channel(&r, topic);
+        assert_eq!((c.seen, c.decoded), (n, n), "{topic}");
+    }
+    let (_, sha) = rinspipe::dataset::file_sha256(&log).unwrap();
+    assert_eq!(r.inputs[0].sha256, sha);
+    assert_eq!(r.exit_code, 3, "the cut tail is damage: {:?}", r.losses);
+    assert!(r.losses.iter().any(|l| l.contains("truncated")), "{:?}", r.losses);
+}
