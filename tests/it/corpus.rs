@@ -396,7 +396,7 @@ fn a_log_cut_in_its_closing_indexes_keeps_every_message_and_its_hash() {
     let d = tempfile::tempdir().unwrap();
     let log = d.path().join("cut.mcap");
     std::fs::write(&log, &bytes[..cut]).unwrap();
-    let (r, _out) = ingest_with(&[log.clone()], &IngestOptions::default());
+    let (r, _out) = ingest_with(std::slice::from_ref(&log), &IngestOptions::default());
     let r = r.unwrap();
     for (topic, n) in [("/rins_a/imu", 200), ("/rins_b/imu", 200), ("/rins_a/turntable", 50)] {
         let c = channel(&r, topic);
