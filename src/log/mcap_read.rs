@@ -233,6 +233,19 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
             "footer at byte {tail_start} points its summary to byte {summary_start}, outside the file"
         ));
     }
+    // The data section ends with its Data End record right before the summary (MCAP spec,
+    // "Data End"): a footer pointing elsewhere would cut the data short, so it is not trusted.
+    let mut de = [0u8; 9];
+    let data_end_ok = summary_start >= 8 + 13 && {
+        src.seek(summary_start - 13).map_err(|e| e.to_string())?;
+        src.read_exact(&mut de).map_err(|e| e.to_string())?;
+        de[0] == OP_DATA_END && u64::from_le_bytes(de[1..9].try_into().unwrap_or_default()) == 4
+    };
+    if !data_end_ok {
+        return Err(format!(
+            "footer at byte {tail_start} points its summary to byte {summary_start}, which no Data End record precedes: summary not used"
+        ));
+    }
     let mut buf = Vec::new();
     src.seek(summary_start).map_err(|e| e.to_string())?;
     src.read_vec(&mut buf, tail_start - summary_start).map_err(|e| e.to_string())?;
@@ -262,7 +275,15 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
                 Ok(Record::Statistics(s)) => counts = Some(s.channel_message_counts),
                 _ => return Err(format!("bad statistics record at byte {}", summary_start + at as u64)),
             },
-            _ => {}
+            // The summary section's other records.
+            OP_SCHEMA | OP_CHANNEL | 0x0A | 0x0D | 0x0E => {}
+            _ => {
+                return Err(format!(
+                    "a {} record (opcode {op:#04x}) at byte {} in the summary section: summary not used",
+                    opcode_name(op),
+                    summary_start + at as u64
+                ))
+            }
         }
         at = body_end;
     }

@@ -407,3 +407,27 @@ fn a_log_cut_in_its_closing_indexes_keeps_every_message_and_its_hash() {
     assert_eq!(r.exit_code, 3, "the cut tail is damage: {:?}", r.losses);
     assert!(r.losses.iter().any(|l| l.contains("truncated")), "{:?}", r.losses);
 }
+
+/// A footer whose summary offset points into the data section: not trusted (it would end the
+/// data there); the file is scanned linearly and every message read.
+#[test]
+fn a_footer_pointing_into_the_data_is_not_trusted() {
+    let mut bytes = fixtures::good_bytes();
+    let (first_chunk, _) = fixtures::chunk_offsets(&bytes)[0];
+    let n = bytes.len();
+    let footer = n - 37;
+    bytes[footer + 9..footer + 17].copy_from_slice(&first_chunk.to_le_bytes());
+    bytes[footer + 25..footer + 29].copy_from_slice(&0u32.to_le_bytes());
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("footer.mcap");
+    std::fs::write(&log, &bytes).unwrap();
+    let (r, _out) = ingest_with(std::slice::from_ref(&log), &IngestOptions::default());
+    let r = r.unwrap();
+    for (topic, n) in [("/rins_a/imu", 200), ("/rins_b/imu", 200), ("/reference/position", 2)] {
+        let c = channel(&r, topic);
+        assert_eq!((c.seen, c.decoded), (n, n), "{topic}");
+    }
+    let scan = r.inputs[0].scan.as_ref().unwrap();
+    assert!(!scan.has_summary, "{:?}", scan.summary_problem);
+    assert!(scan.summary_problem.as_deref().is_some_and(|p| p.contains("no Data End")), "{:?}", scan.summary_problem);
+}
