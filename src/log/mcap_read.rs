@@ -149,6 +149,8 @@ struct Summary {
     chunk_starts: Vec<u64>,
     counts: Option<BTreeMap<u16, u64>>,
     data_end: u64,
+    /// The summary's Schema and Channel records (the data section's may be in a damaged chunk).
+    registry: Registry,
 }
 
 /// Sequential reader with an exact position.
@@ -251,6 +253,7 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
     src.read_vec(&mut buf, tail_start - summary_start).map_err(|e| e.to_string())?;
     let mut chunk_starts = Vec::new();
     let mut counts = None;
+    let mut registry = Registry::default();
     let mut at = 0usize;
     while at < buf.len() {
         let (op, len) = match record_head(&buf[at..]) {
@@ -275,8 +278,19 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
                 Ok(Record::Statistics(s)) => counts = Some(s.channel_message_counts),
                 _ => return Err(format!("bad statistics record at byte {}", summary_start + at as u64)),
             },
+            OP_SCHEMA => {
+                if let Ok(Record::Schema { header, data }) = mcap::parse_record(op, body) {
+                    registry.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
+                }
+            }
+            OP_CHANNEL => {
+                if let Ok(Record::Channel(c)) = mcap::parse_record(op, body) {
+                    let ch = channel_info(&registry.schemas, c);
+                    registry.channels.insert(ch.id, ch);
+                }
+            }
             // The summary section's other records.
-            OP_SCHEMA | OP_CHANNEL | 0x0A | 0x0D | 0x0E => {}
+            0x0A | 0x0D | 0x0E => {}
             _ => {
                 return Err(format!(
                     "a {} record (opcode {op:#04x}) at byte {} in the summary section: summary not used",
@@ -288,7 +302,7 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
         at = body_end;
     }
     chunk_starts.sort_unstable();
-    Ok(Some(Summary { chunk_starts, counts, data_end: summary_start }))
+    Ok(Some(Summary { chunk_starts, counts, data_end: summary_start, registry }))
 }
 
 fn record_head(b: &[u8]) -> Option<(u8, u64)> {
@@ -390,11 +404,16 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
     h.update(&magic);
     src.hash = Some(h);
     src.hashed_upto = 8;
-    let chunk_starts = summary.map(|s| s.chunk_starts).unwrap_or_default();
+    let (chunk_starts, summary_reg) = summary.map(|s| (s.chunk_starts, s.registry)).unwrap_or_default();
 
     let (tx, rx) = std::sync::mpsc::sync_channel::<Block>(BLOCKS_IN_FLIGHT);
     let (recycle_tx, recycle_rx) = std::sync::mpsc::channel::<Vec<u8>>();
-    let mut reg = Registry::default();
+    // The summary's channels are known from the start: a damaged chunk that held a channel's
+    // definition does not make its later messages unknown.
+    for ch in summary_reg.channels.values() {
+        v.channel(ch);
+    }
+    let mut reg = summary_reg;
     let mut last_log_time: Option<u64> = None;
     let stats = std::thread::scope(|sc| {
         let framer = sc.spawn(move || frame(&mut src, data_end, &chunk_starts, &tx, &recycle_rx));

@@ -431,3 +431,27 @@ fn a_footer_pointing_into_the_data_is_not_trusted() {
     assert!(!scan.has_summary, "{:?}", scan.summary_problem);
     assert!(scan.summary_problem.as_deref().is_some_and(|p| p.contains("no Data End")), "{:?}", scan.summary_problem);
 }
+
+/// The first chunk — where the writer put every Schema and Channel record — fails its CRC:
+/// its messages are lost (a damaged range), but the later chunks' messages decode, their
+/// channels known from the summary (they were all rejected as `unknown_channel`).
+#[test]
+fn a_damaged_first_chunk_loses_only_its_own_messages() {
+    let mut bytes = fixtures::good_bytes();
+    let (off, _) = fixtures::chunk_offsets(&bytes)[0];
+    // op, length, start and end time, uncompressed size: then the uncompressed CRC.
+    bytes[off as usize + 9 + 24] ^= 0xff;
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("first_chunk.mcap");
+    std::fs::write(&log, &bytes).unwrap();
+    let (r, _out) = ingest_with(std::slice::from_ref(&log), &IngestOptions::default());
+    let r = r.unwrap();
+    assert_eq!(r.exit_code, 3);
+    let imu = channel(&r, "/rins_a/imu");
+    assert!(imu.decoded > 100 && imu.rejected.is_empty(), "{imu:?}");
+    assert!(
+        r.inputs[0].channels.values().all(|c| !c.rejected.contains_key("unknown_channel")),
+        "{:?}",
+        r.inputs[0].channels
+    );
+}
