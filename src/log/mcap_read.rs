@@ -278,16 +278,9 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
                 Ok(Record::Statistics(s)) => counts = Some(s.channel_message_counts),
                 _ => return Err(format!("bad statistics record at byte {}", summary_start + at as u64)),
             },
-            OP_SCHEMA => {
-                if let Ok(Record::Schema { header, data }) = mcap::parse_record(op, body) {
-                    registry.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
-                }
-            }
+            OP_SCHEMA => registry.schema(body),
             OP_CHANNEL => {
-                if let Ok(Record::Channel(c)) = mcap::parse_record(op, body) {
-                    let ch = channel_info(&registry.schemas, c);
-                    registry.channels.insert(ch.id, ch);
-                }
+                registry.channel(body);
             }
             // The summary section's other records.
             0x0A | 0x0D | 0x0E => {}
@@ -338,6 +331,25 @@ fn opcode_name(op: u8) -> &'static str {
 struct Registry {
     schemas: BTreeMap<u16, (String, String, Vec<u8>)>,
     channels: BTreeMap<u16, ChannelInfo>,
+}
+
+impl Registry {
+    /// Registers a Schema record's body (an unparsable one is skipped: its channels then have
+    /// no schema, which the decoder reports).
+    fn schema(&mut self, body: &[u8]) {
+        if let Ok(Record::Schema { header, data }) = mcap::parse_record(OP_SCHEMA, body) {
+            self.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
+        }
+    }
+
+    /// Registers a Channel record's body; the channel as registered.
+    fn channel(&mut self, body: &[u8]) -> Option<&ChannelInfo> {
+        let Ok(Record::Channel(c)) = mcap::parse_record(OP_CHANNEL, body) else { return None };
+        let ch = channel_info(&self.schemas, c);
+        let id = ch.id;
+        self.channels.insert(id, ch);
+        self.channels.get(&id)
+    }
 }
 
 /// What the framing thread hands the walking thread, in file order.
@@ -847,16 +859,10 @@ fn walk_records(
                     RawMessage { channel_id, sequence, log_time, publish_time, data: &body[MESSAGE_HEADER_LEN..], loc };
                 v.message(reg.channels.get(&channel_id), msg)?;
             }
-            OP_SCHEMA => {
-                if let Ok(Record::Schema { header, data }) = mcap::parse_record(op, body) {
-                    reg.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
-                }
-            }
+            OP_SCHEMA => reg.schema(body),
             OP_CHANNEL => {
-                if let Ok(Record::Channel(c)) = mcap::parse_record(op, body) {
-                    let ch = channel_info(&reg.schemas, c);
-                    v.channel(&ch);
-                    reg.channels.insert(ch.id, ch);
+                if let Some(ch) = reg.channel(body) {
+                    v.channel(ch);
                 }
             }
             OP_METADATA => {
