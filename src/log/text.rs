@@ -191,9 +191,14 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
             on(TextEvent::Reject(TextReject { line: lineno, byte_offset: at, reason: "parse_error", detail }));
             continue;
         }
+        let Some(t_ns) = k.checked_mul(h.ts_ns).and_then(|x| x.checked_add(h.t0_ns)) else {
+            let detail = format!("sample {k}'s time t0 + {k}·ts overflows 64-bit nanoseconds");
+            on(TextEvent::Reject(TextReject { line: lineno, byte_offset: at, reason: "parse_error", detail }));
+            continue;
+        };
         let c = counts.map(|c| c as f64);
         on(TextEvent::Sample(ImuIncrement {
-            t_ns: h.t0_ns + k * h.ts_ns,
+            t_ns,
             seq: k as u64,
             dtheta_rad: [c[0] * h.rad_per_count[0], c[1] * h.rad_per_count[1], c[2] * h.rad_per_count[2]],
             dv_mps: [c[3] * h.mps_per_count[0], c[4] * h.mps_per_count[1], c[5] * h.mps_per_count[2]],
@@ -233,6 +238,15 @@ fn psins_header(
     let ts_ns = (ts_ms * 1e6).round();
     if (ts_ns - ts_ms * 1e6).abs() > 1e-3 {
         return Err(bad(format!("sampling interval {ts_ms} ms is not a whole number of ns")));
+    }
+    // Sample times t0 + k·ts are i64 ns: t0 within ±100 years, ts at most a day, so a file of
+    // any length that fits on a disk stays far from overflow (each stamp is checked anyway).
+    const T0_MAX_NS: f64 = 100.0 * 365.25 * 86_400.0 * 1e9;
+    if !(t0_ns.is_finite() && t0_ns.abs() <= T0_MAX_NS) {
+        return Err(bad(format!("start time {} s is beyond ±100 years", r2[3])));
+    }
+    if ts_ns > 86_400.0 * 1e9 {
+        return Err(bad(format!("sampling interval {ts_ms} ms is over a day")));
     }
     let gf = [r3[0], r3[1], r3[2]];
     let af = [r3[3], r3[4], r3[5]];
@@ -385,5 +399,20 @@ mod tests {
                 "unterminated_last_line line 5 at 140"
             ]
         );
+    }
+
+    #[test]
+    fn psins_headers_with_times_that_would_overflow_are_refused_naming_the_line() {
+        for (row2, what) in [
+            ("34.0 108.0 380.0 1e10 10 9.78", "beyond ±100 years"),
+            ("34.0 108.0 380.0 0 1e15 9.78", "over a day"),
+            ("34.0 108.0 380.0 -1e300 10 9.78", "beyond ±100 years"),
+        ] {
+            let mut f = tempfile::NamedTempFile::new().unwrap();
+            writeln!(f, "0 0 0 0 0 0\n{row2}\n0.1 0.1 0.1 125 125 125\n1 2 3 4 5 6").unwrap();
+            f.flush().unwrap();
+            let e = read_psins(f.path(), |_| {}).unwrap_err().to_string();
+            assert!(e.contains(":3 (byte ") && e.contains(what), "the header row that completes it: {e}");
+        }
     }
 }
