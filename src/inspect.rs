@@ -81,16 +81,18 @@ impl Visitor for Collect {
                 e.first_t_ns = Some(e.first_t_ns.map_or(t, |x| x.min(t)));
                 e.last_t_ns = Some(e.last_t_ns.map_or(t, |x| x.max(t)));
                 if let Some((pt, ps)) = e.prev {
-                    let dt = t - pt;
+                    // Saturating: a corrupt time field near the ends of the range is counted,
+                    // not an overflow.
+                    let dt = t.saturating_sub(pt);
                     if dt < 0 {
                         e.out_of_order += 1;
                     } else if dt > 0 {
                         e.min_dt = Some(e.min_dt.map_or(dt, |x| x.min(dt)));
                         e.max_dt = Some(e.max_dt.map_or(dt, |x| x.max(dt)));
                     }
-                    if seq > ps + 1 {
+                    if seq > ps.saturating_add(1) {
                         e.sequence_gaps += 1;
-                        e.missing_samples += seq - ps - 1;
+                        e.missing_samples = e.missing_samples.saturating_add(seq - ps - 1);
                     }
                 }
                 e.prev = Some((t, seq));
@@ -119,7 +121,8 @@ pub fn inspect_log(path: &Path) -> Result<LogSummary, IngestError> {
                 e.min_rate_hz = e.max_dt.map(|d| 1e9 / d as f64);
                 if let (Some(a), Some(b)) = (e.first_t_ns, e.last_t_ns) {
                     if b > a && e.messages > 1 {
-                        e.mean_rate_hz = Some((e.messages - 1) as f64 * 1e9 / (b - a) as f64);
+                        // In f64: a span of corrupt times may exceed i64.
+                        e.mean_rate_hz = Some((e.messages - 1) as f64 * 1e9 / (b as f64 - a as f64));
                     }
                 }
                 e

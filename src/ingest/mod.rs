@@ -560,6 +560,10 @@ impl McapVisitor<'_, '_> {
             Err(o) => o,
             Ok(s) => match AnyMsg::decode(s, msg.data) {
                 Err(e) => Outcome::Rejected(decode_reason(&e), format!("{}: {e}", s.topic())),
+                Ok(m) if !plausible_time(m.t_ns()) => Outcome::Rejected(
+                    "time_out_of_range",
+                    format!("{}: sensor time {} ns is beyond ±{} years", s.topic(), m.t_ns(), TIME_LIMIT_YEARS),
+                ),
                 Ok(m) if !self.ing.in_time_range(m.t_ns()) => Outcome::Filtered("outside_time_range"),
                 Ok(m) => {
                     let fl = if msg.loc.unverified { flags::UNVERIFIED } else { 0 };
@@ -1117,6 +1121,15 @@ fn run_staged(
     Ok(report)
 }
 
+/// Sensor times beyond ±2^62 ns (±146 years from the epoch) are a corrupt clock field, not a
+/// time: rejected, so every difference of two accepted times fits in an i64.
+const TIME_LIMIT_NS: i64 = 1 << 62;
+const TIME_LIMIT_YEARS: u32 = 146;
+
+fn plausible_time(t_ns: i64) -> bool {
+    (-TIME_LIMIT_NS..=TIME_LIMIT_NS).contains(&t_ns)
+}
+
 /// Channel accounts per id → per topic (a topic declared twice in one file is one account).
 fn merge_by_topic(acct: &mut FileAccount, accounts: impl Iterator<Item = ChannelAccount>) {
     for c in accounts {
@@ -1186,6 +1199,22 @@ fn ingest_text(
         }
         ch.seen += 1;
         match e {
+            TextEvent::Sample(m) if !plausible_time(m.t_ns) => {
+                *ch.rejected.entry("time_out_of_range".into()).or_default() += 1;
+                let r = Rejected {
+                    source: source.clone(),
+                    byte_offset: 0,
+                    offset_in_chunk: None,
+                    channel: Some(topic.clone()),
+                    log_time_ns: None,
+                    sequence: Some(m.seq as i64),
+                    reason: "time_out_of_range".into(),
+                    detail: format!("sensor time {} ns is beyond ±{TIME_LIMIT_YEARS} years", m.t_ns),
+                };
+                if let Err(e) = ing.reject(r) {
+                    err = Some(e);
+                }
+            }
             TextEvent::Sample(m) if !ing.in_time_range(m.t_ns) => {
                 *ch.filtered.entry("outside_time_range".into()).or_default() += 1;
             }

@@ -193,7 +193,7 @@ pub const REJECTED_COLUMNS: &[Column] = &[
     col("channel", Utf8, true, "", "", "topic, when known"),
     col("log_time_ns", Int64, true, "ns", "", "MCAP log time of the record, when known"),
     col("sequence", Int64, true, "", "", "MCAP message sequence, when known"),
-    col("reason", Utf8, false, "", "", "reason code (short_message, long_message, bad_encapsulation, bad_sequence, unknown_channel, unknown_schema, unknown_encoding, late_beyond_reorder_window, parse_error, invalid_utf8, unterminated_last_line)"),
+    col("reason", Utf8, false, "", "", "reason code (short_message, long_message, bad_encapsulation, bad_sequence, unknown_channel, unknown_schema, unknown_encoding, late_beyond_reorder_window, parse_error, invalid_utf8, unterminated_last_line, time_out_of_range)"),
     col("detail", Utf8, false, "", "", "human-readable detail"),
 ];
 

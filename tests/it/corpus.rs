@@ -455,3 +455,40 @@ fn a_damaged_first_chunk_loses_only_its_own_messages() {
         r.inputs[0].channels
     );
 }
+
+/// Sensor times at the ends of the i64 range (a corrupt clock field): accounted and flagged,
+/// never an arithmetic overflow (a panic in debug, wrapped values in release).
+#[test]
+fn sensor_times_at_the_ends_of_the_range_do_not_overflow() {
+    use rinspipe::log::mcap_write::{LogWriter, LogWriterOptions};
+    use rinspipe::log::{Stream, System};
+    use rinspipe::schema::messages::ImuIncrement;
+    let mut w = LogWriter::new(std::io::Cursor::new(Vec::new()), &LogWriterOptions::default()).unwrap();
+    let t0 = 1_767_225_618_000_000_000i64;
+    let times = [t0, t0 + 5_000_000, i64::MIN + 3, t0 + 10_000_000, i64::MAX - 2, t0 + 15_000_000, i64::MIN, i64::MAX];
+    for (i, t) in times.into_iter().enumerate() {
+        let m = ImuIncrement { t_ns: t, seq: i as u64, ..Default::default() };
+        w.write(Stream::Imu(System::A), (t0 + i as i64) as u64, &m).unwrap();
+    }
+    let bytes = w.finish().unwrap().into_inner();
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("extreme_times.mcap");
+    std::fs::write(&log, bytes).unwrap();
+    let (r, _out) = ingest_with(std::slice::from_ref(&log), &IngestOptions::default());
+    let r = r.unwrap();
+    let c = channel(&r, "/rins_a/imu");
+    assert!(c.balanced() && c.seen == 8, "{c:?}");
+    assert_eq!(c.rejected.get("time_out_of_range"), Some(&4), "{c:?}");
+    let (code, _, err) = {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_rinspipe"))
+            .args(["inspect", log.to_str().unwrap()])
+            .output()
+            .unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stdout).to_string(),
+            String::from_utf8_lossy(&o.stderr).to_string(),
+        )
+    };
+    assert_eq!(code, Some(0), "{err}");
+}
