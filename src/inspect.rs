@@ -121,8 +121,8 @@ pub fn inspect_log(path: &Path) -> Result<LogSummary, IngestError> {
                 e.min_rate_hz = e.max_dt.map(|d| 1e9 / d as f64);
                 if let (Some(a), Some(b)) = (e.first_t_ns, e.last_t_ns) {
                     if b > a && e.messages > 1 {
-                        // In f64: a span of corrupt times may exceed i64.
-                        e.mean_rate_hz = Some((e.messages - 1) as f64 * 1e9 / (b as f64 - a as f64));
+                        // In i128: a span of corrupt times may exceed i64.
+                        e.mean_rate_hz = Some((e.messages - 1) as f64 * 1e9 / (b as i128 - a as i128) as f64);
                     }
                 }
                 e
