@@ -1198,61 +1198,47 @@ fn ingest_text(
             return;
         }
         ch.seen += 1;
-        match e {
-            TextEvent::Sample(m) if !plausible_time(m.t_ns) => {
-                *ch.rejected.entry("time_out_of_range".into()).or_default() += 1;
-                let r = Rejected {
-                    source: source.clone(),
-                    byte_offset: 0,
-                    offset_in_chunk: None,
-                    channel: Some(topic.clone()),
-                    log_time_ns: None,
-                    sequence: Some(m.seq as i64),
-                    reason: "time_out_of_range".into(),
-                    detail: format!("sensor time {} ns is beyond ±{TIME_LIMIT_YEARS} years", m.t_ns),
-                };
-                if let Err(e) = ing.reject(r) {
-                    err = Some(e);
-                }
-            }
+        // (reason, byte offset, sequence, detail) of a row that is not taken.
+        let rejected: Option<(String, u64, i64, String)> = match e {
+            TextEvent::Sample(m) if !plausible_time(m.t_ns) => Some((
+                "time_out_of_range".into(),
+                0,
+                m.seq as i64,
+                format!("sensor time {} ns is beyond ±{TIME_LIMIT_YEARS} years", m.t_ns),
+            )),
             TextEvent::Sample(m) if !ing.in_time_range(m.t_ns) => {
                 *ch.filtered.entry("outside_time_range".into()).or_default() += 1;
+                None
             }
             TextEvent::Sample(m) => match ing.push_row(stream, AnyMsg::Imu(m), None, 0) {
-                Ok(None) => ch.decoded += 1,
-                Ok(Some(detail)) => {
-                    *ch.rejected.entry("late_beyond_reorder_window".into()).or_default() += 1;
-                    let r = Rejected {
-                        source: source.clone(),
-                        byte_offset: 0,
-                        offset_in_chunk: None,
-                        channel: Some(topic.clone()),
-                        log_time_ns: None,
-                        sequence: Some(m.seq as i64),
-                        reason: "late_beyond_reorder_window".into(),
-                        detail,
-                    };
-                    if let Err(e) = ing.reject(r) {
-                        err = Some(e);
-                    }
+                Ok(None) => {
+                    ch.decoded += 1;
+                    None
                 }
-                Err(e) => err = Some(e),
+                Ok(Some(detail)) => Some(("late_beyond_reorder_window".into(), 0, m.seq as i64, detail)),
+                Err(e) => {
+                    err = Some(e);
+                    None
+                }
             },
             TextEvent::Reject(r) => {
-                *ch.rejected.entry(r.reason.into()).or_default() += 1;
-                let rj = Rejected {
-                    source: source.clone(),
-                    byte_offset: r.byte_offset,
-                    offset_in_chunk: None,
-                    channel: Some(topic.clone()),
-                    log_time_ns: None,
-                    sequence: Some(r.line as i64),
-                    reason: r.reason.into(),
-                    detail: format!("line {}: {}", r.line, r.detail),
-                };
-                if let Err(e) = ing.reject(rj) {
-                    err = Some(e);
-                }
+                Some((r.reason.into(), r.byte_offset, r.line as i64, format!("line {}: {}", r.line, r.detail)))
+            }
+        };
+        if let Some((reason, byte_offset, sequence, detail)) = rejected {
+            *ch.rejected.entry(reason.clone()).or_default() += 1;
+            let r = Rejected {
+                source: source.clone(),
+                byte_offset,
+                offset_in_chunk: None,
+                channel: Some(topic.clone()),
+                log_time_ns: None,
+                sequence: Some(sequence),
+                reason,
+                detail,
+            };
+            if let Err(e) = ing.reject(r) {
+                err = Some(e);
             }
         }
     };
