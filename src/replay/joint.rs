@@ -818,6 +818,8 @@ pub(super) fn run_with(
             Arc::new(UInt32Array::from_iter_values(h.iter().map(|x| x.fallback as u32))),
             Arc::new(UInt32Array::from_iter_values(h.iter().map(|x| x.gap as u32))),
             Arc::new(Float64Array::from_iter_values(h.iter().map(|x| x.matched_rad[2] / ARCSEC))),
+            Arc::new(Float64Array::from_iter_values(h.iter().map(|x| x.matched_rad[0] / ARCSEC))),
+            Arc::new(Float64Array::from_iter_values(h.iter().map(|x| x.matched_rad[1] / ARCSEC))),
         ];
         let b = RecordBatch::try_new(crate::schema::tables::HANDOVERS_TABLE.arrow_schema(), cols)
             .map_err(|e| ReplayError::Config(format!("internal: handover columns do not match their schema: {e}")))?;

@@ -304,6 +304,8 @@ pub const HANDOVER_COLUMNS: &[Column] = &[
         "body_rfu",
         "body-z angle removed at the change by the handover matching (0: no both-stationary window before it)",
     ),
+    col("matched_x_arcsec", Float64, false, "arcsec", "body_rfu", "body-x angle removed at the change by the matching"),
+    col("matched_y_arcsec", Float64, false, "arcsec", "body_rfu", "body-y angle removed at the change by the matching"),
 ];
 
 pub const HANDOVERS_TABLE: TableDef = TableDef {
