@@ -264,6 +264,38 @@ pub fn manifest_tables(dir: &Path) -> Result<Option<Vec<TableOutput>>, String> {
     }
 }
 
+/// The manifest's entry for table file `name` (None where it does not list it).
+pub fn manifest_entry<'m>(manifest: &'m [TableOutput], name: &str) -> Option<&'m TableOutput> {
+    manifest.iter().find(|t| Path::new(&t.path).file_name().is_some_and(|f| f == name))
+}
+
+pub const CHANGED: &str = "the file changed after ingest (ingest it again)";
+
+/// The cheap check of a table against its manifest entry: size, then the row count in its
+/// footer (run before anything is decoded).
+pub fn check_size_rows(p: &Path, m: &TableOutput) -> Result<(), String> {
+    let bytes = std::fs::metadata(p).map_err(|e| e.to_string())?.len();
+    if bytes != m.bytes {
+        return Err(format!("{bytes} bytes where ingest.json records {}: {CHANGED}", m.bytes));
+    }
+    let rows = parquet_rows(p).map_err(|e| e.to_string())?;
+    if rows != m.rows {
+        return Err(format!("{rows} rows where ingest.json records {}: {CHANGED}", m.rows));
+    }
+    Ok(())
+}
+
+/// Checks table `p` of dataset `dir` against the dataset's manifest (listed, size, rows).
+pub fn check_table(dir: &Path, p: &Path) -> Result<(), String> {
+    let manifest = manifest_tables(dir)?.ok_or(
+        "no ingest.json listing the tables (`outputs`): not a dataset that ingest completed (ingest the log again)",
+    )?;
+    let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+    let m = manifest_entry(&manifest, name)
+        .ok_or("not among the tables ingest.json lists: not written by the ingest that made this dataset")?;
+    check_size_rows(p, m)
+}
+
 /// Rows of a Parquet file, from its footer.
 pub fn parquet_rows(path: &Path) -> Result<u64, DatasetError> {
     use parquet::file::reader::{FileReader, SerializedFileReader};

@@ -13,7 +13,7 @@ use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchR
 use parquet::arrow::ProjectionMask;
 
 use super::ReplayError;
-use crate::dataset;
+use crate::dataset::{self, check_size_rows, manifest_entry as entry, CHANGED};
 
 /// IMU table batch length, rows (at 200 Hz: 328 s).
 pub const IMU_BATCH_ROWS: usize = 1 << 16;
@@ -266,27 +266,6 @@ pub enum DigestFailure {
 /// A dataset whose table does not match its manifest (exit 2, naming the table).
 fn mismatch(p: &Path, what: &str) -> ReplayError {
     ReplayError::Config(format!("{}: {what}", p.display()))
-}
-
-/// The manifest's entry for table `name` (None where it does not list it).
-fn entry<'m>(manifest: &'m [dataset::TableOutput], name: &str) -> Option<&'m dataset::TableOutput> {
-    manifest.iter().find(|t| Path::new(&t.path).file_name().is_some_and(|f| f == name))
-}
-
-const CHANGED: &str = "the file changed after ingest (ingest it again)";
-
-/// The cheap check of a table against its manifest entry: size, then the row count in its
-/// footer (run before anything is decoded).
-fn check_size_rows(p: &Path, m: &dataset::TableOutput) -> Result<(), String> {
-    let bytes = std::fs::metadata(p).map_err(|e| e.to_string())?.len();
-    if bytes != m.bytes {
-        return Err(format!("{bytes} bytes where ingest.json records {}: {CHANGED}", m.bytes));
-    }
-    let rows = dataset::parquet_rows(p).map_err(|e| e.to_string())?;
-    if rows != m.rows {
-        return Err(format!("{rows} rows where ingest.json records {}: {CHANGED}", m.rows));
-    }
-    Ok(())
 }
 
 /// The digest of the table at `p` (its size and rows already checked against its manifest

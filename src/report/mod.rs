@@ -225,6 +225,9 @@ pub fn evaluate_run(
     }
     let hashes = dataset_input_hashes(&run.dataset)?;
     let ref_path = reference_path(&run.dataset, opts.reference_table)?;
+    // A reference the dataset's manifest does not vouch for is refused (exit 2, naming it).
+    crate::dataset::check_table(&run.dataset, &ref_path)
+        .map_err(|what| ReportError::Mismatch(format!("{}: {what}", ref_path.display())))?;
     let reference = frames::load_nav_columns(&ref_path)?;
     let earth = EarthModel::default();
     let mut modes: Vec<ModeResult> = Vec::new();

@@ -232,7 +232,13 @@ fn report_refuses_inputs_that_do_not_belong_together() {
     ]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("report.window") && err.contains("unknown field"), "{err}");
-    for r in ["r1", "r2", "r4"] {
+    // A truth table the manifest does not vouch for (another ingest's copied in): refused,
+    // naming it.
+    std::fs::copy(last.join("truth.parquet"), first.join("truth.parquet")).unwrap();
+    let (code, _, err) = run(&["report", s(&nav_first), "--reference", s(&first), "--out", s(&d.path().join("r5"))]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("truth.parquet") && err.contains("where ingest.json records"), "{err}");
+    for r in ["r1", "r2", "r4", "r5"] {
         assert!(!d.path().join(r).join("summary.parquet").exists(), "{r}: nothing written on error");
     }
 }
