@@ -142,7 +142,8 @@ pub fn inspect_log(path: &Path) -> Result<LogSummary, IngestError> {
     })
 }
 
-/// Summarises an ingested dataset directory from its `ingest.json` and Parquet footers.
+/// Summarises an ingested dataset directory from its `ingest.json` and Parquet footers, with
+/// each table checked against the manifest (`manifest`: "ok" or why not).
 pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
     use parquet::file::reader::{FileReader, SerializedFileReader};
     let io = |source| IngestError::Io { path: dir.display().to_string(), source };
@@ -160,6 +161,11 @@ pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
             "row_groups": md.num_row_groups(),
             "columns": md.file_metadata().schema_descr().num_columns(),
             "bytes": std::fs::metadata(p).map(|m| m.len()).unwrap_or(0),
+            // "ok", or why the dataset's manifest does not vouch for the file.
+            "manifest": match crate::dataset::check_table(dir, p) {
+                Ok(()) => "ok".to_string(),
+                Err(why) => why,
+            },
         }));
     }
     let report =

@@ -23,6 +23,21 @@ pub fn run(a: Args) -> Result<i32, Failure> {
         } else {
             print_dataset(&v);
         }
+        // A dataset whose tables its manifest does not vouch for: shown, then refused (exit 2).
+        let bad: Vec<String> = v["tables"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter(|t| t["manifest"] != "ok")
+            .map(|t| format!("{}: {}", t["file"].as_str().unwrap_or(""), t["manifest"].as_str().unwrap_or("")))
+            .collect();
+        if !bad.is_empty() {
+            return Err(super::usage(format!(
+                "{}: tables the manifest does not vouch for: {}",
+                a.path.display(),
+                bad.join("; ")
+            )));
+        }
         return Ok(EXIT_OK);
     }
     let s = inspect::inspect_log(&a.path)?;
@@ -89,12 +104,14 @@ fn print_dataset(v: &serde_json::Value) {
     }
     println!("files:");
     for t in v["tables"].as_array().into_iter().flatten() {
+        let m = t["manifest"].as_str().unwrap_or("");
         println!(
-            "  {:<22} {:>10} rows  {:>3} row groups  {:>12} bytes",
+            "  {:<22} {:>10} rows  {:>3} row groups  {:>12} bytes{}",
             t["file"].as_str().unwrap_or(""),
             t["rows"],
             t["row_groups"],
-            t["bytes"]
+            t["bytes"],
+            if m == "ok" { String::new() } else { format!("  manifest: {m}") }
         );
     }
 }

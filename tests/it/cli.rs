@@ -100,6 +100,13 @@ fn inspect_summarises_logs_and_datasets() {
     let (code, out, _) = run(&["inspect", ds.to_str().unwrap()]);
     assert_eq!(code, 0);
     assert!(out.contains("imu_a.parquet") && out.contains("200 rows"), "{out}");
+    assert!(v["tables"].as_array().unwrap().iter().all(|t| t["manifest"] == "ok"), "{}", v["tables"]);
+    // A table the manifest does not vouch for (B's turntable table copied over A's IMU table):
+    // shown, then exit 2.
+    std::fs::copy(ds.join("turntable_b.parquet"), ds.join("imu_a.parquet")).unwrap();
+    let (code, out, err) = run(&["inspect", ds.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(out.contains("manifest: ") && err.contains("imu_a.parquet"), "{out}\n{err}");
 }
 
 #[test]
