@@ -367,8 +367,10 @@ impl Matcher {
         let sm = [0, 1, 2].map(|j| mean(&|p| p.2[j]));
         let axes: Vec<usize> =
             (0..3).filter(|&j| (mean(&|p| (p.2[j] - sm[j]).powi(2))).sqrt() > SWAY_REGRESSOR_MIN_RAD).collect();
+        let line = fit_lines(self.series(), last.0);
         if axes.is_empty() {
-            return Some(self.line_residual(last));
+            // A base that does not sway: the line alone.
+            return Some(Self::line_residual(last, line));
         }
         let m = 2 + axes.len();
         let row = |p: &MatchPoint| {
@@ -398,7 +400,7 @@ impl Matcher {
         // A prior on the coefficients (the relative misalignment, `MISALIGNMENT_PRIOR_RAD`)
         // against what the line alone leaves per point: where noise dominates the window (an
         // encoder's, or a sway too slow to tell from the line) the fit stays the line's.
-        let spread = self.line_spread();
+        let spread = self.line_spread(last, line);
         let mut r = [0.0; 3];
         for k in 0..3 {
             let mut a = ata.clone();
@@ -419,36 +421,38 @@ impl Matcher {
 /// leaves.
 const MISALIGNMENT_PRIOR_RAD: f64 = 1e-4;
 
+/// Least-squares lines of three series against time: (x̄, ȳ per series, slope per series),
+/// x in seconds from `t_ref`. One fit for the matcher's window and the sway trend.
+fn fit_lines<'a, I>(pts: I, t_ref: i64) -> (f64, [f64; 3], [f64; 3])
+where
+    I: Iterator<Item = (i64, &'a [f64; 3])> + Clone,
+{
+    let n = pts.clone().count() as f64;
+    let x = |t: i64| (t - t_ref) as f64 * 1e-9;
+    let xm = pts.clone().map(|(t, _)| x(t)).sum::<f64>() / n;
+    let sxx: f64 = pts.clone().map(|(t, _)| (x(t) - xm).powi(2)).sum();
+    let ym = [0, 1, 2].map(|k| pts.clone().map(|(_, y)| y[k]).sum::<f64>() / n);
+    let slope = [0, 1, 2].map(|k| pts.clone().map(|(t, y)| (x(t) - xm) * (y[k] - ym[k])).sum::<f64>() / sxx);
+    (xm, ym, slope)
+}
+
 impl Matcher {
-    /// Mean squared departure of the points from the line fitted alone, per axis.
-    fn line_spread(&self) -> [f64; 3] {
-        let Some(last) = self.pts.back() else { return [0.0; 3] };
-        let n = self.pts.len() as f64;
-        let x = |p: &MatchPoint| (p.0 - last.0) as f64 * 1e-9;
-        let xm = self.pts.iter().map(x).sum::<f64>() / n;
-        let sxx: f64 = self.pts.iter().map(|p| (x(p) - xm).powi(2)).sum();
-        [0, 1, 2].map(|k| {
-            let ym = self.pts.iter().map(|p| p.1[k]).sum::<f64>() / n;
-            let beta = self.pts.iter().map(|p| (x(p) - xm) * (p.1[k] - ym)).sum::<f64>() / sxx;
-            self.pts.iter().map(|p| (p.1[k] - ym - beta * (x(p) - xm)).powi(2)).sum::<f64>() / n
-        })
+    /// The cumulative differences as (time, value) pairs.
+    fn series(&self) -> impl Iterator<Item = (i64, &[f64; 3])> + Clone {
+        self.pts.iter().map(|p| (p.0, &p.1))
     }
 
-    /// The residual of a line fitted alone (a base that does not sway).
-    fn line_residual(&self, last: &MatchPoint) -> [f64; 3] {
+    /// Mean squared departure of the points from the line `fit_lines` fitted alone, per axis.
+    fn line_spread(&self, last: &MatchPoint, (xm, ym, slope): (f64, [f64; 3], [f64; 3])) -> [f64; 3] {
         let n = self.pts.len() as f64;
         let x = |p: &MatchPoint| (p.0 - last.0) as f64 * 1e-9;
-        let xm = self.pts.iter().map(x).sum::<f64>() / n;
-        let sxx: f64 = self.pts.iter().map(|p| (x(p) - xm).powi(2)).sum();
-        let mut r = [0.0; 3];
-        for (k, rk) in r.iter_mut().enumerate() {
-            let ym = self.pts.iter().map(|p| p.1[k]).sum::<f64>() / n;
-            let sxy: f64 = self.pts.iter().map(|p| (x(p) - xm) * (p.1[k] - ym)).sum();
-            let beta = sxy / sxx;
-            // The line at the last point (x = 0).
-            *rk = last.1[k] - (ym - beta * xm);
-        }
-        r
+        [0, 1, 2].map(|k| self.pts.iter().map(|p| (p.1[k] - ym[k] - slope[k] * (x(p) - xm)).powi(2)).sum::<f64>() / n)
+    }
+
+    /// The last point's departure from a line `fit_lines` fitted with x = 0 there.
+    fn line_residual(last: &MatchPoint, (xm, ym, slope): (f64, [f64; 3], [f64; 3])) -> [f64; 3] {
+        // The line at the last point (x = 0).
+        [0, 1, 2].map(|k| last.1[k] - (ym[k] - slope[k] * xm))
     }
 }
 
@@ -485,19 +489,8 @@ impl Sway {
         if self.trend.len() < 3 {
             return None;
         }
-        let n = self.trend.len() as f64;
-        let x = |p: &(i64, [f64; 3])| (p.0 - last.0) as f64 * 1e-9;
-        let xm = self.trend.iter().map(x).sum::<f64>() / n;
-        let sxx: f64 = self.trend.iter().map(|p| (x(p) - xm).powi(2)).sum();
-        let mut at = [0.0; 3];
-        let mut slope = [0.0; 3];
-        for k in 0..3 {
-            let ym = self.trend.iter().map(|p| p.1[k]).sum::<f64>() / n;
-            let sxy: f64 = self.trend.iter().map(|p| (x(p) - xm) * (p.1[k] - ym)).sum();
-            slope[k] = sxy / sxx;
-            at[k] = ym - slope[k] * xm;
-        }
-        Some((last.0, at, slope))
+        let (xm, ym, slope) = fit_lines(self.trend.iter().map(|p| (p.0, &p.1)), last.0);
+        Some((last.0, [0, 1, 2].map(|k| ym[k] - slope[k] * xm), slope))
     }
 
     /// The deviation at `t` (zero before a trend exists).
@@ -886,7 +879,8 @@ mod tests {
                 m.push((t * 1e9) as i64, &inc, &[0.0; 3], sway(t), 10_000_000_000);
             }
             let r = m.residual().unwrap();
-            let line = m.line_residual(m.pts.back().unwrap());
+            let last = m.pts.back().unwrap();
+            let line = Matcher::line_residual(last, fit_lines(m.series(), last.0));
             let s = sway(t_h);
             for k in 0..3 {
                 let want = c[k][0] * s[0] + c[k][1] * s[1];
