@@ -150,6 +150,7 @@ pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
     let mut tables = Vec::new();
     let mut entries: Vec<_> = std::fs::read_dir(dir).map_err(io)?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
     entries.sort();
+    let manifest = crate::dataset::manifest_tables(dir);
     for p in entries.iter().filter(|p| p.extension().is_some_and(|e| e == "parquet")) {
         let f = std::fs::File::open(p).map_err(|source| IngestError::Io { path: p.display().to_string(), source })?;
         let r = SerializedFileReader::new(f)
@@ -162,7 +163,7 @@ pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
             "columns": md.file_metadata().schema_descr().num_columns(),
             "bytes": std::fs::metadata(p).map(|m| m.len()).unwrap_or(0),
             // "ok", or why the dataset's manifest does not vouch for the file.
-            "manifest": match crate::dataset::check_table(dir, p) {
+            "manifest": match crate::dataset::check_listed(&manifest, p) {
                 Ok(()) => "ok".to_string(),
                 Err(why) => why,
             },

@@ -287,11 +287,17 @@ pub fn check_size_rows(p: &Path, m: &TableOutput) -> Result<(), String> {
 
 /// Checks table `p` of dataset `dir` against the dataset's manifest (listed, size, rows).
 pub fn check_table(dir: &Path, p: &Path) -> Result<(), String> {
-    let manifest = manifest_tables(dir)?.ok_or(
+    check_listed(&manifest_tables(dir), p)
+}
+
+/// Checks table `p` against a manifest already read (`manifest_tables`), so a caller checking
+/// every table reads `ingest.json` once.
+pub fn check_listed(manifest: &Result<Option<Vec<TableOutput>>, String>, p: &Path) -> Result<(), String> {
+    let manifest = manifest.as_ref().map_err(Clone::clone)?.as_ref().ok_or(
         "no ingest.json listing the tables (`outputs`): not a dataset that ingest completed (ingest the log again)",
     )?;
     let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
-    let m = manifest_entry(&manifest, name)
+    let m = manifest_entry(manifest, name)
         .ok_or("not among the tables ingest.json lists: not written by the ingest that made this dataset")?;
     check_size_rows(p, m)
 }
