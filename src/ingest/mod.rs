@@ -718,10 +718,13 @@ pub fn run(
     Ok(report)
 }
 
-/// The options' fingerprint recorded in `ingest.json` (`config_sha256`).
-fn options_sha256(opts: &IngestOptions) -> String {
+/// The options as `ingest.json` records them: the JSON value (`config`), its text and the
+/// text's sha256 (`config_sha256`, what `--if-exists skip` compares).
+fn options_record(opts: &IngestOptions) -> (serde_json::Value, String, String) {
     let config = serde_json::to_value(opts).unwrap_or_default();
-    dataset::hex(&Sha256::digest(serde_json::to_string(&config).unwrap_or_default().as_bytes()))
+    let text = serde_json::to_string(&config).unwrap_or_default();
+    let sha = dataset::hex(&Sha256::digest(text.as_bytes()));
+    (config, text, sha)
 }
 
 /// What `--if-exists skip` compares: the dataset in `out_dir` came from these inputs (the same
@@ -765,7 +768,7 @@ pub fn check_same_job(inputs: &[PathBuf], out_dir: &Path, opts: &IngestOptions) 
         };
         return differs(format!("other inputs: {} instead of {}", list(&have), list(&want)));
     }
-    if old.config_sha256 != options_sha256(opts) {
+    if old.config_sha256 != options_record(opts).2 {
         return differs("the same inputs ingested with other options".into());
     }
     Ok(())
@@ -989,9 +992,7 @@ fn run_staged(
         losses.push(format!("{} records rejected", ing.rejected_total));
     }
 
-    let config = serde_json::to_value(opts).unwrap_or_default();
-    let config_text = serde_json::to_string(&config).unwrap_or_default();
-    let config_sha256 = options_sha256(opts);
+    let (config, config_text, config_sha256) = options_record(opts);
     let inputs_json: Vec<serde_json::Value> = accounts
         .iter()
         .map(|a| serde_json::json!({"path": a.path, "bytes": a.bytes, "sha256": a.sha256, "format": a.format}))
