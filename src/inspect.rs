@@ -150,7 +150,7 @@ pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
     let mut tables = Vec::new();
     let mut entries: Vec<_> = std::fs::read_dir(dir).map_err(io)?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
     entries.sort();
-    let manifest = crate::dataset::manifest_tables(dir);
+    let manifest = crate::dataset::manifest::IngestManifest::read(dir);
     for p in entries.iter().filter(|p| p.extension().is_some_and(|e| e == "parquet")) {
         let f = std::fs::File::open(p).map_err(|source| IngestError::Io { path: p.display().to_string(), source })?;
         let r = SerializedFileReader::new(f)
@@ -169,17 +169,15 @@ pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
             },
         }));
     }
-    let report =
-        std::fs::read(dir.join("ingest.json")).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
-    let streams = report.as_ref().and_then(|r| r.get("streams").cloned()).unwrap_or_default();
-    let summary: Vec<serde_json::Value> = streams
-        .as_array()
-        .map(|a| {
-            a.iter()
+    let report = manifest.as_ref().ok();
+    let summary: Vec<serde_json::Value> = report
+        .map(|r| {
+            r.streams
+                .iter()
                 .map(|s| {
                     serde_json::json!({
-                        "table": s["table"], "rows": s["rows"], "first_t_ns": s["series"]["first_t_ns"], "last_t_ns": s["series"]["last_t_ns"],
-                        "nominal_dt_ns": s["nominal_dt_ns"], "missing_samples": s["series"]["missing_samples"], "flag_counts": s["flag_counts"],
+                        "table": s.table, "rows": s.rows, "first_t_ns": s.series.first_t_ns, "last_t_ns": s.series.last_t_ns,
+                        "nominal_dt_ns": s.nominal_dt_ns, "missing_samples": s.series.missing_samples, "flag_counts": s.flag_counts,
                     })
                 })
                 .collect()
@@ -187,11 +185,13 @@ pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
         .unwrap_or_default();
     Ok(serde_json::json!({
         "dataset": dir.display().to_string(),
-        "exit_code": report.as_ref().map(|r| r["exit_code"].clone()),
-        "losses": report.as_ref().map(|r| r["losses"].clone()),
-        "time_scale": report.as_ref().map(|r| r["time_scale"].clone()),
+        // Why the manifest cannot be used, when it cannot.
+        "manifest_error": manifest.as_ref().err().map(|e| e.to_string()),
+        "exit_code": report.map(|r| r.exit_code),
+        "losses": report.map(|r| &r.losses),
+        "time_scale": report.map(|r| r.time_scale),
         "streams": summary,
-        "clock_offset_b_vs_a": report.as_ref().map(|r| r["clock_offset_b_vs_a"].clone()),
+        "clock_offset_b_vs_a": report.map(|r| &r.clock_offset_b_vs_a),
         "tables": tables,
     }))
 }

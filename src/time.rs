@@ -1,10 +1,10 @@
 //! Time scales. Time is integer nanoseconds everywhere; `t_ns` counts from 1970-01-01 on the
 //! log's declared scale. UTC conversion uses the IERS leap-second table.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The time scale of `t_ns` values in a log.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TimeScale {
     /// UTC, ns since 1970-01-01T00:00:00Z (POSIX count, leap seconds not counted).
@@ -17,6 +17,12 @@ pub enum TimeScale {
     Relative,
     /// Not declared by the log.
     Unknown,
+}
+
+impl std::fmt::Display for TimeScale {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 impl TimeScale {

@@ -2,7 +2,8 @@
 
 use std::path::PathBuf;
 
-use rinspipe::ingest::{self, IngestOptions, IngestReport, InputFormat};
+use rinspipe::dataset::manifest::IngestManifest;
+use rinspipe::ingest::{self, IngestOptions, InputFormat};
 
 use super::{progress::Progress, usage, Common, Failure, EXIT_DATA_LOSS, EXIT_OK};
 
@@ -126,7 +127,7 @@ fn secs(ns: Option<i64>) -> String {
 }
 
 /// A human summary on stderr, in the spirit of `mcap info`.
-fn print_summary(r: &IngestReport) {
+fn print_summary(r: &IngestManifest) {
     eprintln!("inputs:");
     for i in &r.inputs {
         eprintln!("  {} ({}, {} bytes, sha256 {})", i.path, i.format, i.bytes, &i.sha256[..i.sha256.len().min(16)]);

@@ -8,6 +8,7 @@
 
 pub mod atomic;
 pub mod direct;
+pub mod manifest;
 pub mod unit;
 
 use std::fs::File;
@@ -247,23 +248,6 @@ pub fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
 }
 
-/// The tables ingest wrote into `dir`, as its `ingest.json` lists them (`outputs`): name, rows,
-/// bytes, sha256. `Ok(None)` where there is no ingest.json or it lists no outputs (a dataset
-/// assembled by hand); a file or an `outputs` entry that does not parse is an error (the
-/// message names the key; the file is `dir/ingest.json`).
-pub fn manifest_tables(dir: &Path) -> Result<Option<Vec<TableOutput>>, String> {
-    let bytes = match std::fs::read(dir.join("ingest.json")) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(e.to_string()),
-    };
-    let v: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| e.to_string())?;
-    match v.get("outputs") {
-        None | Some(serde_json::Value::Null) => Ok(None),
-        Some(o) => serde_json::from_value(o.clone()).map(Some).map_err(|e| format!("key `outputs`: {e}")),
-    }
-}
-
 /// The manifest's entry for table file `name` (None where it does not list it).
 pub fn manifest_entry<'m>(manifest: &'m [TableOutput], name: &str) -> Option<&'m TableOutput> {
     manifest.iter().find(|t| Path::new(&t.path).file_name().is_some_and(|f| f == name))
@@ -287,17 +271,19 @@ pub fn check_size_rows(p: &Path, m: &TableOutput) -> Result<(), String> {
 
 /// Checks table `p` of dataset `dir` against the dataset's manifest (listed, size, rows).
 pub fn check_table(dir: &Path, p: &Path) -> Result<(), String> {
-    check_listed(&manifest_tables(dir), p)
+    check_listed(&manifest::IngestManifest::read(dir), p)
 }
 
-/// Checks table `p` against a manifest already read (`manifest_tables`), so a caller checking
-/// every table reads `ingest.json` once.
-pub fn check_listed(manifest: &Result<Option<Vec<TableOutput>>, String>, p: &Path) -> Result<(), String> {
-    let manifest = manifest.as_ref().map_err(Clone::clone)?.as_ref().ok_or(
-        "no ingest.json listing the tables (`outputs`): not a dataset that ingest completed (ingest the log again)",
-    )?;
+/// Checks table `p` against a manifest already read, so a caller checking every table reads
+/// `ingest.json` once.
+pub fn check_listed(
+    manifest: &Result<manifest::IngestManifest, manifest::ManifestError>,
+    p: &Path,
+) -> Result<(), String> {
+    let manifest = manifest.as_ref().map_err(|e| e.to_string())?;
     let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
-    let m = manifest_entry(manifest, name)
+    let m = manifest
+        .table(name)
         .ok_or("not among the tables ingest.json lists: not written by the ingest that made this dataset")?;
     check_size_rows(p, m)
 }

@@ -13,26 +13,26 @@ use arrow_array::{ArrayRef, Int64Array, RecordBatch, StringArray};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::dataset::{self, unit, DatasetError, TableOutput, TableWriter};
+use crate::dataset::manifest::{IngestManifest, ManifestError, QcTotal, Timings, MANIFEST_VERSION};
+use crate::dataset::{self, unit, DatasetError, TableWriter};
 use crate::log::mcap_read::{self, ChannelInfo, McapReadError, RawMessage, Visitor};
+use crate::log::metadata::LogMetadata;
 use crate::log::text::{self, PsinsHeader, TextError, TextEvent};
 use crate::log::{Stream, System};
 use crate::qc::accounting::{ChannelAccount, FileAccount};
-use crate::qc::clock::{self, ClockOffsetEstimator, ClockSummary};
+use crate::qc::clock::{self, ClockOffsetEstimator};
 use crate::qc::values::{ImuLimits, TurntableLimits};
 use crate::qc::{flags, EventLog, QcEvent};
 use crate::schema::messages::{self, CdrMessage, DecodeError, ImuIncrement, NavState, TurntableAngle};
 use crate::schema::tables::{TableDef, QC_EVENTS_TABLE, REJECTED_TABLE, TABLE_SCHEMA_VERSION};
 use crate::time::TimeScale;
-use streams::{Ctx, Row, Setup, StreamReport, StreamState};
+use streams::{Ctx, Row, Setup, StreamState};
 
 /// Rows a stream may be displaced by and still be put in order (per stream). Memory is about
 /// 2 × this × 90 bytes per stream (≈ 12 MB at the default); at 200 Hz it covers 5.5 minutes.
 pub const DEFAULT_REORDER_WINDOW: usize = 1 << 16;
 /// Missing samples that split a stream into separate segments in the summary.
 pub const DEFAULT_SEGMENT_GAP_SAMPLES: u64 = 1;
-/// Version of the `ingest.json` layout.
-pub const INGEST_REPORT_VERSION: u32 = 1;
 
 #[derive(Debug, thiserror::Error)]
 pub enum IngestError {
@@ -49,6 +49,16 @@ pub enum IngestError {
     /// A thread that panicked, a broken invariant: exit 1, not a usage error.
     #[error("internal error: {0}")]
     Internal(String),
+}
+
+/// Writing the manifest: I/O is I/O; a manifest that does not serialise is a bug.
+impl From<ManifestError> for IngestError {
+    fn from(e: ManifestError) -> Self {
+        match e {
+            ManifestError::Io { path, source } => IngestError::Io { path, source },
+            other => IngestError::Internal(other.to_string()),
+        }
+    }
 }
 
 /// A locked or foreign output directory is the user's to resolve (exit 2); I/O is I/O.
@@ -212,49 +222,6 @@ pub struct Rejected {
     pub detail: String,
 }
 
-/// Everything `ingest.json` says.
-#[derive(Debug, Serialize)]
-pub struct IngestReport {
-    pub ingest_report_version: u32,
-    pub producer: String,
-    pub table_schema_version: u32,
-    pub exit_code: i32,
-    pub exit_reason: String,
-    /// Each unintended loss, in words; empty when nothing was lost.
-    pub losses: Vec<String>,
-    pub time_scale: String,
-    pub inputs: Vec<FileAccount>,
-    pub streams: Vec<StreamReport>,
-    pub clock_offset_b_vs_a: Option<ClockSummary>,
-    /// Encoder noise per turntable (`a`, `b`), measured while the tables stood.
-    pub encoder_noise: BTreeMap<String, crate::qc::encoder::EncoderNoise>,
-    pub log_metadata: BTreeMap<String, String>,
-    pub metadata_conflicts: Vec<String>,
-    pub psins_header: Option<PsinsHeader>,
-    pub qc_event_totals: Vec<QcTotal>,
-    pub rejected_total: u64,
-    pub outputs: Vec<TableOutput>,
-    pub config: serde_json::Value,
-    pub config_sha256: String,
-    pub timings: Timings,
-}
-
-#[derive(Debug, Serialize)]
-pub struct QcTotal {
-    pub stream: String,
-    pub kind: String,
-    pub events: u64,
-    pub samples: i64,
-    pub listed: u64,
-}
-
-#[derive(Debug, Serialize, Default)]
-pub struct Timings {
-    pub wall_s: f64,
-    pub messages: u64,
-    pub messages_per_s: f64,
-}
-
 /// Progress callback: (bytes done, bytes total, rows so far).
 pub type Progress<'a> = &'a mut dyn FnMut(u64, u64, u64);
 
@@ -308,29 +275,29 @@ impl<'o> Ingest<'o> {
                 }
             }
         }
+        // Keys that do not parse are reported once, when the manifest is written.
+        let (md, _) = LogMetadata::from_map_lenient(&self.log_metadata);
         if !self.time_scale_fixed {
-            if let Some(ts) = self.log_metadata.get("time_scale").and_then(|s| TimeScale::parse(s)) {
+            if let Some(ts) = md.time_scale {
                 self.time_scale = ts;
             }
         }
+        // Rates of at most 1 GHz: a nominal interval of at least 1 ns.
+        let dt = |hz: Option<f64>| hz.filter(|r| *r <= 1e9).map(|hz| (1e9 / hz).round() as i64);
         for s in System::ALL {
-            let rate = |k: String| self.log_metadata.get(&k).and_then(|v| v.parse::<f64>().ok()).filter(|r| *r > 0.0);
-            if let Some(hz) = rate(format!("imu_rate_hz.{}", s.letter())) {
-                self.st.imu[sys_idx(s)].declared_dt_ns = Some((1e9 / hz).round() as i64);
+            if let Some(d) = dt(md.of(s).imu_rate_hz) {
+                self.st.imu[sys_idx(s)].declared_dt_ns = Some(d);
             }
-            if let Some(hz) = rate(format!("turntable_rate_hz.{}", s.letter())) {
-                self.st.tt[sys_idx(s)].declared_dt_ns = Some((1e9 / hz).round() as i64);
+            if let Some(d) = dt(md.of(s).turntable_rate_hz) {
+                self.st.tt[sys_idx(s)].declared_dt_ns = Some(d);
             }
         }
-        if let Some(hz) =
-            self.log_metadata.get("reference_rate_hz").and_then(|v| v.parse::<f64>().ok()).filter(|r| *r > 0.0)
-        {
-            self.st.reference.declared_dt_ns = Some((1e9 / hz).round() as i64);
+        if let Some(d) = dt(md.reference_rate_hz) {
+            self.st.reference.declared_dt_ns = Some(d);
         }
         if self.gravity_at.is_err() && self.opts.gravity_lat_deg.is_none() {
-            let lat = self.log_metadata.get("origin_lat_deg").and_then(|v| v.parse::<f64>().ok());
-            let h = self.log_metadata.get("origin_height_m").and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-            if let Some(lat) = lat.filter(|l| l.abs() <= 90.0) {
+            if let Some(lat) = md.origin_lat_deg {
+                let h = md.origin_height_m.unwrap_or(0.0);
                 self.gravity_at = Ok((lat, h, "log metadata origin_lat_deg / origin_height_m".into()));
             }
         }
@@ -705,7 +672,7 @@ pub fn run(
     out_dir: &Path,
     opts: &IngestOptions,
     progress: Progress<'_>,
-) -> Result<IngestReport, IngestError> {
+) -> Result<IngestManifest, IngestError> {
     if inputs.is_empty() {
         return Err(IngestError::Usage("no input logs given".into()));
     }
@@ -730,21 +697,9 @@ fn options_record(opts: &IngestOptions) -> (serde_json::Value, String, String) {
 /// What `--if-exists skip` compares: the dataset in `out_dir` came from these inputs (the same
 /// files by canonical path, of the same size) with the same options. `Ok(())` means skip.
 pub fn check_same_job(inputs: &[PathBuf], out_dir: &Path, opts: &IngestOptions) -> Result<(), IngestError> {
-    #[derive(Deserialize)]
-    struct Input {
-        path: String,
-        bytes: u64,
-    }
-    #[derive(Deserialize)]
-    struct Recorded {
-        inputs: Vec<Input>,
-        config_sha256: String,
-    }
-    let manifest = out_dir.join("ingest.json");
-    let bytes =
-        std::fs::read(&manifest).map_err(|source| IngestError::Io { path: manifest.display().to_string(), source })?;
-    let old: Recorded = serde_json::from_slice(&bytes).map_err(|e| {
-        IngestError::Usage(format!("{}: not an ingest manifest ({e}): not skipped", manifest.display()))
+    let old = IngestManifest::read(out_dir).map_err(|e| match e {
+        ManifestError::Io { path, source } => IngestError::Io { path, source },
+        e => IngestError::Usage(format!("{e}: not skipped")),
     })?;
     let canon = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
     let mut want: Vec<(PathBuf, Option<u64>)> =
@@ -781,7 +736,7 @@ fn run_staged(
     stage: &Path,
     opts: &IngestOptions,
     progress: Progress<'_>,
-) -> Result<IngestReport, IngestError> {
+) -> Result<IngestManifest, IngestError> {
     let started = std::time::Instant::now();
     let text_system = System::parse(&opts.text_system)
         .ok_or_else(|| IngestError::Usage(format!("text_system must be \"a\" or \"b\", not {:?}", opts.text_system)))?;
@@ -993,6 +948,8 @@ fn run_staged(
     }
 
     let (config, config_text, config_sha256) = options_record(opts);
+    let (log_metadata, unparsed) = LogMetadata::from_map_lenient(&ing.log_metadata);
+    ing.metadata_conflicts.extend(unparsed.iter().map(|e| format!("{e} (left out of log_metadata)")));
     let inputs_json: Vec<serde_json::Value> = accounts
         .iter()
         .map(|a| serde_json::json!({"path": a.path, "bytes": a.bytes, "sha256": a.sha256, "format": a.format}))
@@ -1012,7 +969,7 @@ fn run_staged(
         "qc_flag_legend": flags::LEGEND.iter().map(|(b, n, m)| serde_json::json!({"bit": b, "name": n, "meaning": m})).collect::<Vec<_>>(),
         "inputs": inputs_json,
         "config": {"sha256": config_sha256, "json": config_text},
-        "log_metadata": ing.log_metadata,
+        "log_metadata": log_metadata,
     });
     let provenance = |table: &str, def: &TableDef, extra: serde_json::Value| -> String {
         let mut v = base.clone();
@@ -1078,23 +1035,23 @@ fn run_staged(
     } else {
         format!("finished, but {} unintended loss(es): see `losses`", losses.len())
     };
-    let report = IngestReport {
-        ingest_report_version: INGEST_REPORT_VERSION,
+    let report = IngestManifest {
+        ingest_report_version: MANIFEST_VERSION,
         producer: format!("rinspipe {}", env!("CARGO_PKG_VERSION")),
         table_schema_version: TABLE_SCHEMA_VERSION,
         exit_code,
         exit_reason,
         losses,
-        time_scale: ing.time_scale.name().into(),
+        time_scale: ing.time_scale,
         inputs: accounts,
         streams: reports,
         clock_offset_b_vs_a: clock_summary,
-        encoder_noise: ["a", "b"]
+        encoder_noise: System::ALL
             .iter()
             .zip(&ing.encoder_noise)
-            .filter_map(|(k, e)| e.finish().map(|n| (k.to_string(), n)))
+            .filter_map(|(k, e)| e.finish().map(|n| (*k, n)))
             .collect(),
-        log_metadata: ing.log_metadata.clone(),
+        log_metadata,
         metadata_conflicts: ing.metadata_conflicts.clone(),
         psins_header: ing.psins.clone(),
         qc_event_totals: totals,
@@ -1116,9 +1073,7 @@ fn run_staged(
         }
     }
     // The run summary is written last.
-    let json = serde_json::to_vec_pretty(&report).unwrap_or_default();
-    dataset::atomic::write_atomic(&ing.out_dir.join("ingest.json"), &json)
-        .map_err(|source| IngestError::Io { path: out_dir.join("ingest.json").display().to_string(), source })?;
+    report.write(&ing.out_dir)?;
     Ok(report)
 }
 

@@ -5,11 +5,11 @@ use std::sync::Arc;
 
 use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, TimestampMicrosecondArray, UInt32Array};
 use arrow_schema::SchemaRef;
-use serde::Serialize;
 
 use crate::dataset::{DatasetError, TableWriter};
 use crate::log::Stream;
-use crate::qc::series::{median_dt_ns, DtHistogram, SeriesCounts, SeriesQc};
+use crate::qc::report::{LagStats, StreamReport};
+use crate::qc::series::{median_dt_ns, SeriesCounts, SeriesQc};
 use crate::qc::values::{check_nav, ImuChecks, ImuLimits, NavCounts, TurntableChecks, TurntableLimits};
 use crate::qc::{clock::ClockOffsetEstimator, event, flags, EventLog};
 use crate::schema::messages::{ImuIncrement, NavState, TurntableAngle};
@@ -303,50 +303,6 @@ fn bits_eq(a: &[f64], b: &[f64]) -> bool {
     a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
-/// Figures of one stream for the report.
-#[derive(Debug, Clone, Serialize)]
-pub struct StreamReport {
-    pub table: String,
-    pub topic: String,
-    pub rows: u64,
-    pub nominal_dt_ns: i64,
-    pub nominal_dt_source: String,
-    pub series: SeriesCounts,
-    pub dt_histogram: DtHistogram,
-    pub reordered: u64,
-    pub max_reorder_displacement_ns: i64,
-    pub late_rejected: u64,
-    pub unverified: u64,
-    /// Rows per flag name.
-    pub flag_counts: std::collections::BTreeMap<&'static str, u64>,
-    /// MCAP log (receive) time minus sensor time, over all rows that have a log time.
-    pub log_minus_sensor_time: Option<LagStats>,
-    pub values: serde_json::Value,
-}
-
-/// min / max / mean of log time − sensor time, ns.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-pub struct LagStats {
-    pub min_ns: i64,
-    pub max_ns: i64,
-    pub mean_ns: f64,
-    #[serde(skip)]
-    sum: i128,
-    pub rows: u64,
-}
-
-impl LagStats {
-    fn add(&mut self, d: i64) {
-        if self.rows == 0 {
-            (self.min_ns, self.max_ns) = (d, d);
-        }
-        self.min_ns = self.min_ns.min(d);
-        self.max_ns = self.max_ns.max(d);
-        self.sum += d as i128;
-        self.rows += 1;
-    }
-}
-
 /// A record that came too late for the reorder window.
 pub struct Late {
     pub last_written_t_ns: i64,
@@ -568,7 +524,7 @@ impl<M: Kind> StreamState<M> {
         let flag_counts = crate::qc::flags::LEGEND
             .iter()
             .filter(|(b, _, _)| self.flag_counts[*b as usize] > 0)
-            .map(|(b, n, _)| (*n, self.flag_counts[*b as usize]))
+            .map(|(b, n, _)| (n.to_string(), self.flag_counts[*b as usize]))
             .collect();
         Ok(StreamReport {
             table: name.to_string(),

@@ -102,7 +102,8 @@ pub trait Visitor {
 }
 
 /// A byte range that could not be framed or decoded at record level.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct DamagedRange {
     pub start: u64,
     pub end: u64,
@@ -120,7 +121,8 @@ pub struct DamagedRange {
 }
 
 /// Everything the scan learnt about one file.
-#[derive(Debug, Clone, Serialize, Default)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, Default)]
+#[serde(deny_unknown_fields)]
 pub struct FileScan {
     pub file_size: u64,
     pub profile: Option<String>,

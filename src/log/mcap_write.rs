@@ -325,7 +325,13 @@ impl<W: Write + Seek> LogWriter<W> {
         Ok(())
     }
 
-    /// Writes the log metadata record. `entries` are merged over the format version key.
+    /// Writes the log metadata record from its typed form.
+    pub fn write_metadata(&mut self, m: &crate::log::metadata::LogMetadata) -> McapResult<()> {
+        self.write_log_metadata(&m.to_map())
+    }
+
+    /// Writes the log metadata record as given (a test may write any text). `entries` are
+    /// merged over the format version key.
     pub fn write_log_metadata(&mut self, entries: &BTreeMap<String, String>) -> McapResult<()> {
         let mut metadata = BTreeMap::new();
         metadata.insert("rinspipe.log_format".to_string(), LOG_FORMAT_VERSION.to_string());

@@ -2,14 +2,15 @@
 
 pub mod mcap_read;
 pub mod mcap_write;
+pub mod metadata;
 pub mod text;
 
 use crate::schema::messages::{MessageKind, IMU_INCREMENT, NAV_STATE, TURNTABLE_ANGLE};
 use crate::schema::tables::{TableDef, IMU_TABLE, REFERENCE_TABLE, TRUTH_TABLE, TURNTABLE_TABLE};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// One of the two RINS on board.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum System {
     A,

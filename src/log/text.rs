@@ -41,7 +41,8 @@ pub enum TextEvent {
 }
 
 /// The PSINS header rows.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct PsinsHeader {
     /// pitch, roll, yaw (deg; PSINS yaw is counter-clockwise from north) — "maybe inaccurate".
     pub att0_deg: [f64; 3],

@@ -7,7 +7,7 @@
 //! sample grid, then refined by a golden-section search with linear interpolation of s_B.
 //! τ > 0 means B stamps an instant later than A does (B's clock is ahead).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Window length for one estimate, s.
 pub const DEFAULT_WINDOW_S: f64 = 60.0;
@@ -20,7 +20,8 @@ pub const MIN_CORRELATION: f64 = 0.6;
 /// Estimates kept in the report (the summary statistics use all of them).
 const MAX_LISTED: usize = 1000;
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ClockEstimate {
     pub window_start_ns: i64,
     pub offset_b_minus_a_ns: i64,
@@ -28,9 +29,10 @@ pub struct ClockEstimate {
     pub samples: usize,
 }
 
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ClockSummary {
-    pub method: &'static str,
+    pub method: String,
     pub windows_tried: u64,
     pub windows_unobservable: u64,
     pub estimates: u64,
@@ -46,7 +48,8 @@ pub struct ClockSummary {
 }
 
 /// B's clock minus A's as `offset_ns + drift_ppm·1e-6·(t − ref_ns)`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ClockFit {
     pub ref_ns: i64,
     pub offset_ns: i64,
@@ -131,7 +134,7 @@ impl ClockOffsetEstimator {
             all_t: Vec::new(),
             first_idx: None,
             summary: ClockSummary {
-                method: "cross-correlation of |omega_xy| (A vs B), golden-section refined",
+                method: "cross-correlation of |omega_xy| (A vs B), golden-section refined".into(),
                 ..Default::default()
             },
         }

@@ -15,6 +15,7 @@ const LOW_ARCSEC: f64 = 1e-4;
 const STOP_RATE_RADPS: f64 = 0.05 * std::f64::consts::PI / 180.0;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EncoderNoise {
     /// 1σ per sample, arcsec.
     pub noise_arcsec: f64,

@@ -5,6 +5,7 @@ pub mod accounting;
 pub mod clock;
 pub mod encoder;
 pub mod flags;
+pub mod report;
 pub mod series;
 pub mod values;
 

@@ -1,7 +1,7 @@
 //! Time-series checks shared by every stream: sequence and time gaps, time jumps, duplicates,
 //! and the Δt histogram.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::{event, flags, EventLog};
 
@@ -13,10 +13,11 @@ pub const DT_BIN_LABELS: [&str; 7] = ["<0.5", "0.5-0.9", "0.9-1.1", "1.1-1.5", "
 /// the nominal interval.
 pub const TIME_JUMP_TOLERANCE: f64 = 0.5;
 
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DtHistogram {
     pub nominal_dt_ns: i64,
-    pub labels: Vec<&'static str>,
+    pub labels: Vec<String>,
     pub counts: [u64; 7],
     pub min_dt_ns: Option<i64>,
     pub max_dt_ns: Option<i64>,
@@ -44,7 +45,8 @@ impl DtHistogram {
     }
 }
 
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SeriesCounts {
     pub rows: u64,
     pub first_t_ns: Option<i64>,
@@ -78,7 +80,7 @@ impl SeriesQc {
             prev: None,
             hist: DtHistogram {
                 nominal_dt_ns: nominal_dt_ns.max(1),
-                labels: DT_BIN_LABELS.to_vec(),
+                labels: DT_BIN_LABELS.iter().map(|l| l.to_string()).collect(),
                 ..Default::default()
             },
             counts: SeriesCounts::default(),

@@ -11,16 +11,18 @@ use serde::Serialize;
 
 use super::pass::{Cursor, EncoderBatch, ImuBatch, ModeInputs, Pass, TABLES};
 use super::{
-    base_mount, dataset_inputs, dataset_meta, lever_arm, nav_units, resolve_initial, InitialSource, NavRow, NavSink,
-    OutputClock, ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_A_MISSING, NAV_FLAG_B_MISSING,
+    base_mount, dataset_inputs, dataset_manifest, lever_arm, nav_units, resolve_initial, InitialSource, NavRow,
+    NavSink, OutputClock, ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_A_MISSING, NAV_FLAG_B_MISSING,
     NAV_FLAG_FALLBACK, NAV_FLAG_NEW_SEGMENT,
 };
+use crate::dataset::manifest::IngestManifest;
 use crate::dataset::{TableOutput, TableWriter};
 use crate::fusion::splice::{Poll, Source, SpliceError};
 use crate::fusion::{
     BodyStep, BothMissing, ClockModel, EstimateUse, JointConfig, LeverArm, LeverArmMode, SpliceConfig, SpliceStep,
     Splicer,
 };
+use crate::log::System;
 use crate::nav::attitude::q_of_euler;
 use crate::nav::mech::{Mechanizer, Pva};
 use crate::qc::flags;
@@ -147,10 +149,9 @@ impl Feed {
 /// B's clock model and where it came from: as configured, else ingest's fit of offset and
 /// drift, else ingest's median offset, else none. A configured or median offset holds at the
 /// replay's initial time `t0`.
-fn clock_model(joint: &JointConfig, meta: &serde_json::Value, t0: i64) -> (ClockModel, &'static str) {
-    let c = &meta["clock_offset_b_vs_a"];
-    let fit = serde_json::from_value::<crate::qc::clock::ClockFit>(c["fit"].clone()).ok();
-    match (joint.clock_offset_b_ns, fit, c["median_offset_b_minus_a_ns"].as_i64()) {
+fn clock_model(joint: &JointConfig, meta: &IngestManifest, t0: i64) -> (ClockModel, &'static str) {
+    let (fit, median) = meta.clock_fit();
+    match (joint.clock_offset_b_ns, fit, median) {
         (Some(o), _, _) => {
             (ClockModel { offset_ns: o, drift_ppm: joint.clock_drift_b_ppm.unwrap_or(0.0), ref_ns: t0 }, "config")
         }
@@ -171,18 +172,18 @@ fn clock_model(joint: &JointConfig, meta: &serde_json::Value, t0: i64) -> (Clock
 }
 
 /// Encoder noise of each turntable: as configured, else as ingest measured it during stops.
-fn encoder_noise(joint: &JointConfig, meta: &serde_json::Value) -> [Option<f64>; 2] {
+fn encoder_noise(joint: &JointConfig, meta: &IngestManifest) -> [Option<f64>; 2] {
     let arcsec = std::f64::consts::PI / 648_000.0;
     match joint.encoder_noise_arcsec {
         Some(n) => n.map(|x| Some(x * arcsec)),
-        None => ["a", "b"].map(|k| meta["encoder_noise"][k]["noise_arcsec"].as_f64().map(|x| x * arcsec)),
+        None => System::ALL.map(|k| meta.encoder_noise.get(&k).map(|n| n.noise_arcsec * arcsec)),
     }
 }
 
 /// The splice's configuration from the joint section and the dataset.
 fn splice_config(
     joint: &JointConfig,
-    meta: &serde_json::Value,
+    meta: &IngestManifest,
     t0: i64,
     mounts: [UnitQuaternion<f64>; 2],
     clock_b: ClockModel,
@@ -190,7 +191,8 @@ fn splice_config(
 ) -> Result<SpliceConfig, ReplayError> {
     joint.validate().map_err(ReplayError::Config)?;
     let dt = |k: &str| {
-        super::metadata_f64(meta, "imu_rate_hz", k)
+        super::system_metadata(meta, k)
+            .imu_rate_hz
             .filter(|r| *r > 0.0 && *r <= 1e6)
             .map(|r| (1e9 / r).round() as i64)
             .ok_or_else(|| {
@@ -315,7 +317,7 @@ fn segment_start(
 }
 
 /// Lever arms of A and B as configured.
-fn lever_arms(joint: &JointConfig, meta: &serde_json::Value) -> [[f64; 3]; 2] {
+fn lever_arms(joint: &JointConfig, meta: &IngestManifest) -> [[f64; 3]; 2] {
     match joint.lever_arm {
         LeverArmMode::Off => [[0.0; 3]; 2],
         LeverArmMode::Compensate => joint.lever_arm_m.unwrap_or([lever_arm(meta, "a"), lever_arm(meta, "b")]),
@@ -323,8 +325,8 @@ fn lever_arms(joint: &JointConfig, meta: &serde_json::Value) -> [[f64; 3]; 2] {
 }
 
 /// Intervals each side of an epoch in the lever-arm rate estimate.
-fn lever_half(joint: &JointConfig, meta: &serde_json::Value) -> usize {
-    let dt = super::metadata_f64(meta, "imu_rate_hz", "a").map(|r| 1.0 / r).unwrap_or(0.005);
+fn lever_half(joint: &JointConfig, meta: &IngestManifest) -> usize {
+    let dt = meta.log_metadata.of(System::A).imu_rate_hz.map(|r| 1.0 / r).unwrap_or(0.005);
     ((joint.lever_arm_window_s / dt).round() as usize).max(1)
 }
 
@@ -524,7 +526,7 @@ pub fn estimate_alignment(
     cfg: &ReplayConfig,
     joint: &JointConfig,
 ) -> Result<AlignmentEstimate, ReplayError> {
-    let (_, meta) = dataset_meta(dataset);
+    let meta = dataset_manifest(dataset)?;
     let (_, t0) = initial_time(cfg, dataset)?;
     let mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
     let arms = lever_arms(joint, &meta);
@@ -658,7 +660,8 @@ pub(super) fn run_with(
     mut inputs: ModeInputs,
     alignment: Option<AlignmentEstimate>,
 ) -> Result<JointReport, ReplayError> {
-    let (time_scale, meta) = dataset_meta(dataset);
+    let meta = dataset_manifest(dataset)?;
+    let time_scale = meta.time_scale;
     let (init, t0) = initial_time(cfg, dataset)?;
     let mut mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
     let (mut clock, mut clock_source) = clock_model(joint, &meta, t0);

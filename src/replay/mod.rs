@@ -9,7 +9,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde::{Deserialize, Serialize};
 
+use crate::dataset::manifest::{IngestManifest, ManifestError};
 use crate::dataset::{DatasetError, TableOutput, TableWriter};
+use crate::log::metadata::SystemMetadata;
+use crate::log::System;
 use crate::nav::attitude::{coarse_align, euler_of_q, q_of_euler};
 use crate::nav::compensate::{Compensator, ImuCalibration};
 use crate::nav::earth::{EarthModel, GravityModel};
@@ -451,11 +454,8 @@ impl NavSink {
 
 /// The logs a dataset was ingested from (path, sha256), as nav provenance records them: the
 /// report matches nav tables to datasets by these hashes.
-fn dataset_inputs(meta: &serde_json::Value) -> serde_json::Value {
-    meta["inputs"]
-        .as_array()
-        .map(|a| a.iter().map(|i| serde_json::json!({"path": i["path"], "sha256": i["sha256"]})).collect::<Vec<_>>())
-        .into()
+fn dataset_inputs(meta: &IngestManifest) -> serde_json::Value {
+    meta.inputs.iter().map(|i| serde_json::json!({"path": i.path, "sha256": i.sha256})).collect::<Vec<_>>().into()
 }
 
 fn nav_units() -> serde_json::Map<String, serde_json::Value> {
@@ -467,12 +467,13 @@ fn nav_units() -> serde_json::Map<String, serde_json::Value> {
         .collect()
 }
 
-/// The time scale and provenance of a dataset, from its `ingest.json`.
-fn dataset_meta(dir: &Path) -> (TimeScale, serde_json::Value) {
-    let v: serde_json::Value =
-        std::fs::read(dir.join("ingest.json")).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
-    let ts = v["time_scale"].as_str().and_then(TimeScale::parse).unwrap_or(TimeScale::Unknown);
-    (ts, v)
+/// The manifest of a dataset (`ingest.json`); one that is missing or does not parse is the
+/// user's to resolve (exit 2, naming the file and the key).
+fn dataset_manifest(dir: &Path) -> Result<IngestManifest, ReplayError> {
+    IngestManifest::read(dir).map_err(|e| match e {
+        ManifestError::Io { path, source } => ReplayError::Input { path, what: source.to_string() },
+        e => ReplayError::Config(e.to_string()),
+    })
 }
 
 /// The system of a single-mode config, checked.
@@ -521,7 +522,8 @@ fn run_single(
     }
     let k = usize::from(sys == "b");
     let input = dataset.join(format!("imu_{sys}.parquet"));
-    let (time_scale, meta) = dataset_meta(dataset);
+    let meta = dataset_manifest(dataset)?;
+    let time_scale = meta.time_scale;
     let init = &resolve_initial(dataset, &cfg.initial)?;
     let tt_path = dataset.join(format!("turntable_{sys}.parquet"));
     let mut track = inputs.encoder[k].take().map(|rx| TurntableTrack::new(&tt_path, rx, base_mount(&meta, sys)));
@@ -798,7 +800,7 @@ fn finish(
     cfg: &ReplayConfig,
     sys: &str,
     time_scale: TimeScale,
-    meta: &serde_json::Value,
+    meta: &IngestManifest,
     m: Mechanizer,
     sink: NavSink,
     st: PassStats,
@@ -849,31 +851,21 @@ fn resolve_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, 
     }
 }
 
-/// A `x,y,z` vector of the log metadata (`<key>.<sys>`); None when the log does not say.
-fn metadata_vec3(meta: &serde_json::Value, key: &str, sys: &str) -> Option<[f64; 3]> {
-    meta["log_metadata"][format!("{key}.{sys}")]
-        .as_str()
-        .map(|v| v.split(',').filter_map(|x| x.trim().parse::<f64>().ok()).collect::<Vec<_>>())
-        .filter(|v| v.len() == 3)
-        .map(|v| [v[0], v[1], v[2]])
-}
-
-/// A number of the log metadata (`<key>.<sys>`, e.g. `imu_rate_hz.a`); None when the log does
-/// not say.
-fn metadata_f64(meta: &serde_json::Value, key: &str, sys: &str) -> Option<f64> {
-    meta["log_metadata"][format!("{key}.{sys}")].as_str().and_then(|v| v.parse::<f64>().ok())
+/// One system's log metadata (`sys` is "a" or "b").
+fn system_metadata<'m>(meta: &'m IngestManifest, sys: &str) -> &'m SystemMetadata {
+    meta.log_metadata.of(if sys == "b" { System::B } else { System::A })
 }
 
 /// Lever arm of a system from the ship reference point (body frame, m) from the log metadata
 /// (`lever_arm_m.<sys>`); zero when the log does not say.
-fn lever_arm(meta: &serde_json::Value, sys: &str) -> [f64; 3] {
-    metadata_vec3(meta, "lever_arm_m", sys).unwrap_or([0.0; 3])
+fn lever_arm(meta: &IngestManifest, sys: &str) -> [f64; 3] {
+    system_metadata(meta, sys).lever_arm_m.unwrap_or([0.0; 3])
 }
 
 /// body ← base mounting of a system from the log metadata (`mounting_rad.<sys>`, a small
 /// rotation vector); identity when the log does not say.
-fn base_mount(meta: &serde_json::Value, sys: &str) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_scaled_axis(Vector3::from(metadata_vec3(meta, "mounting_rad", sys).unwrap_or([0.0; 3])))
+fn base_mount(meta: &IngestManifest, sys: &str) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_scaled_axis(Vector3::from(system_metadata(meta, sys).mounting_rad.unwrap_or([0.0; 3])))
 }
 
 /// The initial state from the first usable reference fix at or after `init.t_ns`.

@@ -14,6 +14,8 @@ use parquet::arrow::ProjectionMask;
 
 use super::ReplayError;
 use crate::dataset::{self, check_size_rows, manifest_entry as entry, CHANGED};
+use crate::log::metadata::SystemMetadata;
+use crate::log::System;
 
 /// IMU table batch length, rows (at 200 Hz: 328 s).
 pub const IMU_BATCH_ROWS: usize = 1 << 16;
@@ -367,14 +369,9 @@ impl Pass {
     pub fn start(self) -> Result<(), ReplayError> {
         let files: Vec<&str> = (0..4).filter(|&i| self.hash[i]).map(|i| TABLES[i]).collect();
         let dir = self.dataset.clone();
-        let manifest = dataset::manifest_tables(&dir).map_err(|what| mismatch(&dir.join("ingest.json"), &what))?;
         // No manifest: not a dataset ingest finished (killed, or tables copied together).
-        let Some(manifest) = manifest else {
-            return Err(ReplayError::Config(format!(
-                "{}: no ingest.json listing the tables (`outputs`): not a dataset that ingest completed (ingest the log again)",
-                dir.display()
-            )));
-        };
+        let meta = super::dataset_manifest(&dir)?;
+        let manifest = meta.outputs.clone();
         // The cheap checks before anything is read: a stale or changed table stops every mode.
         for name in &files {
             let p = dir.join(name);
@@ -390,7 +387,6 @@ impl Pass {
                 Some(m) => check_size_rows(&p, m).map_err(bad)?,
             }
         }
-        let meta = super::dataset_meta(&self.dataset).1;
         let [ia, ib] = self.imu;
         for (k, fan) in [ia, ib].into_iter().enumerate() {
             let p = self.dataset.join(TABLES[k]);
@@ -402,7 +398,7 @@ impl Pass {
         for (k, fan) in [ea, eb].into_iter().enumerate() {
             let p = self.dataset.join(TABLES[2 + k]);
             let q = p.clone();
-            let rows = encoder_batch_rows(&meta, ["a", "b"][k], self.imu_batch_rows);
+            let rows = encoder_batch_rows(meta.log_metadata.of(System::ALL[k]), self.imu_batch_rows);
             fan.start(p, move || EncoderReader::open(&q, rows), EncoderReader::next_batch)?;
         }
         let (verify, txs) = (self.verify, self.hashes);
@@ -424,8 +420,8 @@ impl Pass {
 
 /// Encoder batch length giving the time span of an IMU batch of `imu_rows` (rates from the log
 /// metadata; a quarter of the IMU batch, the 50 Hz / 200 Hz of the RINS logs, when not stated).
-fn encoder_batch_rows(meta: &serde_json::Value, sys: &str, imu_rows: usize) -> usize {
-    match (super::metadata_f64(meta, "imu_rate_hz", sys), super::metadata_f64(meta, "turntable_rate_hz", sys)) {
+fn encoder_batch_rows(meta: &SystemMetadata, imu_rows: usize) -> usize {
+    match (meta.imu_rate_hz, meta.turntable_rate_hz) {
         (Some(i), Some(e)) if i > 0.0 && e > 0.0 => ((imu_rows as f64 * e / i).round() as usize).max(1),
         _ => (imu_rows / 4).max(1),
     }
@@ -556,10 +552,10 @@ mod tests {
 
     #[test]
     fn encoder_batches_span_the_imu_batches_time() {
-        let meta = serde_json::json!({"log_metadata": {"imu_rate_hz.a": "200", "turntable_rate_hz.a": "50"}});
-        assert_eq!(encoder_batch_rows(&meta, "a", IMU_BATCH_ROWS), IMU_BATCH_ROWS / 4);
-        let meta = serde_json::json!({"log_metadata": {"imu_rate_hz.b": "100", "turntable_rate_hz.b": "100"}});
-        assert_eq!(encoder_batch_rows(&meta, "b", IMU_BATCH_ROWS), IMU_BATCH_ROWS);
-        assert_eq!(encoder_batch_rows(&serde_json::Value::Null, "a", 400), 100);
+        let meta =
+            |imu, tt| SystemMetadata { imu_rate_hz: Some(imu), turntable_rate_hz: Some(tt), ..Default::default() };
+        assert_eq!(encoder_batch_rows(&meta(200.0, 50.0), IMU_BATCH_ROWS), IMU_BATCH_ROWS / 4);
+        assert_eq!(encoder_batch_rows(&meta(100.0, 100.0), IMU_BATCH_ROWS), IMU_BATCH_ROWS);
+        assert_eq!(encoder_batch_rows(&SystemMetadata::default(), 400), 100);
     }
 }

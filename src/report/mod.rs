@@ -149,14 +149,11 @@ pub struct ReportOutputs {
 
 /// Reads the sha256 of every input of a dataset (its `ingest.json`).
 fn dataset_input_hashes(dataset: &Path) -> Result<BTreeSet<String>, ReportError> {
-    let p = dataset.join("ingest.json");
-    let bytes = std::fs::read(&p).map_err(|e| ReportError::Input {
-        path: p.display().to_string(),
+    let m = crate::dataset::manifest::IngestManifest::read(dataset).map_err(|e| ReportError::Input {
+        path: dataset.join(crate::dataset::manifest::MANIFEST_FILE).display().to_string(),
         what: format!("{e} (is {} an ingested dataset?)", dataset.display()),
     })?;
-    let v: serde_json::Value = serde_json::from_slice(&bytes)
-        .map_err(|e| ReportError::Input { path: p.display().to_string(), what: e.to_string() })?;
-    Ok(sha256s(&v["inputs"]))
+    Ok(m.input_hashes())
 }
 
 /// The `sha256` of each entry of an inputs list (`ingest.json` inputs, nav `dataset_inputs`).

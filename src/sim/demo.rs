@@ -7,14 +7,15 @@
 //! for navigation accuracy tests. The full simulator (exact increments by inverse mechanization,
 //! the complete error model) supersedes it for those.
 
-use std::collections::BTreeMap;
 use std::f64::consts::PI;
 use std::io::{Seek, Write};
 
 use crate::log::mcap_write::{LogWriter, LogWriterOptions};
+use crate::log::metadata::LogMetadata;
 use crate::log::{Stream, System};
 use crate::nav::earth;
 use crate::schema::messages::{nav_status, turntable_status, ImuIncrement, NavState, TurntableAngle};
+use crate::time::TimeScale;
 
 #[derive(Debug, Clone)]
 pub struct DemoSpec {
@@ -149,28 +150,30 @@ fn increment(spec: &DemoSpec, sched: &super::schedule::Schedule, t: f64, dt: f64
 }
 
 /// The log metadata the demo writes.
-pub fn metadata(spec: &DemoSpec) -> BTreeMap<String, String> {
-    let mut m = BTreeMap::new();
-    let sys: Vec<&str> = spec.systems.iter().map(|s| s.letter()).collect();
-    m.insert("systems".into(), sys.join(","));
-    m.insert("time_scale".into(), "gps".into());
+pub fn metadata(spec: &DemoSpec) -> LogMetadata {
+    let mut m = LogMetadata {
+        systems: Some(spec.systems.clone()),
+        time_scale: Some(TimeScale::Gps),
+        reference_rate_hz: Some(1.0),
+        turntable_axis: Some("z".into()),
+        origin_lat_deg: Some(spec.lat_deg),
+        origin_lon_deg: Some(spec.lon_deg),
+        origin_height_m: Some(0.0),
+        ..Default::default()
+    };
     for s in &spec.systems {
-        m.insert(format!("imu_rate_hz.{}", s.letter()), spec.imu_rate_hz.to_string());
-        m.insert(format!("turntable_rate_hz.{}", s.letter()), spec.turntable_rate_hz.to_string());
+        m.of_mut(*s).imu_rate_hz = Some(spec.imu_rate_hz);
+        m.of_mut(*s).turntable_rate_hz = Some(spec.turntable_rate_hz);
     }
-    m.insert("reference_rate_hz".into(), "1".into());
-    m.insert("lever_arm_m.a".into(), "0,0,0".into());
-    m.insert("lever_arm_m.b".into(), "2,-3,0.5".into());
-    m.insert("mounting_rad.b".into(), "0,0,0".into());
-    m.insert("turntable_axis".into(), "z".into());
-    m.insert("origin_lat_deg".into(), spec.lat_deg.to_string());
-    m.insert("origin_lon_deg".into(), spec.lon_deg.to_string());
-    m.insert("origin_height_m".into(), "0".into());
-    m.insert(
-        "trial.generator".into(),
-        "rinspipe demo generator (first-order increments; moored ship with sway)".into(),
-    );
-    m.insert("trial.schedule".into(), format!("joint, slot {} s, 8-order, {} deg/s", spec.slot_s, spec.table_rate_dps));
+    // Written whether or not the log carries that system (the bundled sample's bytes).
+    m.of_mut(System::A).lever_arm_m = Some([0.0; 3]);
+    m.of_mut(System::B).lever_arm_m = Some([2.0, -3.0, 0.5]);
+    m.of_mut(System::B).mounting_rad = Some([0.0; 3]);
+    let trial = [
+        ("generator", "rinspipe demo generator (first-order increments; moored ship with sway)".to_string()),
+        ("schedule", format!("joint, slot {} s, 8-order, {} deg/s", spec.slot_s, spec.table_rate_dps)),
+    ];
+    m.trial = trial.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
     m
 }
 
@@ -185,7 +188,7 @@ enum Ev {
 pub fn write_demo<W: Write + Seek>(w: W, spec: &DemoSpec, opts: &LogWriterOptions) -> mcap::McapResult<(W, u64)> {
     let mut lw = LogWriter::new(w, opts)?;
     let scheds = [schedule(spec, 0), schedule(spec, 1)];
-    lw.write_log_metadata(&metadata(spec))?;
+    lw.write_metadata(&metadata(spec))?;
     for s in &spec.systems {
         lw.declare(Stream::Imu(*s))?;
         lw.declare(Stream::Turntable(*s))?;

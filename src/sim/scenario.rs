@@ -16,11 +16,13 @@ use super::schedule::{Schedule, ScheduleSpec};
 use super::truth::{ImuTruth, PointTruth, TruthStart};
 use crate::batches::{batch_channel, BatchReceiver, BatchSender};
 use crate::log::mcap_write::{LogCompression, LogWriter, LogWriterOptions};
+use crate::log::metadata::{LogMetadata, SystemMetadata};
 use crate::log::{Stream, System};
 use crate::nav::attitude::euler_of_q;
 use crate::nav::earth::{EarthModel, GravityModel};
 use crate::nav::mech::MechError;
 use crate::schema::messages::{imu_status, nav_status, turntable_status, ImuIncrement, NavState, TurntableAngle};
+use crate::time::TimeScale;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -234,30 +236,35 @@ impl Scenario {
     }
 }
 
-/// The log metadata of a scenario.
-fn metadata(s: &Scenario) -> BTreeMap<String, String> {
-    let mut m = BTreeMap::new();
-    let sys: Vec<&str> = s.systems.keys().map(String::as_str).collect();
-    m.insert("systems".into(), sys.join(","));
-    m.insert("time_scale".into(), "gps".into());
+/// The log metadata of a scenario: what a real logger would record (the calibrated mounting
+/// and lever arms, never the truth's further offsets).
+fn metadata(s: &Scenario) -> LogMetadata {
+    let mut m = LogMetadata {
+        systems: Some(s.systems.keys().filter_map(|k| System::parse(k)).collect()),
+        time_scale: Some(TimeScale::Gps),
+        reference_rate_hz: Some(s.reference_rate_hz),
+        turntable_axis: Some("z".into()),
+        origin_lat_deg: Some(s.lat_deg),
+        origin_lon_deg: Some(s.lon_deg),
+        origin_height_m: Some(s.height_m),
+        ..Default::default()
+    };
     for (k, sp) in &s.systems {
-        m.insert(format!("imu_rate_hz.{k}"), s.imu_rate_hz.to_string());
-        m.insert(format!("turntable_rate_hz.{k}"), s.turntable_rate_hz.to_string());
-        m.insert(format!("lever_arm_m.{k}"), sp.lever_arm_m.map(|x| x.to_string()).join(","));
-        m.insert(
-            format!("mounting_rad.{k}"),
-            sp.mounting_arcsec.map(|x| (x.to_radians() / 3600.0).to_string()).join(","),
-        );
+        let Some(sys) = System::parse(k) else { continue };
+        *m.of_mut(sys) = SystemMetadata {
+            imu_rate_hz: Some(s.imu_rate_hz),
+            turntable_rate_hz: Some(s.turntable_rate_hz),
+            lever_arm_m: Some(sp.lever_arm_m),
+            mounting_rad: Some(sp.mounting_arcsec.map(|x| x.to_radians() / 3600.0)),
+        };
     }
-    m.insert("reference_rate_hz".into(), s.reference_rate_hz.to_string());
-    m.insert("turntable_axis".into(), "z".into());
-    m.insert("origin_lat_deg".into(), s.lat_deg.to_string());
-    m.insert("origin_lon_deg".into(), s.lon_deg.to_string());
-    m.insert("origin_height_m".into(), s.height_m.to_string());
-    m.insert("trial.generator".into(), concat!("rinspipe simulate ", env!("CARGO_PKG_VERSION")).into());
-    m.insert("trial.scenario".into(), s.name.clone());
-    m.insert("trial.seed".into(), s.seed.to_string());
-    m.insert("trial.scenario_toml".into(), toml::to_string(s).unwrap_or_default());
+    let trial = [
+        ("generator", concat!("rinspipe simulate ", env!("CARGO_PKG_VERSION")).to_string()),
+        ("scenario", s.name.clone()),
+        ("seed", s.seed.to_string()),
+        ("scenario_toml", toml::to_string(s).unwrap_or_default()),
+    ];
+    m.trial = trial.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
     m
 }
 
@@ -467,7 +474,7 @@ pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimRep
     let level = if compression == LogCompression::None { 0 } else { s.compression_level };
     let opts = LogWriterOptions { compression, level, chunk_size: 4 << 20, summary: true, background: true };
     let mut lw = LogWriter::new(w, &opts)?;
-    lw.write_log_metadata(&metadata(s))?;
+    lw.write_metadata(&metadata(s))?;
     for k in s.systems.keys() {
         let sys = System::parse(k).ok_or_else(|| SimError::Scenario(format!("system {k}")))?;
         lw.declare(Stream::Imu(sys))?;

@@ -3,7 +3,8 @@
 
 use std::path::Path;
 
-use rinspipe::ingest::{IngestError, IngestOptions, IngestReport};
+use rinspipe::dataset::manifest::IngestManifest;
+use rinspipe::ingest::{IngestError, IngestOptions};
 use rinspipe::log::mcap_read::McapReadError;
 use rinspipe::qc::flags;
 
@@ -59,11 +60,11 @@ fn all_fixtures_meet_their_expectations() {
     }
 }
 
-fn run(name: &str) -> (IngestReport, tempfile::TempDir) {
+fn run(name: &str) -> (IngestManifest, tempfile::TempDir) {
     run_with(name, &IngestOptions::default())
 }
 
-fn run_with(name: &str, o: &IngestOptions) -> (IngestReport, tempfile::TempDir) {
+fn run_with(name: &str, o: &IngestOptions) -> (IngestManifest, tempfile::TempDir) {
     let (r, d) = ingest_with(&[fixtures::path(name)], o);
     (r.unwrap_or_else(|e| panic!("{name}: {e}")), d)
 }
@@ -72,12 +73,12 @@ fn table(d: &tempfile::TempDir, t: &str) -> Vec<arrow_array::RecordBatch> {
     read_table(&d.path().join(format!("{t}.parquet")))
 }
 
-fn channel<'a>(r: &'a IngestReport, topic: &str) -> &'a rinspipe::qc::accounting::ChannelAccount {
+fn channel<'a>(r: &'a IngestManifest, topic: &str) -> &'a rinspipe::qc::accounting::ChannelAccount {
     r.inputs[0].channels.get(topic).unwrap_or_else(|| panic!("no account for {topic}"))
 }
 
 /// Invariants every successful ingest keeps.
-fn invariants(r: &IngestReport, d: &tempfile::TempDir) {
+fn invariants(r: &IngestManifest, d: &tempfile::TempDir) {
     for i in &r.inputs {
         for (t, c) in &i.channels {
             assert!(c.balanced(), "{t}: seen {} ≠ decoded + rejected + filtered", c.seen);
@@ -117,7 +118,7 @@ fn good() {
         assert!(s.flag_counts.is_empty(), "{}: {:?}", s.table, s.flag_counts);
         assert_eq!(s.series.missing_samples, 0);
     }
-    assert_eq!(r.time_scale, "gps");
+    assert_eq!(r.time_scale.name(), "gps");
     // time_utc is t_ns − 18 s on the GPS scale.
     let b = table(&d, "imu_a");
     let utc: Vec<i64> = b
@@ -144,7 +145,7 @@ fn damaged_common(
     source: &[u8],
     chunk: usize,
     must_recover: bool,
-) -> (IngestReport, tempfile::TempDir) {
+) -> (IngestManifest, tempfile::TempDir) {
     let (r, d) = run(name);
     invariants(&r, &d);
     assert_eq!(r.exit_code, 3);
@@ -491,4 +492,41 @@ fn sensor_times_at_the_ends_of_the_range_do_not_overflow() {
         )
     };
     assert_eq!(code, Some(0), "{err}");
+}
+
+/// Log metadata is typed (`log::metadata`): a known key whose value does not parse is named in
+/// the manifest's `metadata_conflicts` and left out of its `log_metadata` (the log keeps it),
+/// foreign keys are kept verbatim, and the manifest written reads back strictly.
+#[test]
+fn log_metadata_that_does_not_parse_is_named_and_left_out() {
+    use rinspipe::log::mcap_write::{LogWriter, LogWriterOptions};
+    use rinspipe::log::{Stream, System};
+    use rinspipe::schema::messages::ImuIncrement;
+    let mut w = LogWriter::new(std::io::Cursor::new(Vec::new()), &LogWriterOptions::default()).unwrap();
+    let meta: std::collections::BTreeMap<String, String> =
+        [("imu_rate_hz.a", "fast"), ("origin_lat_deg", "95"), ("systems", "a"), ("vendor.firmware", "4.2")]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+    w.write_log_metadata(&meta).unwrap();
+    let t0 = 1_767_225_618_000_000_000i64;
+    for i in 0..10u64 {
+        let m = ImuIncrement { t_ns: t0 + i as i64 * 5_000_000, seq: i, ..Default::default() };
+        w.write(Stream::Imu(System::A), m.t_ns as u64, &m).unwrap();
+    }
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("bad_metadata.mcap");
+    std::fs::write(&log, w.finish().unwrap().into_inner()).unwrap();
+    let (r, out) = ingest_with(std::slice::from_ref(&log), &IngestOptions::default());
+    let r = r.unwrap();
+    let notes = r.metadata_conflicts.join("\n");
+    assert!(notes.contains("imu_rate_hz.a = \"fast\": not a number"), "{notes}");
+    assert!(notes.contains("origin_lat_deg = \"95\""), "{notes}");
+    assert_eq!(r.log_metadata.of(System::A).imu_rate_hz, None);
+    assert_eq!(r.log_metadata.origin_lat_deg, None);
+    assert_eq!(r.log_metadata.systems, Some(vec![System::A]));
+    assert_eq!(r.log_metadata.other["vendor.firmware"], "4.2");
+    let back = IngestManifest::read(out.path()).unwrap();
+    assert_eq!(back.log_metadata, r.log_metadata);
+    assert_eq!(back.metadata_conflicts, r.metadata_conflicts);
 }

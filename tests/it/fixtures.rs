@@ -53,7 +53,7 @@ fn imu_a_messages() -> Vec<ImuIncrement> {
 /// Writes IMU A messages (in the given order) plus the metadata, nothing else.
 fn imu_log(msgs: &[ImuIncrement], extra: impl FnOnce(&mut LogWriter<Cursor<Vec<u8>>>)) -> Vec<u8> {
     let mut w = LogWriter::new(Cursor::new(Vec::new()), &small_chunks(LogCompression::Zstd, true)).unwrap();
-    w.write_log_metadata(&metadata(&spec())).unwrap();
+    w.write_metadata(&metadata(&spec())).unwrap();
     w.declare(Stream::Imu(System::A)).unwrap();
     for m in msgs {
         w.write(Stream::Imu(System::A), m.t_ns as u64, m).unwrap();

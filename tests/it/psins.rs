@@ -64,7 +64,7 @@ fn lasergyro_ingests_all_rows_with_exact_increments() {
     let t = col_i64(&b, "t_ns");
     assert_eq!((t[0], t[184_717]), (10_000_000, 1_847_180_000_000));
     assert!(t.windows(2).all(|w| w[1] - w[0] == 10_000_000));
-    assert_eq!(r.time_scale, "relative");
+    assert_eq!(r.time_scale.name(), "relative");
     let hdr = r.psins_header.as_ref().unwrap();
     assert_eq!((hdr.lat0_deg, hdr.lon0_deg, hdr.h0_m), (34.246048, 108.909664, 380.0));
     // Static check: mean specific force 9.7955 m/s² against normal gravity at 34.25°N, 380 m.

@@ -272,12 +272,34 @@ fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
     v["outputs"] = listed;
     // A manifest entry that does not parse names the key; no manifest at all (a killed
     // ingest, tables copied together): refused as a configuration error (exit 2).
-    v["outputs"][0]["rows"] = serde_json::json!("many");
-    std::fs::write(&manifest, v.to_string()).unwrap();
-    let msg = run(false, "nav_bad_manifest.parquet").unwrap_err().to_string();
-    assert!(msg.contains("ingest.json") && msg.contains("`outputs`"), "{msg}");
+    // The manifest is read strictly (dataset::manifest): a value of the wrong type, a missing
+    // key, a key this version does not know and a log metadata value that does not parse are
+    // each refused naming the file and the key, never taken as a default.
+    let good = v.clone();
+    type Damage = fn(&mut serde_json::Value);
+    let cases: [(&str, Damage); 4] = [
+        ("`outputs[0].rows`", |v| v["outputs"][0]["rows"] = serde_json::json!("many")),
+        ("missing field `time_scale`", |v| {
+            v.as_object_mut().unwrap().remove("time_scale");
+        }),
+        ("unknown field `lever_arms`", |v| v["lever_arms"] = serde_json::json!([1, 2])),
+        ("`log_metadata`: log metadata imu_rate_hz.a = \"fast\"", |v| {
+            v["log_metadata"]["imu_rate_hz.a"] = "fast".into()
+        }),
+    ];
+    for (i, (want, damage)) in cases.into_iter().enumerate() {
+        let mut bad = good.clone();
+        damage(&mut bad);
+        std::fs::write(&manifest, bad.to_string()).unwrap();
+        let out = format!("nav_bad_manifest_{i}.parquet");
+        let e = run(false, &out).unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, ReplayError::Config(_)), "{msg}");
+        assert!(msg.contains("ingest.json") && msg.contains(want), "{want}: {msg}");
+        assert!(!d.path().join(&out).exists());
+    }
     std::fs::remove_file(&manifest).unwrap();
     let e = run(false, "nav_no_manifest.parquet").unwrap_err();
-    assert!(matches!(e, ReplayError::Config(_)) && e.to_string().contains("no ingest.json"), "{e}");
+    assert!(matches!(e, ReplayError::Config(_)) && e.to_string().contains("no manifest"), "{e}");
     assert!(!d.path().join("nav_no_manifest.parquet").exists());
 }

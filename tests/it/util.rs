@@ -4,13 +4,17 @@ use std::path::{Path, PathBuf};
 
 use arrow_array::{Array, Float64Array, Int64Array, RecordBatch, UInt32Array};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use rinspipe::ingest::{self, IngestError, IngestOptions, IngestReport};
+use rinspipe::dataset::manifest::IngestManifest;
+use rinspipe::ingest::{self, IngestError, IngestOptions};
 
 pub fn shared_data() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data")
 }
 
-pub fn ingest_with(inputs: &[PathBuf], opts: &IngestOptions) -> (Result<IngestReport, IngestError>, tempfile::TempDir) {
+pub fn ingest_with(
+    inputs: &[PathBuf],
+    opts: &IngestOptions,
+) -> (Result<IngestManifest, IngestError>, tempfile::TempDir) {
     let out = tempfile::tempdir().unwrap();
     let r = ingest::run(inputs, out.path(), opts, &mut |_, _, _| {});
     (r, out)
