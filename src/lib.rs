@@ -7,6 +7,7 @@
 pub mod batches;
 pub mod cpu;
 pub mod dataset;
+pub mod error;
 pub mod fusion;
 pub mod ingest;
 pub mod inspect;

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 /// The time scale of `t_ns` values in a log.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TimeScale {
     /// UTC, ns since 1970-01-01T00:00:00Z (POSIX count, leap seconds not counted).
@@ -17,6 +17,16 @@ pub enum TimeScale {
     Relative,
     /// Not declared by the log.
     Unknown,
+}
+
+/// A scale's name in any case, as configs and logs spell it.
+impl<'de> Deserialize<'de> for TimeScale {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        TimeScale::parse(&s).ok_or_else(|| {
+            serde::de::Error::custom(format!("time scale {s:?}: expected utc, gps, tai, relative or unknown"))
+        })
+    }
 }
 
 impl std::fmt::Display for TimeScale {

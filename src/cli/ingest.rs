@@ -22,8 +22,8 @@ pub struct Args {
     #[arg(long, value_parser = ["mcap", "psins", "kf-gins"])]
     format: Option<String>,
     /// System that a text input (one IMU) belongs to.
-    #[arg(long, value_parser = ["a", "b"])]
-    system: Option<String>,
+    #[arg(long, value_parser = super::system_arg)]
+    system: Option<rinspipe::log::System>,
     /// Only these topics (comma-separated); others are counted as filtered.
     #[arg(long, value_delimiter = ',')]
     topics: Vec<String>,
@@ -34,8 +34,8 @@ pub struct Args {
     #[arg(long)]
     reorder_window: Option<usize>,
     /// Override the time scale the log declares (utc, gps, tai, relative, unknown).
-    #[arg(long)]
-    time_scale: Option<String>,
+    #[arg(long, value_parser = super::time_scale_arg)]
+    time_scale: Option<rinspipe::time::TimeScale>,
     /// Keep rows with sensor time ≥ this many ns (others are filtered).
     #[arg(long)]
     start_ns: Option<i64>,
@@ -62,7 +62,7 @@ pub fn options(a: &Args) -> Result<IngestOptions, Failure> {
         o.format = InputFormat::parse(f);
     }
     if let Some(s) = &a.system {
-        o.text_system = s.clone();
+        o.text_system = *s;
     }
     if !a.topics.is_empty() {
         o.topics = a.topics.clone();
@@ -72,7 +72,7 @@ pub fn options(a: &Args) -> Result<IngestOptions, Failure> {
         o.reorder_window = w;
     }
     if a.time_scale.is_some() {
-        o.time_scale = a.time_scale.clone();
+        o.time_scale = a.time_scale;
     }
     o.start_ns = a.start_ns.or(o.start_ns);
     o.end_ns = a.end_ns.or(o.end_ns);

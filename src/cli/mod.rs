@@ -11,12 +11,12 @@ mod run;
 mod simulate;
 
 use clap::{Parser, Subcommand};
+use rinspipe::error::ErrorClass;
 
 /// Exit codes, documented in `--help` and in every run summary.
 pub const EXIT_OK: i32 = 0;
-pub const EXIT_FAILURE: i32 = 1;
-pub const EXIT_USAGE: i32 = 2;
-pub const EXIT_DATA_LOSS: i32 = 3;
+pub const EXIT_USAGE: i32 = ErrorClass::Usage.exit_code();
+pub const EXIT_DATA_LOSS: i32 = ErrorClass::DataLoss.exit_code();
 
 const AFTER_HELP: &str = "Exit codes:\n  0  success\n  1  failure (I/O, unreadable input, internal error)\n  2  usage or configuration error\n  3  finished, but records were rejected or unreadable (details on stderr and in the run summary)";
 
@@ -81,15 +81,19 @@ pub struct Failure {
 impl<E: Into<anyhow::Error>> From<E> for Failure {
     fn from(e: E) -> Self {
         let err = e.into();
-        use rinspipe::report::ReportError;
-        let usage = matches!(
-            err.downcast_ref::<rinspipe::ingest::IngestError>(),
-            Some(rinspipe::ingest::IngestError::Usage(_))
-        ) || err.downcast_ref::<rinspipe::pipeline::PipelineError>().is_some_and(|e| e.is_usage())
-            || matches!(err.downcast_ref::<ReportError>(), Some(ReportError::Config(_) | ReportError::Mismatch(_)));
-        let code = if usage { EXIT_USAGE } else { EXIT_FAILURE };
+        let code = rinspipe::error::class_of(err.as_ref()).exit_code();
         Failure { code, err }
     }
+}
+
+/// `--system`: a or b.
+pub fn system_arg(s: &str) -> Result<rinspipe::log::System, String> {
+    rinspipe::log::System::parse(s).ok_or_else(|| format!("{s:?}: expected a or b"))
+}
+
+/// `--time-scale`: utc, gps, tai, relative or unknown.
+pub fn time_scale_arg(s: &str) -> Result<rinspipe::time::TimeScale, String> {
+    rinspipe::time::TimeScale::parse(s).ok_or_else(|| format!("{s:?}: expected utc, gps, tai, relative or unknown"))
 }
 
 pub fn usage(msg: impl Into<String>) -> Failure {
@@ -177,13 +181,14 @@ fn init_logging(cli: &Cli) {
 mod tests {
     use super::*;
     use rinspipe::{ingest::IngestError, pipeline::PipelineError, replay::ReplayError, sim::scenario::SimError};
+    const EXIT_FAILURE: i32 = ErrorClass::Failure.exit_code();
 
     /// A thread that panicked or could not start is a failure (1), never a usage error (2):
     /// the class of the error decides the code, wherever it is wrapped.
     #[test]
     fn internal_errors_exit_1_and_config_errors_2() {
         let code = |e: anyhow::Error| Failure::from(e).code;
-        let replay = |source| PipelineError::Replay { mode: "joint".into(), source };
+        let replay = |source| PipelineError::Replay { mode: rinspipe::replay::Mode::Joint, source };
         assert_eq!(code(ReplayError::Internal("the mechanization thread panicked".into()).into()), EXIT_FAILURE);
         assert_eq!(code(replay(ReplayError::Internal("x".into())).into()), EXIT_FAILURE);
         assert_eq!(code(replay(ReplayError::Config("x".into())).into()), EXIT_USAGE);
@@ -198,5 +203,8 @@ mod tests {
             .join()
             .unwrap_or_else(|_| Err(ReplayError::Internal("a replay thread panicked".into())));
         assert_eq!(code(joined.unwrap_err().into()), EXIT_FAILURE);
+        // A context around the error keeps its class.
+        let e = anyhow::Error::from(ReplayError::Config("x".into())).context("replay joint");
+        assert_eq!(code(e), EXIT_USAGE);
     }
 }

@@ -17,13 +17,13 @@ pub struct Args {
     out: PathBuf,
     /// Several modes in one invocation, sharing one pass over the input (single-a, single-b, joint).
     #[arg(long, value_delimiter = ',', conflicts_with_all = ["system"])]
-    modes: Vec<String>,
+    modes: Vec<replay::Mode>,
     /// Config file (TOML); its [replay] section sets everything below.
     #[arg(long)]
     config: Option<PathBuf>,
     /// System to replay.
-    #[arg(long, value_parser = ["a", "b"])]
-    system: Option<String>,
+    #[arg(long, value_parser = super::system_arg)]
+    system: Option<rinspipe::log::System>,
     /// Normal gravity formula.
     #[arg(long, value_parser = ["wgs84", "somigliana-linear", "kf-gins", "psins", "psins2014"])]
     gravity: Option<String>,
@@ -64,7 +64,7 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
     let resolved = super::config::load(a.config.as_deref())?;
     let mut cfg = resolved.config.replay.clone();
     if let Some(s) = &a.system {
-        cfg.system = s.clone();
+        cfg.system = *s;
     }
     if let Some(g) = &a.gravity {
         cfg.gravity = serde_json::from_value(serde_json::Value::String(g.clone())).map_err(|e| usage(e.to_string()))?;
@@ -92,10 +92,7 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
     }
     if a.mode == "joint" {
         let joint = joint_cfg;
-        let r = replay::run_joint(&a.dataset, &cfg, &joint, &a.out).map_err(|e| match e {
-            replay::ReplayError::Config(m) => usage(m),
-            other => Failure::from(other),
-        })?;
+        let r = replay::run_joint(&a.dataset, &cfg, &joint, &a.out)?;
         if !quiet {
             eprintln!(
                 "replay joint: {} samples integrated ({} from A, {} from B, {} fallback epochs), {} handovers (→ {}), {} output rows → {}",
@@ -111,10 +108,7 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
         }
         return Ok(EXIT_OK);
     }
-    let r = replay::run(&a.dataset, &cfg, &a.out).map_err(|e| match e {
-        replay::ReplayError::Config(m) => usage(m),
-        other => Failure::from(other),
-    })?;
+    let r = replay::run(&a.dataset, &cfg, &a.out)?;
     if !quiet {
         eprintln!(
             "replay single-{}: {} samples integrated ({} duplicates skipped), {} output rows → {}",
@@ -155,13 +149,7 @@ fn run_modes(
     joint: &rinspipe::fusion::JointConfig,
     quiet: bool,
 ) -> Result<i32, Failure> {
-    let mut modes = Vec::new();
-    for m in &a.modes {
-        if !matches!(m.as_str(), "single-a" | "single-b" | "joint") {
-            return Err(usage(format!("--modes: unknown mode {m:?} (single-a, single-b, joint)")));
-        }
-        modes.push((m.clone(), a.out.join(format!("nav_{m}.parquet"))));
-    }
+    let modes: Vec<_> = a.modes.iter().map(|m| (*m, a.out.join(m.nav_file()))).collect();
     for (_, p) in &modes {
         if p.exists() && a.if_exists != "overwrite" {
             if a.if_exists == "skip" {
@@ -172,10 +160,7 @@ fn run_modes(
     }
     std::fs::create_dir_all(&a.out).map_err(|e| anyhow::anyhow!("creating {}: {e}", a.out.display()))?;
     for ((m, _), (r, wall)) in modes.iter().zip(replay::run_modes(&a.dataset, cfg, joint, &modes)) {
-        let r = r.map_err(|e| match e {
-            replay::ReplayError::Config(msg) => usage(format!("{m}: {msg}")),
-            other => Failure::from(anyhow::Error::from(other).context(format!("replay {m}"))),
-        })?;
+        let r = r.map_err(|e| Failure::from(anyhow::Error::from(e).context(format!("replay {m}"))))?;
         if !quiet {
             for o in r.outputs() {
                 eprintln!("replay {m}: {} rows → {} ({wall:.1} s)", o.rows, o.path);

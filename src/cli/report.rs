@@ -26,7 +26,7 @@ pub struct Args {
     reference_table: Option<String>,
     /// Mode the improvement ratios are relative to.
     #[arg(long)]
-    baseline: Option<String>,
+    baseline: Option<rinspipe::replay::Mode>,
     /// Window length of the windows table, h.
     #[arg(long)]
     window_h: Option<f64>,
@@ -70,9 +70,9 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
     cfg["report"] = serde_json::to_value(&o).unwrap_or_default();
     let rep = report::report(&runs, &o, &a.out, &cfg)?;
     if rep.ensemble.is_empty() {
-        print!("{}", report::comparison_table(&rep.runs[0], &o.baseline_mode));
+        print!("{}", report::comparison_table(&rep.runs[0], o.baseline_mode.name()));
     } else {
-        print!("{}", report::ensemble_table(&rep.ensemble, &o.baseline_mode));
+        print!("{}", report::ensemble_table(&rep.ensemble, o.baseline_mode.name()));
     }
     if !quiet {
         for t in &rep.tables {

@@ -19,7 +19,7 @@ pub struct RunArgs {
     seed: Option<u64>,
     /// Replay modes (comma-separated: single-a,single-b,joint).
     #[arg(long, value_delimiter = ',')]
-    modes: Vec<String>,
+    modes: Vec<rinspipe::replay::Mode>,
     /// Validate and print the plan; write nothing.
     #[arg(long)]
     dry_run: bool,

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use rinspipe::dataset::atomic::AtomicFile;
 use rinspipe::dataset::direct::DirectWriter;
-use rinspipe::sim::scenario::{simulate, Scenario, SimError};
+use rinspipe::sim::scenario::{simulate, Scenario};
 
 use super::{usage, Failure, EXIT_OK};
 
@@ -53,10 +53,7 @@ pub fn run(a: Args, quiet: bool) -> Result<i32, Failure> {
     let started = std::time::Instant::now();
     let mut f = AtomicFile::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let w = DirectWriter::new(f.file_mut()).with_context(|| format!("writing {}", a.out.display()))?;
-    let (_, report) = simulate(&s, w).map_err(|e| match e {
-        SimError::Scenario(m) => usage(m),
-        other => Failure::from(other),
-    })?;
+    let (_, report) = simulate(&s, w)?;
     f.commit().with_context(|| format!("writing {}", a.out.display()))?;
     if !quiet {
         let wall = started.elapsed().as_secs_f64();

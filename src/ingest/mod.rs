@@ -113,11 +113,11 @@ pub struct IngestOptions {
     /// Channels that are not ours are filtered instead of rejected.
     pub skip_unknown_channels: bool,
     /// Override the log's declared time scale.
-    pub time_scale: Option<String>,
+    pub time_scale: Option<TimeScale>,
     /// Format of every input (detected per file when absent).
     pub format: Option<InputFormat>,
     /// System that text inputs (single IMU) belong to: "a" or "b".
-    pub text_system: String,
+    pub text_system: System,
     /// Latitude (deg) and height (m) for the static gravity check, overriding the log's.
     pub gravity_lat_deg: Option<f64>,
     pub gravity_height_m: Option<f64>,
@@ -139,7 +139,7 @@ impl Default for IngestOptions {
             skip_unknown_channels: false,
             time_scale: None,
             format: None,
-            text_system: "a".into(),
+            text_system: System::A,
             gravity_lat_deg: None,
             gravity_height_m: None,
             segment_gap_samples: DEFAULT_SEGMENT_GAP_SAMPLES,
@@ -738,14 +738,8 @@ fn run_staged(
     progress: Progress<'_>,
 ) -> Result<IngestManifest, IngestError> {
     let started = std::time::Instant::now();
-    let text_system = System::parse(&opts.text_system)
-        .ok_or_else(|| IngestError::Usage(format!("text_system must be \"a\" or \"b\", not {:?}", opts.text_system)))?;
-    let forced_ts = match &opts.time_scale {
-        Some(s) => Some(TimeScale::parse(s).ok_or_else(|| {
-            IngestError::Usage(format!("time_scale {s:?}: expected utc, gps, tai, relative or unknown"))
-        })?),
-        None => None,
-    };
+    let text_system = opts.text_system;
+    let forced_ts = opts.time_scale;
     // Every input is checked before anything is written: an unreadable input is a failure.
     let mut files: Vec<(PathBuf, InputFormat, u64)> = Vec::new();
     for p in inputs {

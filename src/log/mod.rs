@@ -9,8 +9,22 @@ use crate::schema::messages::{MessageKind, IMU_INCREMENT, NAV_STATE, TURNTABLE_A
 use crate::schema::tables::{TableDef, IMU_TABLE, REFERENCE_TABLE, TRUTH_TABLE, TURNTABLE_TABLE};
 use serde::{Deserialize, Serialize};
 
+/// `a` or `b` (either case), as configs and flags spell a system.
+impl<'de> Deserialize<'de> for System {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        System::parse(&s).ok_or_else(|| serde::de::Error::custom(format!("system {s:?}: expected \"a\" or \"b\"")))
+    }
+}
+
+impl std::fmt::Display for System {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.letter())
+    }
+}
+
 /// One of the two RINS on board.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum System {
     A,

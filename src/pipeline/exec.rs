@@ -7,6 +7,7 @@ use serde::Serialize;
 
 use super::{PipelineError, Resolved};
 use crate::dataset::{self, atomic::AtomicFile};
+use crate::replay::Mode;
 use crate::report::{self, ReportOutputs, RunInput};
 
 /// What to do when a run's outputs exist.
@@ -36,7 +37,7 @@ pub struct RunPlan {
     pub simulate: Option<u64>,
     pub logs: Vec<PathBuf>,
     pub dataset: PathBuf,
-    pub navs: Vec<(String, PathBuf)>,
+    pub navs: Vec<(Mode, PathBuf)>,
     pub report: PathBuf,
     pub run_json: PathBuf,
     pub keep_log: bool,
@@ -72,8 +73,7 @@ pub fn plan(
         }
         None => (None, c.run.logs.iter().map(|l| r.base_dir.join(l)).collect()),
     };
-    let navs: Vec<(String, PathBuf)> =
-        c.run.modes.iter().map(|m| (m.clone(), out.join(format!("nav_{m}.parquet")))).collect();
+    let navs: Vec<(Mode, PathBuf)> = c.run.modes.iter().map(|m| (*m, out.join(m.nav_file()))).collect();
     let mut fp = serde_json::json!({"config": r.to_json(), "seed": simulate});
     if simulate.is_none() {
         let mut inputs = Vec::new();
@@ -259,7 +259,7 @@ pub fn execute_run(
     // replays: all modes at once (each streams its own tables)
     let results = crate::replay::run_modes(&plan.dataset, &c.replay, &c.joint, &plan.navs);
     for ((mode, nav), (res, wall)) in plan.navs.iter().zip(results) {
-        let rep = res.map_err(|source| PipelineError::Replay { mode: mode.clone(), source })?;
+        let rep = res.map_err(|source| PipelineError::Replay { mode: *mode, source })?;
         let detail = match &rep {
             crate::replay::ModeReport::Joint(j) => {
                 serde_json::json!({"samples_integrated": j.samples_integrated, "from_a": j.from_a, "from_b": j.from_b, "fallback_epochs": j.fallback_epochs, "averaged_epochs": j.averaged_epochs, "handovers": j.handovers.len(), "clock_offset_b_ns": j.clock_offset_b_ns, "clock_offset_source": j.clock_offset_source, "alignment": j.alignment, "estimates": j.estimates_output})
@@ -279,7 +279,7 @@ pub fn execute_run(
         navs: plan.navs.iter().map(|n| n.1.clone()).collect(),
     };
     let rep = report::report(&[run_input], &c.report, &plan.report, &r.to_json())?;
-    out.comparison = report::comparison_table(&rep.runs[0], &c.report.baseline_mode);
+    out.comparison = report::comparison_table(&rep.runs[0], c.report.baseline_mode.name());
     out.stages.push(StageRecord {
         stage: "report".into(),
         wall_s: t.elapsed().as_secs_f64(),
@@ -456,7 +456,7 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
         })
         .collect();
     let rep = report::report(&runs, &c.report, &root.join("report"), &r.to_json())?;
-    let ensemble_table = report::ensemble_table(&rep.ensemble, &c.report.baseline_mode);
+    let ensemble_table = report::ensemble_table(&rep.ensemble, c.report.baseline_mode.name());
     let exit_code = seeds_out.iter().map(|o| o.exit_code).max().unwrap_or(0);
     let v = serde_json::json!({
         "run_summary_version": RUN_SUMMARY_VERSION,

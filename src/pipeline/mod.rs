@@ -16,14 +16,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::fusion::JointConfig;
 use crate::ingest::IngestOptions;
-use crate::replay::ReplayConfig;
+use crate::replay::{Mode, ReplayConfig};
 use crate::report::ReportOptions;
 use crate::sim::scenario::Scenario;
 
 pub use exec::{execute_run, execute_study, plan, ExecOptions, IfExists, Outcome, RunPlan, StudyOutcome};
 
 /// Replay modes a run performs by default: the paper's comparison.
-pub const DEFAULT_MODES: [&str; 3] = ["single-a", "single-b", "joint"];
+pub const DEFAULT_MODES: [Mode; 3] = Mode::ALL;
 /// Sections that belong to the pipeline; every other top-level key is the inline scenario.
 const SECTIONS: [&str; 6] = ["run", "study", "ingest", "replay", "joint", "report"];
 /// The bundled sample config that `rinspipe run` uses with no argument.
@@ -46,27 +46,11 @@ pub enum PipelineError {
     Ingest(#[from] crate::ingest::IngestError),
     /// (Display names the mode; the cause follows in the error chain.)
     #[error("replay {mode}")]
-    Replay { mode: String, source: crate::replay::ReplayError },
+    Replay { mode: Mode, source: crate::replay::ReplayError },
     #[error(transparent)]
     Report(#[from] crate::report::ReportError),
     #[error("{path}: {source}")]
     Io { path: String, source: std::io::Error },
-}
-
-impl PipelineError {
-    /// True for errors of configuration or usage (exit 2) rather than of data or I/O (exit 1).
-    pub fn is_usage(&self) -> bool {
-        use crate::report::ReportError as R;
-        matches!(
-            self,
-            PipelineError::Config(_)
-                | PipelineError::Exists(_)
-                | PipelineError::Sim(crate::sim::scenario::SimError::Scenario(_))
-                | PipelineError::Ingest(crate::ingest::IngestError::Usage(_))
-                | PipelineError::Replay { source: crate::replay::ReplayError::Config(_), .. }
-                | PipelineError::Report(R::Config(_) | R::Mismatch(_))
-        )
-    }
 }
 
 /// `[run]`
@@ -80,7 +64,7 @@ pub struct RunSection {
     /// Logs to ingest instead of simulating, relative to the config file.
     pub logs: Vec<PathBuf>,
     /// Replay modes, in order.
-    pub modes: Vec<String>,
+    pub modes: Vec<Mode>,
     /// Keep the simulated log in the output directory (a 72 h log is about 8.7 GB).
     pub keep_log: bool,
     /// Overrides the scenario's seed.
@@ -89,14 +73,7 @@ pub struct RunSection {
 
 impl Default for RunSection {
     fn default() -> Self {
-        Self {
-            out: None,
-            scenario: None,
-            logs: Vec::new(),
-            modes: DEFAULT_MODES.iter().map(|m| m.to_string()).collect(),
-            keep_log: true,
-            seed: None,
-        }
+        Self { out: None, scenario: None, logs: Vec::new(), modes: DEFAULT_MODES.to_vec(), keep_log: true, seed: None }
     }
 }
 
@@ -160,13 +137,6 @@ impl Resolved {
         }
         if let Some(s) = &self.scenario {
             s.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
-        }
-        for m in &self.config.run.modes {
-            if !matches!(m.as_str(), "single-a" | "single-b" | "joint") {
-                return Err(PipelineError::Config(format!(
-                    "{source}: run.modes: unknown mode {m:?} (single-a, single-b, joint)"
-                )));
-            }
         }
         if self.config.run.modes.is_empty() {
             return Err(PipelineError::Config(format!("{source}: run.modes is empty")));
@@ -325,6 +295,7 @@ pub fn load(path: Option<&Path>, env: &[(String, String)]) -> Result<Resolved, P
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::{Classify, ErrorClass};
 
     const SCENARIO: &str = r#"
 name = "t"
@@ -340,7 +311,7 @@ turntable = { preset = "none" }
         );
         let r = parse(&text, "x.toml", Path::new("."), &[]).unwrap();
         assert_eq!(r.scenario.as_ref().unwrap().name, "t");
-        assert_eq!(r.config.run.modes, vec!["single-a"]);
+        assert_eq!(r.config.run.modes, vec![Mode::SingleA]);
         assert_eq!(r.config.study.seeds, 3);
         assert_eq!(r.config.replay.output.period_s, 60.0);
         assert_eq!(r.name(), "t");
@@ -351,7 +322,7 @@ turntable = { preset = "none" }
         let e = parse("[replay.initial]\nsourc = \"truth\"\n", "c.toml", Path::new("."), &[]).unwrap_err();
         let m = e.to_string();
         assert!(m.contains("replay.initial") && m.contains("sourc"), "{m}");
-        assert!(e.is_usage());
+        assert!(e.class() == ErrorClass::Usage);
         let e = parse(&format!("{SCENARIO}\nbogus = 1\n"), "c.toml", Path::new("."), &[]).unwrap_err();
         assert!(e.to_string().contains("bogus"), "{e}");
         let e = parse("[run]\nmodes = [\"joint\", \"single-c\"]\n", "c.toml", Path::new("."), &[]).unwrap_err();
@@ -367,7 +338,7 @@ turntable = { preset = "none" }
         ];
         let r = parse("[replay.output]\nperiod_s = 60.0\n", "c.toml", Path::new("."), &env).unwrap();
         assert_eq!(r.config.replay.output.period_s, 5.0);
-        assert_eq!(r.config.report.baseline_mode, "single-b");
+        assert_eq!(r.config.report.baseline_mode, Mode::SingleB);
         assert_eq!(r.env_overrides, vec!["replay.output.period_s", "report.baseline_mode"]);
         let bad = vec![("RINSPIPE_REPLAY__NOPE".to_string(), "1".to_string())];
         assert!(parse("", "c.toml", Path::new("."), &bad).unwrap_err().to_string().contains("nope"));

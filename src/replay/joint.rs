@@ -190,7 +190,7 @@ fn splice_config(
     pairs: bool,
 ) -> Result<SpliceConfig, ReplayError> {
     joint.validate().map_err(ReplayError::Config)?;
-    let dt = |k: &str| {
+    let dt = |k: System| {
         super::system_metadata(meta, k)
             .imu_rate_hz
             .filter(|r| *r > 0.0 && *r <= 1e6)
@@ -201,7 +201,7 @@ fn splice_config(
                 ))
             })
     };
-    let imu_dt_ns = [dt("a")?, dt("b")?];
+    let imu_dt_ns = [dt(System::A)?, dt(System::B)?];
     let noise = encoder_noise(joint, meta);
     Ok(SpliceConfig {
         rule: joint.rule,
@@ -320,7 +320,9 @@ fn segment_start(
 fn lever_arms(joint: &JointConfig, meta: &IngestManifest) -> [[f64; 3]; 2] {
     match joint.lever_arm {
         LeverArmMode::Off => [[0.0; 3]; 2],
-        LeverArmMode::Compensate => joint.lever_arm_m.unwrap_or([lever_arm(meta, "a"), lever_arm(meta, "b")]),
+        LeverArmMode::Compensate => {
+            joint.lever_arm_m.unwrap_or([lever_arm(meta, System::A), lever_arm(meta, System::B)])
+        }
     }
 }
 
@@ -528,7 +530,7 @@ pub fn estimate_alignment(
 ) -> Result<AlignmentEstimate, ReplayError> {
     let meta = dataset_manifest(dataset)?;
     let (_, t0) = initial_time(cfg, dataset)?;
-    let mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
+    let mounts = [base_mount(&meta, System::A), base_mount(&meta, System::B)];
     let arms = lever_arms(joint, &meta);
     let half = lever_half(joint, &meta);
     let mut la = [LeverArm::new(&[arms[0]], half), LeverArm::new(&[arms[1]], half)];
@@ -663,7 +665,7 @@ pub(super) fn run_with(
     let meta = dataset_manifest(dataset)?;
     let time_scale = meta.time_scale;
     let (init, t0) = initial_time(cfg, dataset)?;
-    let mut mounts = [base_mount(&meta, "a"), base_mount(&meta, "b")];
+    let mut mounts = [base_mount(&meta, System::A), base_mount(&meta, System::B)];
     let (mut clock, mut clock_source) = clock_model(joint, &meta, t0);
     if let (Some(est), EstimateUse::Apply) = (&alignment, joint.estimate) {
         let p = est.phi_arcsec.map(|x| x * ARCSEC);
@@ -777,7 +779,7 @@ pub(super) fn run_with(
         "producer": "rinspipe",
         "producer_version": env!("CARGO_PKG_VERSION"),
         "stage": "replay",
-        "mode": "joint",
+        "mode": super::Mode::Joint,
         "rule": joint.rule,
         "averaged_epochs": counts.averaged,
         "table": "nav",

@@ -22,8 +22,10 @@ use crate::schema::tables::NAV_TABLE;
 use crate::time::TimeScale;
 
 mod joint;
+mod mode;
 mod pass;
 pub use joint::{estimate_alignment, run_joint, AlignmentEstimate, JointReport};
+pub use mode::Mode;
 use pass::{next_batch, BatchRx, ModeInputs, Pass};
 pub use pass::{EncoderBatch, ImuBatch, ImuReader};
 
@@ -162,7 +164,7 @@ impl OutputClock {
 #[serde(default, deny_unknown_fields)]
 pub struct ReplayConfig {
     /// System whose IMU table is replayed ("a" or "b").
-    pub system: String,
+    pub system: System,
     pub gravity: GravityModel,
     /// Earth model overrides (ellipsoid and rate follow the gravity model's program when absent).
     pub earth: Option<EarthModel>,
@@ -198,7 +200,7 @@ pub enum TurntableUse {
 impl Default for ReplayConfig {
     fn default() -> Self {
         Self {
-            system: "a".into(),
+            system: System::A,
             gravity: GravityModel::Wgs84,
             earth: None,
             coning: Coning::OnePlusPrevious,
@@ -476,19 +478,10 @@ fn dataset_manifest(dir: &Path) -> Result<IngestManifest, ReplayError> {
     })
 }
 
-/// The system of a single-mode config, checked.
-fn single_system(cfg: &ReplayConfig) -> Result<&'static str, ReplayError> {
-    match cfg.system.as_str() {
-        "a" => Ok("a"),
-        "b" => Ok("b"),
-        s => Err(ReplayError::Config(format!("replay.system must be \"a\" or \"b\", not {s:?}"))),
-    }
-}
-
 /// Subscribes a single-system replay to its tables: the IMU, and the turntable when the
 /// attitude output uses it.
 fn subscribe_single(pass: &mut Pass, dataset: &Path, cfg: &ReplayConfig) -> Result<ModeInputs, ReplayError> {
-    let k = usize::from(single_system(cfg)? == "b");
+    let k = usize::from(cfg.system == System::B);
     let tt = cfg.turntable == TurntableUse::Auto && dataset.join(format!("turntable_{}.parquet", cfg.system)).exists();
     let mut imu = [false; 2];
     let mut enc = [false; 2];
@@ -513,7 +506,7 @@ fn run_single(
     out: &Path,
     mut inputs: ModeInputs,
 ) -> Result<ReplayReport, ReplayError> {
-    let sys = single_system(cfg)?;
+    let sys = cfg.system.letter();
     if cfg.output.period_s.is_nan() || cfg.output.period_s < 0.0 || cfg.max_dt_s.is_nan() || cfg.max_dt_s <= 0.0 {
         return Err(ReplayError::Config("replay.output.period_s must be ≥ 0 and replay.max_dt_s > 0".into()));
     }
@@ -526,7 +519,7 @@ fn run_single(
     let time_scale = meta.time_scale;
     let init = &resolve_initial(dataset, &cfg.initial)?;
     let tt_path = dataset.join(format!("turntable_{sys}.parquet"));
-    let mut track = inputs.encoder[k].take().map(|rx| TurntableTrack::new(&tt_path, rx, base_mount(&meta, sys)));
+    let mut track = inputs.encoder[k].take().map(|rx| TurntableTrack::new(&tt_path, rx, base_mount(&meta, cfg.system)));
     let ship_attitude = track.is_some();
     let rx = inputs.imu[k].take().ok_or_else(|| ReplayError::Config(format!("{}: not subscribed", input.display())))?;
     let sink = NavSink::create(out, time_scale, sys)?;
@@ -536,7 +529,7 @@ fn run_single(
     if ship_attitude {
         read.push((tt_path.clone(), inputs.sha256(&tt_path)?));
     }
-    finish(&input, &read, cfg, sys, time_scale, &meta, m, sink, stats, ship_attitude)
+    finish(&input, &read, cfg, time_scale, &meta, m, sink, stats, ship_attitude)
 }
 
 /// A sample's angular rate (rad/s), specific force (m/s²) and interval (s).
@@ -798,7 +791,6 @@ fn finish(
     input: &Path,
     read: &[(PathBuf, pass::InputDigest)],
     cfg: &ReplayConfig,
-    sys: &str,
     time_scale: TimeScale,
     meta: &IngestManifest,
     m: Mechanizer,
@@ -811,7 +803,7 @@ fn finish(
         "producer": "rinspipe",
         "producer_version": env!("CARGO_PKG_VERSION"),
         "stage": "replay",
-        "mode": format!("single-{sys}"),
+        "mode": Mode::single(cfg.system),
         "table": "nav",
         "time_scale": time_scale.name(),
         "frames": {
@@ -851,20 +843,20 @@ fn resolve_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, 
     }
 }
 
-/// One system's log metadata (`sys` is "a" or "b").
-fn system_metadata<'m>(meta: &'m IngestManifest, sys: &str) -> &'m SystemMetadata {
-    meta.log_metadata.of(if sys == "b" { System::B } else { System::A })
+/// One system's log metadata.
+fn system_metadata(meta: &IngestManifest, sys: System) -> &SystemMetadata {
+    meta.log_metadata.of(sys)
 }
 
 /// Lever arm of a system from the ship reference point (body frame, m) from the log metadata
 /// (`lever_arm_m.<sys>`); zero when the log does not say.
-fn lever_arm(meta: &IngestManifest, sys: &str) -> [f64; 3] {
+fn lever_arm(meta: &IngestManifest, sys: System) -> [f64; 3] {
     system_metadata(meta, sys).lever_arm_m.unwrap_or([0.0; 3])
 }
 
 /// body ← base mounting of a system from the log metadata (`mounting_rad.<sys>`, a small
 /// rotation vector); identity when the log does not say.
-fn base_mount(meta: &IngestManifest, sys: &str) -> UnitQuaternion<f64> {
+fn base_mount(meta: &IngestManifest, sys: System) -> UnitQuaternion<f64> {
     UnitQuaternion::from_scaled_axis(Vector3::from(system_metadata(meta, sys).mounting_rad.unwrap_or([0.0; 3])))
 }
 
@@ -934,7 +926,7 @@ pub fn run_modes(
     dataset: &Path,
     cfg: &ReplayConfig,
     joint: &crate::fusion::JointConfig,
-    modes: &[(String, PathBuf)],
+    modes: &[(Mode, PathBuf)],
 ) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
     run_modes_in(Pass::new(dataset, cfg.verify_inputs), dataset, cfg, joint, modes)
 }
@@ -945,7 +937,7 @@ fn run_modes_in(
     dataset: &Path,
     cfg: &ReplayConfig,
     joint: &crate::fusion::JointConfig,
-    modes: &[(String, PathBuf)],
+    modes: &[(Mode, PathBuf)],
 ) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
     enum Planned {
         Single(Box<ReplayConfig>, ModeInputs),
@@ -954,18 +946,16 @@ fn run_modes_in(
     let t_start = std::time::Instant::now();
     let planned: Vec<Result<Planned, ReplayError>> = modes
         .iter()
-        .map(|(mode, _)| match mode.as_str() {
-            "joint" => {
+        .map(|(mode, _)| match mode.system() {
+            None => {
                 let est = joint::estimate_if_configured(dataset, cfg, joint)?;
                 Ok(Planned::Joint(joint::subscribe(&mut pass), est.map(Box::new)))
             }
-            "single-a" | "single-b" => {
-                let mut c = cfg.clone();
-                c.system = mode.trim_start_matches("single-").to_string();
+            Some(system) => {
+                let c = ReplayConfig { system, ..cfg.clone() };
                 let inputs = subscribe_single(&mut pass, dataset, &c)?;
                 Ok(Planned::Single(Box::new(c), inputs))
             }
-            m => Err(ReplayError::Config(format!("unknown replay mode {m:?} (single-a, single-b, joint)"))),
         })
         .collect();
     let setup_s = t_start.elapsed().as_secs_f64();
@@ -1036,13 +1026,10 @@ mod tests {
             ..Default::default()
         };
         let joint = crate::fusion::JointConfig::default();
-        let modes = |dir: &str| -> Vec<(String, PathBuf)> {
+        let modes = |dir: &str| -> Vec<(Mode, PathBuf)> {
             let out = d.path().join(dir);
             std::fs::create_dir_all(&out).unwrap();
-            ["single-a", "joint", "single-b"]
-                .iter()
-                .map(|m| (m.to_string(), out.join(format!("nav_{m}.parquet"))))
-                .collect()
+            [Mode::SingleA, Mode::Joint, Mode::SingleB].iter().map(|m| (*m, out.join(m.nav_file()))).collect()
         };
         let (small, big) = (modes("small"), modes("big"));
         let (tx, rx) = std::sync::mpsc::channel();

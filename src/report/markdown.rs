@@ -86,12 +86,12 @@ pub fn render(
     );
     if !ensemble.is_empty() {
         let _ = writeln!(s, "## Ensemble over {} runs\n", runs.len());
-        s.push_str(&ensemble_table(ensemble, &opts.baseline_mode));
+        s.push_str(&ensemble_table(ensemble, opts.baseline_mode.name()));
         s.push('\n');
     }
     for r in runs {
         let _ = writeln!(s, "## Run {} (dataset `{}`)\n", r.label, r.dataset.display());
-        s.push_str(&comparison_table(r, &opts.baseline_mode));
+        s.push_str(&comparison_table(r, opts.baseline_mode.name()));
         s.push('\n');
         let w: Vec<&WindowRow> = windows.iter().filter(|w| w.run == r.label).collect();
         if w.len() > r.modes.len() {

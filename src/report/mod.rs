@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dataset::{self, DatasetError, TableOutput};
 use crate::nav::earth::EarthModel;
+use crate::replay::Mode;
 use crate::stats::{self, ErrorSeries, NavColumns, StatsError, Summary};
 
 pub use frames::{mean_of, EnsembleRow, WindowRow};
@@ -66,7 +67,7 @@ pub struct ReportOptions {
     /// usual sub-windows).
     pub window_h: f64,
     /// Mode the improvement ratios are relative to.
-    pub baseline_mode: String,
+    pub baseline_mode: Mode,
     /// Write PNG and SVG plots.
     pub plots: bool,
     /// Span of the turntable-schedule plot from the start, s (the slots are invisible on 72 h).
@@ -81,7 +82,7 @@ impl Default for ReportOptions {
             reference_table: ReferenceTable::Auto,
             max_reference_gap_s: stats::DEFAULT_MAX_REFERENCE_GAP_S,
             window_h: 24.0,
-            baseline_mode: "single-a".into(),
+            baseline_mode: Mode::SingleA,
             plots: true,
             schedule_window_s: 1200.0,
             ensemble_period_s: 60.0,
@@ -260,7 +261,7 @@ pub fn evaluate_run(
             first_t_ns: nav.t_ns[0],
         });
     }
-    let base = modes.iter().find(|m| m.mode == opts.baseline_mode).map(|m| m.summary.max_radial_nmi);
+    let base = modes.iter().find(|m| m.mode == opts.baseline_mode.name()).map(|m| m.summary.max_radial_nmi);
     for m in &mut modes {
         m.improvement = base.filter(|_| m.summary.max_radial_nmi > 0.0).map(|b| b / m.summary.max_radial_nmi);
     }
@@ -331,7 +332,7 @@ pub fn report(
     tables.push(frames::write_summary(
         &out_dir.join("summary.parquet"),
         &results,
-        &opts.baseline_mode,
+        opts.baseline_mode.name(),
         prov("summary", serde_json::json!({"baseline_mode": opts.baseline_mode})),
     )?);
     tables.push(frames::write_windows(
@@ -342,7 +343,7 @@ pub fn report(
     let mut ensemble = Vec::new();
     let mut band = Vec::new();
     if runs.len() > 1 {
-        ensemble = frames::ensemble(&results, &opts.baseline_mode)?;
+        ensemble = frames::ensemble(&results, opts.baseline_mode.name())?;
         tables.push(frames::write_ensemble(
             &out_dir.join("ensemble.parquet"),
             &ensemble,

@@ -1,6 +1,7 @@
 //! PNG and SVG plots with plotters: one description of a figure, drawn on both backends.
 //! Text is rendered with an embedded DejaVu Sans through ab_glyph (no fontconfig needed).
 
+use crate::replay::Mode;
 use std::path::Path;
 
 use plotters::coord::Shift;
@@ -25,11 +26,11 @@ fn register_font() {
 }
 
 fn mode_color(mode: &str, i: usize) -> RGBColor {
-    match mode {
-        "single-a" => RGBColor(31, 119, 180),
-        "single-b" => RGBColor(44, 160, 44),
-        "joint" => RGBColor(214, 39, 40),
-        _ => [RGBColor(148, 103, 189), RGBColor(255, 127, 14), RGBColor(23, 190, 207)][i % 3],
+    match Mode::parse(mode) {
+        Some(Mode::SingleA) => RGBColor(31, 119, 180),
+        Some(Mode::SingleB) => RGBColor(44, 160, 44),
+        Some(Mode::Joint) => RGBColor(214, 39, 40),
+        None => [RGBColor(148, 103, 189), RGBColor(255, 127, 14), RGBColor(23, 190, 207)][i % 3],
     }
 }
 
@@ -278,7 +279,7 @@ pub fn schedules(dir: &Path, run: &RunInput, res: &RunResult, span_s: f64) -> Re
         return Ok(None);
     }
     let t0 = res.modes[0].first_t_ns;
-    let handovers = match res.modes.iter().find(|m| m.mode == "joint") {
+    let handovers = match res.modes.iter().find(|m| m.mode == Mode::Joint.name()) {
         Some(m) => {
             let stem = m.nav.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
             let p = m.nav.with_file_name(format!("{stem}.handovers.parquet"));

@@ -7,6 +7,7 @@ use std::path::Path;
 
 use rinspipe::fusion::JointConfig;
 use rinspipe::ingest::IngestOptions;
+use rinspipe::log::System;
 use rinspipe::nav::mech::Vertical;
 use rinspipe::replay::{self, InitialSource, InitialState, OutputEpochs, ReplayConfig};
 use rinspipe::sim::errors::{ImuErrors, TriadErrors};
@@ -296,17 +297,16 @@ fn modes_sharing_one_pass_equal_each_mode_alone() {
     let joint = JointConfig::default();
     let alone = d.path().join("alone");
     std::fs::create_dir_all(&alone).unwrap();
-    for sys in ["a", "b"] {
-        let c = ReplayConfig { system: sys.into(), ..cfg.clone() };
-        replay::run(&ds, &c, &alone.join(format!("nav_single-{sys}.parquet"))).unwrap();
+    for sys in System::ALL {
+        let c = ReplayConfig { system: sys, ..cfg.clone() };
+        replay::run(&ds, &c, &alone.join(replay::Mode::single(sys).nav_file())).unwrap();
     }
     replay::run_joint(&ds, &cfg, &joint, &alone.join("nav_joint.parquet")).unwrap();
     let shared = d.path().join("shared");
     std::fs::create_dir_all(&shared).unwrap();
-    let modes: Vec<(String, std::path::PathBuf)> = ["joint", "single-a", "single-b"]
-        .iter()
-        .map(|m| (m.to_string(), shared.join(format!("nav_{m}.parquet"))))
-        .collect();
+    use replay::Mode;
+    let modes: Vec<(Mode, std::path::PathBuf)> =
+        [Mode::Joint, Mode::SingleA, Mode::SingleB].iter().map(|m| (*m, shared.join(m.nav_file()))).collect();
     for (r, _) in replay::run_modes(&ds, &cfg, &joint, &modes) {
         r.unwrap();
     }
@@ -324,7 +324,7 @@ fn modes_sharing_one_pass_equal_each_mode_alone() {
         let prov = rinspipe::dataset::read_provenance(path).unwrap().unwrap();
         let inputs = prov["inputs"].as_array().unwrap();
         // A single mode reads its IMU and turntable tables.
-        assert_eq!(inputs.len(), if m == "joint" { 4 } else { 2 }, "{m}");
+        assert_eq!(inputs.len(), if *m == Mode::Joint { 4 } else { 2 }, "{m}");
         for i in inputs {
             let file = Path::new(i["path"].as_str().unwrap()).file_name().unwrap().to_str().unwrap().to_string();
             let recorded = r.outputs.iter().find(|o| o.path.ends_with(&file)).unwrap();
