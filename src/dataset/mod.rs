@@ -9,6 +9,7 @@
 pub mod atomic;
 pub mod direct;
 pub mod manifest;
+pub mod provenance;
 pub mod unit;
 
 use std::fs::File;

@@ -13,6 +13,7 @@ use arrow_array::{ArrayRef, Int64Array, RecordBatch, StringArray};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::dataset::provenance::Provenance;
 use crate::dataset::manifest::{IngestManifest, ManifestError, QcTotal, Timings, MANIFEST_VERSION};
 use crate::dataset::{self, unit, DatasetError, TableWriter};
 use crate::log::mcap_read::{self, ChannelInfo, McapReadError, RawMessage, Visitor};
@@ -948,12 +949,7 @@ fn run_staged(
         .iter()
         .map(|a| serde_json::json!({"path": a.path, "bytes": a.bytes, "sha256": a.sha256, "format": a.format}))
         .collect();
-    let base = serde_json::json!({
-        "schema_version": TABLE_SCHEMA_VERSION,
-        "producer": "rinspipe",
-        "producer_version": env!("CARGO_PKG_VERSION"),
-        "stage": "ingest",
-        "time_scale": ing.time_scale.name(),
+    let base = Provenance::new("ingest").with("time_scale", ing.time_scale).extend(serde_json::json!({
         "frames": {
             "imu": "IMU frame p: x right, y forward, z up (turntable axis)",
             "navigation": "ENU (east, north, up)",
@@ -964,20 +960,9 @@ fn run_staged(
         "inputs": inputs_json,
         "config": {"sha256": config_sha256, "json": config_text},
         "log_metadata": log_metadata,
-    });
-    let provenance = |table: &str, def: &TableDef, extra: serde_json::Value| -> String {
-        let mut v = base.clone();
-        v["table"] = table.into();
-        v["units"] = def
-            .columns
-            .iter()
-            .filter(|c| !c.unit.is_empty())
-            .map(|c| (c.name.to_string(), serde_json::Value::from(c.unit)))
-            .collect::<serde_json::Map<_, _>>()
-            .into();
-        v["qc"] = extra;
-        serde_json::to_string(&v).unwrap_or_default()
-    };
+    }));
+    let provenance =
+        |table: &str, def: &TableDef, qc: serde_json::Value| base.clone().table(table, def).with("qc", qc).text();
 
     let mut outputs = Vec::new();
     for ((stream, w), rep) in writers.into_iter().zip(&reports) {

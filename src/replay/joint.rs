@@ -11,11 +11,13 @@ use serde::Serialize;
 
 use super::pass::{Cursor, EncoderBatch, ImuBatch, ModeInputs, Pass, TABLES};
 use super::{
-    base_mount, dataset_inputs, dataset_manifest, lever_arm, nav_units, resolve_initial, InitialSource, NavRow,
+    base_mount, dataset_inputs, dataset_manifest, lever_arm, resolve_initial, InitialSource, NavRow,
     NavSink, OutputClock, ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_A_MISSING, NAV_FLAG_B_MISSING,
     NAV_FLAG_FALLBACK, NAV_FLAG_NEW_SEGMENT,
 };
 use crate::dataset::manifest::IngestManifest;
+use crate::dataset::provenance::Provenance;
+use crate::schema::tables::{HANDOVERS_TABLE, NAV_TABLE};
 use crate::dataset::{TableOutput, TableWriter};
 use crate::fusion::splice::{Poll, Source, SpliceError};
 use crate::fusion::{
@@ -774,18 +776,12 @@ pub(super) fn run_with(
         })
         .collect::<Result<Vec<_>, ReplayError>>()?;
     let gap_handovers = handovers.iter().filter(|h| h.gap).count();
-    let prov = serde_json::json!({
-        "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
-        "producer": "rinspipe",
-        "producer_version": env!("CARGO_PKG_VERSION"),
-        "stage": "replay",
+    let prov = Provenance::new("replay").extend(serde_json::json!({
         "mode": super::Mode::Joint,
         "rule": joint.rule,
         "averaged_epochs": counts.averaged,
-        "table": "nav",
         "time_scale": time_scale.name(),
         "frames": {"navigation": "ENU", "attitude": "of the ship body (right-forward-up); aerospace ZYX Euler angles, heading clockwise from true north"},
-        "units": nav_units(),
         "inputs": joint_inputs,
         "dataset_inputs": dataset_inputs(&meta),
         "config": serde_json::to_value(cfg).unwrap_or_default(),
@@ -803,13 +799,12 @@ pub(super) fn run_with(
         "epochs_a_missing": counts.missing[0],
         "epochs_b_missing": counts.missing[1],
         "segments": segments.iter().map(|&(gap, start)| serde_json::json!({"gap_at_ns": gap, "start_ns": start})).collect::<Vec<_>>(),
-    });
-    let prov_text = serde_json::to_string(&prov).unwrap_or_default();
-    let output = sink.finish(prov_text.clone())?;
+    }));
+    let output = sink.finish(prov.clone().table("nav", &NAV_TABLE).text())?;
     // `<nav stem>.handovers.parquet` beside the nav table.
     let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
     let ho_path = out.with_file_name(format!("{stem}.handovers.parquet"));
-    let mut w = TableWriter::create(&ho_path, &crate::schema::tables::HANDOVERS_TABLE, "handovers")?;
+    let mut w = TableWriter::create(&ho_path, &HANDOVERS_TABLE, "handovers")?;
     {
         use arrow_array::StringArray;
         let h = &handovers;
@@ -826,21 +821,17 @@ pub(super) fn run_with(
             Arc::new(Float64Array::from_iter_values(h.iter().map(|x| x.matched_rad[0] / ARCSEC))),
             Arc::new(Float64Array::from_iter_values(h.iter().map(|x| x.matched_rad[1] / ARCSEC))),
         ];
-        let b = RecordBatch::try_new(crate::schema::tables::HANDOVERS_TABLE.arrow_schema(), cols)
+        let b = RecordBatch::try_new(HANDOVERS_TABLE.arrow_schema(), cols)
             .map_err(|e| ReplayError::Config(format!("internal: handover columns do not match their schema: {e}")))?;
         w.write(b)?;
     }
-    let handovers_output = w.finish(prov_text.replace("\"table\":\"nav\"", "\"table\":\"handovers\""))?;
+    let handovers_output = w.finish(prov.table("handovers", &HANDOVERS_TABLE).text())?;
     // `<nav stem>.estimates.json`: the estimates with what they were computed from and whether
     // they were applied.
     let estimates_output = match &alignment {
         Some(a) => {
             let p = out.with_file_name(format!("{stem}.estimates.json"));
-            let v = serde_json::json!({
-                "producer": "rinspipe",
-                "producer_version": env!("CARGO_PKG_VERSION"),
-                "stage": "replay",
-                "table": "estimates",
+            let v = Provenance::new("replay").with("table", "estimates").extend(serde_json::json!({
                 "dataset_inputs": dataset_inputs(&meta),
                 "applied": joint.estimate == EstimateUse::Apply,
                 "frames": {"phi": "small rotation of B's base, ship body frame (right, forward, up): true mounting = exp([phi x]) * log mounting"},
@@ -850,8 +841,8 @@ pub(super) fn run_with(
                     "clock": if a.clock_observable { "yes: from the ship motion" } else { "no: no ship motion in the both-stationary intervals; the clock model in use is kept" },
                 },
                 "alignment": a,
-            });
-            crate::dataset::atomic::write_atomic(&p, serde_json::to_string_pretty(&v).unwrap_or_default().as_bytes())
+            }));
+            crate::dataset::atomic::write_atomic(&p, serde_json::to_string_pretty(&v.value()).unwrap_or_default().as_bytes())
                 .map_err(|e| ReplayError::Input { path: p.display().to_string(), what: e.to_string() })?;
             Some(p.display().to_string())
         }

@@ -10,6 +10,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::manifest::{IngestManifest, ManifestError};
+use crate::dataset::provenance::Provenance;
 use crate::dataset::{DatasetError, TableOutput, TableWriter};
 use crate::log::metadata::SystemMetadata;
 use crate::log::System;
@@ -460,15 +461,6 @@ fn dataset_inputs(meta: &IngestManifest) -> serde_json::Value {
     meta.inputs.iter().map(|i| serde_json::json!({"path": i.path, "sha256": i.sha256})).collect::<Vec<_>>().into()
 }
 
-fn nav_units() -> serde_json::Map<String, serde_json::Value> {
-    NAV_TABLE
-        .columns
-        .iter()
-        .filter(|c| !c.unit.is_empty())
-        .map(|c| (c.name.to_string(), serde_json::Value::from(c.unit)))
-        .collect()
-}
-
 /// The manifest of a dataset (`ingest.json`); one that is missing or does not parse is the
 /// user's to resolve (exit 2, naming the file and the key).
 fn dataset_manifest(dir: &Path) -> Result<IngestManifest, ReplayError> {
@@ -798,13 +790,8 @@ fn finish(
     st: PassStats,
     ship_attitude: bool,
 ) -> Result<ReplayReport, ReplayError> {
-    let prov = serde_json::json!({
-        "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
-        "producer": "rinspipe",
-        "producer_version": env!("CARGO_PKG_VERSION"),
-        "stage": "replay",
+    let prov = Provenance::new("replay").table("nav", &NAV_TABLE).extend(serde_json::json!({
         "mode": Mode::single(cfg.system),
-        "table": "nav",
         "time_scale": time_scale.name(),
         "frames": {
             "navigation": "ENU",
@@ -814,15 +801,14 @@ fn finish(
                 "of the mechanized IMU frame (right-forward-up) w.r.t. local level; aerospace ZYX Euler angles, heading clockwise from true north"
             },
         },
-        "units": nav_units(),
         "inputs": read.iter().map(|(p, d)| serde_json::json!({"path": p.display().to_string(), "sha256": d.sha256, "sha256_check": d.check})).collect::<Vec<_>>(),
         "dataset_inputs": dataset_inputs(meta),
         "config": serde_json::to_value(cfg).unwrap_or_default(),
         "samples_integrated": m.steps,
         "duplicates_skipped": st.dups,
         "gaps_bridged": st.bridged,
-    });
-    let output = sink.finish(serde_json::to_string(&prov).unwrap_or_default())?;
+    }));
+    let output = sink.finish(prov.text())?;
     Ok(ReplayReport {
         input: input.display().to_string(),
         samples_read: st.read,

@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::dataset::provenance::Provenance;
 use crate::dataset::{self, DatasetError, TableOutput};
 use crate::nav::earth::EarthModel;
 use crate::replay::Mode;
@@ -295,21 +296,14 @@ pub fn report(
     std::fs::create_dir_all(out_dir)
         .map_err(|source| ReportError::Io { path: out_dir.display().to_string(), source })?;
     let prov = |table: &str, extra: serde_json::Value| -> String {
-        let mut v = serde_json::json!({
-            "schema_version": crate::schema::tables::TABLE_SCHEMA_VERSION,
-            "producer": "rinspipe",
-            "producer_version": env!("CARGO_PKG_VERSION"),
-            "stage": "report",
+        let v = serde_json::json!({
             "table": table,
             "frames": {"errors": "navigation minus reference; north/east/up in the local ENU frame of the reference position; heading clockwise from true north"},
             "units": {"radial": "n mile (1852 m)", "north/east/up": "m", "velocity": "m/s", "roll/pitch": "arcsec", "heading": "arcmin"},
             "runs": runs.iter().map(|r| serde_json::json!({"label": r.label, "dataset": r.dataset.display().to_string(), "navs": r.navs.iter().map(|n| n.display().to_string()).collect::<Vec<_>>()})).collect::<Vec<_>>(),
             "config": config_json,
         });
-        if let (Some(o), serde_json::Value::Object(e)) = (v.as_object_mut(), extra) {
-            o.extend(e);
-        }
-        serde_json::to_string(&v).unwrap_or_default()
+        Provenance::new("report").extend(v).extend(extra).text()
     };
     let mut ts = frames::TimeseriesWriter::create(&out_dir.join("timeseries.parquet"))?;
     let mut windows: Vec<WindowRow> = Vec::new();
