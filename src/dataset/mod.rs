@@ -7,6 +7,7 @@
 //! give byte-identical files.
 
 pub mod atomic;
+pub mod columns;
 pub mod direct;
 pub mod manifest;
 pub mod provenance;

@@ -9,12 +9,12 @@ use std::io::Read;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
-use arrow_array::{ArrayRef, Int64Array, RecordBatch, StringArray};
+use arrow_array::RecordBatch;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::dataset::provenance::Provenance;
 use crate::dataset::manifest::{IngestManifest, ManifestError, QcTotal, Timings, MANIFEST_VERSION};
+use crate::dataset::provenance::Provenance;
 use crate::dataset::{self, unit, DatasetError, TableWriter};
 use crate::log::mcap_read::{self, ChannelInfo, McapReadError, RawMessage, Visitor};
 use crate::log::metadata::LogMetadata;
@@ -319,7 +319,7 @@ impl<'o> Ingest<'o> {
                 Some(TableWriter::create(&self.out_dir.join("rejected.parquet"), &REJECTED_TABLE, "rejected")?);
         }
         let rows = std::mem::take(&mut self.rejected);
-        let b = rejected_batch(&rows);
+        let b = rejected_batch(&rows)?;
         if let Some(w) = self.rejected_writer.as_mut() {
             w.write(b)?;
         }
@@ -975,7 +975,7 @@ fn run_staged(
     let ev_writer = TableWriter::create(&ing.out_dir.join("qc_events.parquet"), &QC_EVENTS_TABLE, "qc_events")?;
     let mut ev_writer = ev_writer;
     for chunk in ing.events.events.chunks(streams::BATCH_ROWS) {
-        ev_writer.write(events_batch(chunk))?;
+        ev_writer.write(events_batch(chunk)?)?;
     }
     let totals: Vec<QcTotal> = ing
         .events
@@ -1211,33 +1211,32 @@ fn ingest_text(
     Ok(())
 }
 
-fn events_batch(ev: &[QcEvent]) -> RecordBatch {
-    use arrow_array::Float64Array;
-    use std::sync::Arc;
-    let cols: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(ev.iter().map(|e| e.stream.as_str()))),
-        Arc::new(StringArray::from_iter_values(ev.iter().map(|e| e.kind))),
-        Arc::new(Int64Array::from_iter(ev.iter().map(|e| e.t_ns))),
-        Arc::new(Int64Array::from_iter(ev.iter().map(|e| e.t_end_ns))),
-        Arc::new(Int64Array::from_iter_values(ev.iter().map(|e| e.count))),
-        Arc::new(Float64Array::from_iter(ev.iter().map(|e| e.value))),
-        Arc::new(StringArray::from_iter(ev.iter().map(|e| e.value_unit))),
-        Arc::new(StringArray::from_iter_values(ev.iter().map(|e| e.detail.as_str()))),
+fn events_batch(ev: &[QcEvent]) -> Result<RecordBatch, IngestError> {
+    use crate::dataset::columns::*;
+    let cols = vec![
+        ("stream", strs(ev.iter().map(|e| e.stream.as_str()))),
+        ("kind", strs(ev.iter().map(|e| e.kind))),
+        ("t_ns", opt_i64s(ev.iter().map(|e| e.t_ns))),
+        ("t_end_ns", opt_i64s(ev.iter().map(|e| e.t_end_ns))),
+        ("count", i64s(ev.iter().map(|e| e.count))),
+        ("value", opt_f64s(ev.iter().map(|e| e.value))),
+        ("value_unit", opt_strs(ev.iter().map(|e| e.value_unit))),
+        ("detail", strs(ev.iter().map(|e| e.detail.as_str()))),
     ];
-    RecordBatch::try_new(QC_EVENTS_TABLE.arrow_schema(), cols).expect("qc_events columns match their schema")
+    batch(&QC_EVENTS_TABLE, cols).map_err(IngestError::Internal)
 }
 
-fn rejected_batch(r: &[Rejected]) -> RecordBatch {
-    use std::sync::Arc;
-    let cols: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(r.iter().map(|x| x.source.as_str()))),
-        Arc::new(Int64Array::from_iter_values(r.iter().map(|x| x.byte_offset as i64))),
-        Arc::new(Int64Array::from_iter(r.iter().map(|x| x.offset_in_chunk.map(|o| o as i64)))),
-        Arc::new(StringArray::from_iter(r.iter().map(|x| x.channel.as_deref()))),
-        Arc::new(Int64Array::from_iter(r.iter().map(|x| x.log_time_ns))),
-        Arc::new(Int64Array::from_iter(r.iter().map(|x| x.sequence))),
-        Arc::new(StringArray::from_iter_values(r.iter().map(|x| x.reason.as_str()))),
-        Arc::new(StringArray::from_iter_values(r.iter().map(|x| x.detail.as_str()))),
+fn rejected_batch(r: &[Rejected]) -> Result<RecordBatch, IngestError> {
+    use crate::dataset::columns::*;
+    let cols = vec![
+        ("source", strs(r.iter().map(|x| x.source.as_str()))),
+        ("byte_offset", i64s(r.iter().map(|x| x.byte_offset as i64))),
+        ("offset_in_chunk", opt_i64s(r.iter().map(|x| x.offset_in_chunk.map(|o| o as i64)))),
+        ("channel", opt_strs(r.iter().map(|x| x.channel.as_deref()))),
+        ("log_time_ns", opt_i64s(r.iter().map(|x| x.log_time_ns))),
+        ("sequence", opt_i64s(r.iter().map(|x| x.sequence))),
+        ("reason", strs(r.iter().map(|x| x.reason.as_str()))),
+        ("detail", strs(r.iter().map(|x| x.detail.as_str()))),
     ];
-    RecordBatch::try_new(REJECTED_TABLE.arrow_schema(), cols).expect("rejected columns match their schema")
+    batch(&REJECTED_TABLE, cols).map_err(IngestError::Internal)
 }

@@ -1,11 +1,11 @@
 //! Per-stream pipeline: reorder buffer → QC → column builders → Parquet writer thread.
 
 use std::path::Path;
-use std::sync::Arc;
 
-use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, TimestampMicrosecondArray, UInt32Array};
+use arrow_array::RecordBatch;
 use arrow_schema::SchemaRef;
 
+use crate::dataset::columns::{batch_in, f64_vec, i64_vec, opt_f64_vec, opt_i64_vec, u32_vec, utc_us_vec, Named};
 use crate::dataset::{DatasetError, TableWriter};
 use crate::log::Stream;
 use crate::qc::report::{LagStats, StreamReport};
@@ -13,6 +13,7 @@ use crate::qc::series::{median_dt_ns, SeriesCounts, SeriesQc};
 use crate::qc::values::{check_nav, ImuChecks, ImuLimits, NavCounts, TurntableChecks, TurntableLimits};
 use crate::qc::{clock::ClockOffsetEstimator, event, flags, EventLog};
 use crate::schema::messages::{ImuIncrement, NavState, TurntableAngle};
+use crate::schema::tables::{TableDef, IMU_TABLE, REFERENCE_TABLE, TURNTABLE_TABLE};
 use crate::time::TimeScale;
 
 /// Rows per Arrow batch handed to a writer thread.
@@ -61,23 +62,10 @@ pub trait Kind: Copy + Sized {
     }
 }
 
-fn f64s(v: Vec<f64>) -> ArrayRef {
-    Arc::new(Float64Array::from(v))
-}
-fn opt_f64s(v: Vec<Option<f64>>) -> ArrayRef {
-    Arc::new(Float64Array::from(v))
-}
-fn common(t: Vec<i64>, utc: Vec<Option<i64>>, log: Vec<Option<i64>>, seq: Vec<i64>) -> Vec<ArrayRef> {
-    vec![
-        Arc::new(Int64Array::from(t)),
-        Arc::new(TimestampMicrosecondArray::from(utc).with_timezone("UTC")),
-        Arc::new(Int64Array::from(log)),
-        Arc::new(Int64Array::from(seq)),
-    ]
-}
-fn batch(schema: &SchemaRef, cols: Vec<ArrayRef>) -> RecordBatch {
-    // Column order and types come from the same TableDef, so this cannot fail for our tables.
-    RecordBatch::try_new(schema.clone(), cols).expect("columns match the table schema")
+/// The batch of a sensor table. The columns are named against the table definition, so a
+/// writer that put two in the wrong order fails here, on the first batch of every test.
+fn batch(def: &TableDef, schema: &SchemaRef, cols: Vec<Named>) -> RecordBatch {
+    batch_in(def, schema, cols).unwrap_or_else(|e| panic!("ingest's column writer is out of step with its table: {e}"))
 }
 
 #[derive(Default)]
@@ -99,9 +87,16 @@ impl Common {
         self.status.push(status);
         self.flags.push(flags);
     }
-    fn take(&mut self) -> (Vec<ArrayRef>, ArrayRef, ArrayRef) {
+    /// The leading columns, and `status` and `qc_flags`, which close every sensor table.
+    fn take(&mut self) -> (Vec<Named>, Named, Named) {
         let c = std::mem::take(self);
-        (common(c.t, c.utc, c.log, c.seq), Arc::new(UInt32Array::from(c.status)), Arc::new(UInt32Array::from(c.flags)))
+        let lead = vec![
+            ("t_ns", i64_vec(c.t)),
+            ("time_utc", utc_us_vec(c.utc)),
+            ("log_time_ns", opt_i64_vec(c.log)),
+            ("seq", i64_vec(c.seq)),
+        ];
+        (lead, ("status", u32_vec(c.status)), ("qc_flags", u32_vec(c.flags)))
     }
 }
 
@@ -150,13 +145,14 @@ impl Kind for ImuIncrement {
         cols.c.t.len()
     }
     fn take(cols: &mut ImuCols, schema: &SchemaRef) -> RecordBatch {
+        const NAMES: [&str; 6] = ["dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps"];
         let (mut a, status, fl) = cols.c.take();
-        for v in &mut cols.v {
-            a.push(f64s(std::mem::take(v)));
+        for (name, v) in NAMES.into_iter().zip(&mut cols.v) {
+            a.push((name, f64_vec(std::mem::take(v))));
         }
         a.push(status);
         a.push(fl);
-        batch(schema, a)
+        batch(&IMU_TABLE, schema, a)
     }
 }
 
@@ -205,12 +201,12 @@ impl Kind for TurntableAngle {
     }
     fn take(cols: &mut TurntableCols, schema: &SchemaRef) -> RecordBatch {
         let (mut a, status, fl) = cols.c.take();
-        a.push(f64s(std::mem::take(&mut cols.angle)));
-        a.push(opt_f64s(std::mem::take(&mut cols.rate)));
-        a.push(opt_f64s(std::mem::take(&mut cols.cmd)));
+        a.push(("turntable_angle_rad", f64_vec(std::mem::take(&mut cols.angle))));
+        a.push(("turntable_rate_radps", opt_f64_vec(std::mem::take(&mut cols.rate))));
+        a.push(("commanded_angle_rad", opt_f64_vec(std::mem::take(&mut cols.cmd))));
         a.push(status);
         a.push(fl);
-        batch(schema, a)
+        batch(&TURNTABLE_TABLE, schema, a)
     }
 }
 
@@ -285,17 +281,29 @@ impl Kind for NavState {
         cols.c.t.len()
     }
     fn take(cols: &mut NavCols, schema: &SchemaRef) -> RecordBatch {
+        const POS: [&str; 3] = ["lat_deg", "lon_deg", "height_m"];
+        const OPT: [&str; 8] = [
+            "v_east_mps",
+            "v_north_mps",
+            "v_up_mps",
+            "roll_deg",
+            "pitch_deg",
+            "heading_deg",
+            "horizontal_std_m",
+            "vertical_std_m",
+        ];
         let (mut a, status, fl) = cols.c.take();
-        for v in &mut cols.pos {
-            a.push(f64s(std::mem::take(v)));
+        for (name, v) in POS.into_iter().zip(&mut cols.pos) {
+            a.push((name, f64_vec(std::mem::take(v))));
         }
-        for v in &mut cols.opt {
-            a.push(opt_f64s(std::mem::take(v)));
+        for (name, v) in OPT.into_iter().zip(&mut cols.opt) {
+            a.push((name, opt_f64_vec(std::mem::take(v))));
         }
-        a.push(Arc::new(UInt32Array::from(std::mem::take(&mut cols.quality))));
+        a.push(("quality", u32_vec(std::mem::take(&mut cols.quality))));
         a.push(status);
         a.push(fl);
-        batch(schema, a)
+        // Reference and truth tables have the same columns.
+        batch(&REFERENCE_TABLE, schema, a)
     }
 }
 

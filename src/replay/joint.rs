@@ -3,21 +3,19 @@
 //! needs both systems.
 
 use std::path::Path;
-use std::sync::Arc;
 
-use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, UInt32Array};
+use arrow_array::{Array, Float64Array};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 
 use super::pass::{Cursor, EncoderBatch, ImuBatch, ModeInputs, Pass, TABLES};
 use super::{
-    base_mount, dataset_inputs, dataset_manifest, lever_arm, resolve_initial, InitialSource, NavRow,
-    NavSink, OutputClock, ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_A_MISSING, NAV_FLAG_B_MISSING,
+    base_mount, dataset_inputs, dataset_manifest, lever_arm, resolve_initial, InitialSource, NavRow, NavSink,
+    OutputClock, ReplayConfig, ReplayError, NAV_FLAG_AVERAGED, NAV_FLAG_A_MISSING, NAV_FLAG_B_MISSING,
     NAV_FLAG_FALLBACK, NAV_FLAG_NEW_SEGMENT,
 };
 use crate::dataset::manifest::IngestManifest;
 use crate::dataset::provenance::Provenance;
-use crate::schema::tables::{HANDOVERS_TABLE, NAV_TABLE};
 use crate::dataset::{TableOutput, TableWriter};
 use crate::fusion::splice::{Poll, Source, SpliceError};
 use crate::fusion::{
@@ -28,6 +26,7 @@ use crate::log::System;
 use crate::nav::attitude::q_of_euler;
 use crate::nav::mech::{Mechanizer, Pva};
 use crate::qc::flags;
+use crate::schema::tables::{HANDOVERS_TABLE, NAV_TABLE};
 
 type Inc = ([f64; 3], [f64; 3]);
 
@@ -806,24 +805,22 @@ pub(super) fn run_with(
     let ho_path = out.with_file_name(format!("{stem}.handovers.parquet"));
     let mut w = TableWriter::create(&ho_path, &HANDOVERS_TABLE, "handovers")?;
     {
-        use arrow_array::StringArray;
+        use crate::dataset::columns::{batch, f64s, f64s_or_null, i64s, strs, u32s};
         let h = &handovers;
-        let finite = |x: f64| x.is_finite().then_some(x);
-        let cols: Vec<ArrayRef> = vec![
-            Arc::new(Int64Array::from_iter_values(h.iter().map(|x| x.t_ns))),
-            Arc::new(StringArray::from_iter_values(h.iter().map(|x| x.from))),
-            Arc::new(StringArray::from_iter_values(h.iter().map(|x| x.to))),
-            Arc::new(Float64Array::from_iter(h.iter().map(|x| finite(x.angle_from_rad)))),
-            Arc::new(Float64Array::from_iter(h.iter().map(|x| finite(x.angle_to_rad)))),
-            Arc::new(UInt32Array::from_iter_values(h.iter().map(|x| x.fallback as u32))),
-            Arc::new(UInt32Array::from_iter_values(h.iter().map(|x| x.gap as u32))),
-            Arc::new(Float64Array::from_iter_values(h.iter().map(|x| x.matched_rad[2] / ARCSEC))),
-            Arc::new(Float64Array::from_iter_values(h.iter().map(|x| x.matched_rad[0] / ARCSEC))),
-            Arc::new(Float64Array::from_iter_values(h.iter().map(|x| x.matched_rad[1] / ARCSEC))),
+        let matched = |k: usize| f64s(h.iter().map(|x| x.matched_rad[k] / ARCSEC));
+        let cols = vec![
+            ("t_ns", i64s(h.iter().map(|x| x.t_ns))),
+            ("from_system", strs(h.iter().map(|x| x.from))),
+            ("to_system", strs(h.iter().map(|x| x.to))),
+            ("angle_from_rad", f64s_or_null(h.iter().map(|x| x.angle_from_rad))),
+            ("angle_to_rad", f64s_or_null(h.iter().map(|x| x.angle_to_rad))),
+            ("fallback", u32s(h.iter().map(|x| x.fallback as u32))),
+            ("gap", u32s(h.iter().map(|x| x.gap as u32))),
+            ("matched_z_arcsec", matched(2)),
+            ("matched_x_arcsec", matched(0)),
+            ("matched_y_arcsec", matched(1)),
         ];
-        let b = RecordBatch::try_new(HANDOVERS_TABLE.arrow_schema(), cols)
-            .map_err(|e| ReplayError::Config(format!("internal: handover columns do not match their schema: {e}")))?;
-        w.write(b)?;
+        w.write(batch(&HANDOVERS_TABLE, cols).map_err(ReplayError::Internal)?)?;
     }
     let handovers_output = w.finish(prov.table("handovers", &HANDOVERS_TABLE).text())?;
     // `<nav stem>.estimates.json`: the estimates with what they were computed from and whether
@@ -842,8 +839,11 @@ pub(super) fn run_with(
                 },
                 "alignment": a,
             }));
-            crate::dataset::atomic::write_atomic(&p, serde_json::to_string_pretty(&v.value()).unwrap_or_default().as_bytes())
-                .map_err(|e| ReplayError::Input { path: p.display().to_string(), what: e.to_string() })?;
+            crate::dataset::atomic::write_atomic(
+                &p,
+                serde_json::to_string_pretty(&v.value()).unwrap_or_default().as_bytes(),
+            )
+            .map_err(|e| ReplayError::Input { path: p.display().to_string(), what: e.to_string() })?;
             Some(p.display().to_string())
         }
         None => None,

@@ -2,9 +2,8 @@
 //! Streams the input in Parquet batches; memory does not grow with log length.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
-use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, TimestampMicrosecondArray, UInt32Array};
+use arrow_array::{Array, Float64Array, Int64Array};
 use nalgebra::{UnitQuaternion, Vector3};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde::{Deserialize, Serialize};
@@ -419,32 +418,24 @@ impl NavSink {
 
     fn flush(&mut self) -> Result<(), ReplayError> {
         let rows = std::mem::take(&mut self.rows);
-        let f = |g: fn(&NavRow) -> f64| -> ArrayRef { Arc::new(Float64Array::from_iter_values(rows.iter().map(g))) };
-        let cols: Vec<ArrayRef> = vec![
-            Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.t_ns))),
-            Arc::new(
-                TimestampMicrosecondArray::from_iter(rows.iter().map(|r| self.time_scale.to_utc_us(r.t_ns)))
-                    .with_timezone("UTC"),
-            ),
-            f(|r| r.lat_deg),
-            f(|r| r.lon_deg),
-            f(|r| r.h_m),
-            f(|r| r.v_enu[0]),
-            f(|r| r.v_enu[1]),
-            f(|r| r.v_enu[2]),
-            f(|r| r.roll_deg),
-            f(|r| r.pitch_deg),
-            f(|r| r.heading_deg),
-            Arc::new(arrow_array::StringArray::from_iter_values(rows.iter().map(|r| {
-                if r.system.is_empty() {
-                    self.system
-                } else {
-                    r.system
-                }
-            }))),
-            Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.flags))),
+        use crate::dataset::columns::{batch, f64s, i64s, strs, u32s, utc_us};
+        let f = |g: fn(&NavRow) -> f64| f64s(rows.iter().map(g));
+        let cols = vec![
+            ("t_ns", i64s(rows.iter().map(|r| r.t_ns))),
+            ("time_utc", utc_us(rows.iter().map(|r| self.time_scale.to_utc_us(r.t_ns)))),
+            ("lat_deg", f(|r| r.lat_deg)),
+            ("lon_deg", f(|r| r.lon_deg)),
+            ("height_m", f(|r| r.h_m)),
+            ("v_east_mps", f(|r| r.v_enu[0])),
+            ("v_north_mps", f(|r| r.v_enu[1])),
+            ("v_up_mps", f(|r| r.v_enu[2])),
+            ("roll_deg", f(|r| r.roll_deg)),
+            ("pitch_deg", f(|r| r.pitch_deg)),
+            ("heading_deg", f(|r| r.heading_deg)),
+            ("active_system", strs(rows.iter().map(|r| if r.system.is_empty() { self.system } else { r.system }))),
+            ("nav_flags", u32s(rows.iter().map(|r| r.flags))),
         ];
-        let b = RecordBatch::try_new(NAV_TABLE.arrow_schema(), cols).expect("nav columns match their schema");
+        let b = batch(&NAV_TABLE, cols).map_err(ReplayError::Internal)?;
         self.writer.write(b)?;
         Ok(())
     }
@@ -1043,7 +1034,7 @@ mod tests {
             );
             for col in ["t_ns", "lat_deg", "lon_deg", "heading_deg", "nav_flags"] {
                 let c =
-                    |v: &[RecordBatch]| v.iter().map(|b| b.column_by_name(col).unwrap().to_data()).collect::<Vec<_>>();
+                    |v: &[arrow_array::RecordBatch]| v.iter().map(|b| b.column_by_name(col).unwrap().to_data()).collect::<Vec<_>>();
                 assert_eq!(c(&x), c(&y), "{m} {col}");
             }
         }

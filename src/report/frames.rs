@@ -1,9 +1,8 @@
 //! The tabular side of the report: polars scans and aggregations, and the report tables.
 
 use std::path::Path;
-use std::sync::Arc;
 
-use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
+use arrow_array::RecordBatch;
 use polars::prelude as pl;
 use polars::prelude::{col, lit, IntoLazy};
 
@@ -99,29 +98,10 @@ pub fn load_handovers(path: &Path, t0_ns: i64, span_s: f64) -> Result<Vec<f64>, 
     Ok(t.into_no_null_iter().map(|t| (t - t0_ns) as f64 * 1e-9).collect())
 }
 
-fn f64s(v: impl IntoIterator<Item = f64>) -> ArrayRef {
-    Arc::new(Float64Array::from_iter_values(v))
-}
+use crate::dataset::columns::{f64s, f64s_or_null as f64n, i64s, opt_finite as opt, strs};
 
-/// NaN → null, for the nullable columns.
-fn f64n(v: impl IntoIterator<Item = f64>) -> ArrayRef {
-    Arc::new(v.into_iter().map(|x| x.is_finite().then_some(x)).collect::<Float64Array>())
-}
-
-fn opt(v: impl IntoIterator<Item = Option<f64>>) -> ArrayRef {
-    Arc::new(v.into_iter().map(|x| x.filter(|x| x.is_finite())).collect::<Float64Array>())
-}
-
-fn strs<'a>(v: impl IntoIterator<Item = &'a str>) -> ArrayRef {
-    Arc::new(v.into_iter().map(Some).collect::<StringArray>())
-}
-
-fn i64s(v: impl IntoIterator<Item = i64>) -> ArrayRef {
-    Arc::new(Int64Array::from_iter_values(v))
-}
-
-fn batch(def: &TableDef, cols: Vec<ArrayRef>) -> Result<RecordBatch, ReportError> {
-    RecordBatch::try_new(def.arrow_schema(), cols)
+fn batch(def: &TableDef, cols: Vec<crate::dataset::columns::Named>) -> Result<RecordBatch, ReportError> {
+    crate::dataset::columns::batch(def, cols)
         .map_err(|e| ReportError::Input { path: def.name.to_string(), what: format!("building the table: {e}") })
 }
 
@@ -140,20 +120,20 @@ impl TimeseriesWriter {
         let b = batch(
             &REPORT_TIMESERIES_TABLE,
             vec![
-                strs(std::iter::repeat_n(run, n)),
-                strs(std::iter::repeat_n(mode, n)),
-                i64s(e.t_ns.iter().copied()),
-                f64s(e.elapsed_s.iter().copied()),
-                f64s(e.radial_nmi.iter().copied()),
-                f64s(e.north_m.iter().copied()),
-                f64s(e.east_m.iter().copied()),
-                f64s(e.up_m.iter().copied()),
-                f64n(e.v_err_enu_mps[0].iter().copied()),
-                f64n(e.v_err_enu_mps[1].iter().copied()),
-                f64n(e.v_err_enu_mps[2].iter().copied()),
-                f64n(e.roll_err_arcsec.iter().copied()),
-                f64n(e.pitch_err_arcsec.iter().copied()),
-                f64n(e.heading_err_arcmin.iter().copied()),
+                ("run", strs(std::iter::repeat_n(run, n))),
+                ("mode", strs(std::iter::repeat_n(mode, n))),
+                ("t_ns", i64s(e.t_ns.iter().copied())),
+                ("elapsed_s", f64s(e.elapsed_s.iter().copied())),
+                ("radial_err_nmi", f64s(e.radial_nmi.iter().copied())),
+                ("north_err_m", f64s(e.north_m.iter().copied())),
+                ("east_err_m", f64s(e.east_m.iter().copied())),
+                ("up_err_m", f64s(e.up_m.iter().copied())),
+                ("v_east_err_mps", f64n(e.v_err_enu_mps[0].iter().copied())),
+                ("v_north_err_mps", f64n(e.v_err_enu_mps[1].iter().copied())),
+                ("v_up_err_mps", f64n(e.v_err_enu_mps[2].iter().copied())),
+                ("roll_err_arcsec", f64n(e.roll_err_arcsec.iter().copied())),
+                ("pitch_err_arcsec", f64n(e.pitch_err_arcsec.iter().copied())),
+                ("heading_err_arcmin", f64n(e.heading_err_arcmin.iter().copied())),
             ],
         )?;
         self.w.write(b)?;
@@ -282,26 +262,26 @@ pub fn write_summary(
     let b = batch(
         &REPORT_SUMMARY_TABLE,
         vec![
-            strs(rows.iter().map(|(r, _)| *r)),
-            strs(rows.iter().map(|(_, m)| m.mode.as_str())),
-            i64s(rows.iter().map(|(_, m)| m.summary.epochs as i64)),
-            i64s(rows.iter().map(|(_, m)| m.epochs_without_reference as i64)),
-            s(|m| m.summary.duration_h),
-            s(|m| m.summary.max_radial_nmi),
-            s(|m| m.summary.t_max_radial_h),
-            o(|m| m.summary.radial_at_nmi[0]),
-            o(|m| m.summary.radial_at_nmi[1]),
-            o(|m| m.summary.radial_at_nmi[2]),
-            s(|m| m.summary.final_radial_nmi),
-            s(|m| m.summary.drift_rate_nmi_per_h),
-            s(|m| m.summary.lat_rmse_m),
-            s(|m| m.summary.lon_rmse_m),
-            s(|m| m.summary.cep50_nmi),
-            o(|m| m.summary.heading_max_abs_arcmin),
-            o(|m| m.summary.heading_rms_arcmin),
-            o(|m| m.summary.roll_rms_arcsec),
-            o(|m| m.summary.pitch_rms_arcsec),
-            o(|m| m.improvement),
+            ("run", strs(rows.iter().map(|(r, _)| *r))),
+            ("mode", strs(rows.iter().map(|(_, m)| m.mode.as_str()))),
+            ("epochs", i64s(rows.iter().map(|(_, m)| m.summary.epochs as i64))),
+            ("epochs_without_reference", i64s(rows.iter().map(|(_, m)| m.epochs_without_reference as i64))),
+            ("duration_h", s(|m| m.summary.duration_h)),
+            ("max_radial_nmi", s(|m| m.summary.max_radial_nmi)),
+            ("t_max_radial_h", s(|m| m.summary.t_max_radial_h)),
+            ("radial_24h_nmi", o(|m| m.summary.radial_at_nmi[0])),
+            ("radial_48h_nmi", o(|m| m.summary.radial_at_nmi[1])),
+            ("radial_72h_nmi", o(|m| m.summary.radial_at_nmi[2])),
+            ("final_radial_nmi", s(|m| m.summary.final_radial_nmi)),
+            ("drift_rate_nmi_per_h", s(|m| m.summary.drift_rate_nmi_per_h)),
+            ("lat_rmse_m", s(|m| m.summary.lat_rmse_m)),
+            ("lon_rmse_m", s(|m| m.summary.lon_rmse_m)),
+            ("cep50_nmi", s(|m| m.summary.cep50_nmi)),
+            ("heading_max_abs_arcmin", o(|m| m.summary.heading_max_abs_arcmin)),
+            ("heading_rms_arcmin", o(|m| m.summary.heading_rms_arcmin)),
+            ("roll_rms_arcsec", o(|m| m.summary.roll_rms_arcsec)),
+            ("pitch_rms_arcsec", o(|m| m.summary.pitch_rms_arcsec)),
+            ("improvement_ratio", o(|m| m.improvement)),
         ],
     )?;
     let mut w = TableWriter::create(path, &REPORT_SUMMARY_TABLE, "summary")?;
@@ -313,17 +293,17 @@ pub fn write_windows(path: &Path, rows: &[WindowRow], prov: String) -> Result<Ta
     let b = batch(
         &REPORT_WINDOWS_TABLE,
         vec![
-            strs(rows.iter().map(|r| r.run.as_str())),
-            strs(rows.iter().map(|r| r.mode.as_str())),
-            f64s(rows.iter().map(|r| r.start_h)),
-            f64s(rows.iter().map(|r| r.end_h)),
-            i64s(rows.iter().map(|r| r.epochs)),
-            f64s(rows.iter().map(|r| r.max_radial_nmi)),
-            f64s(rows.iter().map(|r| r.cep50_nmi)),
-            f64s(rows.iter().map(|r| r.north_rmse_m)),
-            f64s(rows.iter().map(|r| r.east_rmse_m)),
-            opt(rows.iter().map(|r| r.heading_max_abs_arcmin)),
-            opt(rows.iter().map(|r| r.heading_rms_arcmin)),
+            ("run", strs(rows.iter().map(|r| r.run.as_str()))),
+            ("mode", strs(rows.iter().map(|r| r.mode.as_str()))),
+            ("window_start_h", f64s(rows.iter().map(|r| r.start_h))),
+            ("window_end_h", f64s(rows.iter().map(|r| r.end_h))),
+            ("epochs", i64s(rows.iter().map(|r| r.epochs))),
+            ("max_radial_nmi", f64s(rows.iter().map(|r| r.max_radial_nmi))),
+            ("cep50_nmi", f64s(rows.iter().map(|r| r.cep50_nmi))),
+            ("north_rmse_m", f64s(rows.iter().map(|r| r.north_rmse_m))),
+            ("east_rmse_m", f64s(rows.iter().map(|r| r.east_rmse_m))),
+            ("heading_max_abs_arcmin", opt(rows.iter().map(|r| r.heading_max_abs_arcmin))),
+            ("heading_rms_arcmin", opt(rows.iter().map(|r| r.heading_rms_arcmin))),
         ],
     )?;
     let mut w = TableWriter::create(path, &REPORT_WINDOWS_TABLE, "windows")?;
@@ -466,16 +446,16 @@ pub fn write_ensemble(path: &Path, rows: &[EnsembleRow], prov: String) -> Result
     let b = batch(
         &REPORT_ENSEMBLE_TABLE,
         vec![
-            strs(rows.iter().map(|r| r.mode.as_str())),
-            strs(rows.iter().map(|r| r.metric.as_str())),
-            i64s(rows.iter().map(|r| r.runs)),
-            opt(rows.iter().map(|r| r.mean)),
-            opt(rows.iter().map(|r| r.std)),
-            opt(rows.iter().map(|r| r.p95)),
-            opt(rows.iter().map(|r| r.cep50)),
-            opt(rows.iter().map(|r| r.min)),
-            opt(rows.iter().map(|r| r.max)),
-            opt(rows.iter().map(|r| r.improvement)),
+            ("mode", strs(rows.iter().map(|r| r.mode.as_str()))),
+            ("metric", strs(rows.iter().map(|r| r.metric.as_str()))),
+            ("runs", i64s(rows.iter().map(|r| r.runs))),
+            ("mean", opt(rows.iter().map(|r| r.mean))),
+            ("std", opt(rows.iter().map(|r| r.std))),
+            ("p95", opt(rows.iter().map(|r| r.p95))),
+            ("cep50", opt(rows.iter().map(|r| r.cep50))),
+            ("min", opt(rows.iter().map(|r| r.min))),
+            ("max", opt(rows.iter().map(|r| r.max))),
+            ("improvement_ratio", opt(rows.iter().map(|r| r.improvement))),
         ],
     )?;
     let mut w = TableWriter::create(path, &REPORT_ENSEMBLE_TABLE, "ensemble")?;
@@ -542,15 +522,15 @@ pub fn ensemble_timeseries(
     let b = batch(
         &REPORT_ENSEMBLE_TIMESERIES_TABLE,
         vec![
-            strs(mode.iter().map(|s| s.as_str())),
-            f64s(u(&el)),
-            i64s(st.runs.iter().copied()),
-            f64s(u(&st.mean)),
-            opt(st.std.iter().copied()),
-            f64s(u(&st.min)),
-            f64s(u(&st.max)),
-            f64s(u(&st.cep50)),
-            f64s(u(&st.p95)),
+            ("mode", strs(mode.iter().map(|s| s.as_str()))),
+            ("elapsed_s", f64s(u(&el))),
+            ("runs", i64s(st.runs.iter().copied())),
+            ("radial_mean_nmi", f64s(u(&st.mean))),
+            ("radial_std_nmi", opt(st.std.iter().copied())),
+            ("radial_min_nmi", f64s(u(&st.min))),
+            ("radial_max_nmi", f64s(u(&st.max))),
+            ("radial_cep50_nmi", f64s(u(&st.cep50))),
+            ("radial_p95_nmi", f64s(u(&st.p95))),
         ],
     )?;
     let mut w = TableWriter::create(path, &REPORT_ENSEMBLE_TIMESERIES_TABLE, "ensemble_timeseries")?;
