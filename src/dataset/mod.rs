@@ -9,6 +9,7 @@
 pub mod atomic;
 pub mod columns;
 pub mod direct;
+pub mod layout;
 pub mod manifest;
 pub mod provenance;
 pub mod unit;

@@ -8,18 +8,7 @@ use std::fs::File;
 use std::io;
 use std::path::{Path, PathBuf};
 
-/// Files a dataset directory may hold (what `overwrite` may replace).
-const DATASET_FILES: &[&str] = &[
-    "ingest.json",
-    "imu_a.parquet",
-    "imu_b.parquet",
-    "turntable_a.parquet",
-    "turntable_b.parquet",
-    "reference.parquet",
-    "truth.parquet",
-    "qc_events.parquet",
-    "rejected.parquet",
-];
+use super::layout::DATASET_FILES;
 
 /// Why a dataset directory cannot be written.
 #[derive(Debug, thiserror::Error)]

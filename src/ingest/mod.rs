@@ -13,6 +13,7 @@ use arrow_array::RecordBatch;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::dataset::layout::Dataset;
 use crate::dataset::manifest::{IngestManifest, ManifestError, QcTotal, Timings, MANIFEST_VERSION};
 use crate::dataset::provenance::Provenance;
 use crate::dataset::{self, unit, DatasetError, TableWriter};
@@ -21,7 +22,9 @@ use crate::log::metadata::LogMetadata;
 use crate::log::text::{self, PsinsHeader, TextError, TextEvent};
 use crate::log::{Stream, System};
 use crate::qc::accounting::{ChannelAccount, FileAccount};
+use crate::qc::clock::ClockSummary;
 use crate::qc::clock::{self, ClockOffsetEstimator};
+use crate::qc::report::StreamReport;
 use crate::qc::values::{ImuLimits, TurntableLimits};
 use crate::qc::{flags, EventLog, QcEvent};
 use crate::schema::messages::{self, CdrMessage, DecodeError, ImuIncrement, NavState, TurntableAngle};
@@ -316,7 +319,7 @@ impl<'o> Ingest<'o> {
     fn flush_rejected(&mut self) -> Result<(), IngestError> {
         if self.rejected_writer.is_none() {
             self.rejected_writer =
-                Some(TableWriter::create(&self.out_dir.join("rejected.parquet"), &REJECTED_TABLE, "rejected")?);
+                Some(TableWriter::create(&Dataset::at(&self.out_dir).rejected(), &REJECTED_TABLE, "rejected")?);
         }
         let rows = std::mem::take(&mut self.rejected);
         let b = rejected_batch(&rows)?;
@@ -730,7 +733,9 @@ pub fn check_same_job(inputs: &[PathBuf], out_dir: &Path, opts: &IngestOptions) 
     Ok(())
 }
 
-/// The ingest itself, writing into `stage` what will be `out_dir` (the paths recorded).
+/// The ingest itself, writing into `stage` what will be `out_dir` (the paths recorded):
+/// plan (validate and order the inputs) → read → drain the streams → settle the hashes →
+/// write the tables and the manifest.
 fn run_staged(
     inputs: &[PathBuf],
     out_dir: &Path,
@@ -739,9 +744,25 @@ fn run_staged(
     progress: Progress<'_>,
 ) -> Result<IngestManifest, IngestError> {
     let started = std::time::Instant::now();
-    let text_system = opts.text_system;
-    let forced_ts = opts.time_scale;
-    // Every input is checked before anything is written: an unreadable input is a failure.
+    let files = plan_inputs(inputs, out_dir, opts)?;
+    let hasher = hash_text_inputs(&files);
+    let mut ing = Ingest::new(opts, stage);
+    let mut accounts = read_inputs(&mut ing, &files, progress)?;
+    let (reports, writers, clock_summary) = finish_streams(&mut ing)?;
+    settle_hashes(&mut accounts, hasher)?;
+    write_dataset(ing, accounts, reports, writers, clock_summary, out_dir, started)
+}
+
+/// An input: path, format, size.
+type InputFile = (PathBuf, InputFormat, u64);
+/// The hashing thread of the text inputs: each path with its sha256, or the error reading it.
+type TextHashes = std::thread::JoinHandle<Vec<Result<(PathBuf, String), (PathBuf, std::io::Error)>>>;
+/// The drained streams: each present stream's report and table writer, and the clock estimate.
+type Drained = (Vec<StreamReport>, Vec<(Stream, TableWriter)>, Option<ClockSummary>);
+
+/// Validates the inputs before anything is written (an unreadable input is a failure, an input
+/// inside the output directory a usage error) and puts several logs of one trial in order.
+fn plan_inputs(inputs: &[PathBuf], out_dir: &Path, opts: &IngestOptions) -> Result<Vec<InputFile>, IngestError> {
     let mut files: Vec<(PathBuf, InputFormat, u64)> = Vec::new();
     for p in inputs {
         let fmt = match opts.format {
@@ -771,46 +792,68 @@ fn run_staged(
             (if *f == InputFormat::Mcap { first_log_time(p) } else { None }, p.clone())
         });
     }
-    let bytes_total: u64 = files.iter().map(|f| f.2).sum();
 
-    // MCAP inputs are hashed by the scan itself; text inputs on a second thread meanwhile.
+    Ok(files)
+}
+
+/// The sha256 of the text inputs, on a thread of their own (MCAP inputs are hashed by the scan).
+fn hash_text_inputs(files: &[InputFile]) -> TextHashes {
     let to_hash: Vec<PathBuf> = files.iter().filter(|f| f.1 != InputFormat::Mcap).map(|f| f.0.clone()).collect();
-    let hasher = std::thread::spawn(move || {
+    std::thread::spawn(move || {
         dataset::yield_to_critical_path();
         to_hash.into_iter().map(|p| sha256_file(&p).map(|h| (p.clone(), h)).map_err(|e| (p, e))).collect::<Vec<_>>()
-    });
-    let w = opts.reorder_window;
-    let mut ing = Ingest {
-        opts,
-        out_dir: stage.to_path_buf(),
-        st: States {
-            imu: [StreamState::new(Stream::Imu(System::A), w), StreamState::new(Stream::Imu(System::B), w)],
-            tt: [StreamState::new(Stream::Turntable(System::A), w), StreamState::new(Stream::Turntable(System::B), w)],
-            reference: StreamState::new(Stream::Reference, w),
-            truth: StreamState::new(Stream::Truth, w),
-            present: Default::default(),
-        },
-        events: EventLog::default(),
-        clock: ClockOffsetEstimator::new(opts.clock_window_s, opts.clock_every_nth_window, opts.clock_max_lag_s),
-        encoder_noise: Default::default(),
-        time_scale: forced_ts.unwrap_or(TimeScale::Unknown),
-        time_scale_fixed: forced_ts.is_some(),
-        rejected: Vec::new(),
-        rejected_writer: None,
-        rejected_total: 0,
-        log_metadata: BTreeMap::new(),
-        metadata_conflicts: Vec::new(),
-        psins: None,
-        gravity_at: match opts.gravity_lat_deg {
-            Some(lat) => Ok((lat, opts.gravity_height_m.unwrap_or(0.0), "configuration (gravity_lat_deg)".into())),
-            None => Err("skipped: no latitude (set gravity_lat_deg or log metadata origin_lat_deg)".into()),
-        },
-        rows: 0,
-    };
+    })
+}
 
+impl<'o> Ingest<'o> {
+    /// The empty state of an ingest writing into `stage`.
+    fn new(opts: &'o IngestOptions, stage: &Path) -> Self {
+        let forced_ts = opts.time_scale;
+        let w = opts.reorder_window;
+        Ingest {
+            opts,
+            out_dir: stage.to_path_buf(),
+            st: States {
+                imu: [StreamState::new(Stream::Imu(System::A), w), StreamState::new(Stream::Imu(System::B), w)],
+                tt: [
+                    StreamState::new(Stream::Turntable(System::A), w),
+                    StreamState::new(Stream::Turntable(System::B), w),
+                ],
+                reference: StreamState::new(Stream::Reference, w),
+                truth: StreamState::new(Stream::Truth, w),
+                present: Default::default(),
+            },
+            events: EventLog::default(),
+            clock: ClockOffsetEstimator::new(opts.clock_window_s, opts.clock_every_nth_window, opts.clock_max_lag_s),
+            encoder_noise: Default::default(),
+            time_scale: forced_ts.unwrap_or(TimeScale::Unknown),
+            time_scale_fixed: forced_ts.is_some(),
+            rejected: Vec::new(),
+            rejected_writer: None,
+            rejected_total: 0,
+            log_metadata: BTreeMap::new(),
+            metadata_conflicts: Vec::new(),
+            psins: None,
+            gravity_at: match opts.gravity_lat_deg {
+                Some(lat) => Ok((lat, opts.gravity_height_m.unwrap_or(0.0), "configuration (gravity_lat_deg)".into())),
+                None => Err("skipped: no latitude (set gravity_lat_deg or log metadata origin_lat_deg)".into()),
+            },
+            rows: 0,
+        }
+    }
+}
+
+/// Reads every input in order into the stream states, accounting each file.
+fn read_inputs(
+    ing: &mut Ingest<'_>,
+    files: &[InputFile],
+    progress: Progress<'_>,
+) -> Result<Vec<FileAccount>, IngestError> {
+    let bytes_total: u64 = files.iter().map(|f| f.2).sum();
+    let text_system = ing.opts.text_system;
     let mut accounts = Vec::new();
     let mut bytes_before = 0u64;
-    for (path, fmt, size) in &files {
+    for (path, fmt, size) in files {
         let mut acct = FileAccount {
             path: path.display().to_string(),
             format: fmt.name().into(),
@@ -820,7 +863,7 @@ fn run_staged(
         match fmt {
             InputFormat::Mcap => {
                 let mut v = McapVisitor {
-                    ing: &mut ing,
+                    ing: &mut *ing,
                     acct: &mut acct,
                     routes: BTreeMap::new(),
                     id_topic: BTreeMap::new(),
@@ -843,7 +886,7 @@ fn run_staged(
                 settle_mcap(&mut acct, scan, &id_topic);
             }
             InputFormat::Psins | InputFormat::KfGins => {
-                ingest_text(&mut ing, &mut acct, path, *fmt, text_system)?;
+                ingest_text(ing, &mut acct, path, *fmt, text_system)?;
                 (progress)(bytes_before + size, bytes_total, ing.rows);
             }
         }
@@ -851,7 +894,13 @@ fn run_staged(
         accounts.push(acct);
     }
 
-    // Drain, close checks, write the small tables.
+    Ok(accounts)
+}
+
+/// The streams drained and their checks closed: each present stream's report and its table
+/// writer, and the clock estimate when both IMUs were present.
+fn finish_streams(ing: &mut Ingest<'_>) -> Result<Drained, IngestError> {
+    let opts = ing.opts;
     let gravity_at = ing.gravity_at.clone();
     let setup = Setup {
         imu: &opts.imu,
@@ -909,6 +958,12 @@ fn run_staged(
         }
     }
 
+    Ok((reports, writers, clock_summary))
+}
+
+/// Each input's sha256 into its account (MCAP from its scan, rehashed whole where the scan
+/// could not hash it; text from the hashing thread), then the accounts settled.
+fn settle_hashes(accounts: &mut [FileAccount], hasher: TextHashes) -> Result<(), IngestError> {
     let hashes = hasher.join().map_err(|_| IngestError::Internal("the input hashing thread panicked".into()))?;
     let mut text_hash: BTreeMap<String, String> = BTreeMap::new();
     for h in hashes {
@@ -934,9 +989,25 @@ fn run_staged(
         };
         acct.sha256 = h.ok_or_else(|| IngestError::Internal(format!("{}: no sha256 computed", acct.path)))?;
     }
-    for a in &mut accounts {
+    for a in accounts.iter_mut() {
         a.settle();
     }
+    Ok(())
+}
+
+/// Writes the small tables, finishes every table with its provenance and writes the manifest
+/// last (the paths recorded as they will be once `stage` is renamed to `out_dir`).
+#[allow(clippy::too_many_arguments)]
+fn write_dataset(
+    mut ing: Ingest<'_>,
+    accounts: Vec<FileAccount>,
+    reports: Vec<StreamReport>,
+    writers: Vec<(Stream, TableWriter)>,
+    clock_summary: Option<ClockSummary>,
+    out_dir: &Path,
+    started: std::time::Instant,
+) -> Result<IngestManifest, IngestError> {
+    let opts = ing.opts;
     let mut losses: Vec<String> = accounts.iter().flat_map(|a| a.losses.clone()).collect();
     if ing.rejected_total > 0 && losses.is_empty() {
         losses.push(format!("{} records rejected", ing.rejected_total));
@@ -972,7 +1043,7 @@ fn run_staged(
         outputs.push(w.finish(provenance(stream.table_name(), &stream.table(), extra))?);
     }
     // QC events.
-    let ev_writer = TableWriter::create(&ing.out_dir.join("qc_events.parquet"), &QC_EVENTS_TABLE, "qc_events")?;
+    let ev_writer = TableWriter::create(&Dataset::at(&ing.out_dir).qc_events(), &QC_EVENTS_TABLE, "qc_events")?;
     let mut ev_writer = ev_writer;
     for chunk in ing.events.events.chunks(streams::BATCH_ROWS) {
         ev_writer.write(events_batch(chunk)?)?;

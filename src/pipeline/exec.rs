@@ -253,7 +253,7 @@ pub fn execute_run(
             "losses": ing.losses,
             "rejected_total": ing.rejected_total,
             "clock_offset_b_vs_a": ing.clock_offset_b_vs_a,
-            "summary": plan.dataset.join("ingest.json").display().to_string(),
+            "summary": crate::dataset::layout::Dataset::at(&plan.dataset).manifest_path().display().to_string(),
         }),
     });
     // replays: all modes at once (each streams its own tables)
@@ -343,7 +343,7 @@ fn write_summary(
 
 /// The tables of a seed's dataset that a study removes after the seed's run unless
 /// `study.keep_sensor_tables` (a 72 h seed's are ~5 GB).
-const SENSOR_TABLES: [&str; 4] = ["imu_a.parquet", "imu_b.parquet", "turntable_a.parquet", "turntable_b.parquet"];
+const SENSOR_TABLES: [&str; 4] = crate::dataset::layout::SENSOR_FILES;
 
 /// The result of a study.
 #[derive(Debug, Clone)]

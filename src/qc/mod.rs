@@ -1,10 +1,11 @@
 //! Record accounting and quality checks. The detectors are pure: they take rows in sensor-time
 //! order and return flags and events; they never drop a row.
 
+/// The `qc_flags` bits are part of the table schema; the detectors here set them.
+pub use crate::schema::flags;
 pub mod accounting;
 pub mod clock;
 pub mod encoder;
-pub mod flags;
 pub mod report;
 pub mod series;
 pub mod values;

@@ -663,27 +663,13 @@ pub(super) fn run_with(
     mut inputs: ModeInputs,
     alignment: Option<AlignmentEstimate>,
 ) -> Result<JointReport, ReplayError> {
-    let meta = dataset_manifest(dataset)?;
+    let JointPlan { meta, init, t0, mounts, clock, clock_source, arms, half, splice } =
+        plan(dataset, cfg, joint, alignment.as_ref())?;
     let time_scale = meta.time_scale;
-    let (init, t0) = initial_time(cfg, dataset)?;
-    let mut mounts = [base_mount(&meta, System::A), base_mount(&meta, System::B)];
-    let (mut clock, mut clock_source) = clock_model(joint, &meta, t0);
-    if let (Some(est), EstimateUse::Apply) = (&alignment, joint.estimate) {
-        let p = est.phi_arcsec.map(|x| x * ARCSEC);
-        mounts[1] = UnitQuaternion::from_scaled_axis(Vector3::new(p[0], p[1], p[2])) * mounts[1];
-        if est.clock_observable {
-            clock = est.clock;
-            clock_source = "estimated from the both-stationary intervals";
-        }
-    }
-    let arms = lever_arms(joint, &meta);
     let mean_arm = [0, 1, 2].map(|k| 0.5 * (arms[0][k] + arms[1][k]));
-    let half = lever_half(joint, &meta);
     let mut lever = LeverArm::new(&[arms[0], arms[1], mean_arm], half);
     let mech = cfg.mech();
-    let splice = splice_config(joint, &meta, t0, mounts, clock, false)?;
     let new_segments = joint.both_missing == BothMissing::NewSegment;
-    check_segments(cfg, joint)?;
     let mut feed = Feed::new(dataset, &mut inputs, splice, new_segments)?;
     let mut epochs = OutputClock::new(&cfg.output);
     let mut sink = NavSink::create(out, time_scale, "a")?;
@@ -800,13 +786,76 @@ pub(super) fn run_with(
         "segments": segments.iter().map(|&(gap, start)| serde_json::json!({"gap_at_ns": gap, "start_ns": start})).collect::<Vec<_>>(),
     }));
     let output = sink.finish(prov.clone().table("nav", &NAV_TABLE).text())?;
-    // `<nav stem>.handovers.parquet` beside the nav table.
+    let handovers_output = write_handovers(out, &handovers, prov)?;
+    let estimates_output = write_estimates(out, alignment.as_ref(), &meta, joint)?;
+    Ok(JointReport {
+        estimates_output,
+        samples_integrated: m.steps,
+        from_a: counts.from[0],
+        from_b: counts.from[1],
+        fallback_epochs: counts.fallbacks,
+        averaged_epochs: counts.averaged,
+        handovers,
+        output,
+        handovers_output,
+        clock_offset_b_ns: clock.offset_ns,
+        clock,
+        clock_offset_source: clock_source.to_string(),
+        alignment,
+    })
+}
+
+/// What a joint replay resolves before it reads anything: the dataset's manifest, the initial
+/// state, B's mounting and clock (with an applied estimate), the lever arms and the splice.
+struct JointPlan {
+    meta: IngestManifest,
+    init: super::InitialState,
+    t0: i64,
+    mounts: [UnitQuaternion<f64>; 2],
+    clock: ClockModel,
+    clock_source: &'static str,
+    arms: [[f64; 3]; 2],
+    half: usize,
+    splice: SpliceConfig,
+}
+
+fn plan(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    joint: &JointConfig,
+    alignment: Option<&AlignmentEstimate>,
+) -> Result<JointPlan, ReplayError> {
+    let meta = dataset_manifest(dataset)?;
+    let (init, t0) = initial_time(cfg, dataset)?;
+    let mut mounts = [base_mount(&meta, System::A), base_mount(&meta, System::B)];
+    let (mut clock, mut clock_source) = clock_model(joint, &meta, t0);
+    if let (Some(est), EstimateUse::Apply) = (alignment, joint.estimate) {
+        let p = est.phi_arcsec.map(|x| x * ARCSEC);
+        mounts[1] = UnitQuaternion::from_scaled_axis(Vector3::new(p[0], p[1], p[2])) * mounts[1];
+        if est.clock_observable {
+            clock = est.clock;
+            clock_source = "estimated from the both-stationary intervals";
+        }
+    }
+    let arms = lever_arms(joint, &meta);
+    let half = lever_half(joint, &meta);
+    let splice = splice_config(joint, &meta, t0, mounts, clock, false)?;
+    check_segments(cfg, joint)?;
+    Ok(JointPlan { meta, init, t0, mounts, clock, clock_source, arms, half, splice })
+}
+
+/// `<nav stem>.handovers.parquet` beside the nav table `out`.
+fn write_handovers(
+    out: &Path,
+    handovers: &[crate::fusion::Handover],
+    prov: Provenance,
+) -> Result<TableOutput, ReplayError> {
     let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
     let ho_path = out.with_file_name(format!("{stem}.handovers.parquet"));
     let mut w = TableWriter::create(&ho_path, &HANDOVERS_TABLE, "handovers")?;
     {
         use crate::dataset::columns::{batch, f64s, f64s_or_null, i64s, strs, u32s};
-        let h = &handovers;
+        let h = handovers;
         let matched = |k: usize| f64s(h.iter().map(|x| x.matched_rad[k] / ARCSEC));
         let cols = vec![
             ("t_ns", i64s(h.iter().map(|x| x.t_ns))),
@@ -822,14 +871,23 @@ pub(super) fn run_with(
         ];
         w.write(batch(&HANDOVERS_TABLE, cols).map_err(ReplayError::Internal)?)?;
     }
-    let handovers_output = w.finish(prov.table("handovers", &HANDOVERS_TABLE).text())?;
-    // `<nav stem>.estimates.json`: the estimates with what they were computed from and whether
-    // they were applied.
-    let estimates_output = match &alignment {
+    Ok(w.finish(prov.table("handovers", &HANDOVERS_TABLE).text())?)
+}
+
+/// `<nav stem>.estimates.json`: the estimates with what they were computed from and whether
+/// they were applied (None without an estimate pass).
+fn write_estimates(
+    out: &Path,
+    alignment: Option<&AlignmentEstimate>,
+    meta: &IngestManifest,
+    joint: &JointConfig,
+) -> Result<Option<String>, ReplayError> {
+    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
+    Ok(match alignment {
         Some(a) => {
             let p = out.with_file_name(format!("{stem}.estimates.json"));
             let v = Provenance::new("replay").with("table", "estimates").extend(serde_json::json!({
-                "dataset_inputs": dataset_inputs(&meta),
+                "dataset_inputs": dataset_inputs(meta),
                 "applied": joint.estimate == EstimateUse::Apply,
                 "frames": {"phi": "small rotation of B's base, ship body frame (right, forward, up): true mounting = exp([phi x]) * log mounting"},
                 "units": {"phi_arcsec": "arcsec", "sigma_arcsec": "arcsec", "clock_offset_b_ns": "ns (B's clock minus A's, at clock.ref_ns)", "clock_sigma_ns": "ns", "clock_drift_ppm": "ppm"},
@@ -847,21 +905,6 @@ pub(super) fn run_with(
             Some(p.display().to_string())
         }
         None => None,
-    };
-    Ok(JointReport {
-        estimates_output,
-        samples_integrated: m.steps,
-        from_a: counts.from[0],
-        from_b: counts.from[1],
-        fallback_epochs: counts.fallbacks,
-        averaged_epochs: counts.averaged,
-        handovers,
-        output,
-        handovers_output,
-        clock_offset_b_ns: clock.offset_ns,
-        clock,
-        clock_offset_source: clock_source.to_string(),
-        alignment,
     })
 }
 

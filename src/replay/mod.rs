@@ -8,6 +8,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde::{Deserialize, Serialize};
 
+use crate::dataset::layout::Dataset;
 use crate::dataset::manifest::{IngestManifest, ManifestError};
 use crate::dataset::provenance::Provenance;
 use crate::dataset::{DatasetError, TableOutput, TableWriter};
@@ -465,7 +466,7 @@ fn dataset_manifest(dir: &Path) -> Result<IngestManifest, ReplayError> {
 /// attitude output uses it.
 fn subscribe_single(pass: &mut Pass, dataset: &Path, cfg: &ReplayConfig) -> Result<ModeInputs, ReplayError> {
     let k = usize::from(cfg.system == System::B);
-    let tt = cfg.turntable == TurntableUse::Auto && dataset.join(format!("turntable_{}.parquet", cfg.system)).exists();
+    let tt = cfg.turntable == TurntableUse::Auto && Dataset::at(dataset).turntable(cfg.system).exists();
     let mut imu = [false; 2];
     let mut enc = [false; 2];
     imu[k] = true;
@@ -497,11 +498,11 @@ fn run_single(
         return Err(ReplayError::Config(format!("replay.bridge_gaps_s = {}: must be ≥ 0", cfg.bridge_gaps_s)));
     }
     let k = usize::from(sys == "b");
-    let input = dataset.join(format!("imu_{sys}.parquet"));
+    let input = Dataset::at(dataset).imu(cfg.system);
     let meta = dataset_manifest(dataset)?;
     let time_scale = meta.time_scale;
     let init = &resolve_initial(dataset, &cfg.initial)?;
-    let tt_path = dataset.join(format!("turntable_{sys}.parquet"));
+    let tt_path = Dataset::at(dataset).turntable(cfg.system);
     let mut track = inputs.encoder[k].take().map(|rx| TurntableTrack::new(&tt_path, rx, base_mount(&meta, cfg.system)));
     let ship_attitude = track.is_some();
     let rx = inputs.imu[k].take().ok_or_else(|| ReplayError::Config(format!("{}: not subscribed", input.display())))?;
@@ -814,8 +815,8 @@ fn finish(
 /// The initial state as configured, with `source = "reference"` resolved from the dataset.
 fn resolve_initial(dataset: &Path, init: &InitialState) -> Result<InitialState, ReplayError> {
     match init.source {
-        InitialSource::Reference => reference_initial(dataset, init, "reference"),
-        InitialSource::Truth => reference_initial(dataset, init, "truth"),
+        InitialSource::Reference => reference_initial(dataset, init, crate::log::Stream::Reference),
+        InitialSource::Truth => reference_initial(dataset, init, crate::log::Stream::Truth),
         _ => Ok(init.clone()),
     }
 }
@@ -838,8 +839,13 @@ fn base_mount(meta: &IngestManifest, sys: System) -> UnitQuaternion<f64> {
 }
 
 /// The initial state from the first usable reference fix at or after `init.t_ns`.
-fn reference_initial(dataset: &Path, init: &InitialState, table: &str) -> Result<InitialState, ReplayError> {
-    let path = dataset.join(format!("{table}.parquet"));
+fn reference_initial(
+    dataset: &Path,
+    init: &InitialState,
+    stream: crate::log::Stream,
+) -> Result<InitialState, ReplayError> {
+    let path = Dataset::at(dataset).table(stream);
+    let table = stream.table_name();
     let bad = |what: String| ReplayError::Input { path: path.display().to_string(), what };
     let f = std::fs::File::open(&path)
         .map_err(|e| bad(format!("{e} (replay.initial.source = \"{table}\" needs the {table} table)")))?;
@@ -1033,8 +1039,9 @@ mod tests {
                 "{m}: the 60 s grid (of the GPS clock) falls twice in the 2 min log"
             );
             for col in ["t_ns", "lat_deg", "lon_deg", "heading_deg", "nav_flags"] {
-                let c =
-                    |v: &[arrow_array::RecordBatch]| v.iter().map(|b| b.column_by_name(col).unwrap().to_data()).collect::<Vec<_>>();
+                let c = |v: &[arrow_array::RecordBatch]| {
+                    v.iter().map(|b| b.column_by_name(col).unwrap().to_data()).collect::<Vec<_>>()
+                };
                 assert_eq!(c(&x), c(&y), "{m} {col}");
             }
         }

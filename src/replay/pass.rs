@@ -325,7 +325,7 @@ pub struct Pass {
 }
 
 /// IMU, then turntable tables of systems a and b (the order of [`ModeInputs`]'s queues).
-pub(super) const TABLES: [&str; 4] = ["imu_a.parquet", "imu_b.parquet", "turntable_a.parquet", "turntable_b.parquet"];
+pub(super) const TABLES: [&str; 4] = crate::dataset::layout::SENSOR_FILES;
 
 impl Pass {
     /// A pass over `dataset`; `verify`: hash every input in full (else the manifest's sha256

@@ -164,8 +164,8 @@ fn sha256s(inputs: &serde_json::Value) -> BTreeSet<String> {
 }
 
 fn reference_path(dataset: &Path, which: ReferenceTable) -> Result<PathBuf, ReportError> {
-    let truth = dataset.join("truth.parquet");
-    let fixes = dataset.join("reference.parquet");
+    let layout = crate::dataset::layout::Dataset::at(dataset);
+    let (truth, fixes) = (layout.truth(), layout.reference());
     let p = match which {
         ReferenceTable::Truth => truth,
         ReferenceTable::Reference => fixes,

@@ -535,7 +535,7 @@ impl TableDef {
 pub fn tables_json() -> serde_json::Value {
     serde_json::json!({
         "table_schema_version": TABLE_SCHEMA_VERSION,
-        "qc_flags": crate::qc::flags::LEGEND.iter().map(|(bit, name, what)| serde_json::json!({"bit": bit, "name": name, "meaning": what})).collect::<Vec<_>>(),
+        "qc_flags": super::flags::LEGEND.iter().map(|(bit, name, what)| serde_json::json!({"bit": bit, "name": name, "meaning": what})).collect::<Vec<_>>(),
         "tables": ALL_TABLES,
     })
 }
@@ -558,7 +558,7 @@ pub fn tables_markdown() -> String {
         "and qc (the stream's QC figures). Units and frames are also Arrow field metadata (`unit`, `frame`).\n\n",
     );
     m.push_str("## qc_flags\n\n| bit | name | meaning |\n|---|---|---|\n");
-    for (bit, name, what) in crate::qc::flags::LEGEND {
+    for (bit, name, what) in super::flags::LEGEND {
         m.push_str(&format!("| {bit} | `{name}` | {what} |\n"));
     }
     for t in ALL_TABLES {
