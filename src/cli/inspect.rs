@@ -78,6 +78,9 @@ pub fn run(a: Args) -> Result<i32, Failure> {
 
 fn print_dataset(v: &serde_json::Value) {
     println!("dataset:     {}", v["dataset"].as_str().unwrap_or("-"));
+    if let Some(e) = v["manifest_error"].as_str() {
+        println!("manifest:    {e}");
+    }
     println!("ingest exit: {}   time scale: {}", v["exit_code"], v["time_scale"].as_str().unwrap_or("-"));
     if let Some(l) = v["losses"].as_array().filter(|l| !l.is_empty()) {
         println!("losses:");

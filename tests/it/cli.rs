@@ -107,6 +107,17 @@ fn inspect_summarises_logs_and_datasets() {
     let (code, out, err) = run(&["inspect", ds.to_str().unwrap()]);
     assert_eq!(code, 2, "{err}");
     assert!(out.contains("manifest: ") && err.contains("imu_a.parquet"), "{out}\n{err}");
+    // A manifest that does not parse is named with its key, and nothing is vouched for.
+    let m = ds.join("ingest.json");
+    let mut j: serde_json::Value = serde_json::from_slice(&std::fs::read(&m).unwrap()).unwrap();
+    j["log_metadata"]["imu_rate_hz.a"] = "fast".into();
+    std::fs::write(&m, j.to_string()).unwrap();
+    let (code, out, _) = run(&["inspect", ds.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(
+        out.contains("manifest:    ") && out.contains("key `log_metadata`") && out.contains("imu_rate_hz.a"),
+        "{out}"
+    );
 }
 
 #[test]
