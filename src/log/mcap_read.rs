@@ -145,6 +145,11 @@ pub struct FileScan {
     pub stopped_early: bool,
     /// sha256 of the whole file, computed while scanning (absent when the scan stopped early).
     pub sha256: Option<String>,
+    /// MCAP logs framed one after another in the file (2 or more: logs concatenated into one
+    /// file, each read in turn). Absent from manifests written before it was counted (read as
+    /// 0: not counted); the one key of the manifest that has a default.
+    #[serde(default)]
+    pub logs: u64,
 }
 
 struct Summary {
@@ -379,6 +384,7 @@ struct FrameStats {
     data_end_seen: bool,
     pos: u64,
     sha256: Option<String>,
+    logs: u64,
 }
 
 /// Blocks in flight between the framing and walking threads (≈ chunks, 1 MiB each by default).
@@ -473,6 +479,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
     out.chunks = stats.chunks;
     out.compression = stats.compression;
     out.data_end_seen = stats.data_end_seen;
+    out.logs = stats.logs;
     out.sha256 = if out.stopped_early { None } else { stats.sha256 };
     out.bytes_scanned = if out.stopped_early { stats.pos } else { size };
     v.progress(out.bytes_scanned);
@@ -501,7 +508,9 @@ fn frame(
     recycle: &std::sync::mpsc::Receiver<Vec<u8>>,
 ) -> std::io::Result<FrameStats> {
     let size = src.size;
-    let mut st = FrameStats::default();
+    let mut st = FrameStats { logs: 1, ..Default::default() };
+    // How the records ended: a log's Data End and footer, or the file's end between records.
+    let mut closed = false;
     let mut buf: Vec<u8> = Vec::new();
     let mut zstd_dec = zstd::bulk::Decompressor::new()?;
     // A chunk whose messages were lost: the message index records after it count them.
@@ -530,6 +539,8 @@ fn frame(
                 "truncated_record",
                 format!("{} bytes left at byte {off}, too few for a record header", data_end - off)
             )));
+            // The tail is reported as damaged; no second report that the Data End is missing.
+            closed = true;
             break;
         }
         let mut head = [0u8; 9];
@@ -571,6 +582,7 @@ fn frame(
                 )));
             }
             src.pos = size;
+            closed = true;
             break;
         }
         let end = off + 9 + len;
@@ -607,11 +619,30 @@ fn frame(
             OP_DATA_END => {
                 st.data_end_seen = true;
                 src.seek(end)?;
-                break;
+                if end >= data_end {
+                    closed = true;
+                    break;
+                }
+                // No trusted summary: what follows is this log's summary section and footer,
+                // framed like the data (its records carry no messages, its schemas and channels
+                // repeat the data's), then possibly a further log.
             }
             OP_FOOTER => {
                 src.seek(end)?;
-                break;
+                closed = true;
+                match after_footer(src)? {
+                    AfterFooter::End => break,
+                    AfterFooter::NextLog => {
+                        st.logs += 1;
+                        closed = false;
+                        continue;
+                    }
+                    AfterFooter::Trailing(d) => {
+                        send!(Block::Damaged(d));
+                        src.pos = size;
+                        break;
+                    }
+                }
             }
             OP_HEADER | OP_SCHEMA | OP_CHANNEL | OP_MESSAGE | OP_METADATA => {
                 // Re-frame the single record so top-level and in-chunk records share one path.
@@ -634,9 +665,65 @@ fn frame(
     if let Some(d) = pending.take() {
         let _ = tx.send(Block::Damaged(d));
     }
+    // The file ended between two records, before any Data End or footer: a recorder that
+    // stopped (or a file cut at a record boundary). What it wrote after is not in the file.
+    if !closed && src.pos == size && !st.data_end_seen {
+        let _ = tx.send(Block::Damaged(plain_damage(
+            size,
+            size,
+            "missing_data_end",
+            format!(
+                "the log ends at byte {size} between two records, without a Data End record or footer: the recording stopped or the file was cut here; what came after is unknown"
+            ),
+        )));
+    }
     st.pos = src.pos;
     st.sha256 = src.finish_hash()?;
     Ok(st)
+}
+
+/// What follows a footer.
+enum AfterFooter {
+    /// The closing magic and the end of the file.
+    End,
+    /// The closing magic, then another log's opening magic: logs concatenated into one file.
+    NextLog,
+    /// Bytes that are neither (reported as a damaged range).
+    Trailing(DamagedRange),
+}
+
+fn after_footer(src: &mut Src) -> std::io::Result<AfterFooter> {
+    let size = src.size;
+    let start = src.pos;
+    let mut m = [0u8; 8];
+    if size - start >= 8 {
+        src.read_exact(&mut m)?;
+        if &m == MAGIC {
+            if src.pos == size {
+                return Ok(AfterFooter::End);
+            }
+            if size - src.pos >= 8 {
+                let at = src.pos;
+                src.read_exact(&mut m)?;
+                if &m == MAGIC {
+                    return Ok(AfterFooter::NextLog);
+                }
+                return Ok(AfterFooter::Trailing(plain_damage(
+                    at,
+                    size,
+                    "trailing_bytes",
+                    format!("{} bytes after the log's closing magic at byte {at}, not another MCAP log", size - at),
+                )));
+            }
+        }
+    }
+    let at = start;
+    Ok(AfterFooter::Trailing(plain_damage(
+        at,
+        size,
+        "trailing_bytes",
+        format!("{} bytes after the footer at byte {at} that are not the closing magic", size - at),
+    )))
 }
 
 struct ChunkHead {

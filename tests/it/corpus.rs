@@ -27,6 +27,9 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("short_message.mcap", short_message),
     ("nan_values.mcap", nan_values),
     ("empty.mcap", empty),
+    ("cut_at_record_boundary.mcap", cut_at_record_boundary),
+    ("concatenated_logs.mcap", concatenated_logs),
+    ("trailing_bytes.mcap", trailing_bytes),
     ("not_an_mcap_file.mcap", not_an_mcap_file),
 ];
 
@@ -170,6 +173,56 @@ fn damaged_common(
     assert!(!i.scan.as_ref().unwrap().has_summary);
     assert!(r.losses.iter().any(|l| l.contains(kind)), "{:?}", r.losses);
     (r, d)
+}
+
+/// Every byte of the file is accounted: a log that ends between two records (no Data End, no
+/// footer) is damage of unknown extent after its last byte (exit 3), though every message in it
+/// was read.
+fn cut_at_record_boundary() {
+    let (r, d) = run("cut_at_record_boundary.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3, "{:?}", r.losses);
+    let i = &r.inputs[0];
+    assert_eq!(i.damaged_ranges.len(), 1, "{:?}", i.damaged_ranges);
+    let dr = &i.damaged_ranges[0];
+    assert_eq!((dr.kind.as_str(), dr.start, dr.end), ("missing_data_end", i.bytes, i.bytes));
+    assert!(dr.detail.contains("without a Data End record or footer"), "{}", dr.detail);
+    let good = fixtures::good_bytes();
+    let chunks = fixtures::chunk_offsets(&good);
+    assert_eq!(i.bytes, chunks[2].0);
+    let decoded: u64 = i.channels.values().map(|c| c.decoded).sum();
+    assert!(decoded > 0 && i.channels.values().all(|c| c.rejected.is_empty()));
+    assert!(r.losses.iter().any(|l| l.contains("missing_data_end")), "{:?}", r.losses);
+}
+
+/// Two logs concatenated into one file are read one after the other: every message of both
+/// (the second copy's rows flagged as duplicates), nothing lost.
+fn concatenated_logs() {
+    let (r, d) = run("concatenated_logs.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 0, "{:?}", r.losses);
+    let scan = r.inputs[0].scan.as_ref().unwrap();
+    assert_eq!(scan.logs, 2);
+    assert!(scan.damaged.is_empty(), "{:?}", scan.damaged);
+    for (topic, n) in [("/rins_a/imu", 400), ("/rins_b/turntable", 100), ("/reference/position", 4)] {
+        let c = channel(&r, topic);
+        assert_eq!((c.seen, c.decoded), (n, n), "{topic}");
+    }
+    let imu_a = r.streams.iter().find(|s| s.table == "imu_a").unwrap();
+    assert_eq!(imu_a.series.duplicates, 200, "the second log repeats the first");
+}
+
+/// Bytes after a log's closing magic that are not a further log are a damaged range.
+fn trailing_bytes() {
+    let (r, d) = run("trailing_bytes.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3);
+    let i = &r.inputs[0];
+    let good = fixtures::good_bytes().len() as u64;
+    assert_eq!(i.damaged_ranges.len(), 1, "{:?}", i.damaged_ranges);
+    let dr = &i.damaged_ranges[0];
+    assert_eq!((dr.kind.as_str(), dr.start, dr.end), ("trailing_bytes", good, good + 20));
+    assert_eq!(channel(&r, "/rins_a/imu").decoded, 200, "the log itself is read whole");
 }
 
 fn truncated_mid_chunk() {

@@ -172,6 +172,14 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     nan[7].dv_mps[2] = f64::INFINITY;
     out.push(("nan_values.mcap", imu_log(&nan, |_| {})));
 
+    // Cut exactly where the third chunk begins: every record before it intact, no Data End,
+    // no footer (a recorder that stopped between two writes).
+    out.push(("cut_at_record_boundary.mcap", good[..chunks[2].0 as usize].to_vec()));
+    // Two complete logs in one file (`cat a.mcap b.mcap`).
+    out.push(("concatenated_logs.mcap", [good.clone(), good.clone()].concat()));
+    // A complete log and 20 bytes that are not another log.
+    out.push(("trailing_bytes.mcap", [good.clone(), b"not an mcap log tail".to_vec()].concat()));
+
     out.push(("empty.mcap", Vec::new()));
     out.push(("not_an_mcap_file.mcap", b"t,dtheta_x,dtheta_y\n0.005,1e-6,2e-6\n".to_vec()));
     out
