@@ -33,8 +33,13 @@ const OP_MESSAGE: u8 = 0x05;
 const OP_CHUNK: u8 = 0x06;
 const OP_MESSAGE_INDEX: u8 = 0x07;
 const OP_CHUNK_INDEX: u8 = 0x08;
+// Opcodes as the MCAP specification (mcap.dev/spec, "Records") numbers them.
+const OP_ATTACHMENT: u8 = 0x09;
+const OP_ATTACHMENT_INDEX: u8 = 0x0A;
 const OP_STATISTICS: u8 = 0x0B;
 const OP_METADATA: u8 = 0x0C;
+const OP_METADATA_INDEX: u8 = 0x0D;
+const OP_SUMMARY_OFFSET: u8 = 0x0E;
 const OP_DATA_END: u8 = 0x0F;
 /// Message record header: channel u16, sequence u32, log_time u64, publish_time u64.
 const MESSAGE_HEADER_LEN: usize = 22;
@@ -322,12 +327,12 @@ fn opcode_name(op: u8) -> &'static str {
         OP_CHUNK => "chunk",
         OP_MESSAGE_INDEX => "message index",
         OP_CHUNK_INDEX => "chunk index",
-        0x09 => "attachment",
-        0x0A => "attachment index",
+        OP_ATTACHMENT => "attachment",
+        OP_ATTACHMENT_INDEX => "attachment index",
         OP_STATISTICS => "statistics",
         OP_METADATA => "metadata",
-        0x0D => "metadata index",
-        0x0E => "summary offset",
+        OP_METADATA_INDEX => "metadata index",
+        OP_SUMMARY_OFFSET => "summary offset",
         OP_DATA_END => "data end",
         _ => "unknown",
     }
@@ -653,8 +658,24 @@ fn frame(
                 src.read_exact(&mut data[9..])?;
                 send!(Block::Records { off, data, in_chunk: false });
             }
+            OP_ATTACHMENT | OP_ATTACHMENT_INDEX | OP_CHUNK_INDEX | OP_METADATA_INDEX | OP_STATISTICS
+            | OP_SUMMARY_OFFSET => {
+                // Attachments and indexes carry no messages.
+                src.seek(end)?;
+            }
             _ => {
-                // Attachments, indexes and unknown opcodes carry no messages.
+                // An opcode MCAP does not define: a damaged opcode byte (a chunk's, say) or a
+                // record of another MCAP version. Its bytes are not read; the message indexes
+                // that follow count what it held.
+                if let Some(p) = pending.take() {
+                    send!(Block::Damaged(p));
+                }
+                pending = Some(plain_damage(
+                    off,
+                    end,
+                    "unknown_opcode",
+                    format!("record at byte {off} with opcode 0x{op:02x}, which MCAP does not define ({len} bytes not read)"),
+                ));
                 src.seek(end)?;
             }
         }
@@ -920,17 +941,46 @@ fn walk_records(
     last_log_time: &mut Option<u64>,
 ) -> ControlFlow<()> {
     let mut at = 0usize;
+    // Records a chunk cannot hold (a chunk whose CRC is 0 is not checked, so its damage shows
+    // only here): counted, and the first described.
+    let mut bad: Option<(String, u64)> = None;
+    let mut note = |what: String| match bad.as_mut() {
+        Some(b) => b.1 += 1,
+        None => bad = Some((what, 1)),
+    };
     while at < data.len() {
+        let cut = |what: &str| {
+            format!(
+                "{what} at offset {at} of the records of the chunk at byte {off}: the last {} bytes not read",
+                data.len() - at
+            )
+        };
         let Some((op, len)) = record_head(&data[at..]) else {
+            if !unverified {
+                note(cut("a record header cut off"));
+            }
             break;
         };
         let body_start = at + 9;
         let Some(body_end) =
             body_start.checked_add(len as usize).filter(|e| *e <= data.len() && len <= data.len() as u64)
         else {
-            break; // cut off: only possible in recovered chunks (complete ones passed their CRC)
+            // Cut off: expected in recovered chunks (their damage says so), damage elsewhere.
+            if !unverified {
+                note(cut(&format!("a {} record claiming {len} bytes", opcode_name(op))));
+            }
+            break;
         };
         let body = &data[body_start..body_end];
+        if in_chunk
+            && !unverified
+            && !(matches!(op, OP_SCHEMA | OP_CHANNEL) || op == OP_MESSAGE && body.len() >= MESSAGE_HEADER_LEN)
+        {
+            note(format!(
+                "a {} record ({len} bytes) at offset {at} of the records of the chunk at byte {off}, which a chunk cannot hold",
+                opcode_name(op)
+            ));
+        }
         match op {
             OP_MESSAGE if body.len() >= MESSAGE_HEADER_LEN => {
                 let channel_id = u16::from_le_bytes([body[0], body[1]]);
@@ -968,6 +1018,20 @@ fn walk_records(
             _ => {}
         }
         at = body_end;
+    }
+    if let Some((what, n)) = bad {
+        let kind = if what.contains("not read") { "bad_record_length" } else { "bad_record" };
+        let more = if n > 1 { format!(" ({n} such records)") } else { String::new() };
+        out.damaged.push(DamagedRange {
+            start: off,
+            end: off,
+            kind: kind.into(),
+            detail: format!("{what}{more}"),
+            log_time_start: *last_log_time,
+            log_time_end: None,
+            messages_lost: BTreeMap::new(),
+            messages_recovered: 0,
+        });
     }
     ControlFlow::Continue(())
 }

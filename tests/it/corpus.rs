@@ -30,6 +30,8 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("cut_at_record_boundary.mcap", cut_at_record_boundary),
     ("concatenated_logs.mcap", concatenated_logs),
     ("trailing_bytes.mcap", trailing_bytes),
+    ("damaged_chunk_opcode.mcap", damaged_chunk_opcode),
+    ("crc0_bad_inner_length.mcap", crc0_bad_inner_length),
     ("not_an_mcap_file.mcap", not_an_mcap_file),
 ];
 
@@ -223,6 +225,50 @@ fn trailing_bytes() {
     let dr = &i.damaged_ranges[0];
     assert_eq!((dr.kind.as_str(), dr.start, dr.end), ("trailing_bytes", good, good + 20));
     assert_eq!(channel(&r, "/rins_a/imu").decoded, 200, "the log itself is read whole");
+}
+
+/// A chunk whose opcode byte is damaged, in a log without summary: the record is not read and
+/// is reported (with the messages the following message indexes say it held, where a log has
+/// them).
+fn damaged_chunk_opcode() {
+    let (r, d) = run("damaged_chunk_opcode.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3, "{:?}", r.losses);
+    let i = &r.inputs[0];
+    assert_eq!(i.damaged_ranges.len(), 1, "{:?}", i.damaged_ranges);
+    let dr = &i.damaged_ranges[0];
+    let bytes = std::fs::read(fixtures::path("damaged_chunk_opcode.mcap")).unwrap();
+    let chunks = fixtures::chunk_offsets_linear(&bytes);
+    assert_eq!(dr.kind, "unknown_opcode");
+    assert!(dr.detail.contains("opcode 0x46"), "{}", dr.detail);
+    // The damaged record is no longer a chunk to the linear walk: it starts where the intact
+    // file's second chunk did.
+    let intact = fixtures::chunk_offsets_linear(&std::fs::read(fixtures::path("no_summary.mcap")).unwrap());
+    assert_eq!((dr.start, dr.end), (intact[1].0, intact[1].0 + intact[1].1));
+    assert_eq!(chunks.len() + 1, intact.len());
+    // This writer wrote no message indexes without a summary: what the record held is
+    // unknown, so the loss is the range itself (its messages are missing from the count).
+    assert!(dr.messages_lost.is_empty());
+    let decoded: u64 = i.channels.values().map(|c| c.decoded).sum();
+    assert!(decoded > 0 && decoded < 200 + 200 + 50 + 50 + 2, "{decoded}");
+    assert!(r.losses.iter().any(|l| l.contains("unknown_opcode")), "{:?}", r.losses);
+}
+
+/// A chunk with CRC 0 (not checked) whose first record claims more bytes than the chunk has:
+/// the chunk's records are damage, reported, never skipped silently.
+fn crc0_bad_inner_length() {
+    let (r, d) = run("crc0_bad_inner_length.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3, "{:?}", r.losses);
+    let i = &r.inputs[0];
+    assert_eq!(i.damaged_ranges.len(), 1, "{:?}", i.damaged_ranges);
+    let dr = &i.damaged_ranges[0];
+    let chunks = fixtures::chunk_offsets(&fixtures::plain_bytes());
+    assert_eq!((dr.kind.as_str(), dr.start), ("bad_record_length", chunks[1].0));
+    assert!(dr.detail.contains("claiming 1099511627776 bytes"), "{}", dr.detail);
+    // The summary's counts show what the chunk held.
+    let missing: u64 = i.channels.values().map(|c| c.summary_count.unwrap_or(0) - c.seen).sum();
+    assert!(missing > 0);
 }
 
 fn truncated_mid_chunk() {

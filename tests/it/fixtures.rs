@@ -62,6 +62,25 @@ fn imu_log(msgs: &[ImuIncrement], extra: impl FnOnce(&mut LogWriter<Cursor<Vec<u
     w.finish().unwrap().into_inner()
 }
 
+/// Offsets and lengths of the chunk records, found by walking the top-level records (a file
+/// without a summary).
+pub fn chunk_offsets_linear(bytes: &[u8]) -> Vec<(u64, u64)> {
+    let mut out = Vec::new();
+    let mut at = 8usize;
+    while at + 9 <= bytes.len() {
+        let op = bytes[at];
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if op == 0x06 {
+            out.push((at as u64, (9 + len) as u64));
+        }
+        if op == 0x0F {
+            break;
+        }
+        at += 9 + len;
+    }
+    out
+}
+
 /// Offsets of the chunk records of a file with a summary.
 pub fn chunk_offsets(bytes: &[u8]) -> Vec<(u64, u64)> {
     let s = mcap::Summary::read(bytes).unwrap().expect("summary");
@@ -179,6 +198,22 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     out.push(("concatenated_logs.mcap", [good.clone(), good.clone()].concat()));
     // A complete log and 20 bytes that are not another log.
     out.push(("trailing_bytes.mcap", [good.clone(), b"not an mcap log tail".to_vec()].concat()));
+
+    // No summary, and the second chunk's opcode byte damaged (0x06 → 0x46): without chunk
+    // indexes only the framing can tell, and the message indexes after it count the loss.
+    let ns = demo(&small_chunks(LogCompression::Lz4, false));
+    let nsc = chunk_offsets_linear(&ns);
+    let mut bad_op = ns.clone();
+    bad_op[nsc[1].0 as usize] = 0x46;
+    out.push(("damaged_chunk_opcode.mcap", bad_op));
+    // An uncompressed chunk whose CRC field is 0 (not checked) with its first record's length
+    // corrupted: the chunk passes, its records do not.
+    let mut crc0 = plain.clone();
+    let c = pc[1].0 as usize;
+    crc0[c + 9 + 24..c + 9 + 28].copy_from_slice(&0u32.to_le_bytes());
+    let records = c + 9 + 8 + 8 + 8 + 4 + 4 + 8;
+    crc0[records + 1..records + 9].copy_from_slice(&(1u64 << 40).to_le_bytes());
+    out.push(("crc0_bad_inner_length.mcap", crc0));
 
     out.push(("empty.mcap", Vec::new()));
     out.push(("not_an_mcap_file.mcap", b"t,dtheta_x,dtheta_y\n0.005,1e-6,2e-6\n".to_vec()));
