@@ -47,8 +47,25 @@ const MESSAGE_HEADER_LEN: usize = 22;
 /// (zstd's best case on constant data is ~ 1:10000; our messages compress ~1:2). Guards the
 /// allocation against a hostile `uncompressed_size`.
 const MAX_CHUNK_EXPANSION: u64 = 1 << 12;
-/// Largest chunk we decompress in memory.
-const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 32;
+/// Bounds of the largest chunk decompressed in memory ([`chunk_limit`]).
+const CHUNK_LIMIT_MIN: u64 = 32 << 20;
+const CHUNK_LIMIT_MAX: u64 = 128 << 20;
+
+/// The largest chunk (compressed record or decompressed records) the scan holds in memory: an
+/// eighth of the memory available, within 32–128 MiB. With the blocks in flight bounded by the
+/// same number of bytes, the scan holds at most about three such buffers whatever the input —
+/// under the 512 MB the issue sets for a whole ingest. Writers use chunks of 1–10 MiB (ours:
+/// 1 MiB); a larger one is a damaged range naming this limit.
+pub fn chunk_limit() -> u64 {
+    let avail = std::fs::read_to_string("/proc/meminfo").ok().and_then(|m| {
+        m.lines()
+            .find(|l| l.starts_with("MemAvailable:"))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|kb| kb.parse::<u64>().ok())
+            .map(|kb| kb.saturating_mul(1024))
+    });
+    avail.map_or(CHUNK_LIMIT_MAX, |a| (a / 8).clamp(CHUNK_LIMIT_MIN, CHUNK_LIMIT_MAX))
+}
 
 /// Errors that end the scan of a file before any message can be read from it.
 #[derive(Debug, thiserror::Error)]
@@ -381,6 +398,43 @@ enum Block {
     Damaged(DamagedRange),
 }
 
+impl Block {
+    /// Bytes of records the block holds.
+    fn bytes(&self) -> u64 {
+        match self {
+            Block::Records { data, .. } | Block::Recovered { data, .. } => data.len() as u64,
+            Block::Damaged(_) => 0,
+        }
+    }
+}
+
+/// The framer's count of the record bytes the walker holds.
+struct InFlight {
+    bytes: u64,
+    limit: u64,
+}
+
+impl InFlight {
+    /// A buffer the walker gave back (reused, or just counted).
+    fn back(&mut self, b: Vec<u8>) -> Vec<u8> {
+        self.bytes = self.bytes.saturating_sub(b.len() as u64);
+        b
+    }
+
+    /// Waits until `n` more bytes fit (or nothing else is in flight).
+    fn admit(&mut self, n: u64, recycle: &std::sync::mpsc::Receiver<Vec<u8>>) {
+        while self.bytes > 0 && self.bytes + n > self.limit {
+            match recycle.recv() {
+                Ok(b) => {
+                    self.back(b);
+                }
+                Err(_) => break,
+            }
+        }
+        self.bytes += n;
+    }
+}
+
 /// Framing results that only the framing thread knows.
 #[derive(Default)]
 struct FrameStats {
@@ -441,7 +495,8 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
     let mut reg = summary_reg;
     let mut last_log_time: Option<u64> = None;
     let stats = std::thread::scope(|sc| {
-        let framer = sc.spawn(move || frame(&mut src, data_end, &chunk_starts, &tx, &recycle_rx));
+        let limit = chunk_limit();
+        let framer = sc.spawn(move || frame(&mut src, data_end, &chunk_starts, &tx, &recycle_rx, limit));
         for block in rx.iter() {
             let flow = match block {
                 Block::Records { off, data, in_chunk } => {
@@ -453,6 +508,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
                 Block::Recovered { off, data, mut damage } => {
                     let before: u64 = out.messages_framed.values().sum();
                     let _ = walk_records(off, &data, true, true, &mut reg, &mut out, v, &mut last_log_time);
+                    let _ = recycle_tx.send(data);
                     let n = out.messages_framed.values().sum::<u64>() - before;
                     damage.messages_recovered = n;
                     damage.detail = damage.detail.replace("{recovered}", &n.to_string());
@@ -474,6 +530,8 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
             }
         }
         drop(rx);
+        // A framer waiting for buffers to come back must not wait for a walker that stopped.
+        drop(recycle_tx);
         framer.join()
     });
     let stats = match stats {
@@ -511,6 +569,7 @@ fn frame(
     chunk_starts: &[u64],
     tx: &std::sync::mpsc::SyncSender<Block>,
     recycle: &std::sync::mpsc::Receiver<Vec<u8>>,
+    limit: u64,
 ) -> std::io::Result<FrameStats> {
     let size = src.size;
     let mut st = FrameStats { logs: 1, ..Default::default() };
@@ -520,6 +579,9 @@ fn frame(
     let mut zstd_dec = zstd::bulk::Decompressor::new()?;
     // A chunk whose messages were lost: the message index records after it count them.
     let mut pending: Option<DamagedRange> = None;
+    // Bytes of decompressed records handed to the walker and not yet given back: at most
+    // `limit` (one chunk of the largest size, or several smaller), whatever the input.
+    let mut in_flight = InFlight { bytes: 0, limit };
     let fresh = |recycle: &std::sync::mpsc::Receiver<Vec<u8>>| recycle.try_recv().unwrap_or_default();
     macro_rules! send {
         ($b:expr) => {{
@@ -529,7 +591,9 @@ fn frame(
                     return Ok(st);
                 }
             }
-            if tx.send($b).is_err() {
+            let b = $b;
+            in_flight.admit(b.bytes(), recycle);
+            if tx.send(b).is_err() {
                 st.pos = src.pos;
                 return Ok(st);
             }
@@ -570,9 +634,10 @@ fn frame(
                 continue;
             }
             if op == OP_CHUNK {
-                src.read_vec(&mut buf, avail)?;
-                let mut data = fresh(recycle);
-                if let Some(b) = recover_partial_chunk(off, &buf, len == u64::MAX, &mut data, &mut st) {
+                // What can be recovered of a cut chunk, at most the in-memory limit of it.
+                src.read_vec(&mut buf, avail.min(limit))?;
+                let mut data = in_flight.back(fresh(recycle));
+                if let Some(b) = recover_partial_chunk(off, &buf, len == u64::MAX, &mut data, &mut st, limit) {
                     send!(b);
                 }
             } else {
@@ -592,11 +657,24 @@ fn frame(
         }
         let end = off + 9 + len;
         match op {
+            OP_CHUNK if len > limit => {
+                st.chunks += 1;
+                if let Some(p) = pending.take() {
+                    send!(Block::Damaged(p));
+                }
+                pending = Some(plain_damage(
+                    off,
+                    end,
+                    "chunk_too_large",
+                    format!("chunk at byte {off}: {len} bytes, over the {limit} bytes a chunk may hold in memory (an eighth of the memory available, 32–128 MiB); not read"),
+                ));
+                src.seek(end)?;
+            }
             OP_CHUNK => {
                 st.chunks += 1;
                 src.read_vec(&mut buf, len)?;
-                let mut data = fresh(recycle);
-                match read_chunk(off, &buf, &mut zstd_dec, &mut data) {
+                let mut data = in_flight.back(fresh(recycle));
+                match read_chunk(off, &buf, &mut zstd_dec, &mut data, limit) {
                     Ok(hdr) => {
                         *st.compression.entry(hdr.compression).or_default() += 1;
                         send!(Block::Records { off, data, in_chunk: true });
@@ -651,7 +729,7 @@ fn frame(
             }
             OP_HEADER | OP_SCHEMA | OP_CHANNEL | OP_MESSAGE | OP_METADATA => {
                 // Re-frame the single record so top-level and in-chunk records share one path.
-                let mut data = fresh(recycle);
+                let mut data = in_flight.back(fresh(recycle));
                 data.clear();
                 data.extend_from_slice(&head);
                 data.resize(9 + len as usize, 0);
@@ -799,6 +877,7 @@ fn read_chunk(
     body: &[u8],
     zstd_dec: &mut zstd::bulk::Decompressor<'_>,
     out: &mut Vec<u8>,
+    limit: u64,
 ) -> Result<ChunkHead, DamagedRange> {
     let hdr = parse_chunk_header(body).ok_or_else(|| {
         damaged(off, "bad_record", format!("chunk at byte {off}: header is cut off or malformed"), None)
@@ -813,8 +892,19 @@ fn read_chunk(
         ));
     }
     let compressed = &body[hdr.records_at..hdr.records_at + hdr.records_len as usize];
-    let limit = hdr.records_len.saturating_mul(MAX_CHUNK_EXPANSION).clamp(1 << 20, MAX_CHUNK_UNCOMPRESSED);
     if hdr.uncompressed_size > limit {
+        return Err(damaged(
+            off,
+            "chunk_too_large",
+            format!(
+                "chunk at byte {off}: claims {} uncompressed bytes, over the {limit} bytes a chunk may hold in memory (an eighth of the memory available, 32–128 MiB); not decompressed",
+                hdr.uncompressed_size
+            ),
+            Some(&hdr),
+        ));
+    }
+    let expansion = hdr.records_len.saturating_mul(MAX_CHUNK_EXPANSION).max(1 << 20);
+    if hdr.uncompressed_size > expansion {
         return Err(damaged(
             off,
             "bad_record",
@@ -884,6 +974,7 @@ fn recover_partial_chunk(
     unclosed: bool,
     out: &mut Vec<u8>,
     st: &mut FrameStats,
+    limit: u64,
 ) -> Option<Block> {
     let kind = if unclosed { "unclosed_chunk" } else { "truncated_chunk" };
     let what = if unclosed { "was never closed (record length u64::MAX)" } else { "is cut off by the end of the file" };
@@ -903,7 +994,7 @@ fn recover_partial_chunk(
     let compressed = &body[hdr.records_at.min(body.len())..];
     let compressed = &compressed[..compressed.len().min(hdr.records_len as usize)];
     out.clear();
-    let cap = (compressed.len() as u64).saturating_mul(MAX_CHUNK_EXPANSION).min(MAX_CHUNK_UNCOMPRESSED);
+    let cap = (compressed.len() as u64).saturating_mul(MAX_CHUNK_EXPANSION).min(limit);
     // Streaming decoders give every byte they can before the cut; the error at the cut is expected.
     let _ = match hdr.compression.as_str() {
         "" => {

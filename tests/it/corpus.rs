@@ -32,6 +32,7 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("trailing_bytes.mcap", trailing_bytes),
     ("damaged_chunk_opcode.mcap", damaged_chunk_opcode),
     ("crc0_bad_inner_length.mcap", crc0_bad_inner_length),
+    ("decompression_bomb.mcap", decompression_bomb),
     ("not_an_mcap_file.mcap", not_an_mcap_file),
 ];
 
@@ -269,6 +270,23 @@ fn crc0_bad_inner_length() {
     // The summary's counts show what the chunk held.
     let missing: u64 = i.channels.values().map(|c| c.summary_count.unwrap_or(0) - c.seen).sum();
     assert!(missing > 0);
+}
+
+/// A chunk that claims more decompressed bytes than a chunk may hold in memory is a damaged
+/// range, refused before any allocation; its messages are counted from the message indexes.
+fn decompression_bomb() {
+    let (r, d) = run("decompression_bomb.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3);
+    let i = &r.inputs[0];
+    assert_eq!(i.damaged_ranges.len(), 1, "{:?}", i.damaged_ranges);
+    let dr = &i.damaged_ranges[0];
+    let chunks = fixtures::chunk_offsets(&fixtures::good_bytes());
+    assert_eq!((dr.kind.as_str(), dr.start, dr.end), ("chunk_too_large", chunks[1].0, chunks[1].0 + chunks[1].1));
+    assert!(dr.detail.contains("1073741824") && dr.detail.contains("memory"), "{}", dr.detail);
+    let lost: u64 = dr.messages_lost.values().sum();
+    let decoded: u64 = i.channels.values().map(|c| c.decoded).sum();
+    assert_eq!(decoded + lost, 200 + 200 + 50 + 50 + 2, "every message accounted");
 }
 
 fn truncated_mid_chunk() {

@@ -215,6 +215,13 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     crc0[records + 1..records + 9].copy_from_slice(&(1u64 << 40).to_le_bytes());
     out.push(("crc0_bad_inner_length.mcap", crc0));
 
+    // A chunk that claims to decompress to 1 GiB (a decompression bomb's header): refused
+    // before anything is allocated.
+    let mut bomb = good.clone();
+    let c = chunks[1].0 as usize;
+    bomb[c + 9 + 16..c + 9 + 24].copy_from_slice(&(1u64 << 30).to_le_bytes());
+    out.push(("decompression_bomb.mcap", bomb));
+
     out.push(("empty.mcap", Vec::new()));
     out.push(("not_an_mcap_file.mcap", b"t,dtheta_x,dtheta_y\n0.005,1e-6,2e-6\n".to_vec()));
     out
