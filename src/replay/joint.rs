@@ -844,6 +844,12 @@ fn plan(
     Ok(JointPlan { meta, init, t0, mounts, clock, clock_source, arms, half, splice })
 }
 
+/// Everything a joint replay checks before it reads the data (the manifest, the initial state,
+/// the splice's configuration, the segment rule), for a plan that checks every mode first.
+pub(super) fn check_plan(dataset: &Path, cfg: &ReplayConfig, joint: &JointConfig) -> Result<(), ReplayError> {
+    plan(dataset, cfg, joint, None).map(|_| ())
+}
+
 /// `<nav stem>.handovers.parquet` beside the nav table `out`.
 fn write_handovers(
     out: &Path,

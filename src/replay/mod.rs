@@ -462,6 +462,17 @@ fn dataset_manifest(dir: &Path) -> Result<IngestManifest, ReplayError> {
     })
 }
 
+/// The checks of a single mode's configuration that need no data.
+fn check_single(cfg: &ReplayConfig) -> Result<(), ReplayError> {
+    if cfg.output.period_s.is_nan() || cfg.output.period_s < 0.0 || cfg.max_dt_s.is_nan() || cfg.max_dt_s <= 0.0 {
+        return Err(ReplayError::Config("replay.output.period_s must be ≥ 0 and replay.max_dt_s > 0".into()));
+    }
+    if !(cfg.bridge_gaps_s >= 0.0 && cfg.bridge_gaps_s.is_finite()) {
+        return Err(ReplayError::Config(format!("replay.bridge_gaps_s = {}: must be ≥ 0", cfg.bridge_gaps_s)));
+    }
+    Ok(())
+}
+
 /// Subscribes a single-system replay to its tables: the IMU, and the turntable when the
 /// attitude output uses it.
 fn subscribe_single(pass: &mut Pass, dataset: &Path, cfg: &ReplayConfig) -> Result<ModeInputs, ReplayError> {
@@ -491,12 +502,7 @@ fn run_single(
     mut inputs: ModeInputs,
 ) -> Result<ReplayReport, ReplayError> {
     let sys = cfg.system.letter();
-    if cfg.output.period_s.is_nan() || cfg.output.period_s < 0.0 || cfg.max_dt_s.is_nan() || cfg.max_dt_s <= 0.0 {
-        return Err(ReplayError::Config("replay.output.period_s must be ≥ 0 and replay.max_dt_s > 0".into()));
-    }
-    if !(cfg.bridge_gaps_s >= 0.0 && cfg.bridge_gaps_s.is_finite()) {
-        return Err(ReplayError::Config(format!("replay.bridge_gaps_s = {}: must be ≥ 0", cfg.bridge_gaps_s)));
-    }
+    check_single(cfg)?;
     let k = usize::from(sys == "b");
     let input = Dataset::at(dataset).imu(cfg.system);
     let meta = dataset_manifest(dataset)?;
@@ -927,6 +933,33 @@ fn run_modes_in(
         Joint(ModeInputs, Option<Box<AlignmentEstimate>>),
     }
     let t_start = std::time::Instant::now();
+    // Every mode's configuration is checked before any mode reads or writes anything: one bad
+    // mode stops the invocation with nothing written (each mode names its error or the one
+    // that stopped it).
+    let checks: Vec<Result<(), ReplayError>> = modes
+        .iter()
+        .map(|(mode, _)| match mode.system() {
+            None => joint::check_plan(dataset, cfg, joint),
+            Some(system) => check_single(cfg)
+                .and_then(|_| resolve_initial(dataset, &ReplayConfig { system, ..cfg.clone() }.initial).map(|_| ())),
+        })
+        .collect();
+    if let Some(first) = checks.iter().zip(modes).find_map(|(c, (m, _))| c.as_ref().err().map(|e| (*m, e.to_string())))
+    {
+        let setup_s = t_start.elapsed().as_secs_f64();
+        return checks
+            .into_iter()
+            .map(|c| {
+                let e = c.err().unwrap_or_else(|| {
+                    ReplayError::Config(format!(
+                        "not run: mode {} cannot run ({}); nothing was written",
+                        first.0, first.1
+                    ))
+                });
+                (Err(e), setup_s)
+            })
+            .collect();
+    }
     let planned: Vec<Result<Planned, ReplayError>> = modes
         .iter()
         .map(|(mode, _)| match mode.system() {

@@ -260,3 +260,25 @@ fn a_dataset_is_one_unit_replaced_whole_skipped_only_for_the_same_job_and_locked
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("thesis.tex") && other.join("thesis.tex").exists(), "{err}");
 }
+
+/// Every mode's configuration is checked before any mode writes: a joint mode that cannot run
+/// (no initial time) stops the invocation before single-a writes its table (it used to be
+/// written, then exit 2).
+#[test]
+fn replay_checks_every_mode_before_writing_any() {
+    let d = tempfile::tempdir().unwrap();
+    let ds = d.path().join("ds");
+    let (code, _, err) = run(&["ingest", fixtures::path("good.mcap").to_str().unwrap(), "--out", ds.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let out = d.path().join("nav");
+    let (code, _, err) =
+        run(&["replay", ds.to_str().unwrap(), "--modes", "single-a,joint", "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("joint replay needs replay.initial.t_ns") && err.contains("nothing was written"), "{err}");
+    let written: Vec<_> = std::fs::read_dir(&out).map(|r| r.filter_map(|e| e.ok()).collect()).unwrap_or_default();
+    assert!(written.is_empty(), "{written:?}");
+    // The single mode alone runs.
+    let (code, _, err) = run(&["replay", ds.to_str().unwrap(), "--modes", "single-a", "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.join("nav_single-a.parquet").exists());
+}
