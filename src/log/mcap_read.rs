@@ -599,6 +599,17 @@ fn frame(
             }
         }};
     }
+    // A record that is not read: a damaged range whose messages the message indexes that
+    // follow count (where the log has them).
+    macro_rules! skip_as_damage {
+        ($off:expr, $end:expr, $kind:expr, $detail:expr) => {{
+            if let Some(p) = pending.take() {
+                send!(Block::Damaged(p));
+            }
+            pending = Some(plain_damage($off, $end, $kind, $detail));
+            src.seek($end)?;
+        }};
+    }
     while src.pos < data_end {
         let off = src.pos;
         if data_end - off < 9 {
@@ -659,16 +670,12 @@ fn frame(
         match op {
             OP_CHUNK if len > limit => {
                 st.chunks += 1;
-                if let Some(p) = pending.take() {
-                    send!(Block::Damaged(p));
-                }
-                pending = Some(plain_damage(
+                skip_as_damage!(
                     off,
                     end,
                     "chunk_too_large",
-                    format!("chunk at byte {off}: {len} bytes, over the {limit} bytes a chunk may hold in memory (an eighth of the memory available, 32–128 MiB); not read"),
-                ));
-                src.seek(end)?;
+                    format!("chunk at byte {off}: {len} bytes, over the {limit} bytes a chunk may hold in memory (an eighth of the memory available, 32–128 MiB); not read")
+                );
             }
             OP_CHUNK => {
                 st.chunks += 1;
@@ -745,16 +752,12 @@ fn frame(
                 // An opcode MCAP does not define: a damaged opcode byte (a chunk's, say) or a
                 // record of another MCAP version. Its bytes are not read; the message indexes
                 // that follow count what it held.
-                if let Some(p) = pending.take() {
-                    send!(Block::Damaged(p));
-                }
-                pending = Some(plain_damage(
+                skip_as_damage!(
                     off,
                     end,
                     "unknown_opcode",
-                    format!("record at byte {off} with opcode 0x{op:02x}, which MCAP does not define ({len} bytes not read)"),
-                ));
-                src.seek(end)?;
+                    format!("record at byte {off} with opcode 0x{op:02x}, which MCAP does not define ({len} bytes not read)")
+                );
             }
         }
         if src.pos != end {
