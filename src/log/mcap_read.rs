@@ -381,6 +381,33 @@ impl Registry {
     }
 }
 
+/// Messages whose channel the scan has not met yet, held (up to [`DEFER_LIMIT`] bytes) until
+/// its Channel record arrives later in the file, then decoded in their order; those whose
+/// channel never comes are handed on as unknown at the end of the file.
+#[derive(Default)]
+struct Deferred {
+    msgs: Vec<(u16, u32, u64, u64, Vec<u8>, Location)>,
+    bytes: usize,
+}
+
+/// Bytes of messages held for a channel defined later in the file.
+const DEFER_LIMIT: usize = 16 << 20;
+
+impl Deferred {
+    /// Hands `v` the held messages of channel `id` (all of them with `id` None, as unknown).
+    fn release(&mut self, id: Option<u16>, reg: &Registry, v: &mut dyn Visitor) -> ControlFlow<()> {
+        let (mine, rest): (Vec<_>, Vec<_>) =
+            std::mem::take(&mut self.msgs).into_iter().partition(|m| id.is_none_or(|i| m.0 == i));
+        self.msgs = rest;
+        self.bytes = self.msgs.iter().map(|m| m.4.len()).sum();
+        for (channel_id, sequence, log_time, publish_time, data, loc) in mine {
+            let msg = RawMessage { channel_id, sequence, log_time, publish_time, data: &data, loc };
+            v.message(id.and_then(|i| reg.channels.get(&i)), msg)?;
+        }
+        ControlFlow::Continue(())
+    }
+}
+
 /// What the framing thread hands the walking thread, in file order.
 enum Block {
     /// Records to walk: a decompressed chunk (`in_chunk`) or one re-framed top-level record.
@@ -494,6 +521,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
     }
     let mut reg = summary_reg;
     let mut last_log_time: Option<u64> = None;
+    let mut deferred = Deferred::default();
     let stats = std::thread::scope(|sc| {
         let limit = chunk_limit();
         let framer = sc.spawn(move || frame(&mut src, data_end, &chunk_starts, &tx, &recycle_rx, limit));
@@ -501,13 +529,24 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
             let flow = match block {
                 Block::Records { off, data, in_chunk } => {
                     v.progress(off);
-                    let f = walk_records(off, &data, in_chunk, false, &mut reg, &mut out, v, &mut last_log_time);
+                    let f = walk_records(
+                        off,
+                        &data,
+                        in_chunk,
+                        false,
+                        &mut reg,
+                        &mut out,
+                        v,
+                        &mut last_log_time,
+                        &mut deferred,
+                    );
                     let _ = recycle_tx.send(data);
                     f
                 }
                 Block::Recovered { off, data, mut damage } => {
                     let before: u64 = out.messages_framed.values().sum();
-                    let _ = walk_records(off, &data, true, true, &mut reg, &mut out, v, &mut last_log_time);
+                    let _ =
+                        walk_records(off, &data, true, true, &mut reg, &mut out, v, &mut last_log_time, &mut deferred);
                     let _ = recycle_tx.send(data);
                     let n = out.messages_framed.values().sum::<u64>() - before;
                     damage.messages_recovered = n;
@@ -532,6 +571,10 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
         drop(rx);
         // A framer waiting for buffers to come back must not wait for a walker that stopped.
         drop(recycle_tx);
+        // Messages whose channel never came: unknown, at the end of the file.
+        if !out.stopped_early && deferred.release(None, &reg, v).is_break() {
+            out.stopped_early = true;
+        }
         framer.join()
     });
     let stats = match stats {
@@ -1033,6 +1076,7 @@ fn walk_records(
     out: &mut FileScan,
     v: &mut dyn Visitor,
     last_log_time: &mut Option<u64>,
+    deferred: &mut Deferred,
 ) -> ControlFlow<()> {
     let mut at = 0usize;
     // Records a chunk cannot hold (a chunk whose CRC is 0 is not checked, so its damage shows
@@ -1088,14 +1132,24 @@ fn walk_records(
                     offset_in_chunk: if in_chunk { Some(at as u64) } else { None },
                     unverified,
                 };
-                let msg =
-                    RawMessage { channel_id, sequence, log_time, publish_time, data: &body[MESSAGE_HEADER_LEN..], loc };
-                v.message(reg.channels.get(&channel_id), msg)?;
+                let data = &body[MESSAGE_HEADER_LEN..];
+                let known = reg.channels.get(&channel_id);
+                if known.is_none() && deferred.bytes + data.len() <= DEFER_LIMIT {
+                    deferred.bytes += data.len();
+                    deferred.msgs.push((channel_id, sequence, log_time, publish_time, data.to_vec(), loc));
+                } else {
+                    let msg = RawMessage { channel_id, sequence, log_time, publish_time, data, loc };
+                    v.message(known, msg)?;
+                }
             }
             OP_SCHEMA => reg.schema(body),
             OP_CHANNEL => {
                 if let Some(ch) = reg.channel(body) {
                     v.channel(ch);
+                    let id = ch.id;
+                    if deferred.msgs.iter().any(|m| m.0 == id) {
+                        deferred.release(Some(id), reg, v)?;
+                    }
                 }
             }
             OP_METADATA => {

@@ -33,6 +33,7 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("damaged_chunk_opcode.mcap", damaged_chunk_opcode),
     ("crc0_bad_inner_length.mcap", crc0_bad_inner_length),
     ("decompression_bomb.mcap", decompression_bomb),
+    ("channel_defined_later.mcap", channel_defined_later),
     ("not_an_mcap_file.mcap", not_an_mcap_file),
 ];
 
@@ -287,6 +288,22 @@ fn decompression_bomb() {
     let lost: u64 = dr.messages_lost.values().sum();
     let decoded: u64 = i.channels.values().map(|c| c.decoded).sum();
     assert_eq!(decoded + lost, 200 + 200 + 50 + 50 + 2, "every message accounted");
+}
+
+/// Messages that come before the Channel record defining their channel (no summary to learn
+/// it from) are held until it arrives and decoded, not rejected as unknown.
+fn channel_defined_later() {
+    let (r, d) = run("channel_defined_later.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 0, "{:?}", r.losses);
+    for (topic, n) in
+        [("/rins_a/imu", 200), ("/rins_b/imu", 200), ("/rins_a/turntable", 50), ("/reference/position", 2)]
+    {
+        let c = channel(&r, topic);
+        assert_eq!((c.seen, c.decoded), (n, n), "{topic}: {:?}", c.rejected);
+    }
+    let imu_a = r.streams.iter().find(|s| s.table == "imu_a").unwrap();
+    assert!(imu_a.reordered > 0, "the held messages arrive late and are put in place");
 }
 
 fn truncated_mid_chunk() {

@@ -206,6 +206,13 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     let mut bad_op = ns.clone();
     bad_op[nsc[1].0 as usize] = 0x46;
     out.push(("damaged_chunk_opcode.mcap", bad_op));
+    // No summary, the first two chunks swapped: the second chunk's messages come before the
+    // first chunk's Channel records that define their channels.
+    let (a, la) = (nsc[0].0 as usize, nsc[0].1 as usize);
+    let (b, lb) = (nsc[1].0 as usize, nsc[1].1 as usize);
+    assert_eq!(b, a + la, "adjacent chunks");
+    let later = [&ns[..a], &ns[b..b + lb], &ns[a..a + la], &ns[b + lb..]].concat();
+    out.push(("channel_defined_later.mcap", later));
     // An uncompressed chunk whose CRC field is 0 (not checked) with its first record's length
     // corrupted: the chunk passes, its records do not.
     let mut crc0 = plain.clone();
