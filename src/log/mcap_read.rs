@@ -307,9 +307,15 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
                 Ok(Record::Statistics(s)) => counts = Some(s.channel_message_counts),
                 _ => return Err(format!("bad statistics record at byte {}", summary_start + at as u64)),
             },
-            OP_SCHEMA => registry.schema(body),
+            OP_SCHEMA => {
+                if !registry.schema(body) {
+                    return Err(format!("bad schema record at byte {}", summary_start + at as u64));
+                }
+            }
             OP_CHANNEL => {
-                registry.channel(body);
+                if registry.channel(body).is_none() {
+                    return Err(format!("bad channel record at byte {}", summary_start + at as u64));
+                }
             }
             // The summary section's other records.
             0x0A | 0x0D | 0x0E => {}
@@ -365,10 +371,12 @@ struct Registry {
 impl Registry {
     /// Registers a Schema record's body (an unparsable one is skipped: its channels then have
     /// no schema, which the decoder reports).
-    fn schema(&mut self, body: &[u8]) {
+    fn schema(&mut self, body: &[u8]) -> bool {
         if let Ok(Record::Schema { header, data }) = mcap::parse_record(OP_SCHEMA, body) {
             self.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
+            return true;
         }
+        false
     }
 
     /// Registers a Channel record's body; the channel as registered.
@@ -741,12 +749,20 @@ fn frame(
                     }
                 }
             }
-            OP_MESSAGE_INDEX => {
+            OP_MESSAGE_INDEX if len <= limit => {
                 src.read_vec(&mut buf, len)?;
-                if let Some(d) = pending.as_mut() {
-                    if let Ok(Record::MessageIndex(mi)) = mcap::parse_record(op, &buf) {
-                        *d.messages_lost.entry(mi.channel_id).or_default() += mi.records.len() as u64;
+                match mcap::parse_record(op, &buf) {
+                    Ok(Record::MessageIndex(mi)) => {
+                        if let Some(d) = pending.as_mut() {
+                            *d.messages_lost.entry(mi.channel_id).or_default() += mi.records.len() as u64;
+                        }
                     }
+                    _ => skip_as_damage!(
+                        off,
+                        end,
+                        "bad_record",
+                        format!("message index record at byte {off} ({len} bytes) does not parse: a damaged record (a chunk's opcode, say)")
+                    ),
                 }
             }
             OP_DATA_END => {
@@ -786,10 +802,24 @@ fn frame(
                 src.read_exact(&mut data[9..])?;
                 send!(Block::Records { off, data, in_chunk: false });
             }
-            OP_ATTACHMENT | OP_ATTACHMENT_INDEX | OP_CHUNK_INDEX | OP_METADATA_INDEX | OP_STATISTICS
-            | OP_SUMMARY_OFFSET => {
-                // Attachments and indexes carry no messages.
+            OP_ATTACHMENT => {
+                // Attachments carry no messages (and may be large: not read).
                 src.seek(end)?;
+            }
+            OP_ATTACHMENT_INDEX | OP_CHUNK_INDEX | OP_METADATA_INDEX | OP_STATISTICS | OP_SUMMARY_OFFSET
+                if len <= 1 << 20 =>
+            {
+                // Indexes carry no messages, but one that does not parse is a damaged record
+                // (a chunk whose opcode byte changed, say).
+                src.read_vec(&mut buf, len)?;
+                if mcap::parse_record(op, &buf).is_err() {
+                    skip_as_damage!(
+                        off,
+                        end,
+                        "bad_record",
+                        format!("{} record at byte {off} ({len} bytes) does not parse: a damaged record (a chunk's opcode, say)", opcode_name(op))
+                    );
+                }
             }
             _ => {
                 // An opcode MCAP does not define: a damaged opcode byte (a chunk's, say) or a
@@ -1086,6 +1116,14 @@ fn walk_records(
         Some(b) => b.1 += 1,
         None => bad = Some((what, 1)),
     };
+    // A record that does not parse (a damaged opcode can make a chunk look like a header).
+    let unparsable = |op: u8, len: u64, at: usize| {
+        if in_chunk {
+            format!("a {} record ({len} bytes) at offset {at} of the records of the chunk at byte {off} that does not parse", opcode_name(op))
+        } else {
+            format!("a {} record ({len} bytes) at byte {off} that does not parse", opcode_name(op))
+        }
+    };
     while at < data.len() {
         let cut = |what: &str| {
             format!(
@@ -1142,27 +1180,29 @@ fn walk_records(
                     v.message(known, msg)?;
                 }
             }
-            OP_SCHEMA => reg.schema(body),
-            OP_CHANNEL => {
-                if let Some(ch) = reg.channel(body) {
+            // (The guard registers the schema; only one that does not parse takes this arm.)
+            OP_SCHEMA if !reg.schema(body) => note(unparsable(op, len, at)),
+            OP_CHANNEL => match reg.channel(body) {
+                Some(ch) => {
                     v.channel(ch);
                     let id = ch.id;
                     if deferred.msgs.iter().any(|m| m.0 == id) {
                         deferred.release(Some(id), reg, v)?;
                     }
                 }
-            }
-            OP_METADATA => {
-                if let Ok(Record::Metadata(m)) = mcap::parse_record(op, body) {
-                    v.metadata(&m.name, &m.metadata);
-                }
-            }
-            OP_HEADER => {
-                if let Ok(Record::Header(h)) = mcap::parse_record(op, body) {
+                None => note(unparsable(op, len, at)),
+            },
+            OP_METADATA => match mcap::parse_record(op, body) {
+                Ok(Record::Metadata(m)) => v.metadata(&m.name, &m.metadata),
+                _ => note(unparsable(op, len, at)),
+            },
+            OP_HEADER => match mcap::parse_record(op, body) {
+                Ok(Record::Header(h)) => {
                     out.profile = Some(h.profile);
                     out.library = Some(h.library);
                 }
-            }
+                _ => note(unparsable(op, len, at)),
+            },
             _ => {}
         }
         at = body_end;

@@ -5,6 +5,7 @@ mod cli;
 mod corpus;
 mod determinism;
 mod fixtures;
+mod fuzz;
 mod interop;
 mod joint;
 mod nav_golden;
