@@ -318,7 +318,7 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
                 }
             }
             // The summary section's other records.
-            0x0A | 0x0D | 0x0E => {}
+            OP_ATTACHMENT_INDEX | OP_METADATA_INDEX | OP_SUMMARY_OFFSET => {}
             _ => {
                 return Err(format!(
                     "a {} record (opcode {op:#04x}) at byte {} in the summary section: summary not used",
@@ -369,8 +369,7 @@ struct Registry {
 }
 
 impl Registry {
-    /// Registers a Schema record's body (an unparsable one is skipped: its channels then have
-    /// no schema, which the decoder reports).
+    /// Registers a Schema record's body; false (nothing registered) where it does not parse.
     fn schema(&mut self, body: &[u8]) -> bool {
         if let Ok(Record::Schema { header, data }) = mcap::parse_record(OP_SCHEMA, body) {
             self.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
@@ -454,6 +453,12 @@ impl InFlight {
     fn back(&mut self, b: Vec<u8>) -> Vec<u8> {
         self.bytes = self.bytes.saturating_sub(b.len() as u64);
         b
+    }
+
+    /// A buffer to fill: one the walker gave back if there is one, else a new one.
+    fn reuse(&mut self, recycle: &std::sync::mpsc::Receiver<Vec<u8>>) -> Vec<u8> {
+        let b = recycle.try_recv().unwrap_or_default();
+        self.back(b)
     }
 
     /// Waits until `n` more bytes fit (or nothing else is in flight).
@@ -633,7 +638,6 @@ fn frame(
     // Bytes of decompressed records handed to the walker and not yet given back: at most
     // `limit` (one chunk of the largest size, or several smaller), whatever the input.
     let mut in_flight = InFlight { bytes: 0, limit };
-    let fresh = |recycle: &std::sync::mpsc::Receiver<Vec<u8>>| recycle.try_recv().unwrap_or_default();
     macro_rules! send {
         ($b:expr) => {{
             if let Some(d) = pending.take() {
@@ -698,7 +702,7 @@ fn frame(
             if op == OP_CHUNK {
                 // What can be recovered of a cut chunk, at most the in-memory limit of it.
                 src.read_vec(&mut buf, avail.min(limit))?;
-                let mut data = in_flight.back(fresh(recycle));
+                let mut data = in_flight.reuse(recycle);
                 if let Some(b) = recover_partial_chunk(off, &buf, len == u64::MAX, &mut data, &mut st, limit) {
                     send!(b);
                 }
@@ -731,7 +735,7 @@ fn frame(
             OP_CHUNK => {
                 st.chunks += 1;
                 src.read_vec(&mut buf, len)?;
-                let mut data = in_flight.back(fresh(recycle));
+                let mut data = in_flight.reuse(recycle);
                 match read_chunk(off, &buf, &mut zstd_dec, &mut data, limit) {
                     Ok(hdr) => {
                         *st.compression.entry(hdr.compression).or_default() += 1;
@@ -749,7 +753,13 @@ fn frame(
                     }
                 }
             }
-            OP_MESSAGE_INDEX if len <= limit => {
+            OP_MESSAGE_INDEX | OP_ATTACHMENT_INDEX | OP_CHUNK_INDEX | OP_METADATA_INDEX | OP_STATISTICS
+            | OP_SUMMARY_OFFSET
+                if len <= if op == OP_MESSAGE_INDEX { limit } else { 1 << 20 } =>
+            {
+                // Indexes carry no messages (a message index after a damaged chunk counts its
+                // messages), but one that does not parse is a damaged record (a chunk whose
+                // opcode byte changed, say).
                 src.read_vec(&mut buf, len)?;
                 match mcap::parse_record(op, &buf) {
                     Ok(Record::MessageIndex(mi)) => {
@@ -757,11 +767,15 @@ fn frame(
                             *d.messages_lost.entry(mi.channel_id).or_default() += mi.records.len() as u64;
                         }
                     }
-                    _ => skip_as_damage!(
+                    Ok(_) => {}
+                    Err(_) => skip_as_damage!(
                         off,
                         end,
                         "bad_record",
-                        format!("message index record at byte {off} ({len} bytes) does not parse: a damaged record (a chunk's opcode, say)")
+                        format!(
+                            "{} record at byte {off} ({len} bytes) does not parse: a damaged record (a chunk's opcode, say)",
+                            opcode_name(op)
+                        )
                     ),
                 }
             }
@@ -795,7 +809,7 @@ fn frame(
             }
             OP_HEADER | OP_SCHEMA | OP_CHANNEL | OP_MESSAGE | OP_METADATA => {
                 // Re-frame the single record so top-level and in-chunk records share one path.
-                let mut data = in_flight.back(fresh(recycle));
+                let mut data = in_flight.reuse(recycle);
                 data.clear();
                 data.extend_from_slice(&head);
                 data.resize(9 + len as usize, 0);
@@ -805,21 +819,6 @@ fn frame(
             OP_ATTACHMENT => {
                 // Attachments carry no messages (and may be large: not read).
                 src.seek(end)?;
-            }
-            OP_ATTACHMENT_INDEX | OP_CHUNK_INDEX | OP_METADATA_INDEX | OP_STATISTICS | OP_SUMMARY_OFFSET
-                if len <= 1 << 20 =>
-            {
-                // Indexes carry no messages, but one that does not parse is a damaged record
-                // (a chunk whose opcode byte changed, say).
-                src.read_vec(&mut buf, len)?;
-                if mcap::parse_record(op, &buf).is_err() {
-                    skip_as_damage!(
-                        off,
-                        end,
-                        "bad_record",
-                        format!("{} record at byte {off} ({len} bytes) does not parse: a damaged record (a chunk's opcode, say)", opcode_name(op))
-                    );
-                }
             }
             _ => {
                 // An opcode MCAP does not define: a damaged opcode byte (a chunk's, say) or a
@@ -1111,10 +1110,10 @@ fn walk_records(
     let mut at = 0usize;
     // Records a chunk cannot hold (a chunk whose CRC is 0 is not checked, so its damage shows
     // only here): counted, and the first described.
-    let mut bad: Option<(String, u64)> = None;
-    let mut note = |what: String| match bad.as_mut() {
-        Some(b) => b.1 += 1,
-        None => bad = Some((what, 1)),
+    let mut bad: Option<(&'static str, String, u64)> = None;
+    let mut note = |kind: &'static str, what: String| match bad.as_mut() {
+        Some(b) => b.2 += 1,
+        None => bad = Some((kind, what, 1)),
     };
     // A record that does not parse (a damaged opcode can make a chunk look like a header).
     let unparsable = |op: u8, len: u64, at: usize| {
@@ -1133,7 +1132,7 @@ fn walk_records(
         };
         let Some((op, len)) = record_head(&data[at..]) else {
             if !unverified {
-                note(cut("a record header cut off"));
+                note("bad_record_length", cut("a record header cut off"));
             }
             break;
         };
@@ -1143,7 +1142,7 @@ fn walk_records(
         else {
             // Cut off: expected in recovered chunks (their damage says so), damage elsewhere.
             if !unverified {
-                note(cut(&format!("a {} record claiming {len} bytes", opcode_name(op))));
+                note("bad_record_length", cut(&format!("a {} record claiming {len} bytes", opcode_name(op))));
             }
             break;
         };
@@ -1152,7 +1151,7 @@ fn walk_records(
             && !unverified
             && !(matches!(op, OP_SCHEMA | OP_CHANNEL) || op == OP_MESSAGE && body.len() >= MESSAGE_HEADER_LEN)
         {
-            note(format!(
+            note("bad_record", format!(
                 "a {} record ({len} bytes) at offset {at} of the records of the chunk at byte {off}, which a chunk cannot hold",
                 opcode_name(op)
             ));
@@ -1181,7 +1180,7 @@ fn walk_records(
                 }
             }
             // (The guard registers the schema; only one that does not parse takes this arm.)
-            OP_SCHEMA if !reg.schema(body) => note(unparsable(op, len, at)),
+            OP_SCHEMA if !reg.schema(body) => note("bad_record", unparsable(op, len, at)),
             OP_CHANNEL => match reg.channel(body) {
                 Some(ch) => {
                     v.channel(ch);
@@ -1190,25 +1189,24 @@ fn walk_records(
                         deferred.release(Some(id), reg, v)?;
                     }
                 }
-                None => note(unparsable(op, len, at)),
+                None => note("bad_record", unparsable(op, len, at)),
             },
             OP_METADATA => match mcap::parse_record(op, body) {
                 Ok(Record::Metadata(m)) => v.metadata(&m.name, &m.metadata),
-                _ => note(unparsable(op, len, at)),
+                _ => note("bad_record", unparsable(op, len, at)),
             },
             OP_HEADER => match mcap::parse_record(op, body) {
                 Ok(Record::Header(h)) => {
                     out.profile = Some(h.profile);
                     out.library = Some(h.library);
                 }
-                _ => note(unparsable(op, len, at)),
+                _ => note("bad_record", unparsable(op, len, at)),
             },
             _ => {}
         }
         at = body_end;
     }
-    if let Some((what, n)) = bad {
-        let kind = if what.contains("not read") { "bad_record_length" } else { "bad_record" };
+    if let Some((kind, what, n)) = bad {
         let more = if n > 1 { format!(" ({n} such records)") } else { String::new() };
         out.damaged.push(DamagedRange {
             start: off,
