@@ -163,7 +163,7 @@ pub fn inspect_dataset(dir: &Path) -> Result<serde_json::Value, IngestError> {
             "columns": md.file_metadata().schema_descr().num_columns(),
             "bytes": std::fs::metadata(p).map(|m| m.len()).unwrap_or(0),
             // "ok", or why the dataset's manifest does not vouch for the file.
-            "manifest": match crate::dataset::check_listed(&manifest, p) {
+            "manifest": match manifest.as_ref().map_err(|e| e.to_string()).and_then(|m| crate::dataset::check_listed(m, p)) {
                 Ok(()) => "ok".to_string(),
                 Err(why) => why,
             },

@@ -274,20 +274,16 @@ pub fn check_size_rows(p: &Path, m: &TableOutput) -> Result<(), String> {
 
 /// Checks table `p` of dataset `dir` against the dataset's manifest (listed, size, rows).
 pub fn check_table(dir: &Path, p: &Path) -> Result<(), String> {
-    check_listed(&manifest::IngestManifest::read(dir), p)
+    check_listed(&manifest::IngestManifest::read(dir).map_err(|e| e.to_string())?, p)
 }
 
 /// Checks table `p` against a manifest already read, so a caller checking every table reads
 /// `ingest.json` once.
-pub fn check_listed(
-    manifest: &Result<manifest::IngestManifest, manifest::ManifestError>,
-    p: &Path,
-) -> Result<(), String> {
-    let manifest = manifest.as_ref().map_err(|e| e.to_string())?;
+pub fn check_listed(manifest: &manifest::IngestManifest, p: &Path) -> Result<(), String> {
     let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
-    let m = manifest
-        .table(name)
-        .ok_or("not among the tables ingest.json lists: not written by the ingest that made this dataset")?;
+    let m = manifest.table(name).ok_or(
+        "not among the tables ingest.json lists: not written by the ingest that made this dataset (a stale file?)",
+    )?;
     check_size_rows(p, m)
 }
 

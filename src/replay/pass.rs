@@ -13,7 +13,7 @@ use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchR
 use parquet::arrow::ProjectionMask;
 
 use super::ReplayError;
-use crate::dataset::{self, check_size_rows, manifest_entry as entry, CHANGED};
+use crate::dataset::{self, manifest_entry as entry, CHANGED};
 use crate::log::metadata::SystemMetadata;
 use crate::log::System;
 
@@ -375,16 +375,9 @@ impl Pass {
         // The cheap checks before anything is read: a stale or changed table stops every mode.
         for name in &files {
             let p = dir.join(name);
-            let bad = |what: String| mismatch(&p, &what);
-            match entry(&manifest, name) {
-                // A missing file: its decoder says so.
-                _ if !p.exists() => {}
-                None => {
-                    return Err(bad(
-                        "not among the tables ingest.json lists: not written by the ingest that made this dataset (a stale file?)".into(),
-                    ))
-                }
-                Some(m) => check_size_rows(&p, m).map_err(bad)?,
+            // A missing file: its decoder says so.
+            if p.exists() {
+                dataset::check_listed(&meta, &p).map_err(|what| mismatch(&p, &what))?;
             }
         }
         let [ia, ib] = self.imu;
