@@ -258,13 +258,6 @@ struct Ingest<'o> {
     rows: u64,
 }
 
-fn sys_idx(s: System) -> usize {
-    match s {
-        System::A => 0,
-        System::B => 1,
-    }
-}
-
 impl<'o> Ingest<'o> {
     /// Applies what the log metadata declares (first declaration wins; conflicts are reported).
     fn absorb_metadata(&mut self, source: &str, map: &BTreeMap<String, String>) {
@@ -290,10 +283,10 @@ impl<'o> Ingest<'o> {
         let dt = |hz: Option<f64>| hz.filter(|r| *r <= 1e9).map(|hz| (1e9 / hz).round() as i64);
         for s in System::ALL {
             if let Some(d) = dt(md.of(s).imu_rate_hz) {
-                self.st.imu[sys_idx(s)].declared_dt_ns = Some(d);
+                self.st.imu[s.index()].declared_dt_ns = Some(d);
             }
             if let Some(d) = dt(md.of(s).turntable_rate_hz) {
-                self.st.tt[sys_idx(s)].declared_dt_ns = Some(d);
+                self.st.tt[s.index()].declared_dt_ns = Some(d);
             }
         }
         if let Some(d) = dt(md.reference_rate_hz) {
@@ -347,11 +340,11 @@ impl<'o> Ingest<'o> {
         let od = &self.out_dir;
         let late = match (s, m) {
             (Stream::Imu(sy), AnyMsg::Imu(m)) => {
-                self.st.imu[sys_idx(sy)].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
+                self.st.imu[sy.index()].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
             }
             (Stream::Turntable(sy), AnyMsg::Turntable(m)) => {
-                self.encoder_noise[sys_idx(sy)].push(m.t_ns, m.angle_rad);
-                self.st.tt[sys_idx(sy)].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
+                self.encoder_noise[sy.index()].push(m.t_ns, m.angle_rad);
+                self.st.tt[sy.index()].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
             }
             (Stream::Reference, AnyMsg::Nav(m)) => {
                 self.st.reference.push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
@@ -1252,7 +1245,7 @@ fn ingest_text(
         InputFormat::Psins => {
             // The header must be known before the first sample: read it first, then stream.
             let hdr = text::read_psins(path, |_| {})?;
-            let idx = sys_idx(sys);
+            let idx = sys.index();
             ing.st.imu[idx].declared_dt_ns = Some(hdr.ts_ns);
             if !ing.time_scale_fixed {
                 ing.time_scale = TimeScale::Relative;

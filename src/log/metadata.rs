@@ -91,11 +91,11 @@ fn fmt_vec3(v: &[f64; 3]) -> String {
 impl LogMetadata {
     /// One system's entries.
     pub fn of(&self, s: System) -> &SystemMetadata {
-        &self.system[usize::from(s == System::B)]
+        &self.system[s.index()]
     }
 
     pub fn of_mut(&mut self, s: System) -> &mut SystemMetadata {
-        &mut self.system[usize::from(s == System::B)]
+        &mut self.system[s.index()]
     }
 
     /// Parses a record; every known key that does not parse is an error (the first, by key).

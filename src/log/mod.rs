@@ -33,6 +33,13 @@ pub enum System {
 
 impl System {
     pub const ALL: [System; 2] = [System::A, System::B];
+    /// Position in per-system pairs (A 0, B 1), the order of `ALL`.
+    pub fn index(self) -> usize {
+        match self {
+            System::A => 0,
+            System::B => 1,
+        }
+    }
     pub fn letter(self) -> &'static str {
         match self {
             System::A => "a",

@@ -476,7 +476,7 @@ fn check_single(cfg: &ReplayConfig) -> Result<(), ReplayError> {
 /// Subscribes a single-system replay to its tables: the IMU, and the turntable when the
 /// attitude output uses it.
 fn subscribe_single(pass: &mut Pass, dataset: &Path, cfg: &ReplayConfig) -> Result<ModeInputs, ReplayError> {
-    let k = usize::from(cfg.system == System::B);
+    let k = cfg.system.index();
     let tt = cfg.turntable == TurntableUse::Auto && Dataset::at(dataset).turntable(cfg.system).exists();
     let mut imu = [false; 2];
     let mut enc = [false; 2];
@@ -503,7 +503,7 @@ fn run_single(
 ) -> Result<ReplayReport, ReplayError> {
     let sys = cfg.system.letter();
     check_single(cfg)?;
-    let k = usize::from(sys == "b");
+    let k = cfg.system.index();
     let input = Dataset::at(dataset).imu(cfg.system);
     let meta = dataset_manifest(dataset)?;
     let time_scale = meta.time_scale;
