@@ -753,6 +753,22 @@ fn frame(
                     }
                 }
             }
+            // The summary's own records have no place in the data section (MCAP spec, "Data
+            // section"): there one is a damaged record — a chunk whose opcode byte changed to
+            // one whose body parses from the chunk's first bytes, say.
+            OP_ATTACHMENT_INDEX | OP_CHUNK_INDEX | OP_METADATA_INDEX | OP_STATISTICS | OP_SUMMARY_OFFSET
+                if !st.data_end_seen =>
+            {
+                skip_as_damage!(
+                    off,
+                    end,
+                    "out_of_place_record",
+                    format!(
+                        "{} record at byte {off} ({len} bytes) in the data section, where only the summary holds one: a damaged record",
+                        opcode_name(op)
+                    )
+                )
+            }
             OP_MESSAGE_INDEX | OP_ATTACHMENT_INDEX | OP_CHUNK_INDEX | OP_METADATA_INDEX | OP_STATISTICS
             | OP_SUMMARY_OFFSET
                 if len <= if op == OP_MESSAGE_INDEX { limit } else { 1 << 20 } =>

@@ -31,6 +31,7 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("concatenated_logs.mcap", concatenated_logs),
     ("trailing_bytes.mcap", trailing_bytes),
     ("damaged_chunk_opcode.mcap", damaged_chunk_opcode),
+    ("chunk_as_summary_offset.mcap", chunk_as_summary_offset),
     ("crc0_bad_inner_length.mcap", crc0_bad_inner_length),
     ("decompression_bomb.mcap", decompression_bomb),
     ("channel_defined_later.mcap", channel_defined_later),
@@ -254,6 +255,24 @@ fn damaged_chunk_opcode() {
     let decoded: u64 = i.channels.values().map(|c| c.decoded).sum();
     assert!(decoded > 0 && decoded < 200 + 200 + 50 + 50 + 2, "{decoded}");
     assert!(r.losses.iter().any(|l| l.contains("unknown_opcode")), "{:?}", r.losses);
+}
+
+/// A chunk whose opcode byte became a summary record's (a summary offset), in a log without
+/// summary: the record parses as one, but has no place in the data section — reported as
+/// damage, not skipped as an index.
+fn chunk_as_summary_offset() {
+    let (r, d) = run("chunk_as_summary_offset.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3, "{:?}", r.losses);
+    let i = &r.inputs[0];
+    assert_eq!(i.damaged_ranges.len(), 1, "{:?}", i.damaged_ranges);
+    let dr = &i.damaged_ranges[0];
+    assert_eq!(dr.kind, "out_of_place_record");
+    assert!(dr.detail.contains("summary offset record"), "{}", dr.detail);
+    let intact = fixtures::chunk_offsets_linear(&std::fs::read(fixtures::path("no_summary.mcap")).unwrap());
+    assert_eq!((dr.start, dr.end), (intact[1].0, intact[1].0 + intact[1].1));
+    let decoded: u64 = i.channels.values().map(|c| c.decoded).sum();
+    assert!(decoded > 0 && decoded < 200 + 200 + 50 + 50 + 2, "{decoded}");
 }
 
 /// A chunk with CRC 0 (not checked) whose first record claims more bytes than the chunk has:

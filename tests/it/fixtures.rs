@@ -206,6 +206,11 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     let mut bad_op = ns.clone();
     bad_op[nsc[1].0 as usize] = 0x46;
     out.push(("damaged_chunk_opcode.mcap", bad_op));
+    // The same chunk's opcode turned into another known one whose body parses from a chunk's
+    // first bytes (0x06 → 0x0E, a summary offset): found by the long fuzz run.
+    let mut as_offset = ns.clone();
+    as_offset[nsc[1].0 as usize] = 0x0E;
+    out.push(("chunk_as_summary_offset.mcap", as_offset));
     // No summary, the first two chunks swapped: the second chunk's messages come before the
     // first chunk's Channel records that define their channels.
     let (a, la) = (nsc[0].0 as usize, nsc[0].1 as usize);
