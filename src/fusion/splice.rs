@@ -1148,11 +1148,13 @@ mod tests {
         let late: Vec<_> = ho.iter().filter(|h| h.t_ns > 25_000_000_000 && h.t_ns < 299_000_000_000).collect();
         assert!(late.len() == 9 && late.iter().all(|h| !h.fallback), "{ho:?}");
         let matched = yaw_error(&steps);
-        // Without the matching, each handover carries the two encoders' noise at that instant.
+        // Without the matching too: a still table's angle is its stop fit, so a handover carries
+        // the change of that fit's error over the active run (≲ 0.1″ here), not the encoders'
+        // noise at two instants (with one-window fits: 7.4″ unmatched, 3.5″ matched).
         let (raw, _) = run(&w, SpliceConfig { match_window_ns: 0, ..cfg_b(&w) }).unwrap();
         let unmatched = yaw_error(&raw);
         eprintln!("5″ encoder noise, hunting, creep: yaw error {matched:.2}″ matched, {unmatched:.2}″ unmatched");
-        assert!(matched < 4.0 && unmatched > 2.0 * matched, "{matched}″ matched, {unmatched}″ unmatched");
+        assert!(matched < 3.3 && unmatched < 4.0, "{matched}″ matched, {unmatched}″ unmatched");
         assert!(late.iter().all(|h| h.matched_rad[2] != 0.0));
     }
 

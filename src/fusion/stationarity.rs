@@ -171,7 +171,19 @@ pub struct Turntable {
     /// the instants the splice is deciding (samples wait in `pending` until then).
     afit: Fit,
     pending: VecDeque<(i64, f64)>,
+    /// The stop fit: the same line over every sample of the current stop from a guard time
+    /// after its last motion (at most `STOP_FIT_MAX_NS`), ending where `afit` ends. Its angle
+    /// is the one a still table's increments are de-rotated with once it spans a window: each
+    /// active run adds the change of the angle's error between its ends to the heading, and a
+    /// stop-long fit's error is an order of magnitude below a one-window fit's.
+    sfit: Fit,
+    /// Whether `fitted_at` prefers the stop fit (always, but for the test that compares).
+    use_sfit: bool,
 }
+
+/// Longest stop fit, ns: two minutes, several slots of any schedule in domain.md §3; keeps a
+/// table that stays still for hours to a bounded window.
+const STOP_FIT_MAX_NS: i64 = 120_000_000_000;
 
 impl Turntable {
     pub fn new(cfg: StationarityConfig) -> Self {
@@ -189,6 +201,8 @@ impl Turntable {
             d2_n: 0.0,
             afit: Fit::default(),
             pending: VecDeque::new(),
+            sfit: Fit::default(),
+            use_sfit: true,
         }
     }
 
@@ -237,6 +251,7 @@ impl Turntable {
             Some(p) if t_ns - p > self.cfg.max_gap_ns => {
                 self.fit.clear();
                 self.afit.clear();
+                self.sfit.clear();
                 self.pending.clear();
                 self.moving = true;
                 self.judged = false;
@@ -264,6 +279,11 @@ impl Turntable {
         while self.pending.front().is_some_and(|p| p.0 <= t_ns - self.cfg.window_ns / 2) {
             let (pt, pa) = self.pending.pop_front().unwrap_or((t_ns, angle));
             self.afit.push(pt, pa, self.cfg.window_ns);
+            if self.last_motion_ns.is_some_and(|m| pt - m >= self.cfg.guard_ns) {
+                self.sfit.push(pt, pa, STOP_FIT_MAX_NS);
+            } else {
+                self.sfit.clear();
+            }
         }
         let Some(first) = self.fit.pts.front().map(|p| p.0) else { return };
         // Only a window at least 90 % full is judged.
@@ -363,13 +383,22 @@ impl Turntable {
         Some(a.1 * l(xa, xb, xc) + b.1 * l(xb, xa, xc) + c.1 * l(xc, xa, xb))
     }
 
-    /// The angle at `t_ns` from a straight-line fit over the window ending half a window before
-    /// the newest sample (the instants the splice decides, when it has fed samples a lead
-    /// ahead): the encoder noise averaged over the window, hunting not followed. None before a
+    /// The angle at `t_ns` from a straight-line fit ending half a window before the newest
+    /// sample (the instants the splice decides, when it has fed samples a lead ahead): over the
+    /// stop so far once that spans a window (the stop fit), else over the last window. The
+    /// encoder noise is averaged, hunting not followed, creep followed as a rate. None before a
     /// full window.
     pub fn fitted_at(&self, t_ns: i64) -> Option<f64> {
-        let (first, last) = (self.afit.pts.front()?.0, self.afit.pts.back()?.0);
-        ((last - first) * 10 >= self.cfg.window_ns * 9).then(|| self.afit.line_at(t_ns)).flatten()
+        let full = |f: &Fit| {
+            let (first, last) = (f.pts.front()?.0, f.pts.back()?.0);
+            ((last - first) * 10 >= self.cfg.window_ns * 9).then(|| f.line_at(t_ns)).flatten()
+        };
+        if self.use_sfit {
+            if let Some(a) = full(&self.sfit) {
+                return Some(a);
+            }
+        }
+        full(&self.afit)
     }
 
     /// Whether the still table's reading is mostly white noise, so the fit is the better angle:
@@ -409,6 +438,43 @@ mod tests {
             (1_000_000_000, 5_000_000_000, 50_000_000, 500_000_000)
         );
         c
+    }
+
+    /// The angle a still table is de-rotated with: over a 40 s stop of a noisy encoder (5″ at
+    /// 200 Hz) the stop fit's error at the stop's end is an order below a one-window fit's
+    /// (≈ 0.1″ against ≈ 0.7″ expected), and a move starts it afresh.
+    #[test]
+    fn a_still_tables_angle_is_fitted_over_its_whole_stop() {
+        let mut rng = Rng::new(11);
+        let (mut stop, mut window) = (0.0, 0.0);
+        let stops = 20;
+        for n in 0..stops {
+            let mut tt = Turntable::new(cfg());
+            let mut one = Turntable { use_sfit: false, ..Turntable::new(cfg()) };
+            let base = n as f64 * 0.3;
+            // 10 s turning at 1 °/s, then 40 s still at `stand`.
+            let stand = base + 10f64.to_radians();
+            let angle = |t: f64| if t < 10.0 { base + t.to_radians() } else { stand };
+            let dt = 5_000_000i64;
+            for k in 0..=10_000i64 {
+                let a = angle(k as f64 * 5e-3) + 5.0 * AS * rng.gauss();
+                tt.push_flagged(k * dt, a, false);
+                one.push_flagged(k * dt, a, false);
+            }
+            // The instant the splice decides with samples a lead ahead.
+            let t = 50_000_000_000 - cfg().lead_ns();
+            stop += ((tt.fitted_at(t).unwrap() - stand) / AS).powi(2);
+            window += ((one.fitted_at(t).unwrap() - stand) / AS).powi(2);
+            // A move ends the stop fit: its samples do not reach into the next stop.
+            for k in 10_001..10_400i64 {
+                let t_s = k as f64 * 5e-3;
+                tt.push_flagged(k * dt, stand + (t_s - 50.0).to_radians(), false);
+            }
+            assert!(tt.sfit.n < 3.0, "the stop fit outlived the move ({} samples)", tt.sfit.n);
+        }
+        let (stop, window) = ((stop / stops as f64).sqrt(), (window / stops as f64).sqrt());
+        eprintln!("angle error at a stop's end: {stop:.3}″ stop fit, {window:.3}″ one window");
+        assert!(stop < 0.2 && window > 3.0 * stop, "{stop}″ stop fit, {window}″ one window");
     }
 
     /// A table that stands for 60 s, turns 90° (6 °/s, 3 °/s²) and stands again, seen by an
