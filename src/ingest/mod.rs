@@ -846,6 +846,8 @@ fn read_inputs(
     let text_system = ing.opts.text_system;
     let mut accounts = Vec::new();
     let mut bytes_before = 0u64;
+    // The channels the trial's files defined so far (they are read in log-time order).
+    let mut trial = mcap_read::Channels::new();
     for (path, fmt, size) in files {
         let mut acct = FileAccount {
             path: path.display().to_string(),
@@ -867,7 +869,13 @@ fn read_inputs(
                     bytes_total,
                     error: None,
                 };
-                let scan = mcap_read::scan(path, &mut v)?;
+                let scan = mcap_read::scan_in_trial(path, &mut v, &mut trial)?;
+                for id in &scan.channels_from_earlier_file {
+                    tracing::warn!(
+                        "{}: channel {id} is not defined in this file; its messages were decoded with the definition of an earlier file of the trial",
+                        path.display()
+                    );
+                }
                 if let Some(e) = v.error.take() {
                     return Err(e);
                 }

@@ -169,9 +169,14 @@ pub struct FileScan {
     pub sha256: Option<String>,
     /// MCAP logs framed one after another in the file (2 or more: logs concatenated into one
     /// file, each read in turn). Absent from manifests written before it was counted (read as
-    /// 0: not counted); the one key of the manifest that has a default.
+    /// 0: not counted); with `channels_from_earlier_file`, the keys of the manifest that have a
+    /// default.
     #[serde(default)]
     pub logs: u64,
+    /// Channel ids this file never defined whose messages were decoded with an earlier file's
+    /// definition (`scan_in_trial`). Written only when there are any.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub channels_from_earlier_file: Vec<u16>,
 }
 
 struct Summary {
@@ -395,13 +400,17 @@ impl Registry {
 struct Deferred {
     msgs: Vec<(u16, u32, u64, u64, Vec<u8>, Location)>,
     bytes: usize,
+    /// The channels earlier files of the trial defined, and the ids taken from them.
+    earlier: Channels,
+    used_earlier: std::collections::BTreeSet<u16>,
 }
 
 /// Bytes of messages held for a channel defined later in the file.
 const DEFER_LIMIT: usize = 16 << 20;
 
 impl Deferred {
-    /// Hands `v` the held messages of channel `id` (all of them with `id` None, as unknown).
+    /// Hands `v` the held messages of channel `id` (all of them with `id` None: with the
+    /// trial's earlier definition of theirs, else as unknown).
     fn release(&mut self, id: Option<u16>, reg: &Registry, v: &mut dyn Visitor) -> ControlFlow<()> {
         let (mine, rest): (Vec<_>, Vec<_>) =
             std::mem::take(&mut self.msgs).into_iter().partition(|m| id.is_none_or(|i| m.0 == i));
@@ -409,9 +418,25 @@ impl Deferred {
         self.bytes = self.msgs.iter().map(|m| m.4.len()).sum();
         for (channel_id, sequence, log_time, publish_time, data, loc) in mine {
             let msg = RawMessage { channel_id, sequence, log_time, publish_time, data: &data, loc };
-            v.message(id.and_then(|i| reg.channels.get(&i)), msg)?;
+            match id {
+                Some(i) => v.message(reg.channels.get(&i), msg)?,
+                None => {
+                    let ch = self.from_earlier(channel_id, v);
+                    v.message(ch, msg)?
+                }
+            }
         }
         ControlFlow::Continue(())
+    }
+
+    /// The trial's earlier definition of a channel this file does not define (announced to `v`
+    /// the first time it is used).
+    fn from_earlier(&mut self, id: u16, v: &mut dyn Visitor) -> Option<&ChannelInfo> {
+        let ch = self.earlier.get(&id)?;
+        if self.used_earlier.insert(id) {
+            v.channel(ch);
+        }
+        Some(ch)
     }
 }
 
@@ -494,6 +519,17 @@ const BLOCKS_IN_FLIGHT: usize = 8;
 /// Two threads: one reads, frames, decompresses and checks chunks; the caller's thread walks
 /// the records and runs the visitor (decoding), so decompression overlaps decoding.
 pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError> {
+    scan_in_trial(path, v, &mut Channels::new())
+}
+
+/// Channels by id, as one file of a trial defined them.
+pub type Channels = BTreeMap<u16, ChannelInfo>;
+
+/// [`scan`] of one file of a trial whose earlier files defined `trial`: a message whose channel
+/// this file never defines (its Channel record was in a chunk that is lost, say) is decoded
+/// with the earlier file's definition of that id, and the file's scan names each such id
+/// (`channels_from_earlier_file`). On return `trial` holds this file's definitions too.
+pub fn scan_in_trial(path: &Path, v: &mut dyn Visitor, trial: &mut Channels) -> Result<FileScan, McapReadError> {
     let p = path.display().to_string();
     let io = |source| McapReadError::Io { path: p.clone(), source };
     let file = File::open(path).map_err(io)?;
@@ -534,7 +570,7 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
     }
     let mut reg = summary_reg;
     let mut last_log_time: Option<u64> = None;
-    let mut deferred = Deferred::default();
+    let mut deferred = Deferred { earlier: std::mem::take(trial), ..Deferred::default() };
     let stats = std::thread::scope(|sc| {
         let limit = chunk_limit();
         let framer = sc.spawn(move || frame(&mut src, data_end, &chunk_starts, &tx, &recycle_rx, limit));
@@ -584,7 +620,8 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
         drop(rx);
         // A framer waiting for buffers to come back must not wait for a walker that stopped.
         drop(recycle_tx);
-        // Messages whose channel never came: unknown, at the end of the file.
+        // Messages whose channel never came: the trial's earlier definition, else unknown, at
+        // the end of the file.
         if !out.stopped_early && deferred.release(None, &reg, v).is_break() {
             out.stopped_early = true;
         }
@@ -595,6 +632,9 @@ pub fn scan(path: &Path, v: &mut dyn Visitor) -> Result<FileScan, McapReadError>
         Ok(Err(e)) => return Err(io(e)),
         Err(_) => return Err(io(std::io::Error::other("MCAP framing thread panicked"))),
     };
+    out.channels_from_earlier_file = deferred.used_earlier.iter().copied().collect();
+    *trial = std::mem::take(&mut deferred.earlier);
+    trial.extend(reg.channels);
     out.chunks = stats.chunks;
     out.compression = stats.compression;
     out.data_end_seen = stats.data_end_seen;
@@ -795,6 +835,16 @@ fn frame(
                     ),
                 }
             }
+            // A Data End holds its data section's CRC, 4 bytes (MCAP spec, "Data End"); a longer
+            // one is a damaged record (a chunk whose opcode byte became 0x0F, say), not the end.
+            OP_DATA_END if len != 4 => skip_as_damage!(
+                off,
+                end,
+                "bad_record",
+                format!(
+                    "data end record at byte {off} holds {len} bytes, not 4: a damaged record (a chunk's opcode, say)"
+                )
+            ),
             OP_DATA_END => {
                 st.data_end_seen = true;
                 src.seek(end)?;
@@ -1186,13 +1236,18 @@ fn walk_records(
                     unverified,
                 };
                 let data = &body[MESSAGE_HEADER_LEN..];
-                let known = reg.channels.get(&channel_id);
-                if known.is_none() && deferred.bytes + data.len() <= DEFER_LIMIT {
-                    deferred.bytes += data.len();
-                    deferred.msgs.push((channel_id, sequence, log_time, publish_time, data.to_vec(), loc));
-                } else {
-                    let msg = RawMessage { channel_id, sequence, log_time, publish_time, data, loc };
-                    v.message(known, msg)?;
+                let msg = RawMessage { channel_id, sequence, log_time, publish_time, data, loc };
+                match reg.channels.get(&channel_id) {
+                    Some(ch) => v.message(Some(ch), msg)?,
+                    None if deferred.bytes + data.len() <= DEFER_LIMIT => {
+                        deferred.bytes += data.len();
+                        deferred.msgs.push((channel_id, sequence, log_time, publish_time, data.to_vec(), loc));
+                    }
+                    // Too much held already: the trial's earlier definition, else unknown.
+                    None => {
+                        let ch = deferred.from_earlier(channel_id, v);
+                        v.message(ch, msg)?
+                    }
                 }
             }
             // (The guard registers the schema; only one that does not parse takes this arm.)

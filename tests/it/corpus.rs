@@ -20,6 +20,7 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("unclosed_chunk.mcap", unclosed_chunk),
     ("bad_chunk_crc.mcap", bad_chunk_crc),
     ("no_summary.mcap", no_summary),
+    ("trial_part2_channels_lost.mcap", trial_part2_channels_lost),
     ("out_of_order.mcap", out_of_order),
     ("duplicates.mcap", duplicates),
     ("gaps.mcap", gaps),
@@ -32,6 +33,7 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("trailing_bytes.mcap", trailing_bytes),
     ("damaged_chunk_opcode.mcap", damaged_chunk_opcode),
     ("chunk_as_summary_offset.mcap", chunk_as_summary_offset),
+    ("chunk_as_data_end.mcap", chunk_as_data_end),
     ("crc0_bad_inner_length.mcap", crc0_bad_inner_length),
     ("decompression_bomb.mcap", decompression_bomb),
     ("channel_defined_later.mcap", channel_defined_later),
@@ -257,22 +259,69 @@ fn damaged_chunk_opcode() {
     assert!(r.losses.iter().any(|l| l.contains("unknown_opcode")), "{:?}", r.losses);
 }
 
+/// The second file of a trial whose first chunk, holding every channel definition, is
+/// damaged: alone its later messages have no channel (rejected, exit 3); ingested after the
+/// trial's first file, they are decoded with that file's definitions, and the manifest says so.
+fn trial_part2_channels_lost() {
+    let part2 = fixtures::path("trial_part2_channels_lost.mcap");
+    let (alone, _d) = ingest_with(std::slice::from_ref(&part2), &IngestOptions::default());
+    let alone = alone.unwrap();
+    assert_eq!(alone.exit_code, 3);
+    let unknown: u64 =
+        alone.inputs[0].channels.values().map(|c| c.rejected.get("unknown_channel").copied().unwrap_or(0)).sum();
+    assert!(unknown > 100, "{:?}", alone.inputs[0].channels);
+
+    let part1 = fixtures::path("no_summary.mcap");
+    let (r, d) = ingest_with(&[part1, part2.clone()], &IngestOptions::default());
+    let r = r.unwrap();
+    invariants(&r, &d);
+    // Still exit 3: the damaged chunk's own messages are lost.
+    assert_eq!(r.exit_code, 3, "{:?}", r.losses);
+    let i = r.inputs.iter().find(|i| i.path == part2.display().to_string()).unwrap();
+    assert_eq!(i.damaged_ranges.len(), 1, "{:?}", i.damaged_ranges);
+    for (t, c) in &i.channels {
+        assert_eq!(c.rejected.get("unknown_channel"), None, "{t}: {c:?}");
+    }
+    let decoded: u64 = i.channels.values().map(|c| c.decoded).sum();
+    assert_eq!(decoded, alone.inputs[0].channels.values().map(|c| c.decoded).sum::<u64>() + unknown);
+    let scan = i.scan.as_ref().unwrap();
+    assert!(!scan.channels_from_earlier_file.is_empty(), "{scan:?}");
+    // And the manifest on disk names them.
+    let m = IngestManifest::read(d.path()).unwrap();
+    let on_disk = m.inputs.iter().find(|i| i.path == part2.display().to_string()).unwrap();
+    assert_eq!(on_disk.scan.as_ref().unwrap().channels_from_earlier_file, scan.channels_from_earlier_file);
+}
+
 /// A chunk whose opcode byte became a summary record's (a summary offset), in a log without
 /// summary: the record parses as one, but has no place in the data section — reported as
 /// damage, not skipped as an index.
 fn chunk_as_summary_offset() {
-    let (r, d) = run("chunk_as_summary_offset.mcap");
+    chunk_as_other_record("chunk_as_summary_offset.mcap", "out_of_place_record", "summary offset record");
+}
+
+/// The same chunk's opcode byte made a Data End's: one of 4 bytes ends the data, this one is
+/// damage, and the chunks after it are read.
+fn chunk_as_data_end() {
+    chunk_as_other_record("chunk_as_data_end.mcap", "bad_record", "data end record");
+}
+
+/// The second chunk of `no_summary.mcap` read as another record: that chunk alone is a damaged
+/// range of `kind`, every other chunk's messages are decoded.
+fn chunk_as_other_record(name: &str, kind: &str, detail: &str) {
+    let (r, d) = run(name);
     invariants(&r, &d);
     assert_eq!(r.exit_code, 3, "{:?}", r.losses);
     let i = &r.inputs[0];
     assert_eq!(i.damaged_ranges.len(), 1, "{:?}", i.damaged_ranges);
     let dr = &i.damaged_ranges[0];
-    assert_eq!(dr.kind, "out_of_place_record");
-    assert!(dr.detail.contains("summary offset record"), "{}", dr.detail);
+    assert_eq!(dr.kind, kind);
+    assert!(dr.detail.contains(detail), "{}", dr.detail);
     let intact = fixtures::chunk_offsets_linear(&std::fs::read(fixtures::path("no_summary.mcap")).unwrap());
     assert_eq!((dr.start, dr.end), (intact[1].0, intact[1].0 + intact[1].1));
     let decoded: u64 = i.channels.values().map(|c| c.decoded).sum();
-    assert!(decoded > 0 && decoded < 200 + 200 + 50 + 50 + 2, "{decoded}");
+    let (whole, _d) = ingest_with(&[fixtures::path("no_summary.mcap")], &IngestOptions::default());
+    let whole: u64 = whole.unwrap().inputs[0].channels.values().map(|c| c.decoded).sum();
+    assert!(decoded > whole / 2 && decoded < whole, "{decoded} of {whole}");
 }
 
 /// A chunk with CRC 0 (not checked) whose first record claims more bytes than the chunk has:

@@ -28,7 +28,11 @@ fn small_chunks(compression: LogCompression, summary: bool) -> LogWriterOptions 
 }
 
 fn demo(opts: &LogWriterOptions) -> Vec<u8> {
-    write_demo(Cursor::new(Vec::new()), &spec(), opts).expect("demo log").0.into_inner()
+    demo_of(&spec(), opts)
+}
+
+fn demo_of(spec: &DemoSpec, opts: &LogWriterOptions) -> Vec<u8> {
+    write_demo(Cursor::new(Vec::new()), spec, opts).expect("demo log").0.into_inner()
 }
 
 /// IMU A messages of the demo, decoded again, for fixtures that rewrite the stream.
@@ -126,6 +130,14 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     out.push(("bad_chunk_crc.mcap", bad_crc));
 
     out.push(("no_summary.mcap", demo(&small_chunks(LogCompression::Lz4, false))));
+    // The next second of the same trial (the recorder's second file: same channel ids), no
+    // summary, a payload byte of its first chunk — the one with every Schema and Channel
+    // record — flipped: alone, nothing after that chunk has a channel.
+    let next = DemoSpec { t0_ns: spec().t0_ns + 1_000_000_000, ..spec() };
+    let mut part2 = demo_of(&next, &small_chunks(LogCompression::None, false));
+    let c = chunk_offsets_linear(&part2);
+    part2[(c[0].0 + c[0].1 / 2) as usize] ^= 0x40;
+    out.push(("trial_part2_channels_lost.mcap", part2));
 
     let imu = imu_a_messages();
     // Swap neighbours: every 10th message arrives after the one that follows it.
@@ -207,10 +219,14 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     bad_op[nsc[1].0 as usize] = 0x46;
     out.push(("damaged_chunk_opcode.mcap", bad_op));
     // The same chunk's opcode turned into another known one whose body parses from a chunk's
-    // first bytes (0x06 → 0x0E, a summary offset): found by the long fuzz run.
+    // first bytes (0x06 → 0x0E, a summary offset; found by the long fuzz run) …
     let mut as_offset = ns.clone();
     as_offset[nsc[1].0 as usize] = 0x0E;
     out.push(("chunk_as_summary_offset.mcap", as_offset));
+    // … or a Data End's (0x0E → 0x0F): not the end of the data, the chunks after it are read.
+    let mut as_end = ns.clone();
+    as_end[nsc[1].0 as usize] = 0x0F;
+    out.push(("chunk_as_data_end.mcap", as_end));
     // No summary, the first two chunks swapped: the second chunk's messages come before the
     // first chunk's Channel records that define their channels.
     let (a, la) = (nsc[0].0 as usize, nsc[0].1 as usize);
