@@ -366,6 +366,29 @@ fn opcode_name(op: u8) -> &'static str {
     }
 }
 
+/// Whether the Attachment record at `off` of `len` body bytes frames exactly (MCAP spec,
+/// "Attachment": log time, create time, name, media type, data, CRC), read field by field
+/// without its data. Leaves `src` inside the record.
+fn attachment_fits(src: &mut Src, off: u64, len: u64) -> std::io::Result<bool> {
+    let body = off + 9;
+    let end = body + len;
+    let mut field = |at: u64, n: usize| -> std::io::Result<Option<u64>> {
+        if at.checked_add(n as u64).is_none_or(|e| e > end) {
+            return Ok(None);
+        }
+        src.seek(at)?;
+        let mut b = [0u8; 8];
+        src.read_exact(&mut b[..n])?;
+        Ok(Some(u64::from_le_bytes(b)))
+    };
+    // log_time (8), create_time (8), then the name's u32 length.
+    let Some(name) = field(body + 16, 4)? else { return Ok(false) };
+    let Some(media) = field(body + 20 + name, 4)? else { return Ok(false) };
+    let Some(data) = field(body + 24 + name + media, 8)? else { return Ok(false) };
+    // … the data and the CRC (4) end the record.
+    Ok([20, name, 4, media, 8, data, 4].into_iter().try_fold(0u64, u64::checked_add) == Some(len))
+}
+
 /// Schemas and channels seen so far.
 #[derive(Default)]
 struct Registry {
@@ -883,7 +906,17 @@ fn frame(
                 send!(Block::Records { off, data, in_chunk: false });
             }
             OP_ATTACHMENT => {
-                // Attachments carry no messages (and may be large: not read).
+                // Attachments carry no messages (and may be large: only their framing is read),
+                // but one whose fields do not add up to its length is a damaged record (a
+                // chunk whose opcode byte became 0x09, say).
+                if !attachment_fits(src, off, len)? {
+                    skip_as_damage!(
+                        off,
+                        end,
+                        "bad_record",
+                        format!("attachment record at byte {off} ({len} bytes): its fields do not add up to its length, a damaged record (a chunk's opcode, say)")
+                    );
+                }
                 src.seek(end)?;
             }
             _ => {

@@ -34,6 +34,8 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("damaged_chunk_opcode.mcap", damaged_chunk_opcode),
     ("chunk_as_summary_offset.mcap", chunk_as_summary_offset),
     ("chunk_as_data_end.mcap", chunk_as_data_end),
+    ("chunk_as_attachment.mcap", chunk_as_attachment),
+    ("attachment_only.mcap", attachment_only),
     ("crc0_bad_inner_length.mcap", crc0_bad_inner_length),
     ("decompression_bomb.mcap", decompression_bomb),
     ("channel_defined_later.mcap", channel_defined_later),
@@ -303,6 +305,19 @@ fn chunk_as_summary_offset() {
 /// damage, and the chunks after it are read.
 fn chunk_as_data_end() {
     chunk_as_other_record("chunk_as_data_end.mcap", "bad_record", "data end record");
+}
+
+/// … an Attachment's: its fields do not frame its length.
+fn chunk_as_attachment() {
+    chunk_as_other_record("chunk_as_attachment.mcap", "bad_record", "attachment record");
+}
+
+/// A log of one real attachment: framed and accepted, nothing damaged, no message.
+fn attachment_only() {
+    let (r, d) = run("attachment_only.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 0, "{:?}", r.losses);
+    assert!(r.inputs[0].damaged_ranges.is_empty(), "{:?}", r.inputs[0].damaged_ranges);
 }
 
 /// The second chunk of `no_summary.mcap` read as another record: that chunk alone is a damaged

@@ -227,6 +227,22 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     let mut as_end = ns.clone();
     as_end[nsc[1].0 as usize] = 0x0F;
     out.push(("chunk_as_data_end.mcap", as_end));
+    // … or an Attachment's (0x09), which the scan does not read but frames.
+    let mut as_att = ns.clone();
+    as_att[nsc[1].0 as usize] = 0x09;
+    out.push(("chunk_as_attachment.mcap", as_att));
+    // A real attachment (a calibration file, say) and nothing else: framed, not damage.
+    let mut w = mcap::Writer::new(Cursor::new(Vec::new())).unwrap();
+    w.attach(&mcap::Attachment {
+        log_time: 1,
+        create_time: 2,
+        name: "calibration.json".into(),
+        media_type: "application/json".into(),
+        data: std::borrow::Cow::Borrowed(b"{\"mounting_b_arcsec\": [1.5, -2.0, 0.5]}"),
+    })
+    .unwrap();
+    w.finish().unwrap();
+    out.push(("attachment_only.mcap", w.into_inner().into_inner()));
     // No summary, the first two chunks swapped: the second chunk's messages come before the
     // first chunk's Channel records that define their channels.
     let (a, la) = (nsc[0].0 as usize, nsc[0].1 as usize);

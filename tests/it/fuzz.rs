@@ -40,7 +40,8 @@ fn mutation() -> impl Strategy<Value = Mutation> {
         frac.clone().prop_map(|at| Mutation::Truncate { at }),
         (frac.clone(), frac, 1usize..4096).prop_map(|(from, to, len)| Mutation::Splice { from, to, len }),
         (0usize..64, lens).prop_map(|(rec, len)| Mutation::Length { rec, len }),
-        (0usize..64, any::<u8>()).prop_map(|(rec, op)| Mutation::Opcode { rec, op }),
+        // Half of them MCAP's own opcodes: a record read as another known one is the hard case.
+        (0usize..64, prop_oneof![1u8..=0x0F, any::<u8>()]).prop_map(|(rec, op)| Mutation::Opcode { rec, op }),
     ]
 }
 
