@@ -142,7 +142,8 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
     let io = |source| TextError::Io { path: p.clone(), source };
     let mut lines = Lines::open(path).map_err(io)?;
     let mut comments = Vec::new();
-    let mut header: Vec<Vec<f64>> = Vec::new();
+    // Each header row's numbers with its line number and byte offset (errors name the row).
+    let mut header: Vec<(Vec<f64>, u64, u64)> = Vec::new();
     let mut hdr: Option<PsinsHeader> = None;
     let mut k: i64 = 0;
     while let Some(line) = lines.next_line().map_err(io)? {
@@ -165,9 +166,9 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
                 offset: at,
                 what: format!("PSINS header row {} must hold 6 numbers, found {t:?}", header.len() + 1),
             })?;
-            header.push(v);
+            header.push((v, lineno, at));
             if header.len() == 3 {
-                hdr = Some(psins_header(&p, lineno, at, &header, std::mem::take(&mut comments))?);
+                hdr = Some(psins_header(&p, &header, std::mem::take(&mut comments))?);
             }
             continue;
         };
@@ -221,15 +222,10 @@ pub fn read_psins(path: &Path, mut on: impl FnMut(TextEvent)) -> Result<PsinsHea
     })
 }
 
-fn psins_header(
-    p: &str,
-    line: u64,
-    offset: u64,
-    h: &[Vec<f64>],
-    comments: Vec<String>,
-) -> Result<PsinsHeader, TextError> {
-    let bad = |what: String| TextError::Header { path: p.to_string(), line, offset, what };
-    let (r1, r2, r3) = (&h[0], &h[1], &h[2]);
+fn psins_header(p: &str, h: &[(Vec<f64>, u64, u64)], comments: Vec<String>) -> Result<PsinsHeader, TextError> {
+    // Every check below is of the second row (t0, interval).
+    let bad = |what: String| TextError::Header { path: p.to_string(), line: h[1].1, offset: h[1].2, what };
+    let (r1, r2, r3) = (&h[0].0, &h[1].0, &h[2].0);
     let ts_ms = r2[4];
     if !(ts_ms.is_finite() && ts_ms > 0.0) {
         return Err(bad(format!("sampling interval {ts_ms} ms is not positive")));
@@ -413,7 +409,7 @@ mod tests {
             writeln!(f, "0 0 0 0 0 0\n{row2}\n0.1 0.1 0.1 125 125 125\n1 2 3 4 5 6").unwrap();
             f.flush().unwrap();
             let e = read_psins(f.path(), |_| {}).unwrap_err().to_string();
-            assert!(e.contains(":3 (byte ") && e.contains(what), "the header row that completes it: {e}");
+            assert!(e.contains(":2 (byte 12)") && e.contains(what), "the header row that holds the value: {e}");
         }
     }
 }

@@ -40,6 +40,11 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("decompression_bomb.mcap", decompression_bomb),
     ("channel_defined_later.mcap", channel_defined_later),
     ("not_an_mcap_file.mcap", not_an_mcap_file),
+    ("extreme_sensor_times.mcap", extreme_sensor_times),
+    ("psins_damaged_lines.imu", psins_damaged_lines),
+    ("kfgins_damaged_lines.txt", kfgins_damaged_lines),
+    ("psins_t0_1e10s.imu", psins_t0_1e10s),
+    ("psins_interval_1e15ms.imu", psins_interval_1e15ms),
 ];
 
 #[test]
@@ -47,7 +52,7 @@ fn guard_every_fixture_has_a_test() {
     let mut on_disk: Vec<String> = std::fs::read_dir(fixtures::dir())
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
-        .filter(|n| n.ends_with(".mcap"))
+        .filter(|n| [".mcap", ".imu", ".txt"].iter().any(|e| n.ends_with(e)))
         .collect();
     on_disk.sort();
     let mut listed: Vec<String> = EXPECTATIONS.iter().map(|(n, _)| n.to_string()).collect();
@@ -675,40 +680,88 @@ fn a_damaged_first_chunk_loses_only_its_own_messages() {
 }
 
 /// Sensor times at the ends of the i64 range (a corrupt clock field): accounted and flagged,
-/// never an arithmetic overflow (a panic in debug, wrapped values in release).
-#[test]
-fn sensor_times_at_the_ends_of_the_range_do_not_overflow() {
-    use rinspipe::log::mcap_write::{LogWriter, LogWriterOptions};
-    use rinspipe::log::{Stream, System};
-    use rinspipe::schema::messages::ImuIncrement;
-    let mut w = LogWriter::new(std::io::Cursor::new(Vec::new()), &LogWriterOptions::default()).unwrap();
-    let t0 = 1_767_225_618_000_000_000i64;
-    let times = [t0, t0 + 5_000_000, i64::MIN + 3, t0 + 10_000_000, i64::MAX - 2, t0 + 15_000_000, i64::MIN, i64::MAX];
-    for (i, t) in times.into_iter().enumerate() {
-        let m = ImuIncrement { t_ns: t, seq: i as u64, ..Default::default() };
-        w.write(Stream::Imu(System::A), (t0 + i as i64) as u64, &m).unwrap();
-    }
-    let bytes = w.finish().unwrap().into_inner();
-    let d = tempfile::tempdir().unwrap();
-    let log = d.path().join("extreme_times.mcap");
-    std::fs::write(&log, bytes).unwrap();
-    let (r, _out) = ingest_with(std::slice::from_ref(&log), &IngestOptions::default());
-    let r = r.unwrap();
+/// never an arithmetic overflow (a panic in debug, wrapped values in release); `inspect` too.
+fn extreme_sensor_times() {
+    let (r, d) = run("extreme_sensor_times.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3);
     let c = channel(&r, "/rins_a/imu");
     assert!(c.balanced() && c.seen == 8, "{c:?}");
     assert_eq!(c.rejected.get("time_out_of_range"), Some(&4), "{c:?}");
-    let (code, _, err) = {
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_rinspipe"))
-            .args(["inspect", log.to_str().unwrap()])
-            .output()
-            .unwrap();
-        (
-            o.status.code(),
-            String::from_utf8_lossy(&o.stdout).to_string(),
-            String::from_utf8_lossy(&o.stderr).to_string(),
-        )
-    };
-    assert_eq!(code, Some(0), "{err}");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_rinspipe"))
+        .args(["inspect", fixtures::path("extreme_sensor_times.mcap").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// Byte offset of each line of a text fixture (1-based line k at `starts[k - 1]`).
+fn line_starts(name: &str) -> Vec<i64> {
+    let b = std::fs::read(fixtures::path(name)).unwrap();
+    std::iter::once(0).chain(b.iter().enumerate().filter(|(_, &c)| c == b'\n').map(|(i, _)| i as i64 + 1)).collect()
+}
+
+/// Text damage is per line: each damaged line rejected with its reason, line and byte offset,
+/// the others ingested with the stamps their position gives them.
+fn text_damage(name: &str, expect_rows: usize, expect: &[(&str, usize)]) -> Vec<i64> {
+    let (r, d) = run(name);
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3, "{:?}", r.losses);
+    let rej = table(&d, "rejected");
+    let got: Vec<(String, i64)> = col_str(&rej, "reason").into_iter().zip(col_i64(&rej, "byte_offset")).collect();
+    let starts = line_starts(name);
+    let want: Vec<(String, i64)> = expect.iter().map(|&(why, line)| (why.to_string(), starts[line - 1])).collect();
+    assert_eq!(got, want);
+    for (detail, &(_, line)) in col_str(&rej, "detail").iter().zip(expect) {
+        assert!(detail.starts_with(&format!("line {line}:")), "{detail}");
+    }
+    let imu = table(&d, "imu_a");
+    assert_eq!(rows(&imu), expect_rows);
+    col_i64(&imu, "t_ns")
+}
+
+fn psins_damaged_lines() {
+    let t = text_damage(
+        "psins_damaged_lines.imu",
+        8,
+        &[("invalid_utf8", 7), ("parse_error", 10), ("parse_error", 12), ("unterminated_last_line", 16)],
+    );
+    // Sample k (1-based data line) at t0 + k·10 ms: the damaged lines leave holes.
+    assert_eq!(t, [1, 2, 4, 5, 7, 9, 10, 11].map(|k| k * 10_000_000));
+}
+
+fn kfgins_damaged_lines() {
+    let t = text_damage(
+        "kfgins_damaged_lines.txt",
+        1,
+        &[
+            ("parse_error", 3),
+            ("parse_error", 4),
+            ("invalid_utf8", 5),
+            ("parse_error", 6),
+            ("unterminated_last_line", 7),
+        ],
+    );
+    assert_eq!(t, [1_000_010_000_000]);
+}
+
+/// A PSINS header whose numbers overflowed the sample-time arithmetic: refused, naming the
+/// file, line and what is wrong; nothing written.
+fn psins_header_refused(name: &str, what: &str) {
+    let (r, d) = ingest_with(&[fixtures::path(name)], &IngestOptions::default());
+    let e = r.err().unwrap_or_else(|| panic!("{name} was accepted"));
+    let msg = e.to_string();
+    assert!(matches!(e, IngestError::Text(rinspipe::log::text::TextError::Header { line: 3, .. })), "{msg}");
+    assert!(msg.contains(name) && msg.contains(what), "{msg}");
+    assert!(!d.path().join("ingest.json").exists());
+}
+
+fn psins_t0_1e10s() {
+    psins_header_refused("psins_t0_1e10s.imu", "beyond ±100 years");
+}
+
+fn psins_interval_1e15ms() {
+    psins_header_refused("psins_interval_1e15ms.imu", "over a day");
 }
 
 /// Log metadata is typed (`log::metadata`): a known key whose value does not parse is named in

@@ -266,9 +266,71 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     bomb[c + 9 + 16..c + 9 + 24].copy_from_slice(&(1u64 << 30).to_le_bytes());
     out.push(("decompression_bomb.mcap", bomb));
 
+    // Sensor times at the ends of the i64 range among ordinary ones (a corrupt clock field).
+    let t0 = 1_767_225_618_000_000_000i64;
+    let times = [t0, t0 + 5_000_000, i64::MIN + 3, t0 + 10_000_000, i64::MAX - 2, t0 + 15_000_000, i64::MIN, i64::MAX];
+    let extreme: Vec<ImuIncrement> =
+        times.iter().enumerate().map(|(i, &t)| ImuIncrement { t_ns: t, seq: i as u64, ..Default::default() }).collect();
+    let mut w = LogWriter::new(Cursor::new(Vec::new()), &LogWriterOptions::default()).unwrap();
+    for (i, m) in extreme.iter().enumerate() {
+        w.write(Stream::Imu(System::A), (t0 + i as i64) as u64, m).unwrap();
+    }
+    out.push(("extreme_sensor_times.mcap", w.finish().unwrap().into_inner()));
+
+    out.extend(text_fixtures());
     out.push(("empty.mcap", Vec::new()));
     out.push(("not_an_mcap_file.mcap", b"t,dtheta_x,dtheta_y\n0.005,1e-6,2e-6\n".to_vec()));
     out
+}
+
+/// The PSINS header of the real laser-gyro log (../shared/data/psins-lasergyro), with `t0_s`
+/// and `ts_ms` in its second row.
+fn psins_header(t0_s: &str, ts_ms: &str) -> String {
+    format!(
+        "% PSINS-format SIMU log file (a fixture: the laser-gyro log's header)\n\
+         0.000000 0.000000 -90.600000 0.000000 0.000000 0.000000\n\
+         34.24604800 108.90966400 380.000 {t0_s} {ts_ms} 9.780327\n\
+         0.100000 0.100000 0.100000 125.000 125.000 125.000\n"
+    )
+}
+
+/// Damaged text inputs (PSINS and KF-GINS) and PSINS headers whose numbers overflowed the
+/// time arithmetic.
+fn text_fixtures() -> Vec<(&'static str, Vec<u8>)> {
+    let counts = |k: usize| format!("{} {} {} {} {} {}\n", k % 3, -1, 2, 0, 1, 80);
+    // 12 data lines: line 7 (the 3rd data line) has an invalid UTF-8 byte, line 10 five
+    // columns, line 12 a float where a count belongs; the last one is cut mid-number.
+    let mut psins = psins_header("0.000000", "10.000000").into_bytes();
+    for k in 0..12 {
+        let mut line = counts(k).into_bytes();
+        match k {
+            2 => line[0] = 0xff,
+            5 => line = b"2 -1 2 0 1\n".to_vec(),
+            7 => line = b"1 -1 2.5 0 1 80\n".to_vec(),
+            11 => line.truncate(line.len() - 2),
+            _ => {}
+        }
+        psins.extend(line);
+    }
+    let kf = concat!(
+        "# t dthx dthy dthz dvx dvy dvz (FRD)\n",
+        "1000.01 1e-5 2e-5 3e-5 0.1 0.2 -0.098\n",
+        "1000.02 1e-5 2e-5 3e-5 0.1 0.2\n",
+        "1e3 1e-5 2e-5 3e-5 0.1 0.2 -0.098\n",
+        "1000.04 1e-5 2e-5 3e-5 0.1 0.2 -0.098\n",
+        "1000.05 1e-5 2e-5 x 0.1 0.2 -0.098\n",
+        "1000.06 1e-5 2e-5 3e-5 0.1 0.2 -0.0",
+    );
+    let mut kf = kf.as_bytes().to_vec();
+    let at = kf.windows(7).position(|w| w == b"1000.04").unwrap() + 3;
+    kf[at] = 0xc3;
+    vec![
+        ("psins_damaged_lines.imu", psins),
+        ("kfgins_damaged_lines.txt", kf),
+        // A start time of 1e10 s and an interval of 1e15 ms: i64 overflow once, refused now.
+        ("psins_t0_1e10s.imu", [psins_header("1e10", "10.0"), counts(0)].concat().into_bytes()),
+        ("psins_interval_1e15ms.imu", [psins_header("0.0", "1e15"), counts(0)].concat().into_bytes()),
+    ]
 }
 
 #[test]
