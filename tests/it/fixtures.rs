@@ -215,22 +215,20 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     // indexes only the framing can tell, and the message indexes after it count the loss.
     let ns = demo(&small_chunks(LogCompression::Lz4, false));
     let nsc = chunk_offsets_linear(&ns);
-    let mut bad_op = ns.clone();
-    bad_op[nsc[1].0 as usize] = 0x46;
-    out.push(("damaged_chunk_opcode.mcap", bad_op));
+    // The second chunk with its opcode byte set to `op`.
+    let second_as = |op: u8| {
+        let mut b = ns.clone();
+        b[nsc[1].0 as usize] = op;
+        b
+    };
+    out.push(("damaged_chunk_opcode.mcap", second_as(0x46)));
     // The same chunk's opcode turned into another known one whose body parses from a chunk's
     // first bytes (0x06 → 0x0E, a summary offset; found by the long fuzz run) …
-    let mut as_offset = ns.clone();
-    as_offset[nsc[1].0 as usize] = 0x0E;
-    out.push(("chunk_as_summary_offset.mcap", as_offset));
-    // … or a Data End's (0x0E → 0x0F): not the end of the data, the chunks after it are read.
-    let mut as_end = ns.clone();
-    as_end[nsc[1].0 as usize] = 0x0F;
-    out.push(("chunk_as_data_end.mcap", as_end));
-    // … or an Attachment's (0x09), which the scan does not read but frames.
-    let mut as_att = ns.clone();
-    as_att[nsc[1].0 as usize] = 0x09;
-    out.push(("chunk_as_attachment.mcap", as_att));
+    out.push(("chunk_as_summary_offset.mcap", second_as(0x0E)));
+    // … or a Data End's (0x06 → 0x0F): not the end of the data, the chunks after it are read …
+    out.push(("chunk_as_data_end.mcap", second_as(0x0F)));
+    // … or an Attachment's (0x06 → 0x09), which the scan does not read but frames.
+    out.push(("chunk_as_attachment.mcap", second_as(0x09)));
     // A real attachment (a calibration file, say) and nothing else: framed, not damage.
     let mut w = mcap::Writer::new(Cursor::new(Vec::new())).unwrap();
     w.attach(&mcap::Attachment {
