@@ -2,6 +2,7 @@
 //! sensor compensation, alignment. Works on values and slices, so it is tested and
 //! benchmarked alone.
 
+pub mod align;
 pub mod attitude;
 pub mod compensate;
 pub mod earth;
