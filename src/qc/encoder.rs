@@ -46,9 +46,10 @@ impl EncoderNoiseEstimator {
             return;
         }
         if let [Some((t1, a1)), Some((t2, a2))] = self.prev {
+            // Stamps are untrusted (a damaged log's): no arithmetic that can overflow.
             let (d1, d2) = (t2.saturating_sub(t1), t_ns.saturating_sub(t2));
-            let even = d1 > 0 && d2 > 0 && (d2 - d1).abs() * 10 <= d1;
-            let still = even && ((angle_rad - a1) / ((t_ns - t1) as f64 * 1e-9)).abs() < STOP_RATE_RADPS;
+            let even = d1 > 0 && d2 > 0 && d2.abs_diff(d1).checked_mul(10).is_some_and(|x| x <= d1 as u64);
+            let still = even && ((angle_rad - a1) / (t_ns.saturating_sub(t1) as f64 * 1e-9)).abs() < STOP_RATE_RADPS;
             if still {
                 self.add(((angle_rad - 2.0 * a2 + a1).abs()).to_degrees() * 3600.0);
             }
@@ -104,6 +105,16 @@ impl EncoderNoiseEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stamps_at_the_ends_of_the_range_do_not_overflow() {
+        // The long fuzz run's case: a damaged stamp between ordinary ones.
+        let mut e = EncoderNoiseEstimator::default();
+        for t in [0, 1, i64::MAX, 0, 5_000_000, i64::MAX - 10, i64::MAX - 5, i64::MIN, 10_000_000, i64::MAX] {
+            e.push(t, 0.1);
+        }
+        assert!(e.finish().is_none());
+    }
     use crate::sim::errors::Rng;
 
     #[test]
