@@ -444,7 +444,7 @@ impl Deferred {
             match id {
                 Some(i) => v.message(reg.channels.get(&i), msg)?,
                 None => {
-                    let ch = self.from_earlier(channel_id, v);
+                    let ch = self.earlier_channel(channel_id, v);
                     v.message(ch, msg)?
                 }
             }
@@ -454,7 +454,7 @@ impl Deferred {
 
     /// The trial's earlier definition of a channel this file does not define (announced to `v`
     /// the first time it is used).
-    fn from_earlier(&mut self, id: u16, v: &mut dyn Visitor) -> Option<&ChannelInfo> {
+    fn earlier_channel(&mut self, id: u16, v: &mut dyn Visitor) -> Option<&ChannelInfo> {
         let ch = self.earlier.get(&id)?;
         if self.used_earlier.insert(id) {
             v.channel(ch);
@@ -1278,7 +1278,7 @@ fn walk_records(
                     }
                     // Too much held already: the trial's earlier definition, else unknown.
                     None => {
-                        let ch = deferred.from_earlier(channel_id, v);
+                        let ch = deferred.earlier_channel(channel_id, v);
                         v.message(ch, msg)?
                     }
                 }

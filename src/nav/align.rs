@@ -268,6 +268,100 @@ impl FineAlign {
     }
 }
 
+/// Coarse then fine over one window: `coarse_s` of the inertial-frame method, the fine filter
+/// from its result to `window_s`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignSettings {
+    pub coarse_s: f64,
+    pub window_s: f64,
+    pub fine: FineConfig,
+}
+
+/// What an alignment window gave: the coarse attitude it started the filter from and the
+/// filter's final state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignResult {
+    pub coarse_nav_from_imu: UnitQuaternion<f64>,
+    pub fine: FineState,
+    pub sigma0: [f64; 5],
+    pub lat: f64,
+    pub omega_ie: f64,
+}
+
+impl AlignResult {
+    /// The gyrocompass limit of the estimated horizontal gyro bias, rad: the heading error it
+    /// would leave uncompensated on a base that does not rotate, |ε_h| / (Ω_ie cos L).
+    pub fn gyrocompass_limit_rad(&self) -> f64 {
+        let b = self.fine.gyro_bias;
+        (b.x * b.x + b.y * b.y).sqrt() / (self.omega_ie * self.lat.cos())
+    }
+
+    /// The states the window made observable: σ at least halved from its prior
+    /// (names: roll/pitch/heading error, velocity, gyro and accelerometer bias axes of p).
+    pub fn converged(&self) -> Vec<&'static str> {
+        const NAMES: [&str; 12] = [
+            "tilt_e", "tilt_n", "heading", "v_e", "v_n", "v_u", "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y",
+            "accel_z",
+        ];
+        let [lev, head, vel, gb, ab] = self.sigma0;
+        let prior = [lev, lev, head, vel, vel, vel, gb, gb, gb, ab, ab, ab];
+        (0..12).filter(|&i| self.fine.sigma[i] <= 0.5 * prior[i]).map(|i| NAMES[i]).collect()
+    }
+}
+
+/// One alignment window, coarse then fine, fed sample by sample.
+#[derive(Debug, Clone)]
+pub enum Alignment {
+    Coarse { c: InertialCoarse, settings: AlignSettings, earth: EarthModel, site: Site },
+    Fine { f: Box<FineAlign>, coarse: UnitQuaternion<f64>, settings: AlignSettings, site: Site, earth: EarthModel },
+}
+
+impl Alignment {
+    pub fn new(settings: AlignSettings, earth: &EarthModel, site: &Site) -> Self {
+        Alignment::Coarse { c: InertialCoarse::new(earth, site), settings, earth: *earth, site: *site }
+    }
+
+    /// Seconds of the window fed so far.
+    pub fn elapsed_s(&self) -> f64 {
+        match self {
+            Alignment::Coarse { c, .. } => c.elapsed_s(),
+            Alignment::Fine { f, settings, .. } => settings.coarse_s + f.state().t_s,
+        }
+    }
+
+    /// One sample; the result once the window is complete. Err when the coarse alignment has no
+    /// solution (no specific force or no rotation seen).
+    pub fn push(&mut self, dtheta: &Vector3<f64>, dv: &Vector3<f64>, dt: f64) -> Result<Option<AlignResult>, String> {
+        match self {
+            Alignment::Coarse { c, settings, earth, site } => {
+                c.push(dtheta, dv, dt);
+                if c.elapsed_s() >= settings.coarse_s {
+                    let q = c.solve().ok_or_else(|| {
+                        format!(
+                            "coarse alignment over {:.0} s has no solution (no gravity or no rotation seen)",
+                            c.elapsed_s()
+                        )
+                    })?;
+                    let f = Box::new(FineAlign::new(settings.fine, earth, site, q));
+                    *self = Alignment::Fine { f, coarse: q, settings: *settings, site: *site, earth: *earth };
+                }
+                Ok(None)
+            }
+            Alignment::Fine { f, coarse, settings, site, earth } => {
+                f.push(dtheta, dv, dt);
+                let st = f.state();
+                Ok((st.t_s + settings.coarse_s >= settings.window_s).then_some(AlignResult {
+                    coarse_nav_from_imu: *coarse,
+                    fine: st,
+                    sigma0: settings.fine.sigma0,
+                    lat: site.lat,
+                    omega_ie: earth.omega_ie_radps,
+                }))
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -334,6 +334,13 @@ fn lever_half(joint: &JointConfig, meta: &IngestManifest) -> usize {
 }
 
 fn initial_time(cfg: &ReplayConfig, dataset: &Path) -> Result<(super::InitialState, i64), ReplayError> {
+    if matches!(cfg.initial.source, InitialSource::CoarseAlignment | InitialSource::Align) {
+        // Not its explicit attitude fields in silence: the joint alignment is not built yet.
+        return Err(ReplayError::Config(format!(
+            "replay.initial.source = \"{}\": the joint replay cannot align itself yet (single modes can); use \"explicit\", \"reference\" or \"truth\"",
+            if cfg.initial.source == InitialSource::Align { "align" } else { "coarse-alignment" }
+        )));
+    }
     let init = resolve_initial(dataset, &cfg.initial)?;
     let t0 = init.t_ns.ok_or_else(|| {
         ReplayError::Config("joint replay needs replay.initial.t_ns or source = \"reference\" / \"truth\"".into())

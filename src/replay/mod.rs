@@ -60,6 +60,84 @@ pub enum InitialSource {
     Reference,
     /// The same from the simulated truth table (`truth.parquet`): a simulation's exact start.
     Truth,
+    /// Self-alignment at the mooring over `[replay.align]`'s window from `t_ns` (position given
+    /// below, the ship moored): coarse by the inertial-frame method, fine by a Kalman filter
+    /// with zero-velocity updates (`nav::align`); the navigation starts at the window's end and
+    /// `nav_<mode>.align.json` says what the window gave.
+    Align,
+}
+
+/// `[replay.align]`: the self-alignment window of `replay.initial.source = "align"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlignConfig {
+    /// Window length, s, from the first sample at or after `replay.initial.t_ns` (2 h: what a
+    /// RINS aligns for at the mooring, domain.md §4.1).
+    pub window_s: f64,
+    /// Its first part used by the coarse alignment, s (≥ 60).
+    pub coarse_s: f64,
+    /// Zero-velocity measurement interval (s) and 1σ (m/s: what sway and surge move the IMU by).
+    pub zupt_period_s: f64,
+    pub zupt_sigma_mps: f64,
+    /// Sensor noise the filter assumes: the paper-typical levels by default (domain.md §6.4).
+    pub gyro_arw_deg_per_sqrt_h: f64,
+    pub accel_vrw_ug_per_sqrt_hz: f64,
+    /// Remove the estimated gyro and accelerometer biases from the increments after the window.
+    pub apply_biases: bool,
+}
+
+impl Default for AlignConfig {
+    fn default() -> Self {
+        Self {
+            window_s: 7200.0,
+            coarse_s: 300.0,
+            zupt_period_s: 1.0,
+            zupt_sigma_mps: 0.005,
+            gyro_arw_deg_per_sqrt_h: 0.0005,
+            accel_vrw_ug_per_sqrt_hz: 5.0,
+            apply_biases: true,
+        }
+    }
+}
+
+impl AlignConfig {
+    fn validate(&self) -> Result<(), ReplayError> {
+        let bad = |k: &str, v: f64, what: &str| ReplayError::Config(format!("replay.align.{k} = {v}: {what}"));
+        for (k, v) in [
+            ("window_s", self.window_s),
+            ("zupt_period_s", self.zupt_period_s),
+            ("zupt_sigma_mps", self.zupt_sigma_mps),
+            ("gyro_arw_deg_per_sqrt_h", self.gyro_arw_deg_per_sqrt_h),
+            ("accel_vrw_ug_per_sqrt_hz", self.accel_vrw_ug_per_sqrt_hz),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(bad(k, v, "must be a positive number"));
+            }
+        }
+        if !(self.coarse_s >= 60.0 && self.coarse_s < self.window_s) {
+            return Err(bad("coarse_s", self.coarse_s, "must be at least 60 s and shorter than window_s"));
+        }
+        Ok(())
+    }
+
+    /// The filter's settings; initial σ: level 1′ and heading 3° after the coarse alignment,
+    /// 0.1 m/s, 0.01 °/h, 100 µg (a coarse result's usual spread, the paper's sensor grade).
+    fn settings(&self, g: f64) -> crate::nav::align::AlignSettings {
+        const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+        crate::nav::align::AlignSettings {
+            coarse_s: self.coarse_s,
+            window_s: self.window_s,
+            fine: crate::nav::align::FineConfig {
+                propagate_s: 0.1,
+                zupt_s: self.zupt_period_s,
+                zupt_sigma_mps: self.zupt_sigma_mps,
+                // °/√h → rad/√s; µg/√Hz → m/s/√s.
+                arw: self.gyro_arw_deg_per_sqrt_h * DEG_PER_H * 60.0,
+                vrw: self.accel_vrw_ug_per_sqrt_hz * 1e-6 * g,
+                sigma0: [(1.0f64 / 60.0).to_radians(), 3f64.to_radians(), 0.1, 0.01 * DEG_PER_H, 100e-6 * g],
+            },
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -178,6 +256,7 @@ pub struct ReplayConfig {
     /// the rows after it are flagged). The joint replay hands such a gap to the other system.
     pub bridge_gaps_s: f64,
     pub initial: InitialState,
+    pub align: AlignConfig,
     pub output: OutputEpochs,
     pub calibration: ImuCalibration,
     /// `auto`: when the dataset has this system's turntable table, the output attitude (and an
@@ -209,6 +288,7 @@ impl Default for ReplayConfig {
             max_dt_s: 0.1,
             bridge_gaps_s: 0.0,
             initial: InitialState::default(),
+            align: AlignConfig::default(),
             output: OutputEpochs::default(),
             calibration: ImuCalibration::default(),
             turntable: TurntableUse::Auto,
@@ -470,6 +550,9 @@ fn check_single(cfg: &ReplayConfig) -> Result<(), ReplayError> {
     if !(cfg.bridge_gaps_s >= 0.0 && cfg.bridge_gaps_s.is_finite()) {
         return Err(ReplayError::Config(format!("replay.bridge_gaps_s = {}: must be ≥ 0", cfg.bridge_gaps_s)));
     }
+    if cfg.initial.source == InitialSource::Align {
+        cfg.align.validate()?;
+    }
     Ok(())
 }
 
@@ -513,13 +596,65 @@ fn run_single(
     let ship_attitude = track.is_some();
     let rx = inputs.imu[k].take().ok_or_else(|| ReplayError::Config(format!("{}: not subscribed", input.display())))?;
     let sink = NavSink::create(out, time_scale, sys)?;
-    let (m, sink, stats) = integrate(&input, init, cfg, &rx, sink, track.as_mut())?;
+    let (m, sink, mut stats) = integrate(&input, init, cfg, &rx, sink, track.as_mut())?;
     drop(rx);
+    if let Some(a) = stats.align.take() {
+        write_align(out, &a, init, cfg, &meta)?;
+    }
     let mut read = vec![(input.clone(), inputs.sha256(&input)?)];
     if ship_attitude {
         read.push((tt_path.clone(), inputs.sha256(&tt_path)?));
     }
     finish(&input, &read, cfg, time_scale, &meta, m, sink, stats, ship_attitude)
+}
+
+/// `nav_<mode>.align.json`: what the alignment window gave — the attitude at its end with the
+/// filter's σ, the biases with theirs, which states the window made observable, and the
+/// gyrocompass limit that a base without rotation would have left.
+fn write_align(
+    out: &Path,
+    a: &AlignOutcome,
+    init: &InitialState,
+    cfg: &ReplayConfig,
+    meta: &IngestManifest,
+) -> Result<(), ReplayError> {
+    const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+    const AS: f64 = std::f64::consts::PI / 648_000.0;
+    let r = &a.result;
+    let f = &r.fine;
+    let g = cfg.mech().earth.at(init.lat_deg.to_radians(), init.height_m, &[0.0; 3]).g;
+    let per = |v: &Vector3<f64>, k: f64| [v.x / k, v.y / k, v.z / k];
+    let sig = |i: usize, k: f64| [f.sigma[i] / k, f.sigma[i + 1] / k, f.sigma[i + 2] / k];
+    let (cr, cp, ch) = crate::nav::attitude::euler_of_q(&r.coarse_nav_from_imu);
+    let converged = r.converged();
+    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
+    let p = out.with_file_name(format!("{stem}.align.json"));
+    let v = Provenance::new("replay").with("table", "align").extend(serde_json::json!({
+        "dataset_inputs": dataset_inputs(meta),
+        "config": cfg.align,
+        "base": "moored: zero-velocity updates at a known position",
+        "site": {"lat_deg": init.lat_deg, "lon_deg": init.lon_deg, "height_m": init.height_m},
+        "window": {"start_ns": a.start_ns, "end_ns": a.end_ns, "coarse_s": cfg.align.coarse_s},
+        "attitude_at_end": {
+            "of": if cfg.turntable == TurntableUse::Auto { "the ship body where the dataset has the turntable, else the IMU" } else { "the IMU" },
+            "roll_deg": a.euler.0.to_degrees(), "pitch_deg": a.euler.1.to_degrees(),
+            "heading_deg": a.euler.2.to_degrees().rem_euclid(360.0),
+            "sigma_arcsec": {"tilt_east": f.sigma[0] / AS, "tilt_north": f.sigma[1] / AS, "heading": f.sigma[2] / AS},
+        },
+        "coarse_imu_attitude_deg": {"roll": cr.to_degrees(), "pitch": cp.to_degrees(), "heading": ch.to_degrees().rem_euclid(360.0)},
+        "gyro_bias_deg_per_h": per(&f.gyro_bias, DEG_PER_H),
+        "gyro_bias_sigma_deg_per_h": sig(6, DEG_PER_H),
+        "accel_bias_ug": per(&f.accel_bias, 1e-6 * g),
+        "accel_bias_sigma_ug": sig(9, 1e-6 * g),
+        "bias_frame": "the IMU (turntable) frame, in which they are constants",
+        "biases_applied": cfg.align.apply_biases,
+        "gyrocompass_limit_arcsec": r.gyrocompass_limit_rad() / AS,
+        "gyrocompass_limit": "|estimated horizontal gyro bias| / (Earth rate · cos latitude): the heading error a base that does not rotate would leave",
+        "converged": converged,
+        "converged_means": "the state's σ at least halved from its prior over the window",
+    }));
+    crate::dataset::atomic::write_atomic(&p, serde_json::to_string_pretty(&v.value()).unwrap_or_default().as_bytes())
+        .map_err(|e| ReplayError::Input { path: p.display().to_string(), what: e.to_string() })
 }
 
 /// A sample's angular rate (rad/s), specific force (m/s²) and interval (s).
@@ -606,6 +741,17 @@ struct PassStats {
     bridged: u64,
     first_t: Option<i64>,
     last_t: Option<i64>,
+    /// What the alignment window gave (`source = "align"`).
+    align: Option<AlignOutcome>,
+}
+
+/// An alignment window's result with its time span and the ship's attitude at its end.
+struct AlignOutcome {
+    result: crate::nav::align::AlignResult,
+    start_ns: i64,
+    end_ns: i64,
+    /// Roll, pitch, heading of the ship body at the window's end (the IMU's without a turntable), rad.
+    euler: (f64, f64, f64),
 }
 
 fn integrate(
@@ -634,6 +780,10 @@ fn integrate(
     let (mut first_t, mut last_t) = (None, None);
     // Coarse alignment accumulators.
     let (mut sum_f, mut sum_w, mut sum_t) = (Vector3::zeros(), Vector3::zeros(), 0.0f64);
+    // The self-alignment (`source = "align"`), its outcome, and the biases it estimated.
+    let mut aligner: Option<crate::nav::align::Alignment> = None;
+    let mut aligned: Option<AlignOutcome> = None;
+    let mut bias: Option<(Vector3<f64>, Vector3<f64>)> = None;
     let mut align_start = init.t_ns;
     let table = input.display().to_string();
     let bridge_ns = (cfg.bridge_gaps_s * 1e9).round() as i64;
@@ -662,7 +812,13 @@ fn integrate(
             prev_t = Some(t);
             first_t.get_or_insert(t);
             last_t = Some(t);
-            let (dth, dv) = comp.apply([gx[i], gy[i], gz[i]], [ax[i], ay[i], az[i]], dt);
+            let (mut dth, mut dv) = comp.apply([gx[i], gy[i], gz[i]], [ax[i], ay[i], az[i]], dt);
+            if let Some((eg, ea)) = &bias {
+                for k in 0..3 {
+                    dth[k] -= eg[k] * dt;
+                    dv[k] -= ea[k] * dt;
+                }
+            }
             match m.as_mut() {
                 Some(m) => {
                     let gap = t - m.pva.t_ns;
@@ -762,6 +918,44 @@ fn integrate(
                             m = Some(mm);
                         }
                     }
+                    InitialSource::Align => {
+                        let start = *align_start.get_or_insert(t);
+                        if t <= start {
+                            continue;
+                        }
+                        let site = crate::nav::align::Site { lat: lat0, h: init.height_m };
+                        let g = mech.earth.at(lat0, init.height_m, &[0.0; 3]).g;
+                        let a = aligner.get_or_insert_with(|| {
+                            crate::nav::align::Alignment::new(cfg.align.settings(g), &mech.earth, &site)
+                        });
+                        let done = a
+                            .push(&Vector3::from(dth), &Vector3::from(dv), dt)
+                            .map_err(|what| ReplayError::Input { path: table.clone(), what })?;
+                        if let Some(r) = done {
+                            let q_np = r.fine.nav_from_imu;
+                            let pva = Pva {
+                                t_ns: t,
+                                lat: lat0,
+                                lon: lon0,
+                                h: init.height_m,
+                                v_n: Vector3::zeros(),
+                                q_nb: q_np,
+                            };
+                            let mut mm = Mechanizer::new(mech, pva);
+                            mm.seed(dth, dv, dt);
+                            let first = row(&mm.pva, &mut track)?;
+                            if at_epoch(t) {
+                                sink.push(first)?;
+                            }
+                            let (r_, p_, h_) = (first.roll_deg, first.pitch_deg, first.heading_deg);
+                            let euler = (r_.to_radians(), p_.to_radians(), h_.to_radians());
+                            if cfg.align.apply_biases {
+                                bias = Some((r.fine.gyro_bias, r.fine.accel_bias));
+                            }
+                            aligned = Some(AlignOutcome { result: r, start_ns: start, end_ns: t, euler });
+                            m = Some(mm);
+                        }
+                    }
                 },
             }
         }
@@ -771,9 +965,19 @@ fn integrate(
         }
     }
     let Some(m) = m else {
+        if let Some(a) = &aligner {
+            return Err(ReplayError::Input {
+                path: table,
+                what: format!(
+                    "the log ends {:.0} s into the {} s alignment window (replay.align.window_s)",
+                    a.elapsed_s(),
+                    cfg.align.window_s
+                ),
+            });
+        }
         return Err(ReplayError::Config(format!("{}: no sample at or after the initial time", input.display())));
     };
-    Ok((m, sink, PassStats { read, dups, bridged: bridged_total, first_t, last_t }))
+    Ok((m, sink, PassStats { read, dups, bridged: bridged_total, first_t, last_t, align: aligned }))
 }
 
 #[allow(clippy::too_many_arguments)]

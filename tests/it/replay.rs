@@ -303,3 +303,104 @@ fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
     assert!(matches!(e, ReplayError::Config(_)) && e.to_string().contains("no manifest"), "{e}");
     assert!(!d.path().join("nav_no_manifest.parquet").exists());
 }
+
+/// The paper's static scenario moored (0.5° roll and pitch sway), `seconds` long at 100 Hz with
+/// the paper-typical sensor errors but the installation misalignments, both turntables on their
+/// schedule; ingested.
+fn mooring_log(seconds: f64) -> (tempfile::TempDir, rinspipe::sim::scenario::Scenario) {
+    use rinspipe::sim::motion::Wave;
+    use rinspipe::sim::scenario::{simulate, Scenario};
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-typical-static.toml");
+    let mut s: Scenario = rinspipe::pipeline::load(Some(&p), &[]).unwrap().scenario.unwrap();
+    s.duration_s = seconds;
+    s.imu_rate_hz = 100.0;
+    s.motion.sway.roll = Wave::sine(0.5, 10.0, 0.0);
+    s.motion.sway.pitch = Wave::sine(0.5, 8.0, 40.0);
+    // The triads' installation misalignment (10″ in the paper's grade) tilts the sensor frame
+    // against the turntable's by that much: no self-alignment can see it (it is calibration), so
+    // it would enter the ship attitude compared below one for one. Left out here.
+    for sys in s.systems.values_mut() {
+        sys.errors.gyro.misalignment_arcsec = [[0.0; 3]; 3];
+        sys.errors.accel.misalignment_arcsec = [[0.0; 3]; 3];
+    }
+    let d = tempfile::tempdir().unwrap();
+    let log = d.path().join("s.mcap");
+    drop(simulate(&s, std::io::BufWriter::new(std::fs::File::create(&log).unwrap())).unwrap());
+    let (r, ds) = ingest_with(&[log], &IngestOptions::default());
+    r.unwrap();
+    (ds, s)
+}
+
+/// Self-alignment at the mooring (`replay.initial.source = "align"`, issue 14): the ship's
+/// attitude at the window's end against the truth, within 3σ of the filter's heading and under
+/// the gyrocompass limit the output states; level within 2″ (`window_s` − 300 s of fine
+/// alignment after 300 s of coarse).
+fn align_at_the_mooring(seconds: f64, window_s: f64) {
+    let (ds, s) = mooring_log(seconds);
+    let cfg = ReplayConfig {
+        initial: InitialState {
+            source: InitialSource::Align,
+            lat_deg: s.lat_deg,
+            lon_deg: s.lon_deg,
+            height_m: s.height_m,
+            ..Default::default()
+        },
+        align: replay::AlignConfig { window_s, ..Default::default() },
+        vertical: Vertical::Hold { height_m: s.height_m },
+        output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
+        ..Default::default()
+    };
+    let out = ds.path().join("nav_single-a.parquet");
+    replay::run(ds.path(), &cfg, &out).unwrap();
+    let (n, t) = (read_table(&out), read_table(&ds.path().join("truth.parquet")));
+    let t0 = col_i64(&n, "t_ns")[0];
+    let k = col_i64(&t, "t_ns").iter().position(|&x| x == t0).expect("a truth row at the first nav epoch");
+    let err = |c: &str| {
+        let d = col_f64(&n, c)[0] - col_f64(&t, c)[k];
+        (d + 180.0).rem_euclid(360.0) - 180.0
+    };
+    let (er, ep, eh) = (err("roll_deg") * 3600.0, err("pitch_deg") * 3600.0, err("heading_deg") * 3600.0);
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ds.path().join("nav_single-a.align.json")).unwrap()).unwrap();
+    let sh = j["attitude_at_end"]["sigma_arcsec"]["heading"].as_f64().unwrap();
+    let limit = j["gyrocompass_limit_arcsec"].as_f64().unwrap();
+    let converged: Vec<&str> = j["converged"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    let v3 = |k: &str| -> Vec<String> {
+        j[k].as_array().unwrap().iter().map(|x| format!("{:.5}", x.as_f64().unwrap())).collect()
+    };
+    eprintln!(
+        "aligned over {window_s} s: roll {er:.2}″ pitch {ep:.2}″ heading {eh:.1}″ (σ {sh:.1}″, gyrocompass limit {limit:.0}″); \
+         gyro bias {:?} °/h (σ {:?}); converged {converged:?}",
+        v3("gyro_bias_deg_per_h"),
+        v3("gyro_bias_sigma_deg_per_h")
+    );
+    assert!(er.abs() < 2.0 && ep.abs() < 2.0, "level {er}″ {ep}″");
+    assert!(eh.abs() < 3.0 * sh && eh.abs() < limit, "heading {eh}″, σ {sh}″, limit {limit}″");
+    assert!(
+        converged.contains(&"heading") && converged.contains(&"gyro_x") && converged.contains(&"gyro_y"),
+        "{converged:?}"
+    );
+}
+
+#[test]
+fn self_alignment_at_the_mooring_within_its_sigma() {
+    align_at_the_mooring(2500.0, 2400.0);
+}
+
+/// Issue 14's acceptance case: a 2 h window (release: `cargo test --release --test it -- --ignored align`).
+#[test]
+#[ignore = "2 h of simulated mooring; run in release"]
+fn self_alignment_at_the_mooring_over_two_hours() {
+    align_at_the_mooring(7300.0, 7200.0);
+}
+
+#[test]
+fn the_joint_replay_refuses_to_align_itself_yet() {
+    let d = ingest(fixtures::path("good.mcap"));
+    let cfg = ReplayConfig {
+        initial: InitialState { source: InitialSource::Align, t_ns: Some(0), ..Default::default() },
+        ..Default::default()
+    };
+    let e = replay::run_joint(d.path(), &cfg, &Default::default(), &d.path().join("j.parquet")).unwrap_err();
+    assert!(matches!(e, ReplayError::Config(_)) && e.to_string().contains("cannot align itself yet"), "{e}");
+}
