@@ -380,16 +380,19 @@ fn align_at_the_mooring(seconds: f64, window_s: f64) {
         converged.contains(&"heading") && converged.contains(&"gyro_x") && converged.contains(&"gyro_y"),
         "{converged:?}"
     );
+    // The horizontal gyro biases against the simulated ones, within 3σ (the window's σ is the
+    // sensors' random walk over it: 0.00065 °/h after 2 h at the paper's 0.0005 °/√h).
+    let truth = s.systems["a"].errors.gyro.bias;
+    let (est, sig) = (&j["gyro_bias_deg_per_h"], &j["gyro_bias_sigma_deg_per_h"]);
+    for k in 0..2 {
+        let e = est[k].as_f64().unwrap() - truth[k];
+        eprintln!("gyro bias {k}: error {e:.5} °/h");
+        assert!(e.abs() < 3.0 * sig[k].as_f64().unwrap(), "gyro bias {k}: error {e} °/h");
+    }
 }
 
+/// Issue 14's mooring case: a 2 h window (24 s in debug).
 #[test]
-fn self_alignment_at_the_mooring_within_its_sigma() {
-    align_at_the_mooring(2500.0, 2400.0);
-}
-
-/// Issue 14's acceptance case: a 2 h window (release: `cargo test --release --test it -- --ignored align`).
-#[test]
-#[ignore = "2 h of simulated mooring; run in release"]
 fn self_alignment_at_the_mooring_over_two_hours() {
     align_at_the_mooring(7300.0, 7200.0);
 }
