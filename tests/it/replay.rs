@@ -407,3 +407,40 @@ fn the_joint_replay_refuses_to_align_itself_yet() {
     let e = replay::run_joint(d.path(), &cfg, &Default::default(), &d.path().join("j.parquet")).unwrap_err();
     assert!(matches!(e, ReplayError::Config(_)) && e.to_string().contains("cannot align itself yet"), "{e}");
 }
+
+/// The real laser-gyro log, self-aligned over its first 600 s (issue 14): the inertial-frame
+/// method and the filter give a heading of 90.6° — the file header's (PSINS yaw −90.6°,
+/// counter-clockwise) — within the filter's σ, where the analytic static method gives 83.2° over
+/// 300 s and 88.59° over the record (README of the data): the vehicle's slow roll and pitch drift
+/// (0.22 → 0.36°, 0.88 → 0.99° over the record, ≈ 0.2–0.3 °/h about horizontal axes) enters
+/// the mean gyro vector like a horizontal gyro bias of that size, ≈ 1° of heading per 0.2 °/h at
+/// 34°N, and the inertial-frame method follows it with the gyros instead.
+#[test]
+fn self_alignment_on_the_laser_gyro_log_finds_the_headers_heading() {
+    let d = lasergyro();
+    let mut cfg = lasergyro_cfg();
+    cfg.initial = InitialState { source: InitialSource::Align, ..cfg.initial };
+    cfg.align = replay::AlignConfig {
+        window_s: 600.0,
+        // A laser gyro of this grade (PSINS demo): ~0.005 °/√h, 20 µg/√Hz; a parked vehicle's
+        // disturbance of about a centimetre a second.
+        gyro_arw_deg_per_sqrt_h: 0.005,
+        accel_vrw_ug_per_sqrt_hz: 20.0,
+        zupt_sigma_mps: 0.01,
+        ..Default::default()
+    };
+    cfg.vertical = Vertical::Hold { height_m: cfg.initial.height_m };
+    let out = d.path().join("nav_single-a.parquet");
+    replay::run(d.path(), &cfg, &out).unwrap();
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.path().join("nav_single-a.align.json")).unwrap()).unwrap();
+    let a = &j["attitude_at_end"];
+    let (h, sh) = (a["heading_deg"].as_f64().unwrap(), a["sigma_arcsec"]["heading"].as_f64().unwrap() / 3600.0);
+    let coarse = j["coarse_imu_attitude_deg"]["heading"].as_f64().unwrap();
+    eprintln!(
+        "laser gyro, 600 s: heading {h:.3}° (σ {sh:.3}°; coarse {coarse:.3}°), roll {:.3}°, pitch {:.3}°",
+        a["roll_deg"], a["pitch_deg"]
+    );
+    assert!((h - 90.6).abs() < 3.0 * sh && (coarse - 90.6).abs() < 0.2, "heading {h}° (σ {sh}°), coarse {coarse}°");
+    assert!((h - 88.59).abs() > 10.0 * sh, "the analytic method's heading is off by its base's drift");
+}
