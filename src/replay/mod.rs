@@ -923,6 +923,16 @@ fn integrate(
                         if t <= start {
                             continue;
                         }
+                        // A sample covering a gap would feed the filter seconds of gravity with
+                        // milliseconds of increments.
+                        if dt * 1e9 > mech.max_dt_ns as f64 {
+                            return Err(ReplayError::Input {
+                                path: table.clone(),
+                                what: format!(
+                                    "a {dt:.3} s gap before t_ns {t}, inside the alignment window that began at {start}: start the window after it (replay.initial.t_ns)"
+                                ),
+                            });
+                        }
                         let site = crate::nav::align::Site { lat: lat0, h: init.height_m };
                         let g = mech.earth.at(lat0, init.height_m, &[0.0; 3]).g;
                         let a = aligner.get_or_insert_with(|| {

@@ -444,3 +444,25 @@ fn self_alignment_on_the_laser_gyro_log_finds_the_headers_heading() {
     assert!((h - 90.6).abs() < 3.0 * sh && (coarse - 90.6).abs() < 0.2, "heading {h}° (σ {sh}°), coarse {coarse}°");
     assert!((h - 88.59).abs() > 10.0 * sh, "the analytic method's heading is off by its base's drift");
 }
+
+/// A dropout inside the alignment window stops the replay naming it (the filter would take
+/// seconds of gravity with milliseconds of increments); a log shorter than the window says so.
+#[test]
+fn a_gap_or_the_logs_end_inside_the_alignment_window_is_named() {
+    let (ds, cfg) = dropout_log(500.0, 50.0, 0.0, [350.0, 2.0]);
+    let t = read_table(&ds.path().join("truth.parquet"));
+    let (lat, lon) = (col_f64(&t, "lat_deg")[0], col_f64(&t, "lon_deg")[0]);
+    let align = |window_s: f64| ReplayConfig {
+        initial: InitialState { source: InitialSource::Align, lat_deg: lat, lon_deg: lon, ..Default::default() },
+        align: replay::AlignConfig { window_s, coarse_s: 300.0, ..Default::default() },
+        ..cfg.clone()
+    };
+    let out = ds.path().join("nav.parquet");
+    let e = replay::run(ds.path(), &align(400.0), &out).unwrap_err().to_string();
+    assert!(e.contains("gap before t_ns") && e.contains("inside the alignment window"), "{e}");
+    // No dropout within this log (it is after its end).
+    let (ds, _) = dropout_log(500.0, 50.0, 0.0, [600.0, 1.0]);
+    let out = ds.path().join("nav.parquet");
+    let e = replay::run(ds.path(), &align(900.0), &out).unwrap_err().to_string();
+    assert!(e.contains("s into the 900 s alignment window"), "{e}");
+}
