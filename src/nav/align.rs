@@ -321,6 +321,14 @@ impl Alignment {
         Alignment::Coarse { c: InertialCoarse::new(earth, site), settings, earth: *earth, site: *site }
     }
 
+    /// The filter's state (None while the coarse alignment accumulates).
+    pub fn snapshot(&self) -> Option<FineState> {
+        match self {
+            Alignment::Coarse { .. } => None,
+            Alignment::Fine { f, .. } => Some(f.state()),
+        }
+    }
+
     /// Seconds of the window fed so far.
     pub fn elapsed_s(&self) -> f64 {
         match self {

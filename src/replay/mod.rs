@@ -654,7 +654,60 @@ fn write_align(
         "converged_means": "the state's σ at least halved from its prior over the window",
     }));
     crate::dataset::atomic::write_atomic(&p, serde_json::to_string_pretty(&v.value()).unwrap_or_default().as_bytes())
-        .map_err(|e| ReplayError::Input { path: p.display().to_string(), what: e.to_string() })
+        .map_err(|e| ReplayError::Input { path: p.display().to_string(), what: e.to_string() })?;
+    write_align_history(
+        out,
+        a,
+        g,
+        Provenance::new("replay")
+            .extend(serde_json::json!({"time_scale": meta.time_scale.name(), "config": cfg.align})),
+    )
+}
+
+/// `nav_<mode>.align.parquet`: the window once a second (`schema::tables::ALIGN_TABLE`).
+fn write_align_history(out: &Path, a: &AlignOutcome, g: f64, prov: Provenance) -> Result<(), ReplayError> {
+    use crate::dataset::columns::{batch, f64s_or_null, i64s, strs};
+    use crate::schema::tables::ALIGN_TABLE;
+    const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+    const AS: f64 = std::f64::consts::PI / 648_000.0;
+    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
+    let path = out.with_file_name(format!("{stem}.align.parquet"));
+    let h = &a.history;
+    let of = |f: &dyn Fn(&crate::nav::align::FineState) -> f64| {
+        f64s_or_null(h.iter().map(|(_, s)| s.as_ref().map_or(f64::NAN, f)))
+    };
+    let euler = |k: usize| {
+        of(&move |s| {
+            let (r, p, y) = crate::nav::attitude::euler_of_q(&s.nav_from_imu);
+            [r, p, y.rem_euclid(std::f64::consts::TAU)][k].to_degrees()
+        })
+    };
+    let cols = vec![
+        ("t_ns", i64s(h.iter().map(|x| x.0))),
+        ("phase", strs(h.iter().map(|x| if x.1.is_some() { "fine" } else { "coarse" }))),
+        ("roll_deg", euler(0)),
+        ("pitch_deg", euler(1)),
+        ("heading_deg", euler(2)),
+        ("sigma_tilt_east_arcsec", of(&|s| s.sigma[0] / AS)),
+        ("sigma_tilt_north_arcsec", of(&|s| s.sigma[1] / AS)),
+        ("sigma_heading_arcsec", of(&|s| s.sigma[2] / AS)),
+        ("gyro_bias_x_deg_per_h", of(&|s| s.gyro_bias.x / DEG_PER_H)),
+        ("gyro_bias_y_deg_per_h", of(&|s| s.gyro_bias.y / DEG_PER_H)),
+        ("gyro_bias_z_deg_per_h", of(&|s| s.gyro_bias.z / DEG_PER_H)),
+        ("sigma_gyro_bias_x_deg_per_h", of(&|s| s.sigma[6] / DEG_PER_H)),
+        ("sigma_gyro_bias_y_deg_per_h", of(&|s| s.sigma[7] / DEG_PER_H)),
+        ("sigma_gyro_bias_z_deg_per_h", of(&|s| s.sigma[8] / DEG_PER_H)),
+        ("accel_bias_x_ug", of(&|s| s.accel_bias.x / (1e-6 * g))),
+        ("accel_bias_y_ug", of(&|s| s.accel_bias.y / (1e-6 * g))),
+        ("accel_bias_z_ug", of(&|s| s.accel_bias.z / (1e-6 * g))),
+        ("v_east_mps", of(&|s| s.v_n.x)),
+        ("v_north_mps", of(&|s| s.v_n.y)),
+        ("v_up_mps", of(&|s| s.v_n.z)),
+    ];
+    let mut w = crate::dataset::TableWriter::create(&path, &ALIGN_TABLE, "align")?;
+    w.write(batch(&ALIGN_TABLE, cols).map_err(ReplayError::Internal)?)?;
+    w.finish(prov.table("align", &ALIGN_TABLE).text())?;
+    Ok(())
 }
 
 /// A sample's angular rate (rad/s), specific force (m/s²) and interval (s).
@@ -752,6 +805,8 @@ struct AlignOutcome {
     end_ns: i64,
     /// Roll, pitch, heading of the ship body at the window's end (the IMU's without a turntable), rad.
     euler: (f64, f64, f64),
+    /// Once a second over the window: the sample time and the filter's state (None: coarse).
+    history: Vec<(i64, Option<crate::nav::align::FineState>)>,
 }
 
 fn integrate(
@@ -783,6 +838,7 @@ fn integrate(
     // The self-alignment (`source = "align"`), its outcome, and the biases it estimated.
     let mut aligner: Option<crate::nav::align::Alignment> = None;
     let mut aligned: Option<AlignOutcome> = None;
+    let mut align_history: Vec<(i64, Option<crate::nav::align::FineState>)> = Vec::new();
     let mut bias: Option<(Vector3<f64>, Vector3<f64>)> = None;
     let mut align_start = init.t_ns;
     let table = input.display().to_string();
@@ -941,6 +997,9 @@ fn integrate(
                         let done = a
                             .push(&Vector3::from(dth), &Vector3::from(dv), dt)
                             .map_err(|what| ReplayError::Input { path: table.clone(), what })?;
+                        if align_history.last().is_none_or(|l| t - l.0 >= 1_000_000_000) {
+                            align_history.push((t, a.snapshot()));
+                        }
                         if let Some(r) = done {
                             let q_np = r.fine.nav_from_imu;
                             let pva = Pva {
@@ -962,7 +1021,8 @@ fn integrate(
                             if cfg.align.apply_biases {
                                 bias = Some((r.fine.gyro_bias, r.fine.accel_bias));
                             }
-                            aligned = Some(AlignOutcome { result: r, start_ns: start, end_ns: t, euler });
+                            let history = std::mem::take(&mut align_history);
+                            aligned = Some(AlignOutcome { result: r, start_ns: start, end_ns: t, euler, history });
                             m = Some(mm);
                         }
                     }

@@ -315,6 +315,37 @@ pub const HANDOVERS_TABLE: TableDef = TableDef {
     columns: HANDOVER_COLUMNS,
 };
 
+/// Per second of a self-alignment window (`nav_<mode>.align.parquet`).
+pub const ALIGN_COLUMNS: &[Column] = &[
+    col("t_ns", Int64, false, "ns", "", "IMU sample time, on the dataset's time scale"),
+    col("phase", Utf8, false, "", "", "coarse (the inertial-frame method accumulating) or fine (the Kalman filter)"),
+    col("roll_deg", Float64, true, "deg", "imu_rfu", "roll of the IMU frame (fine phase; null in the coarse)"),
+    col("pitch_deg", Float64, true, "deg", "imu_rfu", "pitch of the IMU frame"),
+    col("heading_deg", Float64, true, "deg", "imu_rfu", "heading of the IMU frame, clockwise from true north"),
+    col("sigma_tilt_east_arcsec", Float64, true, "arcsec", "enu", "filter 1σ of the tilt about east"),
+    col("sigma_tilt_north_arcsec", Float64, true, "arcsec", "enu", "filter 1σ of the tilt about north"),
+    col("sigma_heading_arcsec", Float64, true, "arcsec", "enu", "filter 1σ of the heading"),
+    col("gyro_bias_x_deg_per_h", Float64, true, "deg/h", "imu_rfu", "estimated gyro bias, IMU x"),
+    col("gyro_bias_y_deg_per_h", Float64, true, "deg/h", "imu_rfu", "estimated gyro bias, IMU y"),
+    col("gyro_bias_z_deg_per_h", Float64, true, "deg/h", "imu_rfu", "estimated gyro bias, IMU z"),
+    col("sigma_gyro_bias_x_deg_per_h", Float64, true, "deg/h", "imu_rfu", "its 1σ"),
+    col("sigma_gyro_bias_y_deg_per_h", Float64, true, "deg/h", "imu_rfu", "its 1σ"),
+    col("sigma_gyro_bias_z_deg_per_h", Float64, true, "deg/h", "imu_rfu", "its 1σ"),
+    col("accel_bias_x_ug", Float64, true, "ug", "imu_rfu", "estimated accelerometer bias, IMU x"),
+    col("accel_bias_y_ug", Float64, true, "ug", "imu_rfu", "estimated accelerometer bias, IMU y"),
+    col("accel_bias_z_ug", Float64, true, "ug", "imu_rfu", "estimated accelerometer bias, IMU z"),
+    col("v_east_mps", Float64, true, "m/s", "enu", "the filter's velocity after the last zero-velocity update"),
+    col("v_north_mps", Float64, true, "m/s", "enu", "north velocity"),
+    col("v_up_mps", Float64, true, "m/s", "enu", "up velocity"),
+];
+
+pub const ALIGN_TABLE: TableDef = TableDef {
+    name: "align",
+    description: "a self-alignment window, once a second: attitude, biases and the filter's σ",
+    sorted_by: &["t_ns"],
+    columns: ALIGN_COLUMNS,
+};
+
 const RUN: Column =
     col("run", Utf8, false, "", "", "run label (seed=N for a study, else the dataset's directory name)");
 const MODE: Column = col("mode", Utf8, false, "", "", "replay mode (single-a, single-b, joint)");
@@ -498,6 +529,7 @@ pub const ALL_TABLES: &[TableDef] = &[
     REJECTED_TABLE,
     NAV_TABLE,
     HANDOVERS_TABLE,
+    ALIGN_TABLE,
     REPORT_TIMESERIES_TABLE,
     REPORT_SUMMARY_TABLE,
     REPORT_WINDOWS_TABLE,

@@ -380,6 +380,17 @@ fn align_at_the_mooring(seconds: f64, window_s: f64) {
         converged.contains(&"heading") && converged.contains(&"gyro_x") && converged.contains(&"gyro_y"),
         "{converged:?}"
     );
+    // The window once a second: coarse for its first 300 s, then the filter converging.
+    let hist = read_table(&ds.path().join("nav_single-a.align.parquet"));
+    assert!((rows(&hist) as f64 - window_s).abs() <= 2.0, "{} rows", rows(&hist));
+    let phase = col_str(&hist, "phase");
+    assert_eq!(phase.iter().filter(|p| *p == "coarse").count(), 300);
+    let sh_hist = col_f64(&hist, "sigma_heading_arcsec");
+    assert!(
+        (sh_hist[sh_hist.len() - 1] - sh).abs() < 0.01 * sh && sh_hist[300] > 10.0 * sh,
+        "{:?}",
+        &sh_hist[300..302]
+    );
     // The horizontal gyro biases against the simulated ones, within 3σ (the window's σ is the
     // sensors' random walk over it: 0.00065 °/h after 2 h at the paper's 0.0005 °/√h).
     let truth = s.systems["a"].errors.gyro.bias;
