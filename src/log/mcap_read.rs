@@ -41,6 +41,8 @@ const OP_METADATA: u8 = 0x0C;
 const OP_METADATA_INDEX: u8 = 0x0D;
 const OP_SUMMARY_OFFSET: u8 = 0x0E;
 const OP_DATA_END: u8 = 0x0F;
+/// Longest Data End taken as one: its 4-byte CRC and room for fields a later version appends.
+const DATA_END_MAX_LEN: u64 = 256;
 /// Message record header: channel u16, sequence u32, log_time u64, publish_time u64.
 const MESSAGE_HEADER_LEN: usize = 22;
 /// A chunk may not claim to decompress to more than this many times its compressed size
@@ -386,7 +388,8 @@ fn attachment_fits(src: &mut Src, off: u64, len: u64) -> std::io::Result<bool> {
     let Some(media) = field(body + 20 + name, 4)? else { return Ok(false) };
     let Some(data) = field(body + 24 + name + media, 8)? else { return Ok(false) };
     // … the data and the CRC (4) end the record.
-    Ok([20, name, 4, media, 8, data, 4].into_iter().try_fold(0u64, u64::checked_add) == Some(len))
+    // Fields a later MCAP version appends would follow (readers ignore them): not more than len.
+    Ok([20, name, 4, media, 8, data, 4].into_iter().try_fold(0u64, u64::checked_add).is_some_and(|n| n <= len))
 }
 
 /// Schemas and channels seen so far.
@@ -444,7 +447,7 @@ impl Deferred {
             match id {
                 Some(i) => v.message(reg.channels.get(&i), msg)?,
                 None => {
-                    let ch = self.earlier_channel(channel_id, v);
+                    let ch = self.earlier_channel(channel_id, reg, v);
                     v.message(ch, msg)?
                 }
             }
@@ -454,8 +457,13 @@ impl Deferred {
 
     /// The trial's earlier definition of a channel this file does not define (announced to `v`
     /// the first time it is used).
-    fn earlier_channel(&mut self, id: u16, v: &mut dyn Visitor) -> Option<&ChannelInfo> {
+    fn earlier_channel(&mut self, id: u16, reg: &Registry, v: &mut dyn Visitor) -> Option<&ChannelInfo> {
         let ch = self.earlier.get(&id)?;
+        // Ids are per file: where this file has the topic under another id, the earlier
+        // file's id says nothing about this one's.
+        if reg.channels.values().any(|c| c.topic == ch.topic) {
+            return None;
+        }
         if self.used_earlier.insert(id) {
             v.channel(ch);
         }
@@ -858,14 +866,15 @@ fn frame(
                     ),
                 }
             }
-            // A Data End holds its data section's CRC, 4 bytes (MCAP spec, "Data End"); a longer
-            // one is a damaged record (a chunk whose opcode byte became 0x0F, say), not the end.
-            OP_DATA_END if len != 4 => skip_as_damage!(
+            // A Data End holds its data section's CRC, 4 bytes (MCAP spec, "Data End"; a later
+            // version may append fields, which readers ignore): one shorter, or of chunk size, is a
+            // damaged record (a chunk whose opcode byte became 0x0F, say), not the end.
+            OP_DATA_END if !(4..=DATA_END_MAX_LEN).contains(&len) => skip_as_damage!(
                 off,
                 end,
                 "bad_record",
                 format!(
-                    "data end record at byte {off} holds {len} bytes, not 4: a damaged record (a chunk's opcode, say)"
+                    "data end record at byte {off} holds {len} bytes, not 4 (or a few more): a damaged record (a chunk's opcode, say)"
                 )
             ),
             OP_DATA_END => {
@@ -887,6 +896,8 @@ fn frame(
                     AfterFooter::NextLog => {
                         st.logs += 1;
                         closed = false;
+                        // The next log has its own data section and Data End.
+                        st.data_end_seen = false;
                         continue;
                     }
                     AfterFooter::Trailing(d) => {
@@ -1276,11 +1287,9 @@ fn walk_records(
                         deferred.bytes += data.len();
                         deferred.msgs.push((channel_id, sequence, log_time, publish_time, data.to_vec(), loc));
                     }
-                    // Too much held already: the trial's earlier definition, else unknown.
-                    None => {
-                        let ch = deferred.earlier_channel(channel_id, v);
-                        v.message(ch, msg)?
-                    }
+                    // Too much held already: unknown (the file may still define the id, so an
+                    // earlier file's definition is not taken here).
+                    None => v.message(None, msg)?,
                 }
             }
             // (The guard registers the schema; only one that does not parse takes this arm.)

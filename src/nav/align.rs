@@ -96,7 +96,18 @@ impl InertialCoarse {
         if self.pairs < 60 {
             return None;
         }
+        if !self.b.iter().all(|x| x.is_finite()) {
+            return None;
+        }
         let svd = self.b.svd(true, true);
+        // Two independent directions are needed (gravity, and how the Earth's turning moved it):
+        // the integrals depart from gravity's first direction by ≈ ω_ie·t/2, so σ₂/σ₁ ≈ (ω_ie·t/2)²,
+        // ≥ 5·10⁻⁶ after 60 s off the poles; all-zero or non-rotating data leave ~10⁻¹⁶.
+        let mut sv: Vec<f64> = svd.singular_values.iter().copied().collect();
+        sv.sort_by(|a, b| b.total_cmp(a));
+        if !(sv[0] > 0.0 && sv[1] > 1e-9 * sv[0]) {
+            return None;
+        }
         let (u, v_t) = (svd.u?, svd.v_t?);
         let d = (u * v_t).determinant().signum();
         let i0_from_b0 = u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * v_t;
@@ -263,7 +274,15 @@ impl FineAlign {
             v_n: self.v_n,
             gyro_bias: self.gyro_bias,
             accel_bias: self.accel_bias,
-            sigma: std::array::from_fn(|i| self.p[(i, i)].max(0.0).sqrt()),
+            // NaN stays NaN (a diverged filter must not read as certain).
+            sigma: std::array::from_fn(|i| {
+                let v = self.p[(i, i)];
+                if v.is_nan() {
+                    f64::NAN
+                } else {
+                    v.max(0.0).sqrt()
+                }
+            }),
         }
     }
 }
@@ -358,6 +377,13 @@ impl Alignment {
             Alignment::Fine { f, coarse, settings, site, earth } => {
                 f.push(dtheta, dv, dt);
                 let st = f.state();
+                let finite = st.nav_from_imu.coords.iter().chain(st.sigma.iter()).all(|x| x.is_finite());
+                if !finite {
+                    return Err(format!(
+                        "the fine alignment diverged {:.0} s into its window",
+                        settings.coarse_s + st.t_s
+                    ));
+                }
                 Ok((st.t_s + settings.coarse_s >= settings.window_s).then_some(AlignResult {
                     coarse_nav_from_imu: *coarse,
                     fine: st,
@@ -429,6 +455,19 @@ mod tests {
     /// Attitude error (computed against true) as a rotation vector in ENU, arcsec.
     fn att_err_as(q: &UnitQuaternion<f64>, truth: &UnitQuaternion<f64>) -> Vector3<f64> {
         q2rv(&(q * truth.inverse())) / AS
+    }
+
+    #[test]
+    fn coarse_alignment_without_gravity_or_with_nan_has_no_solution() {
+        let site = Site { lat: 0.5, h: 0.0 };
+        // No data; gravity but no rotation at all (not even the Earth's); NaN; infinite.
+        for (th, dv) in [(0.0, 0.0), (0.0, 0.05), (f64::NAN, 0.05), (0.0, f64::INFINITY)] {
+            let mut c = InertialCoarse::new(&EarthModel::default(), &site);
+            while c.elapsed_s() < 120.0 {
+                c.push(&Vector3::new(th, 0.0, 0.0), &Vector3::new(0.0, 0.0, dv), 0.01);
+            }
+            assert!(c.solve().is_none(), "{th} {dv}");
+        }
     }
 
     #[test]

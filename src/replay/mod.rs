@@ -117,6 +117,17 @@ impl AlignConfig {
         if !(self.coarse_s >= 60.0 && self.coarse_s < self.window_s) {
             return Err(bad("coarse_s", self.coarse_s, "must be at least 60 s and shorter than window_s"));
         }
+        // Bounds that keep the filter's squares finite and its innovation invertible.
+        for (k, v, lo, hi) in [
+            ("zupt_sigma_mps", self.zupt_sigma_mps, 1e-5, 10.0),
+            ("gyro_arw_deg_per_sqrt_h", self.gyro_arw_deg_per_sqrt_h, 1e-6, 10.0),
+            ("accel_vrw_ug_per_sqrt_hz", self.accel_vrw_ug_per_sqrt_hz, 1e-3, 1e5),
+            ("window_s", self.window_s, 60.0, 30.0 * 86_400.0),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                return Err(bad(k, v, &format!("must lie within {lo} … {hi}")));
+            }
+        }
         Ok(())
     }
 
@@ -552,6 +563,14 @@ fn check_single(cfg: &ReplayConfig) -> Result<(), ReplayError> {
     }
     if cfg.initial.source == InitialSource::Align {
         cfg.align.validate()?;
+        let lat = cfg.initial.lat_deg;
+        // The inertial-frame method needs the Earth's turning to move gravity: not at a pole.
+        if lat.is_nan() || lat.abs() > 85.0 || !cfg.initial.lon_deg.is_finite() || !cfg.initial.height_m.is_finite() {
+            return Err(ReplayError::Config(format!(
+                "replay.initial: lat_deg = {lat} (|lat| ≤ 85° to align), lon_deg = {}, height_m = {}",
+                cfg.initial.lon_deg, cfg.initial.height_m
+            )));
+        }
     }
     Ok(())
 }
@@ -978,6 +997,14 @@ fn integrate(
                         let start = *align_start.get_or_insert(t);
                         if t <= start {
                             continue;
+                        }
+                        // An unusable sample (non-finite, flagged by ingest) would poison the filter.
+                        let finite = dth.iter().chain(&dv).all(|x| x.is_finite());
+                        if fl[i] & flags::UNUSABLE != 0 || !finite {
+                            return Err(ReplayError::Input {
+                                path: table.clone(),
+                                what: format!("an unusable sample at t_ns {t} inside the alignment window that began at {start}: start the window after it (replay.initial.t_ns)"),
+                            });
                         }
                         // A sample covering a gap would feed the filter seconds of gravity with
                         // milliseconds of increments.

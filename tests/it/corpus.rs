@@ -35,6 +35,7 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("chunk_as_summary_offset.mcap", chunk_as_summary_offset),
     ("chunk_as_data_end.mcap", chunk_as_data_end),
     ("chunk_as_attachment.mcap", chunk_as_attachment),
+    ("concatenated_second_damaged.mcap", concatenated_second_damaged),
     ("attachment_only.mcap", attachment_only),
     ("crc0_bad_inner_length.mcap", crc0_bad_inner_length),
     ("decompression_bomb.mcap", decompression_bomb),
@@ -315,6 +316,20 @@ fn chunk_as_data_end() {
 /// … an Attachment's: its fields do not frame its length.
 fn chunk_as_attachment() {
     chunk_as_other_record("chunk_as_attachment.mcap", "bad_record", "attachment record");
+}
+
+/// Two logs in one file, the second's second chunk read as a summary offset: damage in the
+/// second log as in a file of its own.
+fn concatenated_second_damaged() {
+    let (r, d) = run("concatenated_second_damaged.mcap");
+    invariants(&r, &d);
+    assert_eq!(r.exit_code, 3, "{:?}", r.losses);
+    let i = &r.inputs[0];
+    assert_eq!(i.scan.as_ref().unwrap().logs, 2);
+    let kinds: Vec<&str> = i.damaged_ranges.iter().map(|d| d.kind.as_str()).collect();
+    assert_eq!(kinds, ["out_of_place_record"], "{:?}", i.damaged_ranges);
+    let first = fixtures::good_bytes().len() as u64;
+    assert!(i.damaged_ranges[0].start > first, "{:?}", i.damaged_ranges[0]);
 }
 
 /// A log of one real attachment: framed and accepted, nothing damaged, no message.

@@ -229,6 +229,9 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     out.push(("chunk_as_data_end.mcap", second_as(0x0F)));
     // … or an Attachment's (0x06 → 0x09), which the scan does not read but frames.
     out.push(("chunk_as_attachment.mcap", second_as(0x09)));
+    // The summary-offset case in the second of two concatenated logs: every log's data
+    // section is checked, not only the first's.
+    out.push(("concatenated_second_damaged.mcap", [good.clone(), second_as(0x0E)].concat()));
     // A real attachment (a calibration file, say) and nothing else: framed, not damage.
     let mut w = mcap::Writer::new(Cursor::new(Vec::new())).unwrap();
     w.attach(&mcap::Attachment {
