@@ -91,12 +91,31 @@ impl InertialCoarse {
         self.t
     }
 
-    /// `nav_from_imu` (ENU) at the last sample; None before 60 s.
+    /// `nav_from_imu` (ENU) at the first sample (b0): what the window says of its start, the
+    /// gyros carrying every later specific force back to it. None as for [`Self::solve`].
+    pub fn solve_at_start(&self) -> Option<UnitQuaternion<f64>> {
+        let n_from_b0 = self.n_from_e() * self.i0_from_b0()?;
+        Some(UnitQuaternion::from_matrix(&n_from_b0))
+    }
+
+    /// `nav_from_imu` (ENU) at the last sample; None before 60 s, or where the sums are not
+    /// finite or do not fix two directions.
     pub fn solve(&self) -> Option<UnitQuaternion<f64>> {
-        if self.pairs < 60 {
-            return None;
-        }
-        if !self.b.iter().all(|x| x.is_finite()) {
+        let (swt, cwt) = (self.w_ie * self.t).sin_cos();
+        let e_from_i0 = Matrix3::new(cwt, swt, 0.0, -swt, cwt, 0.0, 0.0, 0.0, 1.0);
+        let n_from_b0 = self.n_from_e() * e_from_i0 * self.i0_from_b0()?;
+        Some(UnitQuaternion::from_matrix(&n_from_b0) * self.q_b0p)
+    }
+
+    /// ENU rows in the start meridian's Earth frame (longitude 0 by the choice of i0).
+    fn n_from_e(&self) -> Matrix3<f64> {
+        let (s, c) = self.lat.sin_cos();
+        Matrix3::new(0.0, 1.0, 0.0, -s, 0.0, c, c, 0.0, s)
+    }
+
+    /// Wahba's solution: the rotation that best takes the b0 integrals onto the i0 ones.
+    fn i0_from_b0(&self) -> Option<Matrix3<f64>> {
+        if self.pairs < 60 || !self.b.iter().all(|x| x.is_finite()) {
             return None;
         }
         let svd = self.b.svd(true, true);
@@ -110,15 +129,7 @@ impl InertialCoarse {
         }
         let (u, v_t) = (svd.u?, svd.v_t?);
         let d = (u * v_t).determinant().signum();
-        let i0_from_b0 = u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * v_t;
-        let (s, c) = self.lat.sin_cos();
-        // ENU rows in the start meridian's Earth frame (longitude 0 by the choice of i0).
-        let n_from_e = Matrix3::new(0.0, 1.0, 0.0, -s, 0.0, c, c, 0.0, s);
-        let (swt, cwt) = (self.w_ie * self.t).sin_cos();
-        let e_from_i0 = Matrix3::new(cwt, swt, 0.0, -swt, cwt, 0.0, 0.0, 0.0, 1.0);
-        let n_from_b0 = n_from_e * e_from_i0 * i0_from_b0;
-        let q = UnitQuaternion::from_matrix(&n_from_b0) * self.q_b0p;
-        Some(q)
+        Some(u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * v_t)
     }
 }
 
@@ -301,6 +312,8 @@ pub struct AlignSettings {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AlignResult {
     pub coarse_nav_from_imu: UnitQuaternion<f64>,
+    /// The coarse alignment's `nav_from_imu` at the window's first sample.
+    pub coarse_nav_from_imu_at_start: UnitQuaternion<f64>,
     pub fine: FineState,
     pub sigma0: [f64; 5],
     pub lat: f64,
@@ -331,8 +344,20 @@ impl AlignResult {
 /// One alignment window, coarse then fine, fed sample by sample.
 #[derive(Debug, Clone)]
 pub enum Alignment {
-    Coarse { c: InertialCoarse, settings: AlignSettings, earth: EarthModel, site: Site },
-    Fine { f: Box<FineAlign>, coarse: UnitQuaternion<f64>, settings: AlignSettings, site: Site, earth: EarthModel },
+    Coarse {
+        c: InertialCoarse,
+        settings: AlignSettings,
+        earth: EarthModel,
+        site: Site,
+    },
+    Fine {
+        f: Box<FineAlign>,
+        /// The coarse result at the coarse phase's end and at the window's start.
+        coarse: (UnitQuaternion<f64>, UnitQuaternion<f64>),
+        settings: AlignSettings,
+        site: Site,
+        earth: EarthModel,
+    },
 }
 
 impl Alignment {
@@ -369,8 +394,9 @@ impl Alignment {
                             c.elapsed_s()
                         )
                     })?;
+                    let q0 = c.solve_at_start().unwrap_or(q);
                     let f = Box::new(FineAlign::new(settings.fine, earth, site, q));
-                    *self = Alignment::Fine { f, coarse: q, settings: *settings, site: *site, earth: *earth };
+                    *self = Alignment::Fine { f, coarse: (q, q0), settings: *settings, site: *site, earth: *earth };
                 }
                 Ok(None)
             }
@@ -385,7 +411,8 @@ impl Alignment {
                     ));
                 }
                 Ok((st.t_s + settings.coarse_s >= settings.window_s).then_some(AlignResult {
-                    coarse_nav_from_imu: *coarse,
+                    coarse_nav_from_imu: coarse.0,
+                    coarse_nav_from_imu_at_start: coarse.1,
                     fine: st,
                     sigma0: settings.fine.sigma0,
                     lat: site.lat,
@@ -481,6 +508,10 @@ mod tests {
         }
         let e = att_err_as(&c.solve().unwrap(), &m.truth.pva().q_nb);
         eprintln!("coarse after 300 s: level {:.1}″ {:.1}″, heading {:.0}″", e.x, e.y, e.z);
+        // The same solution carried back to the window's first instant.
+        let e0 = att_err_as(&c.solve_at_start().unwrap(), &m.truth.attitude(0.0));
+        eprintln!("… at its start: level {:.1}″ {:.1}″, heading {:.0}″", e0.x, e0.y, e0.z);
+        assert!((e0 - e).norm() < 5.0, "start {e0:?} against end {e:?}");
         // Level from gravity (≈ accelerometer bias / g ≈ 4″ plus the sway left in the integral);
         // heading from 300 s of Earth rotation: a degree or so.
         assert!(e.x.abs() < 60.0 && e.y.abs() < 60.0 && e.z.abs() < 2.0 * 3600.0, "{e:?}");

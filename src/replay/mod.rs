@@ -645,6 +645,7 @@ fn write_align(
     let per = |v: &Vector3<f64>, k: f64| [v.x / k, v.y / k, v.z / k];
     let sig = |i: usize, k: f64| [f.sigma[i] / k, f.sigma[i + 1] / k, f.sigma[i + 2] / k];
     let (cr, cp, ch) = crate::nav::attitude::euler_of_q(&r.coarse_nav_from_imu);
+    let (sr, sp, sh) = crate::nav::attitude::euler_of_q(&r.coarse_nav_from_imu_at_start);
     let converged = r.converged();
     let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
     let p = out.with_file_name(format!("{stem}.align.json"));
@@ -661,6 +662,7 @@ fn write_align(
             "sigma_arcsec": {"tilt_east": f.sigma[0] / AS, "tilt_north": f.sigma[1] / AS, "heading": f.sigma[2] / AS},
         },
         "coarse_imu_attitude_deg": {"roll": cr.to_degrees(), "pitch": cp.to_degrees(), "heading": ch.to_degrees().rem_euclid(360.0)},
+        "coarse_imu_attitude_at_start_deg": {"t_ns": a.start_ns, "roll": sr.to_degrees(), "pitch": sp.to_degrees(), "heading": sh.to_degrees().rem_euclid(360.0)},
         "gyro_bias_deg_per_h": per(&f.gyro_bias, DEG_PER_H),
         "gyro_bias_sigma_deg_per_h": sig(6, DEG_PER_H),
         "accel_bias_ug": per(&f.accel_bias, 1e-6 * g),
