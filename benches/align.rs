@@ -1,0 +1,72 @@
+//! The self-alignment alone (`nav::align::Alignment`: 300 s coarse, then the 12-state filter
+//! with zero-velocity updates at 1 Hz and covariance propagation at 10 Hz), over a 2 h window of
+//! 200 Hz increments generated beforehand (a static base seen through a turning table, values
+//! only plausible), so only the alignment is timed. Prints figures (BENCHMARKS.md), asserts
+//! nothing about time. `cargo bench --bench align`. One core; the best of three runs.
+
+use std::time::Instant;
+
+use nalgebra::Vector3;
+use rinspipe::nav::align::{AlignSettings, Alignment, FineConfig, Site};
+use rinspipe::nav::earth::EarthModel;
+
+fn main() {
+    if std::env::args().any(|a| a == "--list") {
+        return;
+    }
+    let (rate, seconds) = (200.0, 7200.0);
+    let dt = 1.0 / rate;
+    // A little more than the window: its end falls a sample or two after 2 h.
+    let n = (seconds * rate) as usize + 1000;
+    let (lat, w, g) = (30f64.to_radians(), 7.292115e-5, 9.79);
+    // Earth rate and gravity in an IMU turning 6 °/s for 30 s of every 90 s about its z axis.
+    let samples: Vec<(Vector3<f64>, Vector3<f64>)> = (0..n)
+        .map(|k| {
+            let t = k as f64 * dt;
+            let turning = (t % 90.0) < 30.0;
+            let th = (t / 90.0).floor() * std::f64::consts::PI
+                + if turning { (t % 90.0) * 6f64.to_radians() } else { std::f64::consts::PI };
+            let (s, c) = th.sin_cos();
+            let wn = Vector3::new(0.0, w * lat.cos(), w * lat.sin());
+            let wp = Vector3::new(
+                c * wn.x + s * wn.y,
+                -s * wn.x + c * wn.y,
+                wn.z + if turning { 6f64.to_radians() } else { 0.0 },
+            );
+            (wp * dt, Vector3::new(0.0, 0.0, g) * dt)
+        })
+        .collect();
+    let deg_h = std::f64::consts::PI / 180.0 / 3600.0;
+    let settings = AlignSettings {
+        coarse_s: 300.0,
+        window_s: seconds,
+        fine: FineConfig {
+            propagate_s: 0.1,
+            zupt_s: 1.0,
+            zupt_sigma_mps: 0.005,
+            arw: 0.0005 * deg_h * 60.0,
+            vrw: 5e-6 * g,
+            sigma0: [(1f64 / 60.0).to_radians(), 3f64.to_radians(), 0.1, 0.01 * deg_h, 100e-6 * g],
+        },
+    };
+    let site = Site { lat, h: 0.0 };
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        let mut a = Alignment::new(settings, &EarthModel::default(), &site);
+        let mut done = None;
+        for (th, dv) in &samples {
+            if let Some(r) = a.push(th, dv, dt).unwrap() {
+                done = Some(r);
+                break;
+            }
+        }
+        let s = t0.elapsed().as_secs_f64();
+        assert!(done.is_some(), "the window did not complete");
+        best = best.min(s);
+    }
+    println!(
+        "align: 2 h window at 200 Hz ({n} samples): best {best:.3} s = {:.1} M samples/s (issue 14: < 2 s)",
+        n as f64 / best / 1e6
+    );
+}
