@@ -287,6 +287,22 @@ fn read_summary(src: &mut Src) -> Result<Option<Summary>, String> {
     let mut buf = Vec::new();
     src.seek(summary_start).map_err(|e| e.to_string())?;
     src.read_vec(&mut buf, tail_start - summary_start).map_err(|e| e.to_string())?;
+    // The footer's CRC of the summary: every byte from the summary's start through the footer's
+    // summary_offset_start field (MCAP spec, "Footer"); 0 = not computed. Checked before any of
+    // the summary is trusted.
+    let want = u32::from_le_bytes(tail[25..29].try_into().unwrap_or_default());
+    if want != 0 {
+        let mut h = crc32fast::Hasher::new();
+        h.update(&buf);
+        h.update(&tail[..25]);
+        let got = h.finalize();
+        if got != want {
+            return Err(format!(
+                "summary CRC {got:08x} of bytes {summary_start}..{} differs from the footer's {want:08x}: summary not used",
+                tail_start + 25
+            ));
+        }
+    }
     let mut chunk_starts = Vec::new();
     let mut counts = None;
     let mut registry = Registry::default();

@@ -36,6 +36,7 @@ const EXPECTATIONS: &[(&str, Check)] = &[
     ("chunk_as_data_end.mcap", chunk_as_data_end),
     ("chunk_as_attachment.mcap", chunk_as_attachment),
     ("concatenated_second_damaged.mcap", concatenated_second_damaged),
+    ("summary_crc_mismatch.mcap", summary_crc_mismatch),
     ("attachment_only.mcap", attachment_only),
     ("crc0_bad_inner_length.mcap", crc0_bad_inner_length),
     ("decompression_bomb.mcap", decompression_bomb),
@@ -330,6 +331,19 @@ fn concatenated_second_damaged() {
     assert_eq!(kinds, ["out_of_place_record"], "{:?}", i.damaged_ranges);
     let first = fixtures::good_bytes().len() as u64;
     assert!(i.damaged_ranges[0].start > first, "{:?}", i.damaged_ranges[0]);
+}
+
+/// A summary whose bytes do not match the footer's CRC (its Statistics altered): not trusted —
+/// its counts would have reported a message lost — the file read linearly, every message decoded.
+fn summary_crc_mismatch() {
+    let (r, d) = run("summary_crc_mismatch.mcap");
+    invariants(&r, &d);
+    let scan = r.inputs[0].scan.as_ref().unwrap();
+    assert!(!scan.has_summary, "{:?}", scan.summary_problem);
+    assert!(scan.summary_problem.as_deref().is_some_and(|p| p.contains("summary CRC")), "{:?}", scan.summary_problem);
+    let decoded: u64 = r.inputs[0].channels.values().map(|c| c.decoded).sum();
+    assert_eq!(decoded, 502);
+    assert_eq!(r.exit_code, 0, "{:?}", r.losses);
 }
 
 /// A log of one real attachment: framed and accepted, nothing damaged, no message.

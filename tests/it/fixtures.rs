@@ -278,6 +278,18 @@ pub fn build() -> Vec<(&'static str, Vec<u8>)> {
     }
     out.push(("extreme_sensor_times.mcap", w.finish().unwrap().into_inner()));
 
+    // The summary's Statistics record altered (its message count), the footer's summary CRC
+    // left as written: the summary is not trusted, the file is read linearly.
+    let mut stats = good.clone();
+    let footer = stats.len() - 37;
+    let mut at = u64::from_le_bytes(stats[footer + 9..footer + 17].try_into().unwrap()) as usize;
+    while stats[at] != 0x0B {
+        at += 9 + u64::from_le_bytes(stats[at + 1..at + 9].try_into().unwrap()) as usize;
+    }
+    // op, length, then message_count (u64): its low byte.
+    stats[at + 9] ^= 0x01;
+    out.push(("summary_crc_mismatch.mcap", stats));
+
     out.extend(text_fixtures());
     out.push(("empty.mcap", Vec::new()));
     out.push(("not_an_mcap_file.mcap", b"t,dtheta_x,dtheta_y\n0.005,1e-6,2e-6\n".to_vec()));
