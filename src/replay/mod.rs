@@ -67,6 +67,10 @@ pub enum InitialSource {
     Align,
 }
 
+/// rad/s per °/h and rad per arcsec, for the alignment's settings and outputs.
+const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+const AS: f64 = crate::log::text::RAD_PER_ARCSEC;
+
 /// `[replay.align]`: the self-alignment window of `replay.initial.source = "align"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -134,7 +138,6 @@ impl AlignConfig {
     /// The filter's settings; initial σ: level 1′ and heading 3° after the coarse alignment,
     /// 0.1 m/s, 0.01 °/h, 100 µg (a coarse result's usual spread, the paper's sensor grade).
     fn settings(&self, g: f64) -> crate::nav::align::AlignSettings {
-        const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
         crate::nav::align::AlignSettings {
             coarse_s: self.coarse_s,
             window_s: self.window_s,
@@ -637,8 +640,6 @@ fn write_align(
     cfg: &ReplayConfig,
     meta: &IngestManifest,
 ) -> Result<(), ReplayError> {
-    const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
-    const AS: f64 = std::f64::consts::PI / 648_000.0;
     let r = &a.result;
     let f = &r.fine;
     let g = cfg.mech().earth.at(init.lat_deg.to_radians(), init.height_m, &[0.0; 3]).g;
@@ -689,8 +690,6 @@ fn write_align(
 fn write_align_history(out: &Path, a: &AlignOutcome, g: f64, prov: Provenance) -> Result<(), ReplayError> {
     use crate::dataset::columns::{batch, f64s_or_null, i64s, strs};
     use crate::schema::tables::ALIGN_TABLE;
-    const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
-    const AS: f64 = std::f64::consts::PI / 648_000.0;
     let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
     let path = out.with_file_name(format!("{stem}.align.parquet"));
     let h = &a.history;
