@@ -7,7 +7,7 @@
 use std::time::Instant;
 
 use nalgebra::Vector3;
-use rinspipe::nav::align::{AlignSettings, Alignment, FineConfig, Site};
+use rinspipe::nav::align::{AlignSettings, Alignment, FineConfig, FineStart};
 use rinspipe::nav::earth::EarthModel;
 
 fn main() {
@@ -44,12 +44,13 @@ fn main() {
             propagate_s: 0.1,
             zupt_s: 1.0,
             zupt_sigma_mps: 0.005,
+            zero_velocity: true,
             arw: 0.0005 * deg_h * 60.0,
             vrw: 5e-6 * g,
-            sigma0: [(1f64 / 60.0).to_radians(), 3f64.to_radians(), 0.1, 0.01 * deg_h, 100e-6 * g],
+            sigma0: [(1f64 / 60.0).to_radians(), 3f64.to_radians(), 0.1, 10.0, 0.01 * deg_h, 100e-6 * g],
         },
     };
-    let site = Site { lat, h: 0.0 };
+    let site = FineStart { lat, lon: 0.0, h: 0.0, v_n: nalgebra::Vector3::zeros() };
     let mut best = f64::INFINITY;
     for _ in 0..3 {
         let t0 = Instant::now();

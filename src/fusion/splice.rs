@@ -644,9 +644,20 @@ impl Splicer {
     #[inline]
     fn need(&self) -> Option<Source> {
         let g = self.interval_start() + self.cfg.grid_dt_ns;
+        // Of the inputs the interval waits for, the one furthest behind first: a shared pass
+        // feeds every reader from bounded queues, so each reader must follow the log time on all
+        // its tables — a replay starting hours into the log would otherwise read one table
+        // hours ahead of the others and stall the pass.
+        let mut first: Option<(i64, Source)> = None;
+        let mut consider = |last: Option<i64>, s: Source| {
+            let key = last.unwrap_or(i64::MIN);
+            if first.is_none_or(|(b, _)| key < b) {
+                first = Some((key, s));
+            }
+        };
         for k in 0..2 {
             if !self.imu[k].ended && self.imu[k].last_t.is_none_or(|l| l < g) {
-                return Some(Source::Imu(k));
+                consider(self.imu[k].last_t, Source::Imu(k));
             }
         }
         for k in 0..2 {
@@ -655,10 +666,10 @@ impl Splicer {
             // first choice of system then knows which table moves.
             let short = self.tt[k].last_t().is_none_or(|l| l < g + lead);
             if !self.tt[k].ended() && (short || (self.n == 0 && !self.tt[k].judged())) {
-                return Some(Source::Encoder(k));
+                consider(self.tt[k].last_t(), Source::Encoder(k));
             }
         }
-        None
+        first.map(|f| f.1)
     }
 
     /// The next interval, all inputs for it being there.

@@ -20,12 +20,6 @@ pub struct Site {
     pub h: f64,
 }
 
-/// Earth rate in ENU at `lat`, rad/s, and the magnitude of gravity there, m/s².
-fn earth_at(earth: &EarthModel, site: &Site) -> (Vector3<f64>, f64) {
-    let e = earth.at(site.lat, site.h, &[0.0; 3]);
-    (Vector3::from(e.omega_ie_n), e.g)
-}
-
 /// Coarse alignment by the inertial-frame method (Qin Yongyuan, *Inertial Navigation*, 2006,
 /// §8.2; PSINS `aligni0.m`): the specific force integrated in the IMU's own frame frozen at the
 /// start (b0, through the gyros) against gravity's integral in the Earth frame frozen at the start
@@ -138,14 +132,34 @@ impl InertialCoarse {
 pub struct FineConfig {
     /// Covariance propagation interval, s (increments accumulated between).
     pub propagate_s: f64,
-    /// Zero-velocity measurement interval, s, and its 1σ, m/s (the mooring's sway and surge).
+    /// Zero-velocity measurement interval, s, and its 1σ, m/s (the mooring's sway and surge);
+    /// no zero-velocity updates when `zero_velocity` is false (a ship under way, aligned on
+    /// position fixes through [`FineAlign::fix`]).
     pub zupt_s: f64,
     pub zupt_sigma_mps: f64,
+    pub zero_velocity: bool,
     /// Angle and velocity random walk of the sensors, rad/√s and m/s/√s.
     pub arw: f64,
     pub vrw: f64,
-    /// Initial 1σ: level and heading (rad), velocity (m/s), gyro bias (rad/s), accel bias (m/s²).
-    pub sigma0: [f64; 5],
+    /// Initial 1σ: level and heading (rad), velocity (m/s), position (m), gyro bias (rad/s),
+    /// accel bias (m/s²).
+    pub sigma0: [f64; 6],
+}
+
+/// Number of error states: φ, δv, δp (ENU, m), ε, ∇.
+pub const STATES: usize = 15;
+
+/// The states' names, in order (roll/pitch/heading errors, velocity and position in ENU, gyro
+/// and accelerometer bias axes of p).
+pub const STATE_NAMES: [&str; STATES] = [
+    "tilt_e", "tilt_n", "heading", "v_e", "v_n", "v_u", "p_e", "p_n", "p_u", "gyro_x", "gyro_y", "gyro_z", "accel_x",
+    "accel_y", "accel_z",
+];
+
+/// The prior σ of each state from the five-plus-one of [`FineConfig::sigma0`].
+fn prior(sigma0: &[f64; 6]) -> [f64; STATES] {
+    let [lev, head, vel, pos, gb, ab] = *sigma0;
+    [lev, lev, head, vel, vel, vel, pos, pos, pos, gb, gb, gb, ab, ab, ab]
 }
 
 /// One state's estimate, the filter's 1σ of it.
@@ -154,31 +168,64 @@ pub struct FineState {
     pub t_s: f64,
     pub nav_from_imu: UnitQuaternion<f64>,
     pub v_n: Vector3<f64>,
+    /// Position of the IMU: latitude, longitude (rad), height (m).
+    pub lat: f64,
+    pub lon: f64,
+    pub h: f64,
     /// Gyro bias (rad/s) and accelerometer bias (m/s²) in p.
     pub gyro_bias: Vector3<f64>,
     pub accel_bias: Vector3<f64>,
-    /// 1σ of φ (rad, ENU), δv (m/s), ε (rad/s), ∇ (m/s²).
-    pub sigma: [f64; 12],
+    /// 1σ of φ (rad, ENU), δv (m/s), δp (m, ENU), ε (rad/s), ∇ (m/s²).
+    pub sigma: [f64; STATES],
 }
 
-type V12 = SVector<f64, 12>;
-type M12 = SMatrix<f64, 12, 12>;
+/// A position fix of the IMU for [`FineAlign::fix`]: latitude, longitude (rad), height (m) and
+/// the 1σ of its horizontal and vertical noise (m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionFix {
+    pub lat: f64,
+    pub lon: f64,
+    pub h: f64,
+    pub sigma_h_m: f64,
+    pub sigma_v_m: f64,
+}
 
-/// 12-state fine alignment on a known site (Groves 2013 §14.3; Titterton & Weston ch. 10;
-/// PSINS `alignvn.m`): attitude error φ (PSINS convention, computed = (I − [φ×])·true), velocity
-/// error δv, gyro bias ε and accelerometer bias ∇ in p. The nominal attitude and velocity run
-/// at the sample rate; the covariance at `propagate_s` on the accumulated increments with
-/// Φ = I + FT + (FT)²/2; each zero-velocity update is fed back (closed loop) and the states reset.
+/// Where the fine filter starts: the IMU's position and velocity (ENU).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FineStart {
+    pub lat: f64,
+    pub lon: f64,
+    pub h: f64,
+    pub v_n: Vector3<f64>,
+}
+
+type V15 = SVector<f64, STATES>;
+type M15 = SMatrix<f64, STATES, STATES>;
+type H3 = SMatrix<f64, 3, STATES>;
+
+/// 15-state fine alignment (Groves 2013 §14.3 and §12.2; Titterton & Weston ch. 10 and 12; PSINS
+/// `alignvn.m` and `kfft15.m` for the ENU φ-angle error model): attitude error φ (computed =
+/// (I − [φ×])·true), velocity error δv, position error δp (ENU, m), gyro bias ε and accelerometer
+/// bias ∇ in p. The nominal is a full ENU mechanization at the sample rate (transport rate,
+/// gravity at the position), so the same filter aligns a moored ship (zero-velocity updates) and
+/// one under way (position fixes: in-motion alignment); the covariance is propagated at
+/// `propagate_s` on the accumulated increments with Φ = I + FT + (FT)²/2. Each update is fed back
+/// (closed loop) and the error states reset. The next step, an aided replay over a whole log
+/// with an RTS smoother, is this filter with its Φ, P and innovations stored.
 #[derive(Debug, Clone)]
 pub struct FineAlign {
     cfg: FineConfig,
-    w_ie: Vector3<f64>,
-    g_n: Vector3<f64>,
+    earth: EarthModel,
+    /// Earth quantities at the last propagation (they change slowly).
+    at: super::earth::EarthAt,
     q_np: UnitQuaternion<f64>,
     v_n: Vector3<f64>,
+    lat: f64,
+    lon: f64,
+    h: f64,
     gyro_bias: Vector3<f64>,
     accel_bias: Vector3<f64>,
-    p: M12,
+    p: M15,
     t: f64,
     /// Since the last propagation: Σ C^n_p·dt, Σ C^n_p·dv (s, m/s), seconds.
     c_dt: Matrix3<f64>,
@@ -188,19 +235,21 @@ pub struct FineAlign {
 }
 
 impl FineAlign {
-    pub fn new(cfg: FineConfig, earth: &EarthModel, site: &Site, nav_from_imu: UnitQuaternion<f64>) -> Self {
-        let (w_ie, g) = earth_at(earth, site);
-        let [lev, head, vel, gb, ab] = cfg.sigma0;
-        let d = [lev, lev, head, vel, vel, vel, gb, gb, gb, ab, ab, ab];
+    pub fn new(cfg: FineConfig, earth: &EarthModel, start: &FineStart, nav_from_imu: UnitQuaternion<f64>) -> Self {
+        let d = prior(&cfg.sigma0);
+        let v = start.v_n;
         Self {
             cfg,
-            w_ie,
-            g_n: Vector3::new(0.0, 0.0, -g),
+            earth: *earth,
+            at: earth.at(start.lat, start.h, &[v.x, v.y, v.z]),
             q_np: nav_from_imu,
-            v_n: Vector3::zeros(),
+            v_n: v,
+            lat: start.lat,
+            lon: start.lon,
+            h: start.h,
             gyro_bias: Vector3::zeros(),
             accel_bias: Vector3::zeros(),
-            p: M12::from_diagonal(&V12::from_iterator(d.iter().map(|x| x * x))),
+            p: M15::from_diagonal(&V15::from_iterator(d.iter().map(|x| x * x))),
             t: 0.0,
             c_dt: Matrix3::zeros(),
             f_dt: Vector3::zeros(),
@@ -213,11 +262,19 @@ impl FineAlign {
     pub fn push(&mut self, dtheta: &Vector3<f64>, dv: &Vector3<f64>, dt: f64) {
         let dth = dtheta - self.gyro_bias * dt;
         let dvc = dv - self.accel_bias * dt;
+        let e = &self.at;
+        let (w_ie, w_en) = (Vector3::from(e.omega_ie_n), Vector3::from(e.omega_en_n));
         let c = *self.q_np.to_rotation_matrix().matrix();
         let dv_n = c * (dvc + 0.5 * dth.cross(&dvc));
-        self.v_n += dv_n + (self.g_n - 2.0 * self.w_ie.cross(&self.v_n)) * dt;
-        // The navigation frame turns with the Earth; p turns by the gyros' angle.
-        self.q_np = rv2q(&(-self.w_ie * dt)) * self.q_np * rv2q(&dth);
+        let v_old = self.v_n;
+        let g_n = Vector3::new(0.0, 0.0, -e.g);
+        self.v_n += dv_n + (g_n - (2.0 * w_ie + w_en).cross(&self.v_n)) * dt;
+        let v_mid = 0.5 * (v_old + self.v_n);
+        self.lat += v_mid.y * e.inv_rm_h * dt;
+        self.lon += v_mid.x * e.inv_rn_h * e.inv_cos_lat * dt;
+        self.h += v_mid.z * dt;
+        // The navigation frame turns with the Earth and the transport rate; p by the gyros' angle.
+        self.q_np = rv2q(&(-(w_ie + w_en) * dt)) * self.q_np * rv2q(&dth);
         self.c_dt += c * dt;
         self.f_dt += dv_n;
         self.acc_s += dt;
@@ -226,11 +283,54 @@ impl FineAlign {
         if self.acc_s >= self.cfg.propagate_s {
             self.propagate();
         }
-        if self.since_zupt_s >= self.cfg.zupt_s {
+        if self.cfg.zero_velocity && self.since_zupt_s >= self.cfg.zupt_s {
             self.propagate();
-            self.zero_velocity_update();
+            let r = self.cfg.zupt_sigma_mps * self.cfg.zupt_sigma_mps;
+            let z = self.v_n;
+            self.update(3, &z, &[r; 3]);
             self.since_zupt_s = 0.0;
         }
+    }
+
+    /// A position fix of the IMU at the last sample's time (the caller moves the fix there and
+    /// from the reference point to the IMU): z = position − fix in ENU metres.
+    pub fn fix(&mut self, f: &PositionFix) {
+        self.propagate();
+        let e = &self.at;
+        let z = Vector3::new((self.lon - f.lon) * e.rn_h * e.cos_lat, (self.lat - f.lat) * e.rm_h, self.h - f.h);
+        let (sh, sv) = (f.sigma_h_m * f.sigma_h_m, f.sigma_v_m * f.sigma_v_m);
+        self.update(6, &z, &[sh, sh, sv]);
+    }
+
+    /// The error model's F (ENU φ-angle model, PSINS `kfft15.m` with δp in metres) over the
+    /// accumulated interval, with the mean C^n_p and specific force.
+    fn f_matrix(&self, c: &Matrix3<f64>, f: &Vector3<f64>) -> M15 {
+        let e = &self.at;
+        let (w_ie, w_en) = (Vector3::from(e.omega_ie_n), Vector3::from(e.omega_en_n));
+        let (v, tan) = (self.v_n, e.sin_lat * e.inv_cos_lat);
+        let w = self.earth.omega_ie_radps;
+        // δω_en from δv, and δω_ie + δω_en from δp_N = (R_M + h)·δL.
+        let m_av = Matrix3::new(0.0, -e.inv_rm_h, 0.0, e.inv_rn_h, 0.0, 0.0, tan * e.inv_rn_h, 0.0, 0.0);
+        let sec2 = e.inv_cos_lat * e.inv_cos_lat;
+        let mut m1 = Matrix3::zeros();
+        m1[(1, 1)] = -w * e.sin_lat * e.inv_rm_h;
+        m1[(2, 1)] = w * e.cos_lat * e.inv_rm_h;
+        let mut m2 = Matrix3::zeros();
+        m2[(2, 1)] = v.x * sec2 * e.inv_rn_h * e.inv_rm_h;
+        let vx = v.cross_matrix();
+        let mut fm = M15::zeros();
+        fm.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-(w_ie + w_en).cross_matrix()));
+        fm.fixed_view_mut::<3, 3>(0, 3).copy_from(&m_av);
+        fm.fixed_view_mut::<3, 3>(0, 6).copy_from(&(m1 + m2));
+        fm.fixed_view_mut::<3, 3>(0, 9).copy_from(&(-c));
+        fm.fixed_view_mut::<3, 3>(3, 0).copy_from(&f.cross_matrix());
+        fm.fixed_view_mut::<3, 3>(3, 3).copy_from(&(vx * m_av - (2.0 * w_ie + w_en).cross_matrix()));
+        fm.fixed_view_mut::<3, 3>(3, 6).copy_from(&(vx * (2.0 * m1 + m2)));
+        // Gravity falls off with height: δg_U = 2g/R·δh (the vertical channel's instability).
+        fm[(5, 8)] += 2.0 * e.g * (e.inv_rm_h * e.inv_rn_h).sqrt();
+        fm.fixed_view_mut::<3, 3>(3, 12).copy_from(c);
+        fm.fixed_view_mut::<3, 3>(6, 3).copy_from(&Matrix3::identity());
+        fm
     }
 
     fn propagate(&mut self) {
@@ -240,16 +340,9 @@ impl FineAlign {
         }
         let c = self.c_dt / t;
         let f = self.f_dt / t;
-        let mut fm = M12::zeros();
-        let wx = self.w_ie.cross_matrix();
-        fm.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-wx));
-        fm.fixed_view_mut::<3, 3>(0, 6).copy_from(&(-c));
-        fm.fixed_view_mut::<3, 3>(3, 0).copy_from(&f.cross_matrix());
-        fm.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-2.0 * wx));
-        fm.fixed_view_mut::<3, 3>(3, 9).copy_from(&c);
-        let ft = fm * t;
-        let phi = M12::identity() + ft + 0.5 * ft * ft;
-        let mut q = M12::zeros();
+        let ft = self.f_matrix(&c, &f) * t;
+        let phi = M15::identity() + ft + 0.5 * ft * ft;
+        let mut q = M15::zeros();
         for i in 0..3 {
             q[(i, i)] = self.cfg.arw * self.cfg.arw * t;
             q[(3 + i, 3 + i)] = self.cfg.vrw * self.cfg.vrw * t;
@@ -258,24 +351,32 @@ impl FineAlign {
         self.c_dt = Matrix3::zeros();
         self.f_dt = Vector3::zeros();
         self.acc_s = 0.0;
+        let v = self.v_n;
+        self.at = self.earth.at(self.lat, self.h, &[v.x, v.y, v.z]);
     }
 
-    /// z = v_n − 0, H = [0 I 0 0]; Joseph form; the estimate fed back and the states reset.
-    fn zero_velocity_update(&mut self) {
-        let r = self.cfg.zupt_sigma_mps * self.cfg.zupt_sigma_mps;
-        let mut h = SMatrix::<f64, 3, 12>::zeros();
-        h.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
-        let s = h * self.p * h.transpose() + Matrix3::from_diagonal_element(r);
+    /// A measurement of the three states from `first` (z = their value, R diagonal); Joseph
+    /// form; the estimate fed back and the states reset.
+    fn update(&mut self, first: usize, z: &Vector3<f64>, r: &[f64; 3]) {
+        let mut h = H3::zeros();
+        h.fixed_view_mut::<3, 3>(0, first).copy_from(&Matrix3::identity());
+        let rm = Matrix3::from_diagonal(&Vector3::from(*r));
+        let s = h * self.p * h.transpose() + rm;
         let Some(s_inv) = s.try_inverse() else { return };
         let k = self.p * h.transpose() * s_inv;
-        let x: V12 = k * self.v_n;
-        let ikh = M12::identity() - k * h;
-        self.p = ikh * self.p * ikh.transpose() + k * (r * k.transpose());
-        let phi = Vector3::new(x[0], x[1], x[2]);
-        self.q_np = rv2q(&phi) * self.q_np;
-        self.v_n -= Vector3::new(x[3], x[4], x[5]);
-        self.gyro_bias += Vector3::new(x[6], x[7], x[8]);
-        self.accel_bias += Vector3::new(x[9], x[10], x[11]);
+        let x: V15 = k * z;
+        let ikh = M15::identity() - k * h;
+        self.p = ikh * self.p * ikh.transpose() + k * rm * k.transpose();
+        let part = |i: usize| Vector3::new(x[i], x[i + 1], x[i + 2]);
+        self.q_np = rv2q(&part(0)) * self.q_np;
+        self.v_n -= part(3);
+        let dp = part(6);
+        let e = &self.at;
+        self.lon -= dp.x * e.inv_rn_h * e.inv_cos_lat;
+        self.lat -= dp.y * e.inv_rm_h;
+        self.h -= dp.z;
+        self.gyro_bias += part(9);
+        self.accel_bias += part(12);
     }
 
     pub fn state(&self) -> FineState {
@@ -283,6 +384,9 @@ impl FineAlign {
             t_s: self.t,
             nav_from_imu: self.q_np,
             v_n: self.v_n,
+            lat: self.lat,
+            lon: self.lon,
+            h: self.h,
             gyro_bias: self.gyro_bias,
             accel_bias: self.accel_bias,
             // NaN stays NaN (a diverged filter must not read as certain).
@@ -315,10 +419,16 @@ pub struct AlignResult {
     /// The coarse alignment's `nav_from_imu` at the window's first sample.
     pub coarse_nav_from_imu_at_start: UnitQuaternion<f64>,
     pub fine: FineState,
-    pub sigma0: [f64; 5],
+    pub sigma0: [f64; 6],
     pub lat: f64,
     pub omega_ie: f64,
+    /// Seconds from the window's start after which each state's σ stayed within
+    /// [`CONVERGED_WITHIN`] of its final value (None: it never did before the end).
+    pub convergence_s: [Option<f64>; STATES],
 }
+
+/// A state has converged from the time its σ stays within this factor of its final value.
+pub const CONVERGED_WITHIN: f64 = 1.1;
 
 impl AlignResult {
     /// The gyrocompass limit of the estimated horizontal gyro bias, rad: the heading error it
@@ -328,41 +438,103 @@ impl AlignResult {
         (b.x * b.x + b.y * b.y).sqrt() / (self.omega_ie * self.lat.cos())
     }
 
-    /// The states the window made observable: σ at least halved from its prior
-    /// (names: roll/pitch/heading error, velocity, gyro and accelerometer bias axes of p).
+    /// The states the window made observable: σ at least halved from its prior.
     pub fn converged(&self) -> Vec<&'static str> {
-        const NAMES: [&str; 12] = [
-            "tilt_e", "tilt_n", "heading", "v_e", "v_n", "v_u", "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y",
-            "accel_z",
-        ];
-        let [lev, head, vel, gb, ab] = self.sigma0;
-        let prior = [lev, lev, head, vel, vel, vel, gb, gb, gb, ab, ab, ab];
-        (0..12).filter(|&i| self.fine.sigma[i] <= 0.5 * prior[i]).map(|i| NAMES[i]).collect()
+        let p = prior(&self.sigma0);
+        (0..STATES).filter(|&i| self.fine.sigma[i] <= 0.5 * p[i]).map(|i| STATE_NAMES[i]).collect()
     }
 }
 
-/// One alignment window, coarse then fine, fed sample by sample.
+/// Most marks a state's convergence record keeps.
+const MAX_MARKS: usize = 2048;
+
+/// Tracks, for each state, the last time its σ was outside [`CONVERGED_WITHIN`] of a final value
+/// not yet known until the window ends, from a record of σ. Kept as (time, σ) once a second where σ moved by ≥ 1 % since the last mark (a σ
+/// falling from 10⁴× its final value needs ~900 marks; at most [`MAX_MARKS`]).
+#[derive(Debug, Clone, Default)]
+pub struct Convergence {
+    marks: Vec<Vec<(f64, f64)>>,
+    next_s: f64,
+}
+
+impl Convergence {
+    fn record(&mut self, s: &FineState, coarse_s: f64) {
+        if s.t_s < self.next_s {
+            return;
+        }
+        self.next_s = s.t_s + 1.0;
+        if self.marks.is_empty() {
+            self.marks = vec![Vec::new(); STATES];
+        }
+        for (i, m) in self.marks.iter_mut().enumerate() {
+            let sig = s.sigma[i];
+            if m.last().is_none_or(|&(_, last)| sig < 0.99 * last || sig > 1.01 * last) {
+                m.push((coarse_s + s.t_s, sig));
+                // A σ that rises and falls for weeks: every other mark dropped (coarser times).
+                if m.len() > MAX_MARKS {
+                    let last = m.pop();
+                    let mut k = 0;
+                    m.retain(|_| {
+                        k += 1;
+                        k % 2 == 1
+                    });
+                    m.extend(last);
+                }
+            }
+        }
+    }
+
+    /// Per state: the first recorded time after which σ stays ≤ factor·final.
+    fn times(&self, fin: &[f64; STATES]) -> [Option<f64>; STATES] {
+        std::array::from_fn(|i| {
+            let m = self.marks.get(i)?;
+            let lim = CONVERGED_WITHIN * fin[i];
+            match m.iter().rposition(|&(_, s)| s > lim) {
+                Some(k) => m.get(k + 1).map(|x| x.0),
+                None => m.first().map(|x| x.0),
+            }
+        })
+    }
+}
+
+/// The first and the last fix of the coarse phase: (seconds into the window, fix).
+type FixSpan = ((f64, PositionFix), (f64, PositionFix));
+
+/// One alignment window, coarse then fine, fed sample by sample (and fix by fix under way).
 #[derive(Debug, Clone)]
 pub enum Alignment {
     Coarse {
-        c: InertialCoarse,
+        c: Box<InertialCoarse>,
         settings: AlignSettings,
         earth: EarthModel,
-        site: Site,
+        /// Where the fine filter will start (its velocity from the fixes under way).
+        start: FineStart,
+        /// Under way: the first and the last fix seen so far.
+        fixes: Option<Box<FixSpan>>,
     },
     Fine {
         f: Box<FineAlign>,
         /// The coarse result at the coarse phase's end and at the window's start.
         coarse: (UnitQuaternion<f64>, UnitQuaternion<f64>),
         settings: AlignSettings,
-        site: Site,
+        lat: f64,
         earth: EarthModel,
+        conv: Convergence,
     },
 }
 
 impl Alignment {
-    pub fn new(settings: AlignSettings, earth: &EarthModel, site: &Site) -> Self {
-        Alignment::Coarse { c: InertialCoarse::new(earth, site), settings, earth: *earth, site: *site }
+    /// A window starting at `start` (moored: the known site with zero velocity; under way: the
+    /// first fix, whose velocity the fixes of the coarse phase give).
+    pub fn new(settings: AlignSettings, earth: &EarthModel, start: &FineStart) -> Self {
+        let site = Site { lat: start.lat, h: start.h };
+        Alignment::Coarse {
+            c: Box::new(InertialCoarse::new(earth, &site)),
+            settings,
+            earth: *earth,
+            start: *start,
+            fixes: None,
+        }
     }
 
     /// The filter's state (None while the coarse alignment accumulates).
@@ -381,11 +553,26 @@ impl Alignment {
         }
     }
 
+    /// A position fix of the IMU at the last sample's time: kept for the start velocity during
+    /// the coarse phase, a measurement in the fine one.
+    pub fn fix(&mut self, fix: &PositionFix) {
+        match self {
+            Alignment::Coarse { c, fixes, .. } => {
+                let now = (c.elapsed_s(), *fix);
+                *fixes = Some(Box::new(match fixes.take() {
+                    None => (now, now),
+                    Some(span) => (span.0, now),
+                }));
+            }
+            Alignment::Fine { f, .. } => f.fix(fix),
+        }
+    }
+
     /// One sample; the result once the window is complete. Err when the coarse alignment has no
-    /// solution (no specific force or no rotation seen).
+    /// solution (no specific force or no rotation seen) or the filter diverged.
     pub fn push(&mut self, dtheta: &Vector3<f64>, dv: &Vector3<f64>, dt: f64) -> Result<Option<AlignResult>, String> {
         match self {
-            Alignment::Coarse { c, settings, earth, site } => {
+            Alignment::Coarse { c, settings, earth, start, fixes } => {
                 c.push(dtheta, dv, dt);
                 if c.elapsed_s() >= settings.coarse_s {
                     let q = c.solve().ok_or_else(|| {
@@ -395,12 +582,21 @@ impl Alignment {
                         )
                     })?;
                     let q0 = c.solve_at_start().unwrap_or(q);
-                    let f = Box::new(FineAlign::new(settings.fine, earth, site, q));
-                    *self = Alignment::Fine { f, coarse: (q, q0), settings: *settings, site: *site, earth: *earth };
+                    let start = fine_start(start, fixes.as_deref(), c.elapsed_s(), earth);
+                    let f = Box::new(FineAlign::new(settings.fine, earth, &start, q));
+                    let lat = start.lat;
+                    *self = Alignment::Fine {
+                        f,
+                        coarse: (q, q0),
+                        settings: *settings,
+                        lat,
+                        earth: *earth,
+                        conv: Convergence::default(),
+                    };
                 }
                 Ok(None)
             }
-            Alignment::Fine { f, coarse, settings, site, earth } => {
+            Alignment::Fine { f, settings, conv, .. } => {
                 f.push(dtheta, dv, dt);
                 let st = f.state();
                 let finite = st.nav_from_imu.coords.iter().chain(st.sigma.iter()).all(|x| x.is_finite());
@@ -410,16 +606,47 @@ impl Alignment {
                         settings.coarse_s + st.t_s
                     ));
                 }
-                Ok((st.t_s + settings.coarse_s >= settings.window_s).then_some(AlignResult {
-                    coarse_nav_from_imu: coarse.0,
-                    coarse_nav_from_imu_at_start: coarse.1,
-                    fine: st,
-                    sigma0: settings.fine.sigma0,
-                    lat: site.lat,
-                    omega_ie: earth.omega_ie_radps,
-                }))
+                conv.record(&st, settings.coarse_s);
+                let done = st.t_s + settings.coarse_s >= settings.window_s;
+                Ok(if done { self.result() } else { None })
             }
         }
+    }
+
+    /// The result as it stands (None during the coarse phase): what [`Self::push`] returns at the
+    /// window's end, or earlier where a caller ends the window at a given time.
+    pub fn result(&self) -> Option<AlignResult> {
+        let Alignment::Fine { f, coarse, settings, lat, earth, conv } = self else { return None };
+        let st = f.state();
+        Some(AlignResult {
+            coarse_nav_from_imu: coarse.0,
+            coarse_nav_from_imu_at_start: coarse.1,
+            fine: st,
+            sigma0: settings.fine.sigma0,
+            lat: *lat,
+            omega_ie: earth.omega_ie_radps,
+            convergence_s: conv.times(&st.sigma),
+        })
+    }
+}
+
+/// The fine filter's start: moored, the site at rest; under way, the last fix of the coarse
+/// phase carried to now with the velocity of the first to the last fix (ENU, m/s).
+fn fine_start(start: &FineStart, fixes: Option<&FixSpan>, now_s: f64, earth: &EarthModel) -> FineStart {
+    let Some(((t0, a), (t1, b))) = fixes else { return *start };
+    let e = earth.at(b.lat, b.h, &[0.0; 3]);
+    let dt = t1 - t0;
+    let v = if dt > 0.0 {
+        Vector3::new((b.lon - a.lon) * e.rn_h * e.cos_lat / dt, (b.lat - a.lat) * e.rm_h / dt, (b.h - a.h) / dt)
+    } else {
+        start.v_n
+    };
+    let ahead = now_s - t1;
+    FineStart {
+        lat: b.lat + v.y * ahead * e.inv_rm_h,
+        lon: b.lon + v.x * ahead * e.inv_rn_h * e.inv_cos_lat,
+        h: b.h + v.z * ahead,
+        v_n: v,
     }
 }
 
@@ -523,9 +750,10 @@ mod tests {
             propagate_s: 0.1,
             zupt_s: 1.0,
             zupt_sigma_mps: 0.005,
+            zero_velocity: true,
             arw: 0.0005 * DEG_PER_H * 60.0,
             vrw: 5e-6 * g,
-            sigma0: [60.0 * AS, 1f64.to_radians(), 0.1, 0.01 * DEG_PER_H, 100e-6 * g],
+            sigma0: [60.0 * AS, 1f64.to_radians(), 0.1, 10.0, 0.01 * DEG_PER_H, 100e-6 * g],
         }
     }
 
@@ -544,7 +772,8 @@ mod tests {
             let (th, dv, dt) = m.next();
             c.push(&th, &dv, dt);
         }
-        let mut f = FineAlign::new(fine_config(), &earth, &site, c.solve().unwrap());
+        let at = FineStart { lat: site.lat, lon: m.start.lon, h: 0.0, v_n: Vector3::zeros() };
+        let mut f = FineAlign::new(fine_config(), &earth, &at, c.solve().unwrap());
         while f.state().t_s < 6900.0 {
             let (th, dv, dt) = m.next();
             f.push(&th, &dv, dt);
@@ -568,17 +797,103 @@ mod tests {
             db.x,
             db.y,
             db.z,
-            s.sigma[6] / DEG_PER_H,
-            s.sigma[7] / DEG_PER_H,
-            s.sigma[8] / DEG_PER_H
+            s.sigma[9] / DEG_PER_H,
+            s.sigma[10] / DEG_PER_H,
+            s.sigma[11] / DEG_PER_H
         );
         assert!(err.x.abs() < 2.0 && err.y.abs() < 2.0, "level {err:?}");
         assert!(err.z.abs() < 3.0 * sig[2] && err.z.abs() < limit, "heading {}″, σ {}″, limit {limit}″", err.z, sig[2]);
-        let sb = [s.sigma[6] / DEG_PER_H, s.sigma[7] / DEG_PER_H];
+        let sb = [s.sigma[9] / DEG_PER_H, s.sigma[10] / DEG_PER_H];
         assert!(
             db.x.abs() < 3.0 * sb[0] && db.y.abs() < 3.0 * sb[1],
             "horizontal gyro bias error {db:?} °/h, σ {sb:?}"
         );
         assert!(sb[0] < 0.001 && sb[1] < 0.001, "the rotation makes the horizontal biases observable: σ {sb:?} °/h");
+    }
+
+    /// Issue 14's in-motion case: 2 h at 10 kn on 045° with sway (roll 5°, pitch 3°, yaw 2°), the
+    /// IMU on its turntable, 1 Hz position fixes with 3 m noise, no zero-velocity updates: the
+    /// heading achieved is within 3σ of the filter, the level within 3σ, the position within
+    /// the fixes' noise.
+    #[test]
+    fn fine_alignment_under_way_on_position_fixes() {
+        let start = TruthStart {
+            earth: EarthModel::default(),
+            lat: 30f64.to_radians(),
+            lon: 114f64.to_radians(),
+            h: 0.0,
+            t0_ns: 0,
+        };
+        let motion = MotionSpec {
+            speed_kn: 10.0,
+            heading_deg: 45.0,
+            sway: Sway {
+                roll: Wave::sine(5.0, 10.0, 0.0),
+                pitch: Wave::sine(3.0, 8.0, 40.0),
+                yaw: Wave::sine(2.0, 12.0, 70.0),
+                ..Sway::default()
+            },
+            ..MotionSpec::default()
+        };
+        let schedule =
+            Schedule::new(&ScheduleSpec { preset: Preset::FourPosition, ..ScheduleSpec::default() }).unwrap();
+        let truth = ImuTruth::new(&start, motion, Vector3::zeros(), UnitQuaternion::identity(), Some(schedule));
+        let e = ImuErrors {
+            gyro: TriadErrors { bias: [0.003, -0.0024, 0.002], random_walk: 0.0005, ..Default::default() },
+            accel: TriadErrors { bias: [20.0, -20.0, 20.0], random_walk: 5.0, ..Default::default() },
+        };
+        let mut m = Mooring { truth, errors: ImuErrorModel::new(&e, 11), rate_hz: 100.0, k: 0, start };
+        let earth = EarthModel::default();
+        let mut rng = crate::sim::errors::Rng::new(99);
+        let mut fix_of = |p: &crate::nav::mech::Pva| {
+            let a = earth.at(p.lat, p.h, &[0.0; 3]);
+            PositionFix {
+                lat: p.lat + 3.0 * rng.gauss() * a.inv_rm_h,
+                lon: p.lon + 3.0 * rng.gauss() * a.inv_rn_h * a.inv_cos_lat,
+                h: p.h + 3.0 * rng.gauss(),
+                sigma_h_m: 3.0,
+                sigma_v_m: 3.0,
+            }
+        };
+        let cfg = FineConfig { zero_velocity: false, ..fine_config() };
+        let settings = AlignSettings { coarse_s: 300.0, window_s: 7200.0, fine: cfg };
+        let p0 = m.truth.pva();
+        let mut a =
+            Alignment::new(settings, &earth, &FineStart { lat: p0.lat, lon: p0.lon, h: p0.h, v_n: Vector3::zeros() });
+        a.fix(&fix_of(p0));
+        let r = loop {
+            let (th, dv, dt) = m.next();
+            if let Some(r) = a.push(&th, &dv, dt).unwrap() {
+                break r;
+            }
+            if m.k % 100 == 0 {
+                a.fix(&fix_of(m.truth.pva()));
+            }
+        };
+        let s = r.fine;
+        let p = m.truth.pva();
+        let err = att_err_as(&s.nav_from_imu, &p.q_nb);
+        let sig = [s.sigma[0] / AS, s.sigma[1] / AS, s.sigma[2] / AS];
+        let at = earth.at(p.lat, p.h, &[0.0; 3]);
+        let dpos = ((s.lat - p.lat) * at.rm_h).hypot((s.lon - p.lon) * at.rn_h * at.cos_lat);
+        let dv = (s.v_n - p.v_n).norm();
+        eprintln!(
+            "under way after 2 h: level {:.1}″ {:.1}″ (σ {:.1} {:.1}), heading {:.1}″ (σ {:.1}), position {dpos:.2} m, \
+             velocity {dv:.3} m/s; converged {:?}, heading converged after {:?} s",
+            err.x,
+            err.y,
+            sig[0],
+            sig[1],
+            err.z,
+            sig[2],
+            r.converged(),
+            r.convergence_s[2]
+        );
+        for i in 0..3 {
+            assert!(err[i].abs() < 3.0 * sig[i], "axis {i}: {}″ against σ {}″", err[i], sig[i]);
+        }
+        assert!(sig[2] < 600.0, "the heading is observable under way: σ {}″", sig[2]);
+        assert!(dpos < 3.0 && dv < 0.05, "position {dpos} m, velocity {dv} m/s");
+        assert!(r.convergence_s[2].is_some_and(|t| t > 300.0 && t <= 7200.0), "{:?}", r.convergence_s);
     }
 }

@@ -59,7 +59,8 @@ pub enum PipelineError {
 pub struct RunSection {
     /// Output directory (relative to the working directory); default `out/<name>`.
     pub out: Option<PathBuf>,
-    /// Scenario file to simulate, relative to the config file (instead of an inline scenario).
+    /// Scenario file to simulate, relative to the config file; the config's top-level keys, if
+    /// any, override its keys (a whole config file may be named: its scenario part is used).
     pub scenario: Option<PathBuf>,
     /// Logs to ingest instead of simulating, relative to the config file.
     pub logs: Vec<PathBuf>,
@@ -237,32 +238,46 @@ pub fn parse(text: &str, source: &str, base_dir: &Path, env: &[(String, String)]
     }
     let config: PipelineConfig = from_value(toml::Value::Table(sections), "")
         .map_err(|e| PipelineError::Config(format!("{source}: {}", e.to_string().trim_start_matches('.'))))?;
-    let inline = if table.is_empty() {
-        None
-    } else {
-        let s: Scenario = from_value(toml::Value::Table(table), "scenario")
-            .map_err(|e| PipelineError::Config(format!("{source}: {e} (top-level keys are the scenario's)")))?;
-        Some(s)
-    };
-    let scenario = match (&inline, &config.run.scenario) {
-        (Some(_), Some(p)) => {
-            return Err(PipelineError::Config(format!(
-                "{source}: both an inline scenario and run.scenario = {:?}; keep one",
-                p.display()
-            )))
-        }
-        (Some(s), None) => Some(s.clone()),
-        (None, Some(p)) => {
+    let scenario = match &config.run.scenario {
+        // A scenario file (its pipeline sections, if it is a whole config, left aside), with the
+        // config's own top-level keys over it: a variant of a committed scenario.
+        Some(p) => {
             let path = base_dir.join(p);
             let t = std::fs::read_to_string(&path)
                 .map_err(|e| PipelineError::Config(format!("{source}: run.scenario {}: {e}", path.display())))?;
-            Some(Scenario::from_toml(&t).map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))?)
+            let mut base: toml::Table =
+                toml::from_str(&t).map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))?;
+            for s in SECTIONS {
+                base.remove(s);
+            }
+            merge(&mut base, table);
+            let s: Scenario = from_value(toml::Value::Table(base), "scenario").map_err(|e| {
+                PipelineError::Config(format!("{} with {source}'s top-level keys over it: {e}", path.display()))
+            })?;
+            s.validate().map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))?;
+            Some(s)
         }
-        (None, None) => None,
+        None if table.is_empty() => None,
+        None => Some(
+            from_value(toml::Value::Table(table), "scenario")
+                .map_err(|e| PipelineError::Config(format!("{source}: {e} (top-level keys are the scenario's)")))?,
+        ),
     };
     let r = Resolved { config, scenario, base_dir: base_dir.to_path_buf(), source: source.to_string(), env_overrides };
     r.validate()?;
     Ok(r)
+}
+
+/// `over`'s keys into `base`, tables merged key by key (a value replaces a value).
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
 }
 
 /// Loads a config file, or the bundled sample config when `path` is none (looked up in the
@@ -327,6 +342,30 @@ turntable = { preset = "none" }
         assert!(e.to_string().contains("bogus"), "{e}");
         let e = parse("[run]\nmodes = [\"joint\", \"single-c\"]\n", "c.toml", Path::new("."), &[]).unwrap_err();
         assert!(e.to_string().contains("single-c"), "{e}");
+    }
+
+    #[test]
+    fn a_scenario_file_with_the_configs_keys_over_it() {
+        // The self-aligned static study: the static one's scenario (a whole config: its pipeline
+        // sections are left aside) running 74 h instead of 72.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data");
+        let r = load(Some(&dir.join("paper-typical-static-aligned.toml")), &[]).unwrap();
+        let base = load(Some(&dir.join("paper-typical-static.toml")), &[]).unwrap();
+        let (s, b) = (r.scenario.unwrap(), base.scenario.unwrap());
+        assert_eq!(s.duration_s, 266_400.0);
+        assert_eq!(s.systems, b.systems);
+        assert_eq!(s.motion, b.motion);
+        assert_eq!(r.config.replay.initial.source, crate::replay::InitialSource::Align);
+        assert_eq!(r.config.study.seeds, 8);
+        // A nested key overrides one key of its table, the rest kept.
+        let text = "[run]\nscenario = \"paper-typical-static.toml\"\n[systems.b]\nclock_offset_ns = 7\n";
+        let r = parse(text, "c.toml", &dir, &[]).unwrap();
+        let s = r.scenario.unwrap();
+        assert_eq!(s.systems["b"].clock_offset_ns, 7);
+        assert_eq!(s.systems["b"].lever_arm_m, b.systems["b"].lever_arm_m);
+        let e = parse("duration_s = \"x\"\n[run]\nscenario = \"paper-typical-static.toml\"\n", "c.toml", &dir, &[])
+            .unwrap_err();
+        assert!(e.to_string().contains("duration_s") && e.to_string().contains("paper-typical-static.toml"), "{e}");
     }
 
     #[test]

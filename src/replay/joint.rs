@@ -66,6 +66,11 @@ struct Feed {
     imu: [Cursor<ImuBatch>; 2],
     enc: [Cursor<EncoderBatch>; 2],
     splicer: Splicer,
+    /// Gyro and accelerometer biases to remove per system (the self-alignment's, when applied),
+    /// the previous sample time of each, and the longest interval a bias is removed over.
+    bias: [Option<(Vector3<f64>, Vector3<f64>)>; 2],
+    prev_t: [Option<i64>; 2],
+    max_dt_s: f64,
     dataset: std::path::PathBuf,
     /// Neither system having data is a [`Item::Gap`] (`BothMissing::NewSegment`), else an error.
     new_segments: bool,
@@ -97,6 +102,9 @@ impl Feed {
             imu: [Cursor::new(ia.ok_or_else(missing)?, &path(0)), Cursor::new(ib.ok_or_else(missing)?, &path(1))],
             enc: [Cursor::new(ea.ok_or_else(missing)?, &path(2)), Cursor::new(eb.ok_or_else(missing)?, &path(3))],
             splicer: Splicer::new(splice),
+            bias: [None; 2],
+            prev_t: [None; 2],
+            max_dt_s: 0.1,
             dataset: dataset.to_path_buf(),
             new_segments,
         })
@@ -118,6 +126,7 @@ impl Feed {
                     for _ in 0..IMU_RUN {
                         match pop_imu(&mut self.imu[k])? {
                             Some((t, (g, a), f)) if f & flags::DUPLICATE == 0 => {
+                                let (g, a) = self.unbiased(k, t, g, a);
                                 self.splicer.push_imu(k, t, g, a).map_err(|e| self.error(e))?
                             }
                             Some(_) => {}
@@ -133,6 +142,17 @@ impl Feed {
                     None => self.splicer.end(Source::Encoder(k)),
                 },
             }
+        }
+    }
+
+    /// A sample's increments less the bias to remove (over its interval, a dropout not counted).
+    #[inline]
+    fn unbiased(&mut self, k: usize, t: i64, g: [f64; 3], a: [f64; 3]) -> Inc {
+        let dt = self.prev_t[k].map_or(0.0, |p| ((t - p) as f64 * 1e-9).min(self.max_dt_s));
+        self.prev_t[k] = Some(t);
+        match &self.bias[k] {
+            None => (g, a),
+            Some((eg, ea)) => ([0, 1, 2].map(|i| g[i] - eg[i] * dt), [0, 1, 2].map(|i| a[i] - ea[i] * dt)),
         }
     }
 
@@ -334,12 +354,21 @@ fn lever_half(joint: &JointConfig, meta: &IngestManifest) -> usize {
 }
 
 fn initial_time(cfg: &ReplayConfig, dataset: &Path) -> Result<(super::InitialState, i64), ReplayError> {
-    if matches!(cfg.initial.source, InitialSource::CoarseAlignment | InitialSource::Align) {
-        // Not its explicit attitude fields in silence: the joint alignment is not built yet.
-        return Err(ReplayError::Config(format!(
-            "replay.initial.source = \"{}\": the joint replay cannot align itself yet (single modes can); use \"explicit\", \"reference\" or \"truth\"",
-            if cfg.initial.source == InitialSource::Align { "align" } else { "coarse-alignment" }
-        )));
+    match cfg.initial.source {
+        // Not its explicit attitude fields in silence.
+        InitialSource::CoarseAlignment => {
+            return Err(ReplayError::Config(
+                "replay.initial.source = \"coarse-alignment\": the joint replay aligns with source = \"align\" (the coarse method assumes a base that does not sway)".into(),
+            ))
+        }
+        // Resolved by `align::align_joint` before the plan; a check before it uses the window's
+        // start in its place.
+        InitialSource::Align => {
+            super::align::check(cfg)?;
+            let t0 = cfg.initial.t_ns.unwrap_or(0);
+            return Ok((super::InitialState { source: InitialSource::Explicit, t_ns: Some(t0), ..cfg.initial.clone() }, t0));
+        }
+        _ => {}
     }
     let init = resolve_initial(dataset, &cfg.initial)?;
     let t0 = init.t_ns.ok_or_else(|| {
@@ -654,11 +683,38 @@ pub fn run_joint(
     joint: &JointConfig,
     out: &Path,
 ) -> Result<JointReport, ReplayError> {
-    let alignment = estimate_if_configured(dataset, cfg, joint)?;
+    let aligned = align_if_configured(dataset, cfg, joint)?;
+    let alignment = estimate_if_configured(dataset, &aligned_config(cfg, aligned.as_deref()), joint)?;
     let mut pass = Pass::new(dataset, cfg.verify_inputs);
     let inputs = subscribe(&mut pass);
     pass.start()?;
-    run_with(dataset, cfg, joint, out, inputs, alignment)
+    run_with(dataset, cfg, joint, out, inputs, alignment, aligned)
+}
+
+/// Both systems' self-alignment when `replay.initial.source = "align"` (passes over the window
+/// of each, before the replay's).
+pub(super) fn align_if_configured(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    joint: &JointConfig,
+) -> Result<Option<Box<super::align::JointAligned>>, ReplayError> {
+    match cfg.initial.source {
+        InitialSource::Align => {
+            let meta = dataset_manifest(dataset)?;
+            let (clock, _) = clock_model(joint, &meta, cfg.initial.t_ns.unwrap_or(0));
+            super::align::align_joint(dataset, cfg, &clock).map(|j| Some(Box::new(j)))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// The configuration the joint replay runs with: the aligned initial state in place of the
+/// align source.
+pub(super) fn aligned_config(cfg: &ReplayConfig, aligned: Option<&super::align::JointAligned>) -> ReplayConfig {
+    match aligned {
+        Some(j) => ReplayConfig { initial: j.init.clone(), ..cfg.clone() },
+        None => cfg.clone(),
+    }
 }
 
 /// The joint replay on the tables of `inputs`, with the estimate made beforehand (if any).
@@ -669,7 +725,10 @@ pub(super) fn run_with(
     out: &Path,
     mut inputs: ModeInputs,
     alignment: Option<AlignmentEstimate>,
+    aligned: Option<Box<super::align::JointAligned>>,
 ) -> Result<JointReport, ReplayError> {
+    let cfg_given = cfg;
+    let cfg = &aligned_config(cfg, aligned.as_deref());
     let JointPlan { meta, init, t0, mounts, clock, clock_source, arms, half, splice } =
         plan(dataset, cfg, joint, alignment.as_ref())?;
     let time_scale = meta.time_scale;
@@ -678,6 +737,10 @@ pub(super) fn run_with(
     let mech = cfg.mech();
     let new_segments = joint.both_missing == BothMissing::NewSegment;
     let mut feed = Feed::new(dataset, &mut inputs, splice, new_segments)?;
+    if let (Some(j), true) = (&aligned, cfg.align.apply_biases) {
+        feed.bias = [&j.a, &j.b].map(|o| Some((o.result.fine.gyro_bias, o.result.fine.accel_bias)));
+        feed.max_dt_s = cfg.max_dt_s;
+    }
     let mut epochs = OutputClock::new(&cfg.output);
     let mut sink = NavSink::create(out, time_scale, "a")?;
     let mut m = Mechanizer::new(mech, pva_of(&init, t0));
@@ -795,6 +858,9 @@ pub(super) fn run_with(
     let output = sink.finish(prov.clone().table("nav", &NAV_TABLE).text())?;
     let handovers_output = write_handovers(out, &handovers, prov)?;
     let estimates_output = write_estimates(out, alignment.as_ref(), &meta, joint)?;
+    if let Some(j) = &aligned {
+        super::align::write_joint(out, j, alignment.as_ref(), cfg_given, &meta)?;
+    }
     Ok(JointReport {
         estimates_output,
         samples_integrated: m.steps,

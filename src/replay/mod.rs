@@ -22,9 +22,12 @@ use crate::qc::flags;
 use crate::schema::tables::NAV_TABLE;
 use crate::time::TimeScale;
 
+mod align;
 mod joint;
 mod mode;
 mod pass;
+pub use align::{AlignBase, AlignConfig};
+use align::{AlignOutcome, WindowAlign};
 pub use joint::{estimate_alignment, run_joint, AlignmentEstimate, JointReport};
 pub use mode::Mode;
 use pass::{next_batch, BatchRx, ModeInputs, Pass};
@@ -65,93 +68,6 @@ pub enum InitialSource {
     /// with zero-velocity updates (`nav::align`); the navigation starts at the window's end and
     /// `nav_<mode>.align.json` says what the window gave.
     Align,
-}
-
-/// rad/s per °/h and rad per arcsec, for the alignment's settings and outputs.
-const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
-const AS: f64 = crate::log::text::RAD_PER_ARCSEC;
-
-/// `[replay.align]`: the self-alignment window of `replay.initial.source = "align"`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct AlignConfig {
-    /// Window length, s, from the first sample at or after `replay.initial.t_ns` (2 h: what a
-    /// RINS aligns for at the mooring, domain.md §4.1).
-    pub window_s: f64,
-    /// Its first part used by the coarse alignment, s (≥ 60).
-    pub coarse_s: f64,
-    /// Zero-velocity measurement interval (s) and 1σ (m/s: what sway and surge move the IMU by).
-    pub zupt_period_s: f64,
-    pub zupt_sigma_mps: f64,
-    /// Sensor noise the filter assumes: the paper-typical levels by default (domain.md §6.4).
-    pub gyro_arw_deg_per_sqrt_h: f64,
-    pub accel_vrw_ug_per_sqrt_hz: f64,
-    /// Remove the estimated gyro and accelerometer biases from the increments after the window.
-    pub apply_biases: bool,
-}
-
-impl Default for AlignConfig {
-    fn default() -> Self {
-        Self {
-            window_s: 7200.0,
-            coarse_s: 300.0,
-            zupt_period_s: 1.0,
-            zupt_sigma_mps: 0.005,
-            gyro_arw_deg_per_sqrt_h: 0.0005,
-            accel_vrw_ug_per_sqrt_hz: 5.0,
-            apply_biases: true,
-        }
-    }
-}
-
-impl AlignConfig {
-    fn validate(&self) -> Result<(), ReplayError> {
-        let bad = |k: &str, v: f64, what: &str| ReplayError::Config(format!("replay.align.{k} = {v}: {what}"));
-        for (k, v) in [
-            ("window_s", self.window_s),
-            ("zupt_period_s", self.zupt_period_s),
-            ("zupt_sigma_mps", self.zupt_sigma_mps),
-            ("gyro_arw_deg_per_sqrt_h", self.gyro_arw_deg_per_sqrt_h),
-            ("accel_vrw_ug_per_sqrt_hz", self.accel_vrw_ug_per_sqrt_hz),
-        ] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(bad(k, v, "must be a positive number"));
-            }
-        }
-        if !(self.coarse_s >= 60.0 && self.coarse_s < self.window_s) {
-            return Err(bad("coarse_s", self.coarse_s, "must be at least 60 s and shorter than window_s"));
-        }
-        // Bounds that keep the filter's squares finite and its innovation invertible.
-        for (k, v, lo, hi) in [
-            ("zupt_sigma_mps", self.zupt_sigma_mps, 1e-5, 10.0),
-            ("gyro_arw_deg_per_sqrt_h", self.gyro_arw_deg_per_sqrt_h, 1e-6, 10.0),
-            ("accel_vrw_ug_per_sqrt_hz", self.accel_vrw_ug_per_sqrt_hz, 1e-3, 1e5),
-            ("window_s", self.window_s, 60.0, 30.0 * 86_400.0),
-        ] {
-            if !(lo..=hi).contains(&v) {
-                return Err(bad(k, v, &format!("must lie within {lo} … {hi}")));
-            }
-        }
-        Ok(())
-    }
-
-    /// The filter's settings; initial σ: level 1′ and heading 3° after the coarse alignment,
-    /// 0.1 m/s, 0.01 °/h, 100 µg (a coarse result's usual spread, the paper's sensor grade).
-    fn settings(&self, g: f64) -> crate::nav::align::AlignSettings {
-        crate::nav::align::AlignSettings {
-            coarse_s: self.coarse_s,
-            window_s: self.window_s,
-            fine: crate::nav::align::FineConfig {
-                propagate_s: 0.1,
-                zupt_s: self.zupt_period_s,
-                zupt_sigma_mps: self.zupt_sigma_mps,
-                // °/√h → rad/√s; µg/√Hz → m/s/√s.
-                arw: self.gyro_arw_deg_per_sqrt_h * DEG_PER_H * 60.0,
-                vrw: self.accel_vrw_ug_per_sqrt_hz * 1e-6 * g,
-                sigma0: [(1.0f64 / 60.0).to_radians(), 3f64.to_radians(), 0.1, 0.01 * DEG_PER_H, 100e-6 * g],
-            },
-        }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -565,15 +481,7 @@ fn check_single(cfg: &ReplayConfig) -> Result<(), ReplayError> {
         return Err(ReplayError::Config(format!("replay.bridge_gaps_s = {}: must be ≥ 0", cfg.bridge_gaps_s)));
     }
     if cfg.initial.source == InitialSource::Align {
-        cfg.align.validate()?;
-        let lat = cfg.initial.lat_deg;
-        // The inertial-frame method needs the Earth's turning to move gravity: not at a pole.
-        if lat.is_nan() || lat.abs() > 85.0 || !cfg.initial.lon_deg.is_finite() || !cfg.initial.height_m.is_finite() {
-            return Err(ReplayError::Config(format!(
-                "replay.initial: lat_deg = {lat} (|lat| ≤ 85° to align), lon_deg = {}, height_m = {}",
-                cfg.initial.lon_deg, cfg.initial.height_m
-            )));
-        }
+        align::check(cfg)?;
     }
     Ok(())
 }
@@ -618,116 +526,20 @@ fn run_single(
     let ship_attitude = track.is_some();
     let rx = inputs.imu[k].take().ok_or_else(|| ReplayError::Config(format!("{}: not subscribed", input.display())))?;
     let sink = NavSink::create(out, time_scale, sys)?;
-    let (m, sink, mut stats) = integrate(&input, init, cfg, &rx, sink, track.as_mut())?;
+    let window = match init.source {
+        InitialSource::Align => Some(WindowAlign::new(dataset, cfg, &meta, cfg.system)?),
+        _ => None,
+    };
+    let (m, sink, mut stats) = integrate(&input, init, cfg, &rx, sink, track.as_mut(), window)?;
     drop(rx);
     if let Some(a) = stats.align.take() {
-        write_align(out, &a, init, cfg, &meta)?;
+        align::write_single(out, &a, cfg, &meta)?;
     }
     let mut read = vec![(input.clone(), inputs.sha256(&input)?)];
     if ship_attitude {
         read.push((tt_path.clone(), inputs.sha256(&tt_path)?));
     }
     finish(&input, &read, cfg, time_scale, &meta, m, sink, stats, ship_attitude)
-}
-
-/// `nav_<mode>.align.json`: what the alignment window gave — the attitude at its end with the
-/// filter's σ, the biases with theirs, which states the window made observable, and the
-/// gyrocompass limit that a base without rotation would have left.
-fn write_align(
-    out: &Path,
-    a: &AlignOutcome,
-    init: &InitialState,
-    cfg: &ReplayConfig,
-    meta: &IngestManifest,
-) -> Result<(), ReplayError> {
-    let r = &a.result;
-    let f = &r.fine;
-    let g = cfg.mech().earth.at(init.lat_deg.to_radians(), init.height_m, &[0.0; 3]).g;
-    let per = |v: &Vector3<f64>, k: f64| [v.x / k, v.y / k, v.z / k];
-    let sig = |i: usize, k: f64| [f.sigma[i] / k, f.sigma[i + 1] / k, f.sigma[i + 2] / k];
-    let (cr, cp, ch) = crate::nav::attitude::euler_of_q(&r.coarse_nav_from_imu);
-    let (sr, sp, sh) = crate::nav::attitude::euler_of_q(&r.coarse_nav_from_imu_at_start);
-    let converged = r.converged();
-    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
-    let p = out.with_file_name(format!("{stem}.align.json"));
-    let v = Provenance::new("replay").with("table", "align").extend(serde_json::json!({
-        "dataset_inputs": dataset_inputs(meta),
-        "config": cfg.align,
-        "base": "moored: zero-velocity updates at a known position",
-        "site": {"lat_deg": init.lat_deg, "lon_deg": init.lon_deg, "height_m": init.height_m},
-        "window": {"start_ns": a.start_ns, "end_ns": a.end_ns, "coarse_s": cfg.align.coarse_s},
-        "attitude_at_end": {
-            "of": if cfg.turntable == TurntableUse::Auto { "the ship body where the dataset has the turntable, else the IMU" } else { "the IMU" },
-            "roll_deg": a.euler.0.to_degrees(), "pitch_deg": a.euler.1.to_degrees(),
-            "heading_deg": a.euler.2.to_degrees().rem_euclid(360.0),
-            "sigma_arcsec": {"tilt_east": f.sigma[0] / AS, "tilt_north": f.sigma[1] / AS, "heading": f.sigma[2] / AS},
-        },
-        "coarse_imu_attitude_deg": {"roll": cr.to_degrees(), "pitch": cp.to_degrees(), "heading": ch.to_degrees().rem_euclid(360.0)},
-        "coarse_imu_attitude_at_start_deg": {"t_ns": a.start_ns, "roll": sr.to_degrees(), "pitch": sp.to_degrees(), "heading": sh.to_degrees().rem_euclid(360.0)},
-        "gyro_bias_deg_per_h": per(&f.gyro_bias, DEG_PER_H),
-        "gyro_bias_sigma_deg_per_h": sig(6, DEG_PER_H),
-        "accel_bias_ug": per(&f.accel_bias, 1e-6 * g),
-        "accel_bias_sigma_ug": sig(9, 1e-6 * g),
-        "bias_frame": "the IMU (turntable) frame, in which they are constants",
-        "biases_applied": cfg.align.apply_biases,
-        "gyrocompass_limit_arcsec": r.gyrocompass_limit_rad() / AS,
-        "gyrocompass_limit": "|estimated horizontal gyro bias| / (Earth rate · cos latitude): the heading error a base that does not rotate would leave",
-        "converged": converged,
-        "converged_means": "the state's σ at least halved from its prior over the window",
-    }));
-    crate::dataset::atomic::write_atomic(&p, serde_json::to_string_pretty(&v.value()).unwrap_or_default().as_bytes())
-        .map_err(|e| ReplayError::Input { path: p.display().to_string(), what: e.to_string() })?;
-    write_align_history(
-        out,
-        a,
-        g,
-        Provenance::new("replay")
-            .extend(serde_json::json!({"time_scale": meta.time_scale.name(), "config": cfg.align})),
-    )
-}
-
-/// `nav_<mode>.align.parquet`: the window once a second (`schema::tables::ALIGN_TABLE`).
-fn write_align_history(out: &Path, a: &AlignOutcome, g: f64, prov: Provenance) -> Result<(), ReplayError> {
-    use crate::dataset::columns::{batch, f64s_or_null, i64s, strs};
-    use crate::schema::tables::ALIGN_TABLE;
-    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
-    let path = out.with_file_name(format!("{stem}.align.parquet"));
-    let h = &a.history;
-    let of = |f: &dyn Fn(&crate::nav::align::FineState) -> f64| {
-        f64s_or_null(h.iter().map(|(_, s)| s.as_ref().map_or(f64::NAN, f)))
-    };
-    let euler = |k: usize| {
-        of(&move |s| {
-            let (r, p, y) = crate::nav::attitude::euler_of_q(&s.nav_from_imu);
-            [r, p, y.rem_euclid(std::f64::consts::TAU)][k].to_degrees()
-        })
-    };
-    let cols = vec![
-        ("t_ns", i64s(h.iter().map(|x| x.0))),
-        ("phase", strs(h.iter().map(|x| if x.1.is_some() { "fine" } else { "coarse" }))),
-        ("roll_deg", euler(0)),
-        ("pitch_deg", euler(1)),
-        ("heading_deg", euler(2)),
-        ("sigma_tilt_east_arcsec", of(&|s| s.sigma[0] / AS)),
-        ("sigma_tilt_north_arcsec", of(&|s| s.sigma[1] / AS)),
-        ("sigma_heading_arcsec", of(&|s| s.sigma[2] / AS)),
-        ("gyro_bias_x_deg_per_h", of(&|s| s.gyro_bias.x / DEG_PER_H)),
-        ("gyro_bias_y_deg_per_h", of(&|s| s.gyro_bias.y / DEG_PER_H)),
-        ("gyro_bias_z_deg_per_h", of(&|s| s.gyro_bias.z / DEG_PER_H)),
-        ("sigma_gyro_bias_x_deg_per_h", of(&|s| s.sigma[6] / DEG_PER_H)),
-        ("sigma_gyro_bias_y_deg_per_h", of(&|s| s.sigma[7] / DEG_PER_H)),
-        ("sigma_gyro_bias_z_deg_per_h", of(&|s| s.sigma[8] / DEG_PER_H)),
-        ("accel_bias_x_ug", of(&|s| s.accel_bias.x / (1e-6 * g))),
-        ("accel_bias_y_ug", of(&|s| s.accel_bias.y / (1e-6 * g))),
-        ("accel_bias_z_ug", of(&|s| s.accel_bias.z / (1e-6 * g))),
-        ("v_east_mps", of(&|s| s.v_n.x)),
-        ("v_north_mps", of(&|s| s.v_n.y)),
-        ("v_up_mps", of(&|s| s.v_n.z)),
-    ];
-    let mut w = crate::dataset::TableWriter::create(&path, &ALIGN_TABLE, "align")?;
-    w.write(batch(&ALIGN_TABLE, cols).map_err(ReplayError::Internal)?)?;
-    w.finish(prov.table("align", &ALIGN_TABLE).text())?;
-    Ok(())
 }
 
 /// A sample's angular rate (rad/s), specific force (m/s²) and interval (s).
@@ -818,17 +630,6 @@ struct PassStats {
     align: Option<AlignOutcome>,
 }
 
-/// An alignment window's result with its time span and the ship's attitude at its end.
-struct AlignOutcome {
-    result: crate::nav::align::AlignResult,
-    start_ns: i64,
-    end_ns: i64,
-    /// Roll, pitch, heading of the ship body at the window's end (the IMU's without a turntable), rad.
-    euler: (f64, f64, f64),
-    /// Once a second over the window: the sample time and the filter's state (None: coarse).
-    history: Vec<(i64, Option<crate::nav::align::FineState>)>,
-}
-
 fn integrate(
     input: &Path,
     init: &InitialState,
@@ -836,6 +637,7 @@ fn integrate(
     rx: &BatchRx<ImuBatch>,
     mut sink: NavSink,
     mut track: Option<&mut TurntableTrack>,
+    mut window: Option<WindowAlign>,
 ) -> Result<(Mechanizer, NavSink, PassStats), ReplayError> {
     // The output row: the IMU attitude, or the ship's when the turntable angle is known.
     let row = |p: &Pva, track: &mut Option<&mut TurntableTrack>| -> Result<NavRow, ReplayError> {
@@ -855,10 +657,8 @@ fn integrate(
     let (mut first_t, mut last_t) = (None, None);
     // Coarse alignment accumulators.
     let (mut sum_f, mut sum_w, mut sum_t) = (Vector3::zeros(), Vector3::zeros(), 0.0f64);
-    // The self-alignment (`source = "align"`), its outcome, and the biases it estimated.
-    let mut aligner: Option<crate::nav::align::Alignment> = None;
+    // The self-alignment's outcome (`source = "align"`) and the biases it estimated.
     let mut aligned: Option<AlignOutcome> = None;
-    let mut align_history: Vec<(i64, Option<crate::nav::align::FineState>)> = Vec::new();
     let mut bias: Option<(Vector3<f64>, Vector3<f64>)> = None;
     let mut align_start = init.t_ns;
     let table = input.display().to_string();
@@ -890,9 +690,11 @@ fn integrate(
             last_t = Some(t);
             let (mut dth, mut dv) = comp.apply([gx[i], gy[i], gz[i]], [ax[i], ay[i], az[i]], dt);
             if let Some((eg, ea)) = &bias {
+                // A sample after a dropout covers its own interval, not the gap.
+                let dt_b = dt.min(cfg.max_dt_s);
                 for k in 0..3 {
-                    dth[k] -= eg[k] * dt;
-                    dv[k] -= ea[k] * dt;
+                    dth[k] -= eg[k] * dt_b;
+                    dv[k] -= ea[k] * dt_b;
                 }
             }
             match m.as_mut() {
@@ -995,62 +797,27 @@ fn integrate(
                         }
                     }
                     InitialSource::Align => {
-                        let start = *align_start.get_or_insert(t);
-                        if t <= start {
-                            continue;
-                        }
-                        // An unusable sample (non-finite, flagged by ingest) would poison the filter.
-                        let finite = dth.iter().chain(&dv).all(|x| x.is_finite());
-                        if fl[i] & flags::UNUSABLE != 0 || !finite {
-                            return Err(ReplayError::Input {
-                                path: table.clone(),
-                                what: format!("an unusable sample at t_ns {t} inside the alignment window that began at {start}: start the window after it (replay.initial.t_ns)"),
-                            });
-                        }
-                        // A sample covering a gap would feed the filter seconds of gravity with
-                        // milliseconds of increments.
-                        if dt * 1e9 > mech.max_dt_ns as f64 {
-                            return Err(ReplayError::Input {
-                                path: table.clone(),
-                                what: format!(
-                                    "a {dt:.3} s gap before t_ns {t}, inside the alignment window that began at {start}: start the window after it (replay.initial.t_ns)"
-                                ),
-                            });
-                        }
-                        let site = crate::nav::align::Site { lat: lat0, h: init.height_m };
-                        let g = mech.earth.at(lat0, init.height_m, &[0.0; 3]).g;
-                        let a = aligner.get_or_insert_with(|| {
-                            crate::nav::align::Alignment::new(cfg.align.settings(g), &mech.earth, &site)
-                        });
-                        let done = a
-                            .push(&Vector3::from(dth), &Vector3::from(dv), dt)
-                            .map_err(|what| ReplayError::Input { path: table.clone(), what })?;
-                        if align_history.last().is_none_or(|l| t - l.0 >= 1_000_000_000) {
-                            align_history.push((t, a.snapshot()));
-                        }
-                        if let Some(r) = done {
-                            let q_np = r.fine.nav_from_imu;
-                            let pva = Pva {
-                                t_ns: t,
-                                lat: lat0,
-                                lon: lon0,
-                                h: init.height_m,
-                                v_n: Vector3::zeros(),
-                                q_nb: q_np,
+                        let Some(w) = window.as_mut() else {
+                            return Err(ReplayError::Internal("the alignment window was not set up".into()));
+                        };
+                        if let Some(o) = w.push(t, fl[i], &dth, &dv, dt, &mut track)? {
+                            let f = &o.result.fine;
+                            // Moored: the site at rest; under way: where the filter left the IMU.
+                            let (lat, lon, h, v_n) = if w.under_way() {
+                                (f.lat, f.lon, f.h, f.v_n)
+                            } else {
+                                (lat0, lon0, init.height_m, Vector3::zeros())
                             };
+                            let pva = Pva { t_ns: t, lat, lon, h, v_n, q_nb: f.nav_from_imu };
                             let mut mm = Mechanizer::new(mech, pva);
                             mm.seed(dth, dv, dt);
-                            let first = row(&mm.pva, &mut track)?;
                             if at_epoch(t) {
-                                sink.push(first)?;
+                                sink.push(row(&mm.pva, &mut track)?)?;
                             }
-                            let (r_, p_, h_) = (first.roll_deg, first.pitch_deg, first.heading_deg);
-                            let euler = (r_.to_radians(), p_.to_radians(), h_.to_radians());
                             if cfg.align.apply_biases {
-                                bias = Some((r.fine.gyro_bias, r.fine.accel_bias));
+                                bias = Some((f.gyro_bias, f.accel_bias));
                             }
-                            let history = std::mem::take(&mut align_history);
-                            aligned = Some(AlignOutcome { result: r, start_ns: start, end_ns: t, euler, history });
+                            aligned = Some(o);
                             m = Some(mm);
                         }
                     }
@@ -1063,15 +830,8 @@ fn integrate(
         }
     }
     let Some(m) = m else {
-        if let Some(a) = &aligner {
-            return Err(ReplayError::Input {
-                path: table,
-                what: format!(
-                    "the log ends {:.0} s into the {} s alignment window (replay.align.window_s)",
-                    a.elapsed_s(),
-                    cfg.align.window_s
-                ),
-            });
+        if let Some(w) = &window {
+            return Err(w.unfinished());
         }
         return Err(ReplayError::Config(format!("{}: no sample at or after the initial time", input.display())));
     };
@@ -1232,7 +992,7 @@ fn run_modes_in(
 ) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
     enum Planned {
         Single(Box<ReplayConfig>, ModeInputs),
-        Joint(ModeInputs, Option<Box<AlignmentEstimate>>),
+        Joint(ModeInputs, Option<Box<AlignmentEstimate>>, Option<Box<align::JointAligned>>),
     }
     let t_start = std::time::Instant::now();
     // Every mode's configuration is checked before any mode reads or writes anything: one bad
@@ -1266,8 +1026,10 @@ fn run_modes_in(
         .iter()
         .map(|(mode, _)| match mode.system() {
             None => {
-                let est = joint::estimate_if_configured(dataset, cfg, joint)?;
-                Ok(Planned::Joint(joint::subscribe(&mut pass), est.map(Box::new)))
+                let aligned = joint::align_if_configured(dataset, cfg, joint)?;
+                let est =
+                    joint::estimate_if_configured(dataset, &joint::aligned_config(cfg, aligned.as_deref()), joint)?;
+                Ok(Planned::Joint(joint::subscribe(&mut pass), est.map(Box::new), aligned))
             }
             Some(system) => {
                 let c = ReplayConfig { system, ..cfg.clone() };
@@ -1290,8 +1052,8 @@ fn run_modes_in(
                     let t = std::time::Instant::now();
                     let r = p.and_then(|p| match p {
                         Planned::Single(c, inputs) => run_single(dataset, &c, out, inputs).map(ModeReport::Single),
-                        Planned::Joint(inputs, est) => {
-                            joint::run_with(dataset, cfg, joint, out, inputs, est.map(|e| *e))
+                        Planned::Joint(inputs, est, aligned) => {
+                            joint::run_with(dataset, cfg, joint, out, inputs, est.map(|e| *e), aligned)
                                 .map(|j| ModeReport::Joint(Box::new(j)))
                         }
                     });

@@ -643,6 +643,8 @@ mod tests {
                     improvement: None,
                     epochs_without_reference: 0,
                     first_t_ns: 0,
+                    alignment: None,
+                    start_errors: None,
                 })
                 .collect(),
         }

@@ -41,6 +41,41 @@ pub fn comparison_table(r: &RunResult, baseline: &str) -> String {
     s
 }
 
+/// The self-alignment each mode started from, beside its errors at the start (empty when no
+/// mode aligned itself): the filter's σ against the attitude error the reference shows.
+pub fn alignment_table(r: &RunResult) -> String {
+    let mut s = String::new();
+    if r.modes.iter().all(|m| m.alignment.is_none()) {
+        return s;
+    }
+    let _ = writeln!(s, "Self-alignment (the navigation starts at the window's end; errors at its first epoch):\n");
+    let _ = writeln!(
+        s,
+        "| mode | aligned system | window (h) | σ level (″) | σ heading (″) | heading converged after (s) | roll / pitch error at start (″) | heading error at start (″) |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    for m in &r.modes {
+        let Some(a) = &m.alignment else { continue };
+        let e = &m.start_errors;
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.2} | {:.2} / {:.2} | {:.1} | {} | {} / {} | {} |",
+            m.mode,
+            a.system.letter(),
+            a.window_s / 3600.0,
+            a.sigma_level_arcsec[0],
+            a.sigma_level_arcsec[1],
+            a.sigma_heading_arcsec,
+            f(a.heading_convergence_s, 0),
+            f(e.map(|x| x[0]), 1),
+            f(e.map(|x| x[1]), 1),
+            f(e.map(|x| x[2]), 1),
+        );
+    }
+    s.push('\n');
+    s
+}
+
 /// The ensemble table (max radial error and the horizons) per mode.
 pub fn ensemble_table(rows: &[EnsembleRow], baseline: &str) -> String {
     let mut s = String::new();
@@ -93,6 +128,7 @@ pub fn render(
         let _ = writeln!(s, "## Run {} (dataset `{}`)\n", r.label, r.dataset.display());
         s.push_str(&comparison_table(r, opts.baseline_mode.name()));
         s.push('\n');
+        s.push_str(&alignment_table(r));
         let w: Vec<&WindowRow> = windows.iter().filter(|w| w.run == r.label).collect();
         if w.len() > r.modes.len() {
             let _ = writeln!(s, "Windows of {} h:\n", opts.window_h);

@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dataset::provenance::Provenance;
 use crate::dataset::{self, DatasetError, TableOutput};
+use crate::log::System;
 use crate::nav::earth::EarthModel;
 use crate::replay::Mode;
 use crate::stats::{self, ErrorSeries, NavColumns, StatsError, Summary};
@@ -128,6 +129,92 @@ pub struct ModeResult {
     pub epochs_without_reference: u64,
     /// The nav table's first epoch (the start of elapsed time), ns.
     pub first_t_ns: i64,
+    /// The self-alignment the navigation started from (`<nav stem>.align.json`), if any.
+    pub alignment: Option<AlignmentSummary>,
+    /// Roll, pitch and heading error at the first epoch with a reference, arcsec.
+    pub start_errors: Option<[f64; 3]>,
+}
+
+/// What a self-aligned run's `<nav stem>.align.json` says of the attitude the navigation
+/// started from: the filter's σ at the window's end and when the heading converged.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignmentSummary {
+    pub system: System,
+    pub sigma_level_arcsec: [f64; 2],
+    pub sigma_heading_arcsec: f64,
+    pub heading_convergence_s: Option<f64>,
+    pub window_s: f64,
+}
+
+/// The part of an alignment record the report reads (typed: a missing key is an error naming
+/// it and the file).
+#[derive(Debug, Deserialize)]
+struct AlignRecord {
+    system: System,
+    window: AlignWindow,
+    attitude_at_end: AlignAttitude,
+    convergence_s: AlignConvergence,
+}
+
+#[derive(Debug, Deserialize)]
+struct AlignWindow {
+    start_ns: i64,
+    end_ns: i64,
+}
+
+#[derive(Debug, Deserialize)]
+struct AlignAttitude {
+    sigma_arcsec: AlignSigma,
+}
+
+#[derive(Debug, Deserialize)]
+struct AlignSigma {
+    tilt_east: f64,
+    tilt_north: f64,
+    heading: f64,
+}
+
+#[derive(Debug, Deserialize)]
+struct AlignConvergence {
+    heading: Option<f64>,
+}
+
+/// A joint run's record: both systems and the one the navigation started from.
+#[derive(Debug, Deserialize)]
+struct JointAlignRecord {
+    systems: std::collections::BTreeMap<String, AlignRecord>,
+    navigation_starts_from: String,
+}
+
+/// The alignment beside a nav table, if it has one.
+fn alignment_of(nav: &Path) -> Result<Option<AlignmentSummary>, ReportError> {
+    let stem = nav.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
+    let p = nav.with_file_name(format!("{stem}.align.json"));
+    let text = match std::fs::read_to_string(&p) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(source) => return Err(ReportError::Io { path: p.display().to_string(), source }),
+    };
+    let bad = |e: serde_json::Error| ReportError::Input { path: p.display().to_string(), what: e.to_string() };
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
+    let rec: AlignRecord = if v.get("systems").is_some() {
+        let mut j: JointAlignRecord = serde_json::from_value(v).map_err(bad)?;
+        let from = j.navigation_starts_from.clone();
+        j.systems.remove(&from).ok_or_else(|| ReportError::Input {
+            path: p.display().to_string(),
+            what: format!("navigation_starts_from = {from:?} is not among its systems"),
+        })?
+    } else {
+        serde_json::from_value(v).map_err(bad)?
+    };
+    let s = &rec.attitude_at_end.sigma_arcsec;
+    Ok(Some(AlignmentSummary {
+        system: rec.system,
+        sigma_level_arcsec: [s.tilt_east, s.tilt_north],
+        sigma_heading_arcsec: s.heading,
+        heading_convergence_s: rec.convergence_s.heading,
+        window_s: (rec.window.end_ns - rec.window.start_ns) as f64 * 1e-9,
+    }))
 }
 
 #[derive(Debug, Clone)]
@@ -260,6 +347,14 @@ pub fn evaluate_run(
             improvement: None,
             epochs_without_reference: e.epochs_without_reference,
             first_t_ns: nav.t_ns[0],
+            alignment: alignment_of(nav_path)?,
+            start_errors: e
+                .roll_err_arcsec
+                .iter()
+                .zip(&e.pitch_err_arcsec)
+                .zip(&e.heading_err_arcmin)
+                .find(|((r, p), h)| r.is_finite() && p.is_finite() && h.is_finite())
+                .map(|((r, p), h)| [*r, *p, h * 60.0]),
         });
     }
     let base = modes.iter().find(|m| m.mode == opts.baseline_mode.name()).map(|m| m.summary.max_radial_nmi);

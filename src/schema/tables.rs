@@ -317,6 +317,7 @@ pub const HANDOVERS_TABLE: TableDef = TableDef {
 
 /// Per second of a self-alignment window (`nav_<mode>.align.parquet`).
 pub const ALIGN_COLUMNS: &[Column] = &[
+    col("system", Utf8, false, "", "", "the system aligned (a or b; the joint mode's table has both)"),
     col("t_ns", Int64, false, "ns", "", "IMU sample time, on the dataset's time scale"),
     col("phase", Utf8, false, "", "", "coarse (the inertial-frame method accumulating) or fine (the Kalman filter)"),
     col("roll_deg", Float64, true, "deg", "imu_rfu", "roll of the IMU frame (fine phase; null in the coarse)"),
@@ -334,15 +335,17 @@ pub const ALIGN_COLUMNS: &[Column] = &[
     col("accel_bias_x_ug", Float64, true, "ug", "imu_rfu", "estimated accelerometer bias, IMU x"),
     col("accel_bias_y_ug", Float64, true, "ug", "imu_rfu", "estimated accelerometer bias, IMU y"),
     col("accel_bias_z_ug", Float64, true, "ug", "imu_rfu", "estimated accelerometer bias, IMU z"),
-    col("v_east_mps", Float64, true, "m/s", "enu", "the filter's velocity after the last zero-velocity update"),
+    col("v_east_mps", Float64, true, "m/s", "enu", "the filter's velocity of the IMU"),
     col("v_north_mps", Float64, true, "m/s", "enu", "north velocity"),
     col("v_up_mps", Float64, true, "m/s", "enu", "up velocity"),
+    col("sigma_position_east_m", Float64, true, "m", "enu", "filter 1σ of the IMU's east position"),
+    col("sigma_position_north_m", Float64, true, "m", "enu", "filter 1σ of the IMU's north position"),
 ];
 
 pub const ALIGN_TABLE: TableDef = TableDef {
     name: "align",
     description: "a self-alignment window, once a second: attitude, biases and the filter's σ",
-    sorted_by: &["t_ns"],
+    sorted_by: &["system", "t_ns"],
     columns: ALIGN_COLUMNS,
 };
 

@@ -490,3 +490,60 @@ fn both_systems_missing_stops_or_starts_a_new_segment_from_the_next_fix() {
     }
     assert!(worst.0 < 0.1 && worst.1 < 0.5, "{worst:?} (m, ″)");
 }
+
+/// Issue 14's "align at the mooring, then sail" through `run`: the paper's static scenario
+/// (typical errors) swaying at the mooring, departing after the alignment window to 045° at
+/// 10 kn, every mode self-aligned over the window (10 min here to keep the test short, 100 Hz):
+/// the joint aligns both systems and starts from the still one; the report shows each mode's
+/// alignment σ beside its errors.
+#[test]
+fn a_run_aligns_at_the_mooring_then_sails() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-typical-static.toml");
+    let text = std::fs::read_to_string(p).unwrap();
+    let scenario = text.split("\n# The pipeline sections").next().unwrap();
+    let s = scenario
+        .replace("duration_s = 259200.0", "duration_s = 900.0")
+        .replace("imu_rate_hz = 200.0", "imu_rate_hz = 100.0")
+        .replace(
+            "[motion]\nspeed_kn = 0.0\nheading_deg = 0.0\n",
+            "[motion]\nspeed_kn = 0.0\nheading_deg = 0.0\nturn_rate_dps = 1.0\nlegs = [{ start_s = 640.0, speed_kn = 10.0, heading_deg = 45.0 }]\nsway.roll = { amplitude = 0.5, period_s = 10.0 }\nsway.pitch = { amplitude = 0.5, period_s = 8.0 }\n",
+        );
+    assert!(s.contains("legs = "), "the scenario's motion section moved");
+    let text = format!(
+        "{s}\n[run]\nmodes = [\"single-a\", \"single-b\", \"joint\"]\nkeep_log = false\n[replay]\nvertical = {{ mode = \"hold\", height_m = 0.0 }}\n[replay.initial]\nsource = \"align\"\nlat_deg = 30.0\nlon_deg = 114.0\nheight_m = 0.0\n[replay.align]\nwindow_s = 600.0\ncoarse_s = 300.0\n[report]\nplots = false\n"
+    );
+    let d = tempfile::tempdir().unwrap();
+    let r = rinspipe::pipeline::parse(&text, "test", Path::new("."), &[]).unwrap();
+    let plan = rinspipe::pipeline::plan(&r, Some(&d.path().join("run")), None, None).unwrap();
+    let opts = rinspipe::pipeline::ExecOptions { dry_run: false, if_exists: rinspipe::pipeline::IfExists::Error };
+    let o = rinspipe::pipeline::execute_run(&r, &plan, opts, &mut |_, _, _| {}).unwrap();
+    let rep = o.report.as_ref().unwrap();
+    for m in &rep.runs[0].modes {
+        let a = m.alignment.unwrap_or_else(|| panic!("{}: no alignment", m.mode));
+        let e = m.start_errors.unwrap();
+        eprintln!(
+            "{}: aligned {} over {:.0} s, σ heading {:.0}″, heading error at start {:.0}″; max radial {:.3} n mile over the sailing",
+            m.mode,
+            a.system.letter(),
+            a.window_s,
+            a.sigma_heading_arcsec,
+            e[2],
+            m.summary.max_radial_nmi
+        );
+        assert!((a.window_s - 600.0).abs() < 0.02);
+        // 5 min of fine alignment: a heading σ of arc minutes, and the error within 3σ of it.
+        assert!(
+            e[2].abs() < 3.0 * a.sigma_heading_arcsec,
+            "{}: {}″ against σ {}″",
+            m.mode,
+            e[2],
+            a.sigma_heading_arcsec
+        );
+    }
+    let nav_joint = plan.navs.iter().find(|(m, _)| *m == rinspipe::replay::Mode::Joint).unwrap().1.clone();
+    let j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(nav_joint.with_file_name("nav_joint.align.json")).unwrap()).unwrap();
+    assert!(j["systems"]["a"]["window"]["end_ns"].is_i64() && j["systems"]["b"]["window"]["end_ns"].is_i64());
+    let md = std::fs::read_to_string(plan.report.join("report.md")).unwrap();
+    assert!(md.contains("Self-alignment"), "{md}");
+}

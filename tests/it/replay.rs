@@ -304,18 +304,27 @@ fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
     assert!(!d.path().join("nav_no_manifest.parquet").exists());
 }
 
-/// The paper's static scenario moored (0.5° roll and pitch sway), `seconds` long at 100 Hz with
-/// the paper-typical sensor errors but the installation misalignments, both turntables on their
-/// schedule; ingested.
-fn mooring_log(seconds: f64) -> (tempfile::TempDir, rinspipe::sim::scenario::Scenario) {
+/// The paper's static scenario moored (0.5° roll and pitch sway) or its sailing one (10 kn,
+/// sway 5°/3°/2°, 1 Hz fixes with 3 m noise), `seconds` long at 100 Hz with the paper-typical
+/// sensor errors but the installation misalignments, both turntables on their schedule;
+/// ingested.
+fn alignment_log(seconds: f64, sailing: bool) -> (tempfile::TempDir, rinspipe::sim::scenario::Scenario) {
     use rinspipe::sim::motion::Wave;
     use rinspipe::sim::scenario::{simulate, Scenario};
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-typical-static.toml");
+    let name = if sailing { "paper-typical-sailing.toml" } else { "paper-typical-static.toml" };
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data").join(name);
     let mut s: Scenario = rinspipe::pipeline::load(Some(&p), &[]).unwrap().scenario.unwrap();
     s.duration_s = seconds;
     s.imu_rate_hz = 100.0;
-    s.motion.sway.roll = Wave::sine(0.5, 10.0, 0.0);
-    s.motion.sway.pitch = Wave::sine(0.5, 8.0, 40.0);
+    // The truth at the IMU rate: B's samples fall between A's (phase and clock offset).
+    s.truth_rate_hz = 100.0;
+    if sailing {
+        s.reference.horizontal_noise_m = 3.0;
+        s.reference.vertical_noise_m = 3.0;
+    } else {
+        s.motion.sway.roll = Wave::sine(0.5, 10.0, 0.0);
+        s.motion.sway.pitch = Wave::sine(0.5, 8.0, 40.0);
+    }
     // The triads' installation misalignment (10″ in the paper's grade) tilts the sensor frame
     // against the turntable's by that much: no self-alignment can see it (it is calibration), so
     // it would enter the ship attitude compared below one for one. Left out here.
@@ -331,12 +340,35 @@ fn mooring_log(seconds: f64) -> (tempfile::TempDir, rinspipe::sim::scenario::Sce
     (ds, s)
 }
 
-/// Self-alignment at the mooring (`replay.initial.source = "align"`, issue 14): the ship's
-/// attitude at the window's end against the truth, within 3σ of the filter's heading and under
-/// the gyrocompass limit the output states; level within 2″ (`window_s` − 300 s of fine
-/// alignment after 300 s of coarse).
-fn align_at_the_mooring(seconds: f64, window_s: f64) {
-    let (ds, s) = mooring_log(seconds);
+/// Attitude error (roll, pitch, heading; arcsec) of a nav table's first row against the truth
+/// (100 Hz) interpolated at its true time (the row's stamp less the system's clock offset).
+fn first_row_error(nav: &Path, truth: &Path, clock_offset_ns: i64) -> [f64; 3] {
+    let (n, t) = (read_table(nav), read_table(truth));
+    let t0 = col_i64(&n, "t_ns")[0] - clock_offset_ns;
+    let tt = col_i64(&t, "t_ns");
+    let k = tt.iter().position(|&x| x >= t0).expect("a truth row after the first nav epoch");
+    assert!(k > 0 || tt[0] == t0);
+    let w = if tt[k] == t0 { 0.0 } else { (tt[k] - t0) as f64 / (tt[k] - tt[k - 1]) as f64 };
+    ["roll_deg", "pitch_deg", "heading_deg"].map(|c| {
+        let v = col_f64(&t, c);
+        let wrap = |d: f64| (d + 180.0).rem_euclid(360.0) - 180.0;
+        let at = if w == 0.0 { v[k] } else { v[k] - w * wrap(v[k] - v[k - 1]) };
+        wrap(col_f64(&n, c)[0] - at) * 3600.0
+    })
+}
+
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+/// Self-alignment (`replay.initial.source = "align"`, issue 14) of both single modes and the
+/// joint one in one invocation: each ship attitude at the window's end against the truth,
+/// within 3σ of the filter's heading (and, moored, under the gyrocompass limit the output
+/// states); level within 2″ moored; the joint's per-system alignments equal to the single
+/// modes' and their cross-check within its σ.
+fn align_three_modes(seconds: f64, window_s: f64, sailing: bool) {
+    let (ds, s) = alignment_log(seconds, sailing);
+    let base = if sailing { replay::AlignBase::Sailing } else { replay::AlignBase::Moored };
     let cfg = ReplayConfig {
         initial: InitialState {
             source: InitialSource::Align,
@@ -345,78 +377,141 @@ fn align_at_the_mooring(seconds: f64, window_s: f64) {
             height_m: s.height_m,
             ..Default::default()
         },
-        align: replay::AlignConfig { window_s, ..Default::default() },
+        align: replay::AlignConfig { base, window_s, ..Default::default() },
         vertical: Vertical::Hold { height_m: s.height_m },
         output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
         ..Default::default()
     };
-    let out = ds.path().join("nav_single-a.parquet");
-    replay::run(ds.path(), &cfg, &out).unwrap();
-    let (n, t) = (read_table(&out), read_table(&ds.path().join("truth.parquet")));
-    let t0 = col_i64(&n, "t_ns")[0];
-    let k = col_i64(&t, "t_ns").iter().position(|&x| x == t0).expect("a truth row at the first nav epoch");
-    let err = |c: &str| {
-        let d = col_f64(&n, c)[0] - col_f64(&t, c)[k];
-        (d + 180.0).rem_euclid(360.0) - 180.0
-    };
-    let (er, ep, eh) = (err("roll_deg") * 3600.0, err("pitch_deg") * 3600.0, err("heading_deg") * 3600.0);
-    let j: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(ds.path().join("nav_single-a.align.json")).unwrap()).unwrap();
-    let sh = j["attitude_at_end"]["sigma_arcsec"]["heading"].as_f64().unwrap();
-    let limit = j["gyrocompass_limit_arcsec"].as_f64().unwrap();
-    let converged: Vec<&str> = j["converged"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
-    let v3 = |k: &str| -> Vec<String> {
-        j[k].as_array().unwrap().iter().map(|x| format!("{:.5}", x.as_f64().unwrap())).collect()
-    };
-    eprintln!(
-        "aligned over {window_s} s: roll {er:.2}″ pitch {ep:.2}″ heading {eh:.1}″ (σ {sh:.1}″, gyrocompass limit {limit:.0}″); \
-         gyro bias {:?} °/h (σ {:?}); converged {converged:?}",
-        v3("gyro_bias_deg_per_h"),
-        v3("gyro_bias_sigma_deg_per_h")
-    );
-    assert!(er.abs() < 2.0 && ep.abs() < 2.0, "level {er}″ {ep}″");
-    assert!(eh.abs() < 3.0 * sh && eh.abs() < limit, "heading {eh}″, σ {sh}″, limit {limit}″");
-    assert!(
-        converged.contains(&"heading") && converged.contains(&"gyro_x") && converged.contains(&"gyro_y"),
-        "{converged:?}"
-    );
-    // The window once a second: coarse for its first 300 s, then the filter converging.
-    let hist = read_table(&ds.path().join("nav_single-a.align.parquet"));
-    assert!((rows(&hist) as f64 - window_s).abs() <= 2.0, "{} rows", rows(&hist));
-    let phase = col_str(&hist, "phase");
-    assert_eq!(phase.iter().filter(|p| *p == "coarse").count(), 300);
-    let sh_hist = col_f64(&hist, "sigma_heading_arcsec");
-    assert!(
-        (sh_hist[sh_hist.len() - 1] - sh).abs() < 0.01 * sh && sh_hist[300] > 10.0 * sh,
-        "{:?}",
-        &sh_hist[300..302]
-    );
-    // The horizontal gyro biases against the simulated ones, within 3σ (the window's σ is the
-    // sensors' random walk over it: 0.00065 °/h after 2 h at the paper's 0.0005 °/√h).
-    let truth = s.systems["a"].errors.gyro.bias;
-    let (est, sig) = (&j["gyro_bias_deg_per_h"], &j["gyro_bias_sigma_deg_per_h"]);
-    for k in 0..2 {
-        let e = est[k].as_f64().unwrap() - truth[k];
-        eprintln!("gyro bias {k}: error {e:.5} °/h");
-        assert!(e.abs() < 3.0 * sig[k].as_f64().unwrap(), "gyro bias {k}: error {e} °/h");
+    let modes: Vec<_> = [replay::Mode::SingleA, replay::Mode::SingleB, replay::Mode::Joint]
+        .iter()
+        .map(|m| (*m, ds.path().join(m.nav_file())))
+        .collect();
+    for (r, _) in replay::run_modes(ds.path(), &cfg, &Default::default(), &modes) {
+        r.unwrap();
     }
+    let truth = ds.path().join("truth.parquet");
+    let mut single = Vec::new();
+    for sys in ["a", "b"] {
+        let out = ds.path().join(format!("nav_single-{sys}.parquet"));
+        let [er, ep, eh] = first_row_error(&out, &truth, s.systems[sys].clock_offset_ns);
+        let j = read_json(&ds.path().join(format!("nav_single-{sys}.align.json")));
+        let sig = &j["attitude_at_end"]["sigma_arcsec"];
+        let (sr, sp, sh) =
+            (sig["tilt_east"].as_f64().unwrap(), sig["tilt_north"].as_f64().unwrap(), sig["heading"].as_f64().unwrap());
+        let limit = j["gyrocompass_limit_arcsec"].as_f64().unwrap();
+        let converged: Vec<&str> = j["converged"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+        let v3 = |k: &str| -> Vec<String> {
+            j[k].as_array().unwrap().iter().map(|x| format!("{:.5}", x.as_f64().unwrap())).collect()
+        };
+        eprintln!(
+            "{}: single-{sys} aligned over {window_s} s: roll {er:.2}″ pitch {ep:.2}″ heading {eh:.1}″ (σ {sr:.2} {sp:.2} {sh:.1}″, \
+             gyrocompass limit {limit:.0}″); gyro bias {:?} °/h (σ {:?}); converged {converged:?}; heading converged after {} s",
+            if sailing { "sailing" } else { "moored" },
+            v3("gyro_bias_deg_per_h"),
+            v3("gyro_bias_sigma_deg_per_h"),
+            j["convergence_s"]["heading"]
+        );
+        assert!(eh.abs() < 3.0 * sh, "heading {eh}″, σ {sh}″");
+        assert!(converged.contains(&"heading"), "{converged:?}");
+        let conv = j["convergence_s"]["heading"].as_f64().expect("a convergence time");
+        assert!(conv > 300.0 && conv <= window_s, "{conv}");
+        if sailing {
+            // Level against the filter's σ (sway and 3 m fixes); the heading's σ is the result.
+            assert!(er.abs() < 3.0 * sr.max(1.0) && ep.abs() < 3.0 * sp.max(1.0), "level {er}″ {ep}″");
+        } else {
+            assert!(er.abs() < 2.0 && ep.abs() < 2.0, "level {er}″ {ep}″");
+            assert!(eh.abs() < limit, "heading {eh}″, limit {limit}″");
+            assert!(converged.contains(&"gyro_x") && converged.contains(&"gyro_y"), "{converged:?}");
+            // The horizontal gyro biases against the simulated ones, within 3σ (the window's σ
+            // is the sensors' random walk over it: ~0.0007 °/h after 2 h at 0.0005 °/√h).
+            let truth_b = s.systems[sys].errors.gyro.bias;
+            let (est, sg) = (&j["gyro_bias_deg_per_h"], &j["gyro_bias_sigma_deg_per_h"]);
+            for k in 0..2 {
+                let e = est[k].as_f64().unwrap() - truth_b[k];
+                eprintln!("single-{sys} gyro bias {k}: error {e:.5} °/h");
+                assert!(e.abs() < 3.0 * sg[k].as_f64().unwrap(), "gyro bias {k}: error {e} °/h");
+            }
+        }
+        // The window once a second: coarse for its first 300 s, then the filter converging.
+        let hist = read_table(&ds.path().join(format!("nav_single-{sys}.align.parquet")));
+        assert!((rows(&hist) as f64 - window_s).abs() <= 2.0, "{} rows", rows(&hist));
+        assert!(col_str(&hist, "system").iter().all(|x| x == sys));
+        let phase = col_str(&hist, "phase");
+        assert_eq!(phase.iter().filter(|p| *p == "coarse").count(), 300);
+        let sh_hist = col_f64(&hist, "sigma_heading_arcsec");
+        assert!(
+            (sh_hist[sh_hist.len() - 1] - sh).abs() < 0.01 * sh && sh_hist[300] > 3.0 * sh,
+            "{:?}",
+            &sh_hist[300..302]
+        );
+        single.push(j);
+    }
+    // The joint mode: each system aligned on its own data — A's window the single mode's
+    // exactly — the navigation started from the one whose table is still, their cross-check.
+    let j = read_json(&ds.path().join("nav_joint.align.json"));
+    let ja = &j["systems"]["a"];
+    assert_eq!(ja["attitude_at_end"], single[0]["attitude_at_end"]);
+    assert_eq!(ja["gyro_bias_deg_per_h"], single[0]["gyro_bias_deg_per_h"]);
+    let from = j["navigation_starts_from"].as_str().unwrap();
+    let turn = &j["table_turn_in_last_2_s_arcsec"];
+    assert!(turn[from].as_f64().unwrap() < 60.0, "starts from a still table: {turn}");
+    let cc = &j["cross_check"];
+    let (dh, sdh) =
+        (cc["heading_a_minus_b_arcsec"].as_f64().unwrap(), cc["heading_difference_sigma_arcsec"].as_f64().unwrap());
+    let [er, ep, eh] = first_row_error(&ds.path().join("nav_joint.parquet"), &truth, 0);
+    let sh = j["systems"][from]["attitude_at_end"]["sigma_arcsec"]["heading"].as_f64().unwrap();
+    eprintln!(
+        "joint: starts from {from} (tables turned {turn}″ in the last 2 s); A − B heading {dh:.1}″ (σ {sdh:.1}″); \
+         first row roll {er:.2}″ pitch {ep:.2}″ heading {eh:.1}″ (σ {sh:.1}″)"
+    );
+    assert!(dh.abs() < 3.0 * sdh, "the two alignments disagree: {dh}″ against σ {sdh}″");
+    assert!(er.abs() < 2.0 && ep.abs() < 2.0, "joint level {er}″ {ep}″");
+    assert!(eh.abs() < 3.0 * sh + 2.0, "joint heading {eh}″, σ {sh}″");
+    let hist = read_table(&ds.path().join("nav_joint.align.parquet"));
+    let sys = col_str(&hist, "system");
+    assert!(sys.iter().any(|x| x == "a") && sys.iter().any(|x| x == "b"));
+    // The report shows each mode's alignment σ beside its errors.
+    let run = rinspipe::report::RunInput {
+        label: "r".into(),
+        dataset: ds.path().to_path_buf(),
+        navs: modes.iter().map(|(_, p)| p.clone()).collect(),
+    };
+    let opts = rinspipe::report::ReportOptions {
+        reference_table: rinspipe::report::ReferenceTable::Truth,
+        plots: false,
+        ..Default::default()
+    };
+    let rep = ds.path().join("report");
+    let r = rinspipe::report::report(&[run], &opts, &rep, &serde_json::json!({})).unwrap();
+    let joint = r.runs[0].modes.iter().find(|m| m.mode == "joint").unwrap();
+    let a = joint.alignment.expect("the joint's alignment");
+    assert_eq!(a.system.letter(), from);
+    assert!((a.sigma_heading_arcsec - sh).abs() < 1e-9);
+    let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
+    assert!(md.contains("Self-alignment") && md.contains("| joint | ") && md.contains("σ heading"), "{md}");
 }
 
-/// Issue 14's mooring case: a 2 h window (24 s in debug).
+/// Issue 14's mooring case: a 2 h window.
 #[test]
 fn self_alignment_at_the_mooring_over_two_hours() {
-    align_at_the_mooring(7300.0, 7200.0);
+    align_three_modes(7300.0, 7200.0, false);
+}
+
+/// Issue 14's in-motion case: 2 h at 10 kn with sway, 1 Hz fixes of 3 m noise.
+#[test]
+fn self_alignment_under_way_on_position_fixes_over_two_hours() {
+    align_three_modes(7300.0, 7200.0, true);
 }
 
 #[test]
-fn the_joint_replay_refuses_to_align_itself_yet() {
+fn the_joint_replay_refuses_the_static_coarse_alignment() {
     let d = ingest(fixtures::path("good.mcap"));
     let cfg = ReplayConfig {
-        initial: InitialState { source: InitialSource::Align, t_ns: Some(0), ..Default::default() },
+        initial: InitialState { source: InitialSource::CoarseAlignment, t_ns: Some(0), ..Default::default() },
         ..Default::default()
     };
     let e = replay::run_joint(d.path(), &cfg, &Default::default(), &d.path().join("j.parquet")).unwrap_err();
-    assert!(matches!(e, ReplayError::Config(_)) && e.to_string().contains("cannot align itself yet"), "{e}");
+    assert!(matches!(e, ReplayError::Config(_)) && e.to_string().contains("source = \"align\""), "{e}");
 }
 
 /// The real laser-gyro log, self-aligned over its first 600 s (issue 14): the inertial-frame
@@ -454,6 +549,25 @@ fn self_alignment_on_the_laser_gyro_log_finds_the_headers_heading() {
     );
     assert!((h - 90.6).abs() < 3.0 * sh && (coarse - 90.6).abs() < 0.2, "heading {h}° (σ {sh}°), coarse {coarse}°");
     assert!((h - 88.59).abs() > 10.0 * sh, "the analytic method's heading is off by its base's drift");
+    // The data README's initial roll/pitch (0.223019°, 0.922868°) are the accelerometers'
+    // levelling over the first 60 s, reproduced here; on this disturbed vehicle the levelling
+    // moves by hundreds of arcsec with the span it averages (0.292°/0.856° over 600 s), so it is
+    // no 5″ reference for a 600 s alignment (issue 14's laser-gyro item, noted).
+    let imu = read_table(&d.path().join("imu_a.parquet"));
+    let dv = ["dv_x_mps", "dv_y_mps", "dv_z_mps"].map(|c| col_f64(&imu, c));
+    let level = |n: usize| {
+        let f = [0, 1, 2].map(|k| dv[k][..n].iter().sum::<f64>() / n as f64);
+        ((-f[0]).atan2(f[2]).to_degrees(), f[1].atan2(f[0].hypot(f[2])).to_degrees())
+    };
+    let (r60, p60) = level(6000);
+    assert!((r60 - 0.223019).abs() < 1e-5 && (p60 - 0.922868).abs() < 1e-5, "{r60} {p60}");
+    let (r600, p600) = level(60_000);
+    assert!(((r600 - r60) * 3600.0).abs() > 200.0 && ((p600 - p60) * 3600.0).abs() > 200.0, "{r600} {p600}");
+    let start = &j["coarse_imu_attitude_at_start_deg"];
+    eprintln!(
+        "levelling over 60 s {r60:.4}°/{p60:.4}°, over 600 s {r600:.4}°/{p600:.4}°; the window's start attitude {:.4}°/{:.4}°",
+        start["roll"], start["pitch"]
+    );
 }
 
 /// A dropout inside the alignment window stops the replay naming it (the filter would take

@@ -1,0 +1,852 @@
+//! The replay's self-alignment (`replay.initial.source = "align"`, issue 14): the
+//! `[replay.align]` settings, one system's window fed from its IMU stream (and the reference
+//! fixes under way), the joint mode's alignment of both systems with their cross-check, and the
+//! `nav_<mode>.align.{json,parquet}` outputs. The filter itself is `nav::align` (no I/O).
+
+use std::path::{Path, PathBuf};
+
+use arrow_array::{Array, Float64Array, Int64Array, RecordBatch};
+use nalgebra::{UnitQuaternion, Vector3};
+use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use serde::{Deserialize, Serialize};
+
+use super::pass::{self, next_batch, Pass};
+use super::{
+    base_mount, dataset_inputs, dataset_manifest, lever_arm, InitialSource, InitialState, ReplayConfig, ReplayError,
+    TurntableTrack, TurntableUse,
+};
+use crate::dataset::layout::Dataset;
+use crate::dataset::manifest::IngestManifest;
+use crate::dataset::provenance::Provenance;
+use crate::log::System;
+use crate::nav::align::{AlignResult, AlignSettings, Alignment, FineStart, FineState, PositionFix};
+use crate::nav::attitude::{euler_of_q, q2rv, rv2q};
+use crate::nav::earth::EarthModel;
+use crate::qc::flags;
+
+/// rad/s per °/h and rad per arcsec, for the alignment's settings and outputs.
+const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+const AS: f64 = crate::log::text::RAD_PER_ARCSEC;
+
+/// What the ship does during the alignment window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum AlignBase {
+    /// At the mooring: zero-velocity updates at the position of `replay.initial`.
+    #[default]
+    Moored,
+    /// Under way: position updates from the reference fixes (in-motion alignment); the window
+    /// starts at the first fix at or after `replay.initial.t_ns`.
+    Sailing,
+}
+
+/// `[replay.align]`: the self-alignment window of `replay.initial.source = "align"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlignConfig {
+    pub base: AlignBase,
+    /// Window length, s, from the first sample at or after `replay.initial.t_ns` (2 h: what a
+    /// RINS aligns for at the mooring, domain.md §4.1).
+    pub window_s: f64,
+    /// Its first part used by the coarse alignment, s (≥ 60).
+    pub coarse_s: f64,
+    /// Zero-velocity measurement interval (s) and 1σ (m/s: what sway and surge move the IMU by),
+    /// moored.
+    pub zupt_period_s: f64,
+    pub zupt_sigma_mps: f64,
+    /// 1σ of the reference fixes, horizontal and vertical (m), under way; none: each fix's
+    /// `horizontal_std_m` / `vertical_std_m` (a fix without them is an error naming it).
+    pub fix_sigma_m: Option<[f64; 2]>,
+    /// Sensor noise the filter assumes: the paper-typical levels by default (domain.md §6.4).
+    pub gyro_arw_deg_per_sqrt_h: f64,
+    pub accel_vrw_ug_per_sqrt_hz: f64,
+    /// Remove the estimated gyro and accelerometer biases from the increments after the window.
+    pub apply_biases: bool,
+}
+
+impl Default for AlignConfig {
+    fn default() -> Self {
+        Self {
+            base: AlignBase::Moored,
+            window_s: 7200.0,
+            coarse_s: 300.0,
+            zupt_period_s: 1.0,
+            zupt_sigma_mps: 0.005,
+            fix_sigma_m: None,
+            gyro_arw_deg_per_sqrt_h: 0.0005,
+            accel_vrw_ug_per_sqrt_hz: 5.0,
+            apply_biases: true,
+        }
+    }
+}
+
+impl AlignConfig {
+    pub(super) fn validate(&self) -> Result<(), ReplayError> {
+        let bad = |k: &str, v: f64, what: &str| ReplayError::Config(format!("replay.align.{k} = {v}: {what}"));
+        let mut checks = vec![
+            ("window_s", self.window_s),
+            ("zupt_period_s", self.zupt_period_s),
+            ("zupt_sigma_mps", self.zupt_sigma_mps),
+            ("gyro_arw_deg_per_sqrt_h", self.gyro_arw_deg_per_sqrt_h),
+            ("accel_vrw_ug_per_sqrt_hz", self.accel_vrw_ug_per_sqrt_hz),
+        ];
+        if let Some([h, v]) = self.fix_sigma_m {
+            checks.extend([("fix_sigma_m[0]", h), ("fix_sigma_m[1]", v)]);
+        }
+        for (k, v) in checks {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(bad(k, v, "must be a positive number"));
+            }
+        }
+        if !(self.coarse_s >= 60.0 && self.coarse_s < self.window_s) {
+            return Err(bad("coarse_s", self.coarse_s, "must be at least 60 s and shorter than window_s"));
+        }
+        // Bounds that keep the filter's squares finite and its innovation invertible.
+        let mut bounds = vec![
+            ("zupt_sigma_mps", self.zupt_sigma_mps, 1e-5, 10.0),
+            ("gyro_arw_deg_per_sqrt_h", self.gyro_arw_deg_per_sqrt_h, 1e-6, 10.0),
+            ("accel_vrw_ug_per_sqrt_hz", self.accel_vrw_ug_per_sqrt_hz, 1e-3, 1e5),
+            ("window_s", self.window_s, 60.0, 30.0 * 86_400.0),
+        ];
+        if let Some([h, v]) = self.fix_sigma_m {
+            bounds.extend([("fix_sigma_m[0]", h, 0.01, 1e4), ("fix_sigma_m[1]", v, 0.01, 1e4)]);
+        }
+        for (k, v, lo, hi) in bounds {
+            if !(lo..=hi).contains(&v) {
+                return Err(bad(k, v, &format!("must lie within {lo} … {hi}")));
+            }
+        }
+        Ok(())
+    }
+
+    /// The filter's settings; initial σ: level 1′ and heading 3° after the coarse alignment,
+    /// 0.1 m/s, 10 m, 0.01 °/h, 100 µg (a coarse result's usual spread, the paper's sensor grade).
+    fn settings(&self, g: f64) -> AlignSettings {
+        AlignSettings {
+            coarse_s: self.coarse_s,
+            window_s: self.window_s,
+            fine: crate::nav::align::FineConfig {
+                propagate_s: 0.1,
+                zupt_s: self.zupt_period_s,
+                zupt_sigma_mps: self.zupt_sigma_mps,
+                zero_velocity: self.base == AlignBase::Moored,
+                // °/√h → rad/√s; µg/√Hz → m/s/√s.
+                arw: self.gyro_arw_deg_per_sqrt_h * DEG_PER_H * 60.0,
+                vrw: self.accel_vrw_ug_per_sqrt_hz * 1e-6 * g,
+                sigma0: [(1.0f64 / 60.0).to_radians(), 3f64.to_radians(), 0.1, 10.0, 0.01 * DEG_PER_H, 100e-6 * g],
+            },
+        }
+    }
+}
+
+/// The checks of an align source that need no data: the settings and, moored, the site.
+pub(super) fn check(cfg: &ReplayConfig) -> Result<(), ReplayError> {
+    cfg.align.validate()?;
+    if cfg.align.base == AlignBase::Sailing {
+        return Ok(());
+    }
+    let i = &cfg.initial;
+    // The inertial-frame method needs the Earth's turning to move gravity: not at a pole.
+    if i.lat_deg.is_nan() || i.lat_deg.abs() > 85.0 || !i.lon_deg.is_finite() || !i.height_m.is_finite() {
+        return Err(ReplayError::Config(format!(
+            "replay.initial: lat_deg = {} (|lat| ≤ 85° to align), lon_deg = {}, height_m = {}",
+            i.lat_deg, i.lon_deg, i.height_m
+        )));
+    }
+    Ok(())
+}
+
+/// A reference fix: time, position (rad, m) and its 1σ (m).
+#[derive(Debug, Clone, Copy)]
+struct Fix {
+    t_ns: i64,
+    lat: f64,
+    lon: f64,
+    h: f64,
+    sigma: [f64; 2],
+}
+
+/// The reference fixes in time order, streamed from the reference table (memory: one batch).
+struct FixStream {
+    path: String,
+    rd: ParquetRecordBatchReader,
+    batch: Option<RecordBatch>,
+    row: usize,
+    sigma: Option<[f64; 2]>,
+    last_t: Option<i64>,
+}
+
+impl FixStream {
+    fn open(dataset: &Path, sigma: Option<[f64; 2]>) -> Result<Self, ReplayError> {
+        let path = Dataset::at(dataset).table(crate::log::Stream::Reference);
+        let p = path.display().to_string();
+        let bad = |what: String| ReplayError::Input { path: p.clone(), what };
+        let f = std::fs::File::open(&path)
+            .map_err(|e| bad(format!("{e} (replay.align.base = \"sailing\" aligns on the reference fixes)")))?;
+        let rd = ParquetRecordBatchReaderBuilder::try_new(f)
+            .and_then(|b| b.with_batch_size(4096).build())
+            .map_err(|e| bad(e.to_string()))?;
+        Ok(Self { path: p, rd, batch: None, row: 0, sigma, last_t: None })
+    }
+
+    /// The next fix with finite position, without taking it.
+    fn peek(&mut self) -> Result<Option<Fix>, ReplayError> {
+        loop {
+            if let Some(b) = &self.batch {
+                if self.row < b.num_rows() {
+                    let path = PathBuf::from(&self.path);
+                    let col = |n: &str| pass::column::<Float64Array>(b, &path, n, "float64");
+                    let t = pass::column::<Int64Array>(b, &path, "t_ns", "int64")?;
+                    let (lat, lon, h) = (col("lat_deg")?, col("lon_deg")?, col("height_m")?);
+                    let (sh, sv) = (col("horizontal_std_m")?, col("vertical_std_m")?);
+                    let i = self.row;
+                    let (la, lo, hh) = (lat.value(i), lon.value(i), h.value(i));
+                    if !(la.is_finite() && lo.is_finite() && hh.is_finite()) {
+                        self.row += 1;
+                        continue;
+                    }
+                    let t_ns = t.value(i);
+                    let std =
+                        |a: &Float64Array| (!a.is_null(i)).then(|| a.value(i)).filter(|s| *s > 0.0 && s.is_finite());
+                    let sigma = match (self.sigma, std(&sh), std(&sv)) {
+                        (Some(s), _, _) => s,
+                        (None, Some(h), Some(v)) => [h, v],
+                        _ => {
+                            return Err(ReplayError::Input {
+                                path: self.path.clone(),
+                                what: format!(
+                                    "the fix at t_ns {t_ns} has no horizontal_std_m / vertical_std_m: set replay.align.fix_sigma_m"
+                                ),
+                            })
+                        }
+                    };
+                    if self.last_t.is_some_and(|l| t_ns <= l) {
+                        return Err(ReplayError::Input {
+                            path: self.path.clone(),
+                            what: format!("fix times do not increase at t_ns {t_ns}"),
+                        });
+                    }
+                    return Ok(Some(Fix { t_ns, lat: la.to_radians(), lon: lo.to_radians(), h: hh, sigma }));
+                }
+            }
+            match self.rd.next() {
+                Some(b) => {
+                    self.batch =
+                        Some(b.map_err(|e| ReplayError::Input { path: self.path.clone(), what: e.to_string() })?);
+                    self.row = 0;
+                }
+                None => return Ok(None),
+            }
+        }
+    }
+
+    /// Takes the fix `peek` returned.
+    fn take(&mut self) {
+        if let Some(b) = &self.batch {
+            if self.row < b.num_rows() {
+                self.last_t = pass::column::<Int64Array>(b, &PathBuf::from(&self.path), "t_ns", "int64")
+                    .ok()
+                    .map(|t| t.value(self.row));
+            }
+        }
+        self.row += 1;
+    }
+}
+
+/// What a finished window gave.
+pub(super) struct AlignOutcome {
+    pub result: AlignResult,
+    pub start_ns: i64,
+    pub end_ns: i64,
+    /// Roll, pitch, heading of the ship body at the window's end (the IMU's without a turntable), rad.
+    pub euler: (f64, f64, f64),
+    /// Once a second over the window: the sample time and the filter's state (None: coarse).
+    pub history: Vec<(i64, Option<FineState>)>,
+    /// The gyro's rate at the last sample, rad/s in p (for the back-step of the joint's
+    /// cross-check and the lever arm's velocity).
+    pub last_rate: Vector3<f64>,
+    pub system: System,
+}
+
+/// One system's alignment window, fed the IMU stream sample by sample.
+pub(super) struct WindowAlign {
+    table: String,
+    settings: AlignSettings,
+    earth: EarthModel,
+    base: AlignBase,
+    /// The moored site.
+    site: FineStart,
+    /// The window's first sample (its increments lie before the window); configured or the
+    /// first sample (moored), the first sample at or after the first fix (under way).
+    t_from: Option<i64>,
+    start: Option<i64>,
+    max_dt_ns: i64,
+    /// End at the first sample at or after this time instead of after `window_s` (the joint's
+    /// second system, ending with the first).
+    pub end_at: Option<i64>,
+    aligner: Option<Alignment>,
+    history: Vec<(i64, Option<FineState>)>,
+    fixes: Option<FixStream>,
+    lever_b: Vector3<f64>,
+    last_rate: Vector3<f64>,
+    system: System,
+}
+
+impl WindowAlign {
+    pub fn new(dataset: &Path, cfg: &ReplayConfig, meta: &IngestManifest, system: System) -> Result<Self, ReplayError> {
+        let mech = cfg.mech();
+        let i = &cfg.initial;
+        let (lat, h) = (i.lat_deg.to_radians(), i.height_m);
+        let g = mech.earth.at(lat, h, &[0.0; 3]).g;
+        let fixes = match cfg.align.base {
+            AlignBase::Moored => None,
+            AlignBase::Sailing => Some(FixStream::open(dataset, cfg.align.fix_sigma_m)?),
+        };
+        Ok(Self {
+            table: Dataset::at(dataset).imu(system).display().to_string(),
+            settings: cfg.align.settings(g),
+            earth: mech.earth,
+            base: cfg.align.base,
+            site: FineStart { lat, lon: i.lon_deg.to_radians(), h, v_n: Vector3::zeros() },
+            t_from: i.t_ns,
+            start: None,
+            max_dt_ns: mech.max_dt_ns,
+            end_at: None,
+            aligner: None,
+            history: Vec::new(),
+            fixes,
+            lever_b: Vector3::from(lever_arm(meta, system)),
+            last_rate: Vector3::zeros(),
+            system,
+        })
+    }
+
+    /// Seconds of the window fed so far.
+    pub fn elapsed_s(&self) -> f64 {
+        self.aligner.as_ref().map_or(0.0, |a| a.elapsed_s())
+    }
+
+    /// Where the window starts: the sample `t` starts it, or comes before it (Ok(false)).
+    fn starts_at(&mut self, t: i64) -> Result<bool, ReplayError> {
+        let from = *self.t_from.get_or_insert(t);
+        if t < from {
+            return Ok(false);
+        }
+        let mut at = self.site;
+        if let Some(fs) = self.fixes.as_mut() {
+            // Under way the window starts at the first fix at or after `from`.
+            let first = loop {
+                match fs.peek()? {
+                    Some(f) if f.t_ns < from => fs.take(),
+                    Some(f) => break f,
+                    None => {
+                        return Err(ReplayError::Input {
+                            path: fs.path.clone(),
+                            what: format!("no reference fix at or after t_ns {from} to align on"),
+                        })
+                    }
+                }
+            };
+            if t < first.t_ns {
+                return Ok(false);
+            }
+            if first.lat.to_degrees().abs() > 85.0 {
+                return Err(ReplayError::Input {
+                    path: fs.path.clone(),
+                    what: format!(
+                        "the fix at t_ns {} is at latitude {:.2}° (|lat| ≤ 85° to align)",
+                        first.t_ns,
+                        first.lat.to_degrees()
+                    ),
+                });
+            }
+            at = FineStart { lat: first.lat, lon: first.lon, h: first.h, v_n: Vector3::zeros() };
+        }
+        self.start = Some(t);
+        self.aligner = Some(Alignment::new(self.settings, &self.earth, &at));
+        Ok(true)
+    }
+
+    /// One IMU sample (compensated increments over `dt` s ending at `t`); the outcome once the
+    /// window is complete. A gap or an unusable sample inside the window is an error naming it.
+    pub fn push(
+        &mut self,
+        t: i64,
+        flag: u32,
+        dth: &[f64; 3],
+        dv: &[f64; 3],
+        dt: f64,
+        track: &mut Option<&mut TurntableTrack>,
+    ) -> Result<Option<AlignOutcome>, ReplayError> {
+        let Some(start) = self.start else {
+            self.starts_at(t)?;
+            return Ok(None);
+        };
+        let input = |what: String| ReplayError::Input { path: self.table.clone(), what };
+        // An unusable sample (non-finite, flagged by ingest) would poison the filter.
+        let finite = dth.iter().chain(dv).all(|x| x.is_finite());
+        if flag & flags::UNUSABLE != 0 || !finite {
+            return Err(input(format!("an unusable sample at t_ns {t} inside the alignment window that began at {start}: start the window after it (replay.initial.t_ns)")));
+        }
+        // A sample covering a gap would feed the filter seconds of gravity with milliseconds of
+        // increments.
+        if dt * 1e9 > self.max_dt_ns as f64 {
+            return Err(input(format!(
+                "a {dt:.3} s gap before t_ns {t}, inside the alignment window that began at {start}: start the window after it (replay.initial.t_ns)"
+            )));
+        }
+        let Some(a) = self.aligner.as_mut() else { return Ok(None) };
+        let (th, dvv) = (Vector3::from(*dth), Vector3::from(*dv));
+        let mut done = a.push(&th, &dvv, dt).map_err(|what| ReplayError::Input { path: self.table.clone(), what })?;
+        if dt > 0.0 {
+            self.last_rate = th / dt;
+        }
+        if let Some(fs) = self.fixes.as_mut() {
+            while let Some(f) = fs.peek()? {
+                if f.t_ns > t {
+                    break;
+                }
+                fs.take();
+                a.fix(&imu_fix(&f, t, a.snapshot().as_ref(), &self.lever_b, track, &self.earth)?);
+            }
+        }
+        if let Some(end) = self.end_at {
+            done = (t >= end).then(|| a.result()).flatten();
+        }
+        if self.history.last().is_none_or(|l| t - l.0 >= 1_000_000_000) {
+            self.history.push((t, a.snapshot()));
+        }
+        let Some(result) = done else { return Ok(None) };
+        let nav_from_imu = result.fine.nav_from_imu;
+        let q_ship = match track.as_deref_mut() {
+            Some(tr) => nav_from_imu * tr.imu_from_body(t)?,
+            None => nav_from_imu,
+        };
+        let (r, p, y) = euler_of_q(&q_ship);
+        Ok(Some(AlignOutcome {
+            result,
+            start_ns: start,
+            end_ns: t,
+            euler: (r, p, y),
+            history: std::mem::take(&mut self.history),
+            last_rate: self.last_rate,
+            system: self.system,
+        }))
+    }
+
+    /// The error for a log that ended inside the window.
+    pub fn unfinished(&self) -> ReplayError {
+        match (&self.aligner, &self.fixes) {
+            (None, Some(fs)) => ReplayError::Input {
+                path: fs.path.clone(),
+                what: "the IMU table ends before the first reference fix of the alignment window".into(),
+            },
+            _ => ReplayError::Input {
+                path: self.table.clone(),
+                what: format!(
+                    "the log ends {:.0} s into the {} s alignment window (replay.align.window_s)",
+                    self.elapsed_s(),
+                    self.settings.window_s
+                ),
+            },
+        }
+    }
+
+    /// Whether the window aligns on fixes (the navigation then starts from the filter's position
+    /// and velocity; moored from the site at rest).
+    pub fn under_way(&self) -> bool {
+        self.base == AlignBase::Sailing
+    }
+}
+
+/// A fix of the ship reference point taken to the IMU at sample time `t`: the lever arm through
+/// the filter's attitude and the encoder (not known in the coarse phase, where the fixes only
+/// give the start velocity), and the motion since the fix through the filter's velocity.
+fn imu_fix(
+    f: &Fix,
+    t: i64,
+    s: Option<&FineState>,
+    lever_b: &Vector3<f64>,
+    track: &mut Option<&mut TurntableTrack>,
+    earth: &EarthModel,
+) -> Result<PositionFix, ReplayError> {
+    let mut d = Vector3::zeros();
+    if let Some(s) = s {
+        let q_nb = match track.as_deref_mut() {
+            Some(tr) => s.nav_from_imu * tr.imu_from_body(t)?,
+            None => s.nav_from_imu,
+        };
+        d = q_nb * lever_b + s.v_n * ((t - f.t_ns) as f64 * 1e-9);
+    }
+    let e = earth.at(f.lat, f.h, &[0.0; 3]);
+    Ok(PositionFix {
+        lat: f.lat + d.y * e.inv_rm_h,
+        lon: f.lon + d.x * e.inv_rn_h * e.inv_cos_lat,
+        h: f.h + d.z,
+        sigma_h_m: f.sigma[0],
+        sigma_v_m: f.sigma[1],
+    })
+}
+
+/// One system's window for the joint mode, with what its encoder said near the end.
+struct SystemWindow {
+    o: AlignOutcome,
+    /// (t, encoder angle) at the samples of the window's last [`TURN_SPAN_NS`] and the mounting.
+    angles: std::collections::VecDeque<(i64, f64)>,
+    mount: UnitQuaternion<f64>,
+}
+
+/// The span over which a table counts as turning or still at the window's end.
+const TURN_SPAN_NS: i64 = 2_000_000_000;
+
+impl SystemWindow {
+    /// Encoder angle at `t` within the kept span, linearly interpolated.
+    fn angle_at(&self, t: i64) -> Option<f64> {
+        let k = self.angles.iter().position(|&(ti, _)| ti >= t)?;
+        let (t1, a1) = self.angles[k];
+        if t1 == t || k == 0 {
+            return (t1 == t).then_some(a1);
+        }
+        let (t0, a0) = self.angles[k - 1];
+        Some(a0 + (a1 - a0) * (t - t0) as f64 / (t1 - t0) as f64)
+    }
+
+    /// The ship's attitude at `t` (≤ the window's end, within one sample interval): the filter's
+    /// `nav_from_imu` stepped back on its last gyro rate, through the encoder and the mounting.
+    fn ship_at(&self, t: i64, path: &Path) -> Result<UnitQuaternion<f64>, ReplayError> {
+        let back = (self.o.end_ns - t) as f64 * 1e-9;
+        let q_np = self.o.result.fine.nav_from_imu * rv2q(&(-self.o.last_rate * back));
+        let th = self.angle_at(t).ok_or_else(|| ReplayError::Input {
+            path: path.display().to_string(),
+            what: format!("no encoder angle at t_ns {t}, the alignment window's end"),
+        })?;
+        Ok(q_np * (self.mount * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), th)).inverse())
+    }
+
+    /// How far the table turned over the kept span before the window's end, rad.
+    fn turn(&self) -> f64 {
+        match (self.angles.front(), self.angles.back()) {
+            (Some(a), Some(b)) => (b.1 - a.1).abs(),
+            _ => 0.0,
+        }
+    }
+}
+
+/// Aligns one system on its own window (a pass of its own over the window's part of the IMU
+/// and turntable tables; the pass stops there): the joint mode's per-system alignment.
+/// `end_at`: end at the first sample at or after it instead of after `window_s`.
+fn align_system(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    meta: &IngestManifest,
+    system: System,
+    end_at: Option<i64>,
+) -> Result<SystemWindow, ReplayError> {
+    let k = system.index();
+    let mut p = Pass::new(dataset, false);
+    let mut inputs = p.subscribe([k == 0, k == 1], [k == 0, k == 1]);
+    p.start()?;
+    let imu = Dataset::at(dataset).imu(system);
+    let tt = Dataset::at(dataset).turntable(system);
+    let rx = inputs.imu[k].take().ok_or_else(|| ReplayError::Internal("alignment pass: IMU not subscribed".into()))?;
+    let erx = inputs.encoder[k]
+        .take()
+        .ok_or_else(|| ReplayError::Internal("alignment pass: turntable not subscribed".into()))?;
+    let mount = base_mount(meta, system);
+    let mut track = TurntableTrack::new(&tt, erx, mount);
+    let mut w = WindowAlign::new(dataset, cfg, meta, system)?;
+    w.end_at = end_at;
+    let table = imu.display().to_string();
+    let mut prev: Option<i64> = None;
+    let mut angles = std::collections::VecDeque::new();
+    while let Some(b) = next_batch(&rx, &table)? {
+        let (tv, fl) = (b.t_ns.values(), b.flags.values());
+        let (g, a) = (&b.dtheta, &b.dv);
+        for i in 0..tv.len() {
+            let t = tv[i];
+            if fl[i] & flags::DUPLICATE != 0 {
+                continue;
+            }
+            let dt = prev.map_or(0.0, |p| (t - p) as f64 * 1e-9);
+            prev = Some(t);
+            let dth = [g[0].value(i), g[1].value(i), g[2].value(i)];
+            let dv = [a[0].value(i), a[1].value(i), a[2].value(i)];
+            let done = w.push(t, fl[i], &dth, &dv, dt, &mut Some(&mut track))?;
+            if w.elapsed_s() > 0.0 {
+                angles.push_back((t, track.angle_at(t)?));
+                while angles.front().is_some_and(|&(t0, _)| t - t0 > TURN_SPAN_NS) {
+                    angles.pop_front();
+                }
+            }
+            if let Some(o) = done {
+                return Ok(SystemWindow { o, angles, mount });
+            }
+        }
+        if let Some(&last) = tv.last() {
+            track.advance_to(last)?;
+        }
+    }
+    Err(w.unfinished())
+}
+
+/// The joint mode's alignment: each system aligned on its own data over the same window, the
+/// joint navigation started from the one whose turntable is stationary at the window's end.
+pub(super) struct JointAligned {
+    pub a: AlignOutcome,
+    pub b: AlignOutcome,
+    /// The system the navigation starts from.
+    pub from: System,
+    /// The initial state it gives (explicit, at A's window end; position and velocity of the
+    /// ship reference point).
+    pub init: InitialState,
+    /// B's ship attitude against A's at A's window end (B's at the same instant of its clock):
+    /// B ← A as a rotation vector in the body frame, arcsec, and the heading difference A − B
+    /// (arcsec, clockwise from north).
+    pub b_from_a_arcsec: [f64; 3],
+    pub heading_a_minus_b_arcsec: f64,
+    pub heading_difference_sigma_arcsec: f64,
+    /// How far each system's table turned in the 2 s before the window's end, arcsec.
+    pub table_turn_arcsec: [f64; 2],
+}
+
+/// Aligns both systems for the joint mode (a pass over each one's window; B's ends with A's)
+/// and the initial state the joint navigation starts from.
+/// `clock`: B's clock against A's, as the joint replay uses it (B's window ends at A's end on
+/// B's clock: under 5°/10 s sway the ship rolls 3°/s, 5″ per half millisecond).
+pub(super) fn align_joint(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    clock: &crate::fusion::ClockModel,
+) -> Result<JointAligned, ReplayError> {
+    let meta = dataset_manifest(dataset)?;
+    let a = align_system(dataset, cfg, &meta, System::A, None)?;
+    let t = a.o.end_ns;
+    // A's end on B's clock (to_common inverted to first order in the drift).
+    let t_b = t + clock.offset_ns + ((t - clock.ref_ns) as f64 * clock.drift_ppm * 1e-6).round() as i64;
+    let b = align_system(dataset, cfg, &meta, System::B, Some(t_b))?;
+    let d = Dataset::at(dataset);
+    let (qa, qb) = (a.ship_at(t, &d.turntable(System::A))?, b.ship_at(t_b, &d.turntable(System::B))?);
+    let turn = [a.turn() / AS, b.turn() / AS];
+    // The joint scheme keeps one table still at every instant: start from the stiller one.
+    let from = if turn[0] <= turn[1] { System::A } else { System::B };
+    let (o, q_nb) = if from == System::A { (&a.o, qa) } else { (&b.o, qb) };
+    let f = &o.result.fine;
+    let under_way = cfg.align.base == AlignBase::Sailing;
+    let (lat, lon, h, v) = if under_way {
+        // The reference point: the IMU's position less the lever arm, its velocity less ω × l.
+        let l = Vector3::from(lever_arm(&meta, from));
+        let e = cfg.mech().earth.at(f.lat, f.h, &[0.0; 3]);
+        let dn = q_nb * l;
+        let w_b = q_nb.inverse() * (f.nav_from_imu * o.last_rate);
+        let v = f.v_n - q_nb * w_b.cross(&l);
+        (f.lat - dn.y * e.inv_rm_h, f.lon - dn.x * e.inv_rn_h * e.inv_cos_lat, f.h - dn.z, v)
+    } else {
+        let i = &cfg.initial;
+        (i.lat_deg.to_radians(), i.lon_deg.to_radians(), i.height_m, Vector3::zeros())
+    };
+    let (r, p, y) = euler_of_q(&q_nb);
+    let init = InitialState {
+        source: InitialSource::Explicit,
+        t_ns: Some(t),
+        lat_deg: lat.to_degrees(),
+        lon_deg: lon.to_degrees(),
+        height_m: h,
+        v_enu_mps: [v.x, v.y, v.z],
+        roll_deg: r.to_degrees(),
+        pitch_deg: p.to_degrees(),
+        heading_deg: y.to_degrees(),
+        align_window_s: cfg.initial.align_window_s,
+    };
+    let rot = q2rv(&(qa.inverse() * qb)) / AS;
+    let (ha, hb) = (euler_of_q(&qa).2, euler_of_q(&qb).2);
+    let dh = (ha - hb + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    let sig = a.o.result.fine.sigma[2].hypot(b.o.result.fine.sigma[2]) / AS;
+    Ok(JointAligned {
+        a: a.o,
+        b: b.o,
+        from,
+        init,
+        b_from_a_arcsec: [rot.x, rot.y, rot.z],
+        heading_a_minus_b_arcsec: dh / AS,
+        heading_difference_sigma_arcsec: sig,
+        table_turn_arcsec: turn,
+    })
+}
+
+/// One system's alignment as `nav_<mode>.align.json` gives it.
+fn outcome_json(a: &AlignOutcome, cfg: &ReplayConfig, g: f64) -> serde_json::Value {
+    let r = &a.result;
+    let f = &r.fine;
+    let per = |v: &Vector3<f64>, k: f64| [v.x / k, v.y / k, v.z / k];
+    let sig = |i: usize, k: f64| [f.sigma[i] / k, f.sigma[i + 1] / k, f.sigma[i + 2] / k];
+    let (cr, cp, ch) = euler_of_q(&r.coarse_nav_from_imu);
+    let (sr, sp, sh) = euler_of_q(&r.coarse_nav_from_imu_at_start);
+    let conv: serde_json::Map<String, serde_json::Value> =
+        crate::nav::align::STATE_NAMES.iter().zip(r.convergence_s).map(|(n, t)| (n.to_string(), t.into())).collect();
+    serde_json::json!({
+        "system": a.system.letter(),
+        "window": {"start_ns": a.start_ns, "end_ns": a.end_ns, "coarse_s": cfg.align.coarse_s},
+        "attitude_at_end": {
+            "of": if cfg.turntable == TurntableUse::Auto { "the ship body where the dataset has the turntable, else the IMU" } else { "the IMU" },
+            "roll_deg": a.euler.0.to_degrees(), "pitch_deg": a.euler.1.to_degrees(),
+            "heading_deg": a.euler.2.to_degrees().rem_euclid(360.0),
+            "sigma_arcsec": {"tilt_east": f.sigma[0] / AS, "tilt_north": f.sigma[1] / AS, "heading": f.sigma[2] / AS},
+        },
+        "imu_position_at_end": {"lat_deg": f.lat.to_degrees(), "lon_deg": f.lon.to_degrees(), "height_m": f.h, "sigma_m": sig(6, 1.0)},
+        "imu_velocity_at_end_enu_mps": per(&f.v_n, 1.0),
+        "velocity_sigma_mps": sig(3, 1.0),
+        "coarse_imu_attitude_deg": {"roll": cr.to_degrees(), "pitch": cp.to_degrees(), "heading": ch.to_degrees().rem_euclid(360.0)},
+        "coarse_imu_attitude_at_start_deg": {"t_ns": a.start_ns, "roll": sr.to_degrees(), "pitch": sp.to_degrees(), "heading": sh.to_degrees().rem_euclid(360.0)},
+        "gyro_bias_deg_per_h": per(&f.gyro_bias, DEG_PER_H),
+        "gyro_bias_sigma_deg_per_h": sig(9, DEG_PER_H),
+        "accel_bias_ug": per(&f.accel_bias, 1e-6 * g),
+        "accel_bias_sigma_ug": sig(12, 1e-6 * g),
+        "bias_frame": "the IMU (turntable) frame, in which they are constants",
+        "gyrocompass_limit_arcsec": r.gyrocompass_limit_rad() / AS,
+        "gyrocompass_limit": "|estimated horizontal gyro bias| / (Earth rate · cos latitude): the heading error a base that does not rotate would leave",
+        "converged": r.converged(),
+        "converged_means": "the state's σ at least halved from its prior over the window",
+        "convergence_s": conv,
+        "convergence_means": format!("seconds from the window's start after which the state's σ stayed within {}× its final value (null: not before the end)", crate::nav::align::CONVERGED_WITHIN),
+    })
+}
+
+/// The alignment's common provenance fields.
+fn align_provenance(cfg: &ReplayConfig, meta: &IngestManifest) -> Provenance {
+    let base = match cfg.align.base {
+        AlignBase::Moored => "moored: zero-velocity updates at a known position",
+        AlignBase::Sailing => "sailing: position updates from the reference fixes (in-motion alignment)",
+    };
+    Provenance::new("replay").with("table", "align").extend(serde_json::json!({
+        "dataset_inputs": dataset_inputs(meta),
+        "config": cfg.align,
+        "base": base,
+        "site": {"lat_deg": cfg.initial.lat_deg, "lon_deg": cfg.initial.lon_deg, "height_m": cfg.initial.height_m},
+        "biases_applied": cfg.align.apply_biases,
+    }))
+}
+
+fn gravity(cfg: &ReplayConfig) -> f64 {
+    cfg.mech().earth.at(cfg.initial.lat_deg.to_radians(), cfg.initial.height_m, &[0.0; 3]).g
+}
+
+fn json_path(out: &Path) -> PathBuf {
+    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
+    out.with_file_name(format!("{stem}.align.json"))
+}
+
+fn write_json(p: &Path, v: &serde_json::Value) -> Result<(), ReplayError> {
+    crate::dataset::atomic::write_atomic(p, serde_json::to_string_pretty(v).unwrap_or_default().as_bytes())
+        .map_err(|e| ReplayError::Input { path: p.display().to_string(), what: e.to_string() })
+}
+
+/// `nav_<mode>.align.json` and `.align.parquet` of a single mode: what the alignment window
+/// gave — the attitude at its end with the filter's σ, the biases with theirs, which states the
+/// window made observable and when, and the gyrocompass limit that a base without rotation
+/// would have left.
+pub(super) fn write_single(
+    out: &Path,
+    a: &AlignOutcome,
+    cfg: &ReplayConfig,
+    meta: &IngestManifest,
+) -> Result<(), ReplayError> {
+    let g = gravity(cfg);
+    let v = align_provenance(cfg, meta).extend(outcome_json(a, cfg, g));
+    write_json(&json_path(out), &v.value())?;
+    write_history(
+        out,
+        &[a],
+        g,
+        Provenance::new("replay")
+            .extend(serde_json::json!({"time_scale": meta.time_scale.name(), "config": cfg.align})),
+    )
+}
+
+/// The joint mode's `nav_joint.align.json` (both systems, which one started the navigation,
+/// their cross-check and, with an estimate, B's mounting against it) and `.align.parquet`.
+pub(super) fn write_joint(
+    out: &Path,
+    j: &JointAligned,
+    mounting_estimate: Option<&super::AlignmentEstimate>,
+    cfg: &ReplayConfig,
+    meta: &IngestManifest,
+) -> Result<(), ReplayError> {
+    let g = gravity(cfg);
+    let est = mounting_estimate.map(|e| {
+        let d = j.b_from_a_arcsec;
+        serde_json::json!({
+            "mounting_estimate_arcsec": e.phi_arcsec,
+            "mounting_estimate_sigma_arcsec": e.sigma_arcsec,
+            "b_from_a_less_estimate_arcsec": [d[0] - e.phi_arcsec[0], d[1] - e.phi_arcsec[1], d[2] - e.phi_arcsec[2]],
+        })
+    });
+    let v = align_provenance(cfg, meta).extend(serde_json::json!({
+        "systems": {"a": outcome_json(&j.a, cfg, g), "b": outcome_json(&j.b, cfg, g)},
+        "navigation_starts_from": j.from.letter(),
+        "initial_state": j.init,
+        "table_turn_in_last_2_s_arcsec": {"a": j.table_turn_arcsec[0], "b": j.table_turn_arcsec[1]},
+        "cross_check": {
+            "at_ns": j.a.end_ns,
+            "heading_a_minus_b_arcsec": j.heading_a_minus_b_arcsec,
+            "heading_difference_sigma_arcsec": j.heading_difference_sigma_arcsec,
+            "b_from_a_body_rotation_arcsec": j.b_from_a_arcsec,
+            "means": "the ship attitude each system's alignment gives (through its encoder and the logged mounting), B's against A's: alignment errors plus B's mounting error the log's calibration left",
+            "with_the_mounting_estimate": est,
+        },
+    }));
+    write_json(&json_path(out), &v.value())?;
+    write_history(
+        out,
+        &[&j.a, &j.b],
+        g,
+        Provenance::new("replay")
+            .extend(serde_json::json!({"time_scale": meta.time_scale.name(), "config": cfg.align})),
+    )
+}
+
+/// `nav_<mode>.align.parquet`: each window once a second (`schema::tables::ALIGN_TABLE`).
+fn write_history(out: &Path, runs: &[&AlignOutcome], g: f64, prov: Provenance) -> Result<(), ReplayError> {
+    use crate::dataset::columns::{batch, f64s_or_null, i64s, strs};
+    use crate::schema::tables::ALIGN_TABLE;
+    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("nav");
+    let path = out.with_file_name(format!("{stem}.align.parquet"));
+    let mut w = crate::dataset::TableWriter::create(&path, &ALIGN_TABLE, "align")?;
+    for a in runs {
+        let h = &a.history;
+        let of = |f: &dyn Fn(&FineState) -> f64| f64s_or_null(h.iter().map(|(_, s)| s.as_ref().map_or(f64::NAN, f)));
+        let euler = |k: usize| {
+            of(&move |s| {
+                let (r, p, y) = euler_of_q(&s.nav_from_imu);
+                [r, p, y.rem_euclid(std::f64::consts::TAU)][k].to_degrees()
+            })
+        };
+        let cols = vec![
+            ("system", strs(h.iter().map(|_| a.system.letter()))),
+            ("t_ns", i64s(h.iter().map(|x| x.0))),
+            ("phase", strs(h.iter().map(|x| if x.1.is_some() { "fine" } else { "coarse" }))),
+            ("roll_deg", euler(0)),
+            ("pitch_deg", euler(1)),
+            ("heading_deg", euler(2)),
+            ("sigma_tilt_east_arcsec", of(&|s| s.sigma[0] / AS)),
+            ("sigma_tilt_north_arcsec", of(&|s| s.sigma[1] / AS)),
+            ("sigma_heading_arcsec", of(&|s| s.sigma[2] / AS)),
+            ("gyro_bias_x_deg_per_h", of(&|s| s.gyro_bias.x / DEG_PER_H)),
+            ("gyro_bias_y_deg_per_h", of(&|s| s.gyro_bias.y / DEG_PER_H)),
+            ("gyro_bias_z_deg_per_h", of(&|s| s.gyro_bias.z / DEG_PER_H)),
+            ("sigma_gyro_bias_x_deg_per_h", of(&|s| s.sigma[9] / DEG_PER_H)),
+            ("sigma_gyro_bias_y_deg_per_h", of(&|s| s.sigma[10] / DEG_PER_H)),
+            ("sigma_gyro_bias_z_deg_per_h", of(&|s| s.sigma[11] / DEG_PER_H)),
+            ("accel_bias_x_ug", of(&|s| s.accel_bias.x / (1e-6 * g))),
+            ("accel_bias_y_ug", of(&|s| s.accel_bias.y / (1e-6 * g))),
+            ("accel_bias_z_ug", of(&|s| s.accel_bias.z / (1e-6 * g))),
+            ("v_east_mps", of(&|s| s.v_n.x)),
+            ("v_north_mps", of(&|s| s.v_n.y)),
+            ("v_up_mps", of(&|s| s.v_n.z)),
+            ("sigma_position_east_m", of(&|s| s.sigma[6])),
+            ("sigma_position_north_m", of(&|s| s.sigma[7])),
+        ];
+        w.write(batch(&ALIGN_TABLE, cols).map_err(ReplayError::Internal)?)?;
+    }
+    w.finish(prov.table("align", &ALIGN_TABLE).text())?;
+    Ok(())
+}
