@@ -386,7 +386,13 @@ fn align_three_modes(seconds: f64, window_s: f64, sailing: bool) {
         .iter()
         .map(|m| (*m, ds.path().join(m.nav_file())))
         .collect();
-    for (r, _) in replay::run_modes(ds.path(), &cfg, &Default::default(), &modes) {
+    // Moored, B's mounting is also estimated from the both-still intervals and set beside the
+    // alignments' cross-check.
+    let joint = rinspipe::fusion::JointConfig {
+        estimate: if sailing { rinspipe::fusion::EstimateUse::None } else { rinspipe::fusion::EstimateUse::Report },
+        ..Default::default()
+    };
+    for (r, _) in replay::run_modes(ds.path(), &cfg, &joint, &modes) {
         r.unwrap();
     }
     let truth = ds.path().join("truth.parquet");
@@ -465,6 +471,17 @@ fn align_three_modes(seconds: f64, window_s: f64, sailing: bool) {
          first row roll {er:.2}″ pitch {ep:.2}″ heading {eh:.1}″ (σ {sh:.1}″)"
     );
     assert!(dh.abs() < 3.0 * sdh, "the two alignments disagree: {dh}″ against σ {sdh}″");
+    let est = &cc["with_the_mounting_estimate"];
+    if sailing {
+        assert!(est.is_null());
+    } else {
+        // No mounting error in this scenario: the estimate near zero, the alignments' difference
+        // less the estimate as their own difference.
+        let phi = est["mounting_estimate_arcsec"].as_array().unwrap();
+        let rest = est["b_from_a_less_estimate_arcsec"].as_array().unwrap();
+        eprintln!("B's mounting estimate {phi:?}″; B ← A less it {rest:?}″");
+        assert!(phi[2].as_f64().unwrap().abs() < 10.0 && rest[2].as_f64().unwrap().is_finite(), "{est}");
+    }
     assert!(er.abs() < 2.0 && ep.abs() < 2.0, "joint level {er}″ {ep}″");
     assert!(eh.abs() < 3.0 * sh + 2.0, "joint heading {eh}″, σ {sh}″");
     let hist = read_table(&ds.path().join("nav_joint.align.parquet"));
