@@ -357,9 +357,20 @@ pub struct StudyOutcome {
     pub plans: Vec<RunPlan>,
 }
 
+/// One seed-run of a study: the variant it belongs to (none without a sweep), its config and plan.
+struct StudyJob<'a> {
+    variant: Option<usize>,
+    seed: u64,
+    r: &'a Resolved,
+    plan: RunPlan,
+}
+
 /// Monte Carlo over seeds: each seed a full run into `<out>/seed=N/` (in parallel, at most
 /// `study.jobs` at a time), then the ensemble report into `<out>/report/` and
-/// `<out>/study.json` last.
+/// `<out>/study.json` last. With `[study.sweep]` each variant's seeds run into
+/// `<out>/variant=<name>/seed=N/` with the variant's ensemble in `variant=<name>/report/`, and
+/// `<out>/report/` holds the sensitivity table over the variants (a Hive-partitioned layout:
+/// DuckDB and Spark read `variant=*/seed=*/report/summary.parquet` with the partitions as columns).
 pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Result<StudyOutcome, PipelineError> {
     let c = &r.config;
     if r.scenario.is_none() {
@@ -371,14 +382,26 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
         .or_else(|| c.run.out.clone())
         .unwrap_or_else(|| PathBuf::from("out").join(format!("{name}-study")));
     let seeds: Vec<u64> = (0..c.study.seeds).map(|k| c.study.first_seed + k).collect();
-    let plans: Vec<RunPlan> = seeds
-        .iter()
-        .map(|s| plan(r, Some(&root.join(format!("seed={s}"))), Some(*s), Some(c.study.keep_logs)))
-        .collect::<Result<_, _>>()?;
+    let variants = super::sweep::variants(r)?;
+    let mut jobs_list: Vec<StudyJob> = Vec::new();
+    if variants.is_empty() {
+        for &s in &seeds {
+            let plan = plan(r, Some(&root.join(format!("seed={s}"))), Some(s), Some(c.study.keep_logs))?;
+            jobs_list.push(StudyJob { variant: None, seed: s, r, plan });
+        }
+    } else {
+        for (i, v) in variants.iter().enumerate() {
+            for &s in &seeds {
+                let dir = root.join(format!("variant={}", v.name)).join(format!("seed={s}"));
+                let plan = plan(&v.resolved, Some(&dir), Some(s), Some(c.study.keep_logs))?;
+                jobs_list.push(StudyJob { variant: Some(i), seed: s, r: &v.resolved, plan });
+            }
+        }
+    }
     let study_json = root.join("study.json");
     if opts.dry_run {
-        for p in &plans {
-            check_existing(p, opts.if_exists)?;
+        for j in &jobs_list {
+            check_existing(&j.plan, opts.if_exists)?;
         }
         return Ok(StudyOutcome {
             out: root,
@@ -386,7 +409,7 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
             report: None,
             exit_code: 0,
             ensemble_table: String::new(),
-            plans,
+            plans: jobs_list.into_iter().map(|j| j.plan).collect(),
         });
     }
     std::fs::create_dir_all(&root).map_err(io(&root))?;
@@ -399,21 +422,87 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
     } else {
         c.study.jobs
     };
-    // Seeds on `jobs` plain threads taking the next seed from a counter. Not a rayon pool: a
-    // rayon worker that waits for another pool (polars' in the report) runs queued jobs of its
-    // own pool meanwhile, so a seed's report waited for a whole other seed (measured: a 1.5 s
-    // report took 677 s).
+    let results = run_jobs(&jobs_list, jobs, opts, c.study.keep_sensor_tables);
+    let mut seeds_out = Vec::new();
+    for res in results {
+        seeds_out.push(res?);
+    }
+    let runs_of = |v: Option<usize>| -> Vec<RunInput> {
+        jobs_list
+            .iter()
+            .zip(&seeds_out)
+            .filter(|(j, _)| j.variant == v)
+            .map(|(j, o)| RunInput {
+                label: format!("seed={}", j.seed),
+                dataset: o.plan.dataset.clone(),
+                navs: o.plan.navs.iter().map(|n| n.1.clone()).collect(),
+            })
+            .collect()
+    };
+    let exit_code = seeds_out.iter().map(|o| o.exit_code).max().unwrap_or(0);
+    let seeds_json: Vec<serde_json::Value> = jobs_list
+        .iter()
+        .zip(&seeds_out)
+        .map(|(j, o)| {
+            serde_json::json!({"variant": j.variant.map(|i| variants[i].name.clone()), "seed": j.seed, "out": o.plan.out, "skipped": o.skipped, "exit_code": o.exit_code, "wall_s": o.stages.iter().map(|x| x.wall_s).sum::<f64>()})
+        })
+        .collect();
+    let (rep, ensemble_table, variants_json, sensitivity) = if variants.is_empty() {
+        let rep = report::report(&runs_of(None), &c.report, &root.join("report"), &r.to_json())?;
+        let t = report::ensemble_table(&rep.ensemble, c.report.baseline_mode.name());
+        (rep, t, serde_json::Value::Null, serde_json::Value::Null)
+    } else {
+        sweep_reports(r, &root, &variants, &runs_of)?
+    };
+    let v = serde_json::json!({
+        "run_summary_version": RUN_SUMMARY_VERSION,
+        "producer": "rinspipe",
+        "producer_version": env!("CARGO_PKG_VERSION"),
+        "command": "study",
+        "name": name,
+        "config_source": r.source,
+        "env_overrides": r.env_overrides,
+        "config": r.to_json(),
+        "config_sha256": sha256_hex(r.to_json().to_string().as_bytes()),
+        "seeds": seeds_json,
+        "variants": variants_json,
+        "sensitivity": sensitivity,
+        "ensemble": rep.ensemble,
+        "report": {"tables": rep.tables, "files": rep.files},
+        "jobs": jobs,
+        "removed_after_each_seed": if c.study.keep_sensor_tables { vec![] } else { SENSOR_TABLES.map(|t| format!("dataset/{t}")).to_vec() },
+        "exit_code": exit_code,
+        "started_unix_s": started_unix,
+        "finished_unix_s": unix_now(),
+    });
+    crate::dataset::atomic::write_atomic(&study_json, serde_json::to_string_pretty(&v).unwrap_or_default().as_bytes())
+        .map_err(io(&study_json))?;
+    let plans = jobs_list.into_iter().map(|j| j.plan).collect();
+    Ok(StudyOutcome { out: root, seeds: seeds_out, report: Some(rep), exit_code, ensemble_table, plans })
+}
+
+/// Runs the seed-runs on `jobs` plain threads taking the next one from a counter. Not a rayon
+/// pool: a rayon worker that waits for another pool (polars' in the report) runs queued jobs of
+/// its own pool meanwhile, so a seed's report waited for a whole other seed (measured: a 1.5 s
+/// report took 677 s).
+fn run_jobs(
+    list: &[StudyJob],
+    jobs: usize,
+    opts: ExecOptions,
+    keep_sensor_tables: bool,
+) -> Vec<Result<Outcome, PipelineError>> {
     let next = std::sync::atomic::AtomicUsize::new(0);
     let slots: Vec<std::sync::Mutex<Option<Result<Outcome, PipelineError>>>> =
-        plans.iter().map(|_| std::sync::Mutex::new(None)).collect();
+        list.iter().map(|_| std::sync::Mutex::new(None)).collect();
     std::thread::scope(|sc| {
-        for w in 0..jobs.min(plans.len()) {
-            let (next, slots, plans) = (&next, &slots, &plans);
+        for w in 0..jobs.min(list.len()) {
+            let (next, slots) = (&next, &slots);
             let spawned = std::thread::Builder::new().name(format!("study-{w}")).spawn_scoped(sc, move || loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-                let Some(p) = plans.get(i) else { break };
-                let r = execute_run(r, p, opts, &mut |_, _, _| {}).and_then(|o| {
-                    if !c.study.keep_sensor_tables && !o.skipped {
+                let Some(j) = list.get(i) else { break };
+                let p = &j.plan;
+                let r = execute_run(j.r, p, opts, &mut |_, _, _| {}).and_then(|o| {
+                    if !keep_sensor_tables && !o.skipped {
                         for t in SENSOR_TABLES {
                             let f = p.dataset.join(t);
                             if f.exists() {
@@ -432,7 +521,7 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
             }
         }
     });
-    let results: Vec<Result<Outcome, PipelineError>> = slots
+    slots
         .into_iter()
         .map(|m| {
             m.into_inner().ok().flatten().unwrap_or_else(|| {
@@ -441,43 +530,52 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
                 ))
             })
         })
-        .collect();
-    let mut seeds_out = Vec::new();
-    for res in results {
-        seeds_out.push(res?);
+        .collect()
+}
+
+/// A sweep's reports: each variant's ensemble into `variant=<name>/report/`, the sensitivity
+/// table over them into `report/`. Returns the sensitivity report (as the study's), its
+/// Markdown table, and the variants and sensitivity rows for `study.json`.
+fn sweep_reports(
+    r: &Resolved,
+    root: &Path,
+    variants: &[super::sweep::Variant],
+    runs_of: &dyn Fn(Option<usize>) -> Vec<RunInput>,
+) -> Result<(ReportOutputs, String, serde_json::Value, serde_json::Value), PipelineError> {
+    use crate::report::sensitivity::{self, VariantEnsemble};
+    let c = &r.config;
+    let mut ens = Vec::new();
+    let mut vj = Vec::new();
+    // A plot's x: the swept value when one key varies and it is a number, else the index.
+    let single_numeric = c.study.sweep.len() == 1 && variants.iter().all(|v| v.numeric[0].is_some());
+    for (i, v) in variants.iter().enumerate() {
+        let dir = root.join(format!("variant={}", v.name)).join("report");
+        let rep = report::report(&runs_of(Some(i)), &v.resolved.config.report, &dir, &v.resolved.to_json())?;
+        let values: serde_json::Map<String, serde_json::Value> = v.values.iter().cloned().collect();
+        vj.push(serde_json::json!({"name": v.name, "values": values, "report": dir, "ensemble": rep.ensemble}));
+        ens.push(VariantEnsemble {
+            name: v.name.clone(),
+            values_json: serde_json::Value::Object(values).to_string(),
+            x: Some(if single_numeric { v.numeric[0].unwrap_or(i as f64) } else { i as f64 }),
+            ensemble: rep.ensemble,
+        });
     }
-    let runs: Vec<RunInput> = seeds_out
+    let x_desc = if single_numeric {
+        c.study.sweep.keys().next().cloned().unwrap_or_default()
+    } else {
+        "variant (index, in the order of the sensitivity table)".into()
+    };
+    let prov = crate::dataset::provenance::Provenance::new("report")
+        .extend(serde_json::json!({"table": "sensitivity", "config": r.to_json(), "sweep_mode": c.study.sweep_mode}))
+        .text();
+    let out = root.join("report");
+    let baseline = c.report.baseline_mode.name();
+    let (tables, files) = sensitivity::write(&out, &ens, baseline, &x_desc, c.report.plots, prov)?;
+    let table = sensitivity::markdown(&ens, baseline);
+    let rows: Vec<serde_json::Value> = ens
         .iter()
-        .zip(&seeds)
-        .map(|(o, s)| RunInput {
-            label: format!("seed={s}"),
-            dataset: o.plan.dataset.clone(),
-            navs: o.plan.navs.iter().map(|n| n.1.clone()).collect(),
-        })
+        .flat_map(|v| v.ensemble.iter().map(move |e| serde_json::json!({"variant": v.name, "row": e})))
         .collect();
-    let rep = report::report(&runs, &c.report, &root.join("report"), &r.to_json())?;
-    let ensemble_table = report::ensemble_table(&rep.ensemble, c.report.baseline_mode.name());
-    let exit_code = seeds_out.iter().map(|o| o.exit_code).max().unwrap_or(0);
-    let v = serde_json::json!({
-        "run_summary_version": RUN_SUMMARY_VERSION,
-        "producer": "rinspipe",
-        "producer_version": env!("CARGO_PKG_VERSION"),
-        "command": "study",
-        "name": name,
-        "config_source": r.source,
-        "env_overrides": r.env_overrides,
-        "config": r.to_json(),
-        "config_sha256": sha256_hex(r.to_json().to_string().as_bytes()),
-        "seeds": seeds_out.iter().zip(&seeds).map(|(o, s)| serde_json::json!({"seed": s, "out": o.plan.out, "skipped": o.skipped, "exit_code": o.exit_code, "wall_s": o.stages.iter().map(|x| x.wall_s).sum::<f64>()})).collect::<Vec<_>>(),
-        "ensemble": rep.ensemble,
-        "report": {"tables": rep.tables, "files": rep.files},
-        "jobs": jobs,
-        "removed_after_each_seed": if c.study.keep_sensor_tables { vec![] } else { SENSOR_TABLES.map(|t| format!("dataset/{t}")).to_vec() },
-        "exit_code": exit_code,
-        "started_unix_s": started_unix,
-        "finished_unix_s": unix_now(),
-    });
-    crate::dataset::atomic::write_atomic(&study_json, serde_json::to_string_pretty(&v).unwrap_or_default().as_bytes())
-        .map_err(io(&study_json))?;
-    Ok(StudyOutcome { out: root, seeds: seeds_out, report: Some(rep), exit_code, ensemble_table, plans })
+    let rep = ReportOutputs { tables, files, runs: Vec::new(), ensemble: Vec::new() };
+    Ok((rep, table, vj.into(), rows.into()))
 }

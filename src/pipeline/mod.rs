@@ -9,6 +9,7 @@
 //! `__`) > file > defaults. Unknown keys and bad values are errors naming the key's path.
 
 mod exec;
+pub mod sweep;
 
 use std::path::{Path, PathBuf};
 
@@ -92,11 +93,23 @@ pub struct StudySection {
     /// Keep each seed's IMU and turntable tables (a 72 h seed's are ~5 GB); the nav tables,
     /// reference/truth tables, `ingest.json` and reports are always kept.
     pub keep_sensor_tables: bool,
+    /// Dotted config keys → the values each takes: a study over every variant
+    /// (`DIR/variant=<name>/seed=<n>/`), see [`sweep`].
+    pub sweep: sweep::Sweep,
+    pub sweep_mode: sweep::SweepMode,
 }
 
 impl Default for StudySection {
     fn default() -> Self {
-        Self { seeds: 8, first_seed: 1, jobs: 0, keep_logs: false, keep_sensor_tables: false }
+        Self {
+            seeds: 8,
+            first_seed: 1,
+            jobs: 0,
+            keep_logs: false,
+            keep_sensor_tables: false,
+            sweep: Default::default(),
+            sweep_mode: Default::default(),
+        }
     }
 }
 
@@ -213,6 +226,21 @@ fn apply_env(table: &mut toml::Table, env: &[(String, String)]) -> Result<Vec<St
         applied.push(path.join("."));
     }
     Ok(applied)
+}
+
+/// [`from_value`] of a JSON value (a sweep's variant).
+fn from_value_json<T: serde::de::DeserializeOwned>(v: serde_json::Value, what: &str) -> Result<T, PipelineError> {
+    serde_path_to_error::deserialize(v).map_err(|e| {
+        let p = e.path().to_string();
+        let key = if p == "." || p.is_empty() {
+            what.to_string()
+        } else if what.is_empty() {
+            p
+        } else {
+            format!("{what}.{p}")
+        };
+        PipelineError::Config(format!("{key}: {}", e.inner()))
+    })
 }
 
 fn from_value<T: serde::de::DeserializeOwned>(v: toml::Value, what: &str) -> Result<T, PipelineError> {

@@ -100,7 +100,7 @@ pub fn load_handovers(path: &Path, t0_ns: i64, span_s: f64) -> Result<Vec<f64>, 
 
 use crate::dataset::columns::{f64s, f64s_or_null as f64n, i64s, opt_finite as opt, strs};
 
-fn batch(def: &TableDef, cols: Vec<crate::dataset::columns::Named>) -> Result<RecordBatch, ReportError> {
+pub(super) fn batch(def: &TableDef, cols: Vec<crate::dataset::columns::Named>) -> Result<RecordBatch, ReportError> {
     crate::dataset::columns::batch(def, cols)
         .map_err(|e| ReportError::Input { path: def.name.to_string(), what: format!("building the table: {e}") })
 }

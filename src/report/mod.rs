@@ -12,6 +12,7 @@
 mod frames;
 mod markdown;
 mod plots;
+pub mod sensitivity;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};

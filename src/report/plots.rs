@@ -352,3 +352,54 @@ pub fn ensemble_band(dir: &Path, band: &[BandRow]) -> Result<Vec<String>, Report
     files.extend(render(dir, "ensemble_cep50", &[q])?);
     Ok(files)
 }
+
+/// Each ensemble metric against the swept value (`sensitivity.png`): per mode the mean over the
+/// seeds, its band mean ± σ.
+pub fn sensitivity(
+    dir: &Path,
+    v: &[super::sensitivity::VariantEnsemble],
+    x_desc: &str,
+) -> Result<Vec<String>, ReportError> {
+    let mut modes: Vec<&str> = v.iter().flat_map(|x| x.ensemble.iter().map(|r| r.mode.as_str())).collect();
+    let mut seen = std::collections::BTreeSet::new();
+    modes.retain(|m| seen.insert(*m));
+    let metrics = ["max_radial_nmi", "radial_72h_nmi", "drift_rate_nmi_per_h", "heading_max_abs_arcmin"];
+    let mut panels = Vec::new();
+    for metric in metrics {
+        let mut p = Panel {
+            title: format!("{metric} over the seeds (line: mean, band: ± σ)"),
+            x_desc: x_desc.into(),
+            y_desc: metric.into(),
+            ..Default::default()
+        };
+        for (i, m) in modes.iter().enumerate() {
+            let pts: Vec<(f64, f64, f64)> = v
+                .iter()
+                .enumerate()
+                .filter_map(|(k, x)| {
+                    let r = x.ensemble.iter().find(|r| r.mode == *m && r.metric == metric)?;
+                    let mean = r.mean?;
+                    let sd = r.std.unwrap_or(0.0);
+                    Some((x.x.unwrap_or(k as f64), mean - sd, mean + sd))
+                })
+                .collect();
+            if pts.is_empty() {
+                continue;
+            }
+            let c = mode_color(m, i);
+            p.lines.push(Line {
+                name: m.to_string(),
+                color: c,
+                pts: pts.iter().map(|q| (q.0, 0.5 * (q.1 + q.2))).collect(),
+            });
+            p.bands.push(Band { color: c, pts });
+        }
+        if !p.lines.is_empty() {
+            panels.push(p);
+        }
+    }
+    if panels.is_empty() {
+        return Ok(Vec::new());
+    }
+    render(dir, "sensitivity", &panels)
+}

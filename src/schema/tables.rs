@@ -523,6 +523,34 @@ pub const REPORT_ENSEMBLE_TIMESERIES_TABLE: TableDef = TableDef {
     columns: REPORT_ENSEMBLE_TIMESERIES_COLUMNS,
 };
 
+pub const REPORT_SENSITIVITY_COLUMNS: &[Column] = &[
+    col("variant", Utf8, false, "", "", "the sweep's variant (its directory variant=<name>)"),
+    col("values", Utf8, false, "", "", "the swept keys and their values in this variant, as JSON"),
+    col(
+        "x",
+        Float64,
+        true,
+        "",
+        "",
+        "where the plots put the variant: the one swept key's value when it is a number, else its index",
+    ),
+    MODE,
+    col("metric", Utf8, false, "", "", "summary column the statistics are of (max_radial_nmi, radial_72h_nmi, ...)"),
+    col("runs", Int64, false, "", "", "seeds with a value"),
+    col("mean", Float64, true, "", "", "mean over the seeds (unit of the metric)"),
+    col("std", Float64, true, "", "", "sample standard deviation over the seeds (n - 1)"),
+    col("min", Float64, true, "", "", "smallest value"),
+    col("max", Float64, true, "", "", "largest value"),
+    col("improvement_ratio", Float64, true, "", "", "the variant's baseline-mode mean over this mode's mean"),
+];
+
+pub const REPORT_SENSITIVITY_TABLE: TableDef = TableDef {
+    name: "sensitivity",
+    description: "a sweep's ensemble statistics per variant, mode and metric",
+    sorted_by: &[],
+    columns: REPORT_SENSITIVITY_COLUMNS,
+};
+
 pub const ALL_TABLES: &[TableDef] = &[
     IMU_TABLE,
     TURNTABLE_TABLE,
@@ -538,6 +566,7 @@ pub const ALL_TABLES: &[TableDef] = &[
     REPORT_WINDOWS_TABLE,
     REPORT_ENSEMBLE_TABLE,
     REPORT_ENSEMBLE_TIMESERIES_TABLE,
+    REPORT_SENSITIVITY_TABLE,
 ];
 
 impl TableDef {

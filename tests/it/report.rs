@@ -389,3 +389,84 @@ fn report_tables_load_in_pyarrow_polars_and_duckdb() {
     }
     assert_eq!(v["duckdb_window_types"], serde_json::json!(["DOUBLE", "BIGINT", "VARCHAR"]));
 }
+
+const PY_SWEEP: &str = r#"
+import sys, json, duckdb
+d = sys.argv[1]
+con = duckdb.connect()
+q = con.execute(f"SELECT variant, seed, mode, max_radial_nmi FROM read_parquet('{d}/variant=*/seed=*/report/summary.parquet', hive_partitioning=true) ORDER BY variant, seed, mode").fetchall()
+t = con.execute(f"SELECT typeof(variant), typeof(seed) FROM read_parquet('{d}/variant=*/seed=*/report/summary.parquet', hive_partitioning=true) LIMIT 1").fetchall()
+print(json.dumps({"rows": [list(r) for r in q], "types": list(t[0])}))
+"#;
+
+/// `[study.sweep]` (issue 16): two variants (B's gyro bias on z, a wildcard over both systems'
+/// slot length, zipped) × two seeds of the 20 s sample: the Hive-partitioned layout, each
+/// variant's ensemble, the sensitivity table and plot, study.json; DuckDB reads the per-seed
+/// summaries over the partitions.
+#[test]
+fn a_sweep_runs_each_variant_and_reports_the_sensitivity() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_study(d.path());
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "[study]\nseeds = 3\njobs = 2\n",
+        "[study]\nseeds = 2\njobs = 2\nsweep_mode = \"zip\"\n[study.sweep]\n\"systems.b.errors.gyro.bias\" = [[-0.003, -0.0024, 0.0], [-0.003, -0.0024, 0.01]]\n\"systems.*.turntable.slot_s\" = [60, 120]\n",
+    );
+    let cfg = d.path().join("sweep.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let out = d.path().join("sweep");
+    let (code, plans, err) = run(&["study", s(&cfg), "--out", s(&out), "--dry-run"]);
+    assert_eq!(code, 0, "{err}");
+    let plans: serde_json::Value = serde_json::from_str(&plans).unwrap();
+    let outs: Vec<&str> = plans.as_array().unwrap().iter().map(|p| p["out"].as_str().unwrap()).collect();
+    assert_eq!(outs.len(), 4);
+    assert!(
+        outs[0].ends_with("variant=slot_s-60__bias-1/seed=1") && outs[3].ends_with("variant=slot_s-120__bias-2/seed=2"),
+        "{outs:?}"
+    );
+    let (code, stdout, err) = run(&["study", s(&cfg), "--out", s(&out)]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("| slot_s-120__bias-2 |") && stdout.contains("| joint |"), "{stdout}");
+    for v in ["slot_s-60__bias-1", "slot_s-120__bias-2"] {
+        let vd = out.join(format!("variant={v}"));
+        assert!(vd.join("report/ensemble.parquet").exists() && vd.join("seed=2/nav_joint.parquet").exists());
+        let run_json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(vd.join("seed=1/run.json")).unwrap()).unwrap();
+        let slot = &run_json["config"]["scenario"]["systems"]["a"]["turntable"]["slot_s"];
+        assert_eq!(slot.as_f64().unwrap(), if v.contains("-60") { 60.0 } else { 120.0 });
+    }
+    let rep = out.join("report");
+    check_against_spec(&rep.join("sensitivity.parquet"), "report");
+    let st = read_table(&rep.join("sensitivity.parquet"));
+    let (var, mode, metric, n) =
+        (col_str(&st, "variant"), col_str(&st, "mode"), col_str(&st, "metric"), col_i64(&st, "runs"));
+    let en2 = read_table(&out.join("variant=slot_s-120__bias-2/report/ensemble.parquet"));
+    assert_eq!(var.iter().filter(|v| *v == "slot_s-120__bias-2").count(), rows(&en2), "the variant's ensemble rows");
+    assert!(rows(&en2) >= 3 * 4, "three modes, the metrics a 20 s run has");
+    let i = (0..var.len())
+        .find(|&i| var[i] == "slot_s-60__bias-1" && mode[i] == "joint" && metric[i] == "max_radial_nmi")
+        .unwrap();
+    assert_eq!(n[i], 2);
+    // The sensitivity row is the variant's own ensemble row.
+    let en = read_table(&out.join("variant=slot_s-60__bias-1/report/ensemble.parquet"));
+    let k = (0..rows(&en))
+        .find(|&k| col_str(&en, "mode")[k] == "joint" && col_str(&en, "metric")[k] == "max_radial_nmi")
+        .unwrap();
+    assert_eq!(col_f64(&st, "mean")[i], col_f64(&en, "mean")[k]);
+    assert!(rep.join("plots/sensitivity.png").exists() && rep.join("report.md").exists());
+    let sj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
+    assert_eq!(sj["variants"].as_array().unwrap().len(), 2);
+    assert_eq!(sj["variants"][1]["values"]["systems.*.turntable.slot_s"], 120);
+    assert_eq!(sj["seeds"].as_array().unwrap().len(), 4);
+    // DuckDB over the partitions.
+    if !python_with("duckdb", "duckdb") {
+        return;
+    }
+    let o = std::process::Command::new("python3").arg("-c").arg(PY_SWEEP).arg(&out).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows_ = v["rows"].as_array().unwrap();
+    assert_eq!(rows_.len(), 2 * 2 * 3, "variants × seeds × modes");
+    assert_eq!(rows_[0][0], "slot_s-120__bias-2", "ordered as text");
+    assert_eq!(rows_[0][1], 1);
+    assert_eq!(v["types"], serde_json::json!(["VARCHAR", "BIGINT"]));
+}
