@@ -50,6 +50,16 @@ pub struct StudyArgs {
     dry_run: bool,
     #[arg(long, value_parser = ["error", "skip", "overwrite"], default_value = "error")]
     if_exists: String,
+    /// Where the seed-runs run: `local` threads, or a Slurm job array (`sbatch`, one task per
+    /// variant × seed, and a gather job after it; `--dry-run` prints both scripts).
+    #[arg(long, value_parser = ["local", "slurm"], default_value = "local")]
+    executor: String,
+    /// Run only the N-th seed-run of the study (a Slurm array task; no report).
+    #[arg(long, conflicts_with = "gather")]
+    task: Option<usize>,
+    /// Only the reports and study.json over the seed-runs that finished (the gather job).
+    #[arg(long)]
+    gather: bool,
 }
 
 fn if_exists(s: &str) -> IfExists {
@@ -115,7 +125,52 @@ pub fn study(a: StudyArgs, common: &Common) -> Result<i32, Failure> {
     }
     r.validate()?;
     let opts = ExecOptions { dry_run: a.dry_run, if_exists: if_exists(&a.if_exists) };
-    let o = pipeline::execute_study(&r, a.out.as_deref(), opts)?;
+    let step = match (a.task, a.gather, a.executor.as_str()) {
+        (Some(i), _, _) => pipeline::StudyStep::Task(i),
+        (None, true, _) => pipeline::StudyStep::Gather,
+        (None, false, "slurm") => pipeline::StudyStep::Slurm,
+        _ => pipeline::StudyStep::Local,
+    };
+    let o = pipeline::execute_study_step(&r, a.out.as_deref(), opts, step)?;
+    if let Some(sc) = &o.scripts {
+        match &o.submitted {
+            None => {
+                println!(
+                    "# {}
+{}",
+                    sc.dir.join("array.sh").display(),
+                    sc.array
+                );
+                println!(
+                    "# {}
+{}",
+                    sc.dir.join("gather.sh").display(),
+                    sc.gather
+                );
+            }
+            Some(s) => {
+                println!("{}", serde_json::to_string_pretty(s).unwrap_or_default());
+                if !common.quiet {
+                    eprintln!(
+                        "study {}: {} tasks submitted as Slurm job {} (array), gather job {} after it → {} (study.json when the gather job ends)",
+                        r.name(),
+                        s.tasks,
+                        s.array_job,
+                        s.gather_job,
+                        o.out.display()
+                    );
+                }
+            }
+        }
+        return Ok(EXIT_OK);
+    }
+    if let pipeline::StudyStep::Task(i) = step {
+        if !common.quiet {
+            let p = &o.plans[0];
+            eprintln!("study {}: task {i} → {} ({})", r.name(), p.out.display(), o.seeds[0].exit_reason);
+        }
+        return Ok(o.exit_code);
+    }
     if a.dry_run {
         println!("{}", serde_json::to_string_pretty(&o.plans).unwrap_or_default());
         if !common.quiet {

@@ -355,6 +355,9 @@ pub struct StudyOutcome {
     pub ensemble_table: String,
     /// Every seed's plan (what `--dry-run` prints).
     pub plans: Vec<RunPlan>,
+    /// `--executor slurm`: the array and gather scripts, and the jobs once submitted.
+    pub scripts: Option<super::slurm::Scripts>,
+    pub submitted: Option<super::slurm::Submitted>,
 }
 
 /// One seed-run of a study: the variant it belongs to (none without a sweep), its config and plan.
@@ -372,6 +375,29 @@ struct StudyJob<'a> {
 /// `<out>/report/` holds the sensitivity table over the variants (a Hive-partitioned layout:
 /// DuckDB and Spark read `variant=*/seed=*/report/summary.parquet` with the partitions as columns).
 pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Result<StudyOutcome, PipelineError> {
+    execute_study_step(r, out, opts, StudyStep::Local)
+}
+
+/// What a `study` invocation does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StudyStep {
+    /// Every seed-run on local threads, then the reports.
+    Local,
+    /// Submits the seed-runs as a Slurm job array and the gather job after it.
+    Slurm,
+    /// One seed-run (a Slurm array task): the i-th of the study's order.
+    Task(usize),
+    /// The reports and study.json over the seed-runs that finished (the gather job).
+    Gather,
+}
+
+/// [`execute_study`] one step at a time (the executors).
+pub fn execute_study_step(
+    r: &Resolved,
+    out: Option<&Path>,
+    opts: ExecOptions,
+    step: StudyStep,
+) -> Result<StudyOutcome, PipelineError> {
     let c = &r.config;
     if r.scenario.is_none() {
         return Err(PipelineError::Config(format!("{}: a study needs a scenario (inline or run.scenario)", r.source)));
@@ -399,18 +425,47 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
         }
     }
     let study_json = root.join("study.json");
+    let empty = |root: PathBuf, plans: Vec<RunPlan>| StudyOutcome {
+        out: root,
+        seeds: Vec::new(),
+        report: None,
+        exit_code: 0,
+        ensemble_table: String::new(),
+        plans,
+        scripts: None,
+        submitted: None,
+    };
+    if step == StudyStep::Slurm {
+        let exe =
+            std::env::current_exe().map_err(|e| PipelineError::Internal(format!("the rinspipe binary's path: {e}")))?;
+        let root_abs =
+            if root.is_absolute() { root.clone() } else { std::env::current_dir().map_err(io(&root))?.join(&root) };
+        let config = root_abs.join("slurm").join("config.toml");
+        let sc = super::slurm::scripts(&c.study.slurm, &name, &exe, &config, &root_abs, jobs_list.len());
+        let plans = jobs_list.into_iter().map(|j| j.plan).collect();
+        let mut o = empty(root, plans);
+        if !opts.dry_run {
+            o.submitted = Some(super::slurm::submit(&sc, &r.to_toml(), &config)?);
+        }
+        o.scripts = Some(sc);
+        return Ok(o);
+    }
     if opts.dry_run {
         for j in &jobs_list {
             check_existing(&j.plan, opts.if_exists)?;
         }
-        return Ok(StudyOutcome {
-            out: root,
-            seeds: Vec::new(),
-            report: None,
-            exit_code: 0,
-            ensemble_table: String::new(),
-            plans: jobs_list.into_iter().map(|j| j.plan).collect(),
-        });
+        return Ok(empty(root, jobs_list.into_iter().map(|j| j.plan).collect()));
+    }
+    if let StudyStep::Task(i) = step {
+        let n = jobs_list.len();
+        let j = jobs_list.get(i).ok_or_else(|| {
+            PipelineError::Config(format!("--task {i}: the study has {n} seed-runs (tasks 0–{})", n.saturating_sub(1)))
+        })?;
+        let o = run_jobs(std::slice::from_ref(j), 1, opts, c.study.keep_sensor_tables).remove(0)?;
+        let mut out = empty(root, vec![j.plan.clone()]);
+        out.exit_code = o.exit_code;
+        out.seeds = vec![o];
+        return Ok(out);
     }
     std::fs::create_dir_all(&root).map_err(io(&root))?;
     if study_json.exists() {
@@ -422,29 +477,54 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
     } else {
         c.study.jobs
     };
-    let results = run_jobs(&jobs_list, jobs, opts, c.study.keep_sensor_tables);
-    let mut seeds_out = Vec::new();
-    for res in results {
-        seeds_out.push(res?);
-    }
+    // Each seed-run's outcome; the gather job takes those that finished and lists the others.
+    let mut failed: Vec<serde_json::Value> = Vec::new();
+    let done: Vec<Option<Outcome>> = if step == StudyStep::Gather {
+        let skip = ExecOptions { dry_run: false, if_exists: IfExists::Skip };
+        jobs_list
+            .iter()
+            .enumerate()
+            .map(|(i, j)| {
+                let why = match check_existing(&j.plan, IfExists::Skip) {
+                    Ok(true) => return execute_run(j.r, &j.plan, skip, &mut |_, _, _| {}).map(Some),
+                    Ok(false) => format!("{} does not exist: the task did not finish", j.plan.run_json.display()),
+                    Err(e) => e.to_string(),
+                };
+                let (job, log) = super::slurm::task_log(&root, i).unzip();
+                failed.push(serde_json::json!({"task": i, "variant": j.variant.map(|v| variants[v].name.clone()), "seed": j.seed, "job_id": job, "log": log, "reason": why}));
+                Ok(None)
+            })
+            .collect::<Result<_, PipelineError>>()?
+    } else {
+        let mut v = Vec::new();
+        for res in run_jobs(&jobs_list, jobs, opts, c.study.keep_sensor_tables) {
+            v.push(Some(res?));
+        }
+        v
+    };
     let runs_of = |v: Option<usize>| -> Vec<RunInput> {
         jobs_list
             .iter()
-            .zip(&seeds_out)
+            .zip(&done)
             .filter(|(j, _)| j.variant == v)
-            .map(|(j, o)| RunInput {
-                label: format!("seed={}", j.seed),
-                dataset: o.plan.dataset.clone(),
-                navs: o.plan.navs.iter().map(|n| n.1.clone()).collect(),
+            .filter_map(|(j, o)| {
+                let o = o.as_ref()?;
+                Some(RunInput {
+                    label: format!("seed={}", j.seed),
+                    dataset: o.plan.dataset.clone(),
+                    navs: o.plan.navs.iter().map(|n| n.1.clone()).collect(),
+                })
             })
             .collect()
     };
-    let exit_code = seeds_out.iter().map(|o| o.exit_code).max().unwrap_or(0);
+    let failure_code = if failed.is_empty() { 0 } else { crate::error::ErrorClass::Failure.exit_code() };
+    let exit_code = done.iter().flatten().map(|o| o.exit_code).max().unwrap_or(0).max(failure_code);
     let seeds_json: Vec<serde_json::Value> = jobs_list
         .iter()
-        .zip(&seeds_out)
-        .map(|(j, o)| {
-            serde_json::json!({"variant": j.variant.map(|i| variants[i].name.clone()), "seed": j.seed, "out": o.plan.out, "skipped": o.skipped, "exit_code": o.exit_code, "wall_s": o.stages.iter().map(|x| x.wall_s).sum::<f64>()})
+        .zip(&done)
+        .filter_map(|(j, o)| {
+            let o = o.as_ref()?;
+            Some(serde_json::json!({"variant": j.variant.map(|i| variants[i].name.clone()), "seed": j.seed, "out": o.plan.out, "skipped": o.skipped, "exit_code": o.exit_code, "wall_s": o.stages.iter().map(|x| x.wall_s).sum::<f64>()}))
         })
         .collect();
     let (rep, ensemble_table, variants_json, sensitivity) = if variants.is_empty() {
@@ -454,6 +534,7 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
     } else {
         sweep_reports(r, &root, &variants, &runs_of)?
     };
+    let seeds_out: Vec<Outcome> = done.into_iter().flatten().collect();
     let v = serde_json::json!({
         "run_summary_version": RUN_SUMMARY_VERSION,
         "producer": "rinspipe",
@@ -465,6 +546,8 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
         "config": r.to_json(),
         "config_sha256": sha256_hex(r.to_json().to_string().as_bytes()),
         "seeds": seeds_json,
+        "failed": failed,
+        "executor": match step { StudyStep::Gather => "slurm", _ => "local" },
         "variants": variants_json,
         "sensitivity": sensitivity,
         "ensemble": rep.ensemble,
@@ -478,7 +561,16 @@ pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Res
     crate::dataset::atomic::write_atomic(&study_json, serde_json::to_string_pretty(&v).unwrap_or_default().as_bytes())
         .map_err(io(&study_json))?;
     let plans = jobs_list.into_iter().map(|j| j.plan).collect();
-    Ok(StudyOutcome { out: root, seeds: seeds_out, report: Some(rep), exit_code, ensemble_table, plans })
+    Ok(StudyOutcome {
+        out: root,
+        seeds: seeds_out,
+        report: Some(rep),
+        exit_code,
+        ensemble_table,
+        plans,
+        scripts: None,
+        submitted: None,
+    })
 }
 
 /// Runs the seed-runs on `jobs` plain threads taking the next one from a counter. Not a rayon

@@ -9,6 +9,7 @@
 //! `__`) > file > defaults. Unknown keys and bad values are errors naming the key's path.
 
 mod exec;
+pub mod slurm;
 pub mod sweep;
 
 use std::path::{Path, PathBuf};
@@ -21,7 +22,10 @@ use crate::replay::{Mode, ReplayConfig};
 use crate::report::ReportOptions;
 use crate::sim::scenario::Scenario;
 
-pub use exec::{execute_run, execute_study, plan, ExecOptions, IfExists, Outcome, RunPlan, StudyOutcome};
+pub use exec::{
+    execute_run, execute_study, execute_study_step, plan, ExecOptions, IfExists, Outcome, RunPlan, StudyOutcome,
+    StudyStep,
+};
 
 /// Replay modes a run performs by default: the paper's comparison.
 pub const DEFAULT_MODES: [Mode; 3] = Mode::ALL;
@@ -97,6 +101,8 @@ pub struct StudySection {
     /// (`DIR/variant=<name>/seed=<n>/`), see [`sweep`].
     pub sweep: sweep::Sweep,
     pub sweep_mode: sweep::SweepMode,
+    /// What `--executor slurm` asks of the scheduler.
+    pub slurm: slurm::SlurmSection,
 }
 
 impl Default for StudySection {
@@ -109,6 +115,7 @@ impl Default for StudySection {
             keep_sensor_tables: false,
             sweep: Default::default(),
             sweep_mode: Default::default(),
+            slurm: Default::default(),
         }
     }
 }
@@ -160,6 +167,7 @@ impl Resolved {
         if self.config.study.seeds == 0 {
             return Err(PipelineError::Config(format!("{source}: study.seeds must be at least 1")));
         }
+        self.config.study.slurm.validate().map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
         Ok(())
     }
 

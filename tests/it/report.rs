@@ -399,6 +399,97 @@ t = con.execute(f"SELECT typeof(variant), typeof(seed) FROM read_parquet('{d}/va
 print(json.dumps({"rows": [list(r) for r in q], "types": list(t[0])}))
 "#;
 
+/// The sweep config of the tests below: `seconds` of the sample scenario, two variants (B's
+/// z-gyro bias and both systems' slot length, zipped) × two seeds.
+fn sweep_config(dir: &Path, seconds: f64) -> PathBuf {
+    let cfg = small_study(dir);
+    let text = std::fs::read_to_string(&cfg).unwrap().replace("duration_s = 20.0", &format!("duration_s = {seconds}")).replace(
+        "[study]\nseeds = 3\njobs = 2\n",
+        "[study]\nseeds = 2\njobs = 2\nsweep_mode = \"zip\"\n[study.sweep]\n\"systems.b.errors.gyro.bias\" = [[-0.003, -0.0024, 0.0], [-0.003, -0.0024, 0.01]]\n\"systems.*.turntable.slot_s\" = [60, 120]\n",
+    );
+    let cfg = dir.join("sweep.toml");
+    std::fs::write(&cfg, text).unwrap();
+    cfg
+}
+
+/// A table's rows (all columns), for comparing two outputs' data regardless of their
+/// provenance (which names the output directory).
+fn table_data(p: &Path) -> Vec<arrow_array::RecordBatch> {
+    read_table(p)
+}
+
+/// `--executor slurm` against the one-node Slurm that `.ci/slurm-up` starts (issue 16): the
+/// 10-minute sweep study (2 variants × 2 seeds) through sbatch — the array, then the gather job
+/// — gives the same ensemble and sensitivity tables as `--executor local`. SKIPPED where no
+/// Slurm is up (RINSPIPE_REQUIRE_SLURM=1, which `.ci/run` sets, makes that a failure).
+#[test]
+fn a_study_through_slurm_equals_the_local_one() {
+    let up = std::process::Command::new("sinfo")
+        .args(["-h", "-o", "%T"])
+        .output()
+        .map(|o| o.status.success() && String::from_utf8_lossy(&o.stdout).contains("idle"))
+        .unwrap_or(false);
+    if !up {
+        assert!(
+            std::env::var_os("RINSPIPE_REQUIRE_SLURM").is_none(),
+            "RINSPIPE_REQUIRE_SLURM is set but no Slurm node is idle"
+        );
+        eprintln!("SKIPPED: no Slurm here (sinfo shows no idle node; .ci/slurm-up starts one as root)");
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let cfg = sweep_config(d.path(), 600.0);
+    let (local, slurm) = (d.path().join("local"), d.path().join("slurm"));
+    // The dry run prints both scripts and submits nothing.
+    let (code, stdout, err) = run(&["study", s(&cfg), "--out", s(&slurm), "--executor", "slurm", "--dry-run"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        stdout.contains("#SBATCH --array=0-3\n")
+            && stdout.contains("--gather")
+            && stdout.contains("--task \"$SLURM_ARRAY_TASK_ID\""),
+        "{stdout}"
+    );
+    assert!(!slurm.exists());
+    let (code, stdout, err) = run(&["study", s(&cfg), "--out", s(&slurm), "--executor", "slurm"]);
+    assert_eq!(code, 0, "{err}");
+    let sub: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let gather = sub["gather_job"].as_str().unwrap().to_string();
+    let (code, _, err) = run(&["study", s(&cfg), "--out", s(&local)]);
+    assert_eq!(code, 0, "{err}");
+    // The gather job ends the study.
+    let t0 = std::time::Instant::now();
+    while !slurm.join("study.json").exists() {
+        let q = std::process::Command::new("squeue").args(["-h", "-j", &gather]).output().unwrap();
+        let pending = !String::from_utf8_lossy(&q.stdout).trim().is_empty();
+        assert!(
+            pending || slurm.join("study.json").exists(),
+            "the gather job {gather} ended without study.json: {:?}",
+            std::fs::read_dir(slurm.join("slurm")).map(|r| r.flatten().map(|e| e.path()).collect::<Vec<_>>())
+        );
+        assert!(t0.elapsed().as_secs() < 900, "the Slurm study did not finish in 15 min");
+        std::thread::sleep(std::time::Duration::from_millis(500));
+    }
+    let sj: serde_json::Value = serde_json::from_slice(&std::fs::read(slurm.join("study.json")).unwrap()).unwrap();
+    assert_eq!(sj["executor"], "slurm");
+    assert_eq!(sj["failed"], serde_json::json!([]), "{sj}");
+    assert_eq!(sj["seeds"].as_array().unwrap().len(), 4);
+    for t in [
+        "report/sensitivity.parquet",
+        "variant=slot_s-60__bias-1/report/ensemble.parquet",
+        "variant=slot_s-120__bias-2/report/ensemble.parquet",
+        "variant=slot_s-120__bias-2/report/summary.parquet",
+    ] {
+        assert_eq!(table_data(&slurm.join(t)), table_data(&local.join(t)), "{t}");
+    }
+    // The tasks' logs are where study.json's failures would point.
+    let logs = std::fs::read_dir(slurm.join("slurm"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("task-"))
+        .count();
+    assert_eq!(logs, 4);
+}
+
 /// `[study.sweep]` (issue 16): two variants (B's gyro bias on z, a wildcard over both systems'
 /// slot length, zipped) × two seeds of the 20 s sample: the Hive-partitioned layout, each
 /// variant's ensemble, the sensitivity table and plot, study.json; DuckDB reads the per-seed
@@ -406,13 +497,7 @@ print(json.dumps({"rows": [list(r) for r in q], "types": list(t[0])}))
 #[test]
 fn a_sweep_runs_each_variant_and_reports_the_sensitivity() {
     let d = tempfile::tempdir().unwrap();
-    let cfg = small_study(d.path());
-    let text = std::fs::read_to_string(&cfg).unwrap().replace(
-        "[study]\nseeds = 3\njobs = 2\n",
-        "[study]\nseeds = 2\njobs = 2\nsweep_mode = \"zip\"\n[study.sweep]\n\"systems.b.errors.gyro.bias\" = [[-0.003, -0.0024, 0.0], [-0.003, -0.0024, 0.01]]\n\"systems.*.turntable.slot_s\" = [60, 120]\n",
-    );
-    let cfg = d.path().join("sweep.toml");
-    std::fs::write(&cfg, text).unwrap();
+    let cfg = sweep_config(d.path(), 20.0);
     let out = d.path().join("sweep");
     let (code, plans, err) = run(&["study", s(&cfg), "--out", s(&out), "--dry-run"]);
     assert_eq!(code, 0, "{err}");
