@@ -673,18 +673,15 @@ mod tests {
         start: TruthStart,
     }
 
-    fn mooring(seed: u64, rate_hz: f64, heading_deg: f64) -> (Mooring, ImuErrors) {
+    /// The IMU of `motion` at 30°N 114°E on a four-position turntable with the paper's biases
+    /// and random walks (domain.md §6.4).
+    fn ship(motion: MotionSpec, seed: u64, rate_hz: f64) -> (Mooring, ImuErrors) {
         let start = TruthStart {
             earth: EarthModel::default(),
             lat: 30f64.to_radians(),
             lon: 114f64.to_radians(),
             h: 0.0,
             t0_ns: 0,
-        };
-        let motion = MotionSpec {
-            heading_deg,
-            sway: Sway { roll: Wave::sine(0.5, 10.0, 0.0), pitch: Wave::sine(0.5, 8.0, 40.0), ..Sway::default() },
-            ..MotionSpec::default()
         };
         let schedule =
             Schedule::new(&ScheduleSpec { preset: Preset::FourPosition, ..ScheduleSpec::default() }).unwrap();
@@ -694,6 +691,15 @@ mod tests {
             accel: TriadErrors { bias: [20.0, -20.0, 20.0], random_walk: 5.0, ..Default::default() },
         };
         (Mooring { truth, errors: ImuErrorModel::new(&e, seed), rate_hz, k: 0, start }, e)
+    }
+
+    fn mooring(seed: u64, rate_hz: f64, heading_deg: f64) -> (Mooring, ImuErrors) {
+        let motion = MotionSpec {
+            heading_deg,
+            sway: Sway { roll: Wave::sine(0.5, 10.0, 0.0), pitch: Wave::sine(0.5, 8.0, 40.0), ..Sway::default() },
+            ..MotionSpec::default()
+        };
+        ship(motion, seed, rate_hz)
     }
 
     impl Mooring {
@@ -817,13 +823,6 @@ mod tests {
     /// the fixes' noise.
     #[test]
     fn fine_alignment_under_way_on_position_fixes() {
-        let start = TruthStart {
-            earth: EarthModel::default(),
-            lat: 30f64.to_radians(),
-            lon: 114f64.to_radians(),
-            h: 0.0,
-            t0_ns: 0,
-        };
         let motion = MotionSpec {
             speed_kn: 10.0,
             heading_deg: 45.0,
@@ -835,14 +834,7 @@ mod tests {
             },
             ..MotionSpec::default()
         };
-        let schedule =
-            Schedule::new(&ScheduleSpec { preset: Preset::FourPosition, ..ScheduleSpec::default() }).unwrap();
-        let truth = ImuTruth::new(&start, motion, Vector3::zeros(), UnitQuaternion::identity(), Some(schedule));
-        let e = ImuErrors {
-            gyro: TriadErrors { bias: [0.003, -0.0024, 0.002], random_walk: 0.0005, ..Default::default() },
-            accel: TriadErrors { bias: [20.0, -20.0, 20.0], random_walk: 5.0, ..Default::default() },
-        };
-        let mut m = Mooring { truth, errors: ImuErrorModel::new(&e, 11), rate_hz: 100.0, k: 0, start };
+        let (mut m, _) = ship(motion, 11, 100.0);
         let earth = EarthModel::default();
         let mut rng = crate::sim::errors::Rng::new(99);
         let mut fix_of = |p: &crate::nav::mech::Pva| {
