@@ -815,6 +815,17 @@ mod tests {
             "horizontal gyro bias error {db:?} °/h, σ {sb:?}"
         );
         assert!(sb[0] < 0.001 && sb[1] < 0.001, "the rotation makes the horizontal biases observable: σ {sb:?} °/h");
+        // The accelerometer biases within 3σ (horizontal σ ≈ 0.2 µg: the table's turning
+        // separates them from the tilt).
+        let ug = 9.79e-6;
+        for k in 0..3 {
+            let (est, sig) = (s.accel_bias[k] / ug, s.sigma[12 + k] / ug);
+            assert!(
+                (est - e.accel.bias[k]).abs() < 3.0 * sig,
+                "accel bias {k}: {est} µg, σ {sig}, true {}",
+                e.accel.bias[k]
+            );
+        }
     }
 
     /// Issue 14's in-motion case: 2 h at 10 kn on 045° with sway (roll 5°, pitch 3°, yaw 2°), the
