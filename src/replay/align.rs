@@ -60,8 +60,13 @@ pub struct AlignConfig {
     /// Sensor noise the filter assumes: the paper-typical levels by default (domain.md §6.4).
     pub gyro_arw_deg_per_sqrt_h: f64,
     pub accel_vrw_ug_per_sqrt_hz: f64,
-    /// Remove the estimated gyro and accelerometer biases from the increments after the window.
+    /// Remove the estimated gyro and accelerometer biases from the increments after the window…
     pub apply_biases: bool,
+    /// … the z gyro's too. Off by default: the table turns about z, so the z gyro's bias is not
+    /// modulated and a 2 h window sees it only through the heading's slow drift (σ ≈ 0.003 °/h
+    /// with the paper's sensors), worse than a calibrated z gyro; 0.003 °/h of azimuth bias is
+    /// 5.6 n mile in 72 h at 30°N (domain.md §6.4). The estimate is reported either way.
+    pub apply_z_gyro_bias: bool,
 }
 
 impl Default for AlignConfig {
@@ -76,6 +81,7 @@ impl Default for AlignConfig {
             gyro_arw_deg_per_sqrt_h: 0.0005,
             accel_vrw_ug_per_sqrt_hz: 5.0,
             apply_biases: true,
+            apply_z_gyro_bias: false,
         }
     }
 }
@@ -137,6 +143,19 @@ impl AlignConfig {
             },
         }
     }
+}
+
+/// The biases to remove after the window (gyro rad/s, accel m/s², IMU frame), per
+/// `apply_biases` and `apply_z_gyro_bias`.
+pub(super) fn applied_biases(cfg: &AlignConfig, f: &FineState) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    if !cfg.apply_biases {
+        return None;
+    }
+    let mut g = f.gyro_bias;
+    if !cfg.apply_z_gyro_bias {
+        g.z = 0.0;
+    }
+    Some((g, f.accel_bias))
 }
 
 /// The checks of an align source that need no data: the settings and, moored, the site.
@@ -723,6 +742,7 @@ fn align_provenance(cfg: &ReplayConfig, meta: &IngestManifest) -> Provenance {
         "base": base,
         "site": {"lat_deg": cfg.initial.lat_deg, "lon_deg": cfg.initial.lon_deg, "height_m": cfg.initial.height_m},
         "biases_applied": cfg.align.apply_biases,
+        "z_gyro_bias_applied": cfg.align.apply_biases && cfg.align.apply_z_gyro_bias,
     }))
 }
 
@@ -849,4 +869,29 @@ fn write_history(out: &Path, runs: &[&AlignOutcome], g: f64, prov: Provenance) -
     }
     w.finish(prov.table("align", &ALIGN_TABLE).text())?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_z_gyro_bias_is_applied_only_when_asked() {
+        let f = FineState {
+            t_s: 0.0,
+            nav_from_imu: UnitQuaternion::identity(),
+            v_n: Vector3::zeros(),
+            lat: 0.5,
+            lon: 2.0,
+            h: 0.0,
+            gyro_bias: Vector3::new(1.0, 2.0, 3.0),
+            accel_bias: Vector3::new(4.0, 5.0, 6.0),
+            sigma: [0.0; crate::nav::align::STATES],
+        };
+        let c = AlignConfig::default();
+        assert_eq!(applied_biases(&c, &f), Some((Vector3::new(1.0, 2.0, 0.0), f.accel_bias)));
+        let z = AlignConfig { apply_z_gyro_bias: true, ..Default::default() };
+        assert_eq!(applied_biases(&z, &f), Some((f.gyro_bias, f.accel_bias)));
+        assert_eq!(applied_biases(&AlignConfig { apply_biases: false, ..z }, &f), None);
+    }
 }

@@ -737,8 +737,8 @@ pub(super) fn run_with(
     let mech = cfg.mech();
     let new_segments = joint.both_missing == BothMissing::NewSegment;
     let mut feed = Feed::new(dataset, &mut inputs, splice, new_segments)?;
-    if let (Some(j), true) = (&aligned, cfg.align.apply_biases) {
-        feed.bias = [&j.a, &j.b].map(|o| Some((o.result.fine.gyro_bias, o.result.fine.accel_bias)));
+    if let Some(j) = &aligned {
+        feed.bias = [&j.a, &j.b].map(|o| super::align::applied_biases(&cfg.align, &o.result.fine));
         feed.max_dt_s = cfg.max_dt_s;
     }
     let mut epochs = OutputClock::new(&cfg.output);

@@ -814,9 +814,7 @@ fn integrate(
                             if at_epoch(t) {
                                 sink.push(row(&mm.pva, &mut track)?)?;
                             }
-                            if cfg.align.apply_biases {
-                                bias = Some((f.gyro_bias, f.accel_bias));
-                            }
+                            bias = align::applied_biases(&cfg.align, f);
                             aligned = Some(o);
                             m = Some(mm);
                         }
