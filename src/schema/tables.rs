@@ -484,16 +484,22 @@ pub const REPORT_WINDOWS_TABLE: TableDef = TableDef {
     columns: REPORT_WINDOWS_COLUMNS,
 };
 
+/// The columns an ensemble and a sweep's sensitivity table share.
+const METRIC: Column =
+    col("metric", Utf8, false, "", "", "summary column the statistics are of (max_radial_nmi, radial_72h_nmi, ...)");
+const MIN: Column = col("min", Float64, true, "", "", "smallest value");
+const MAX: Column = col("max", Float64, true, "", "", "largest value");
+
 pub const REPORT_ENSEMBLE_COLUMNS: &[Column] = &[
     MODE,
-    col("metric", Utf8, false, "", "", "summary column the statistics are of (max_radial_nmi, radial_72h_nmi, ...)"),
+    METRIC,
     col("runs", Int64, false, "", "", "runs with a value"),
     col("mean", Float64, true, "", "", "mean over runs (unit of the metric)"),
     col("std", Float64, true, "", "", "sample standard deviation over runs (n - 1)"),
     col("p95", Float64, true, "", "", "95th percentile over runs (linear interpolation)"),
     col("cep50", Float64, true, "", "", "median over runs: for a radial error at a horizon, the ensemble CEP50"),
-    col("min", Float64, true, "", "", "smallest value"),
-    col("max", Float64, true, "", "", "largest value"),
+    MIN,
+    MAX,
     col("improvement_ratio", Float64, true, "", "", "baseline mode's mean over this mode's mean"),
 ];
 
@@ -535,12 +541,12 @@ pub const REPORT_SENSITIVITY_COLUMNS: &[Column] = &[
         "where the plots put the variant: the one swept key's value when it is a number, else its index",
     ),
     MODE,
-    col("metric", Utf8, false, "", "", "summary column the statistics are of (max_radial_nmi, radial_72h_nmi, ...)"),
+    METRIC,
     col("runs", Int64, false, "", "", "seeds with a value"),
     col("mean", Float64, true, "", "", "mean over the seeds (unit of the metric)"),
     col("std", Float64, true, "", "", "sample standard deviation over the seeds (n - 1)"),
-    col("min", Float64, true, "", "", "smallest value"),
-    col("max", Float64, true, "", "", "largest value"),
+    MIN,
+    MAX,
     col("improvement_ratio", Float64, true, "", "", "the variant's baseline-mode mean over this mode's mean"),
 ];
 
