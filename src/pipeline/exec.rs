@@ -642,8 +642,14 @@ fn sweep_reports(
     let single_numeric = c.study.sweep.len() == 1 && variants.iter().all(|v| v.numeric[0].is_some());
     for (i, v) in variants.iter().enumerate() {
         let dir = root.join(format!("variant={}", v.name)).join("report");
-        let rep = report::report(&runs_of(Some(i)), &v.resolved.config.report, &dir, &v.resolved.to_json())?;
         let values: serde_json::Map<String, serde_json::Value> = v.values.iter().cloned().collect();
+        let runs = runs_of(Some(i));
+        if runs.is_empty() {
+            // Every seed of it failed (the gather job): listed, no ensemble.
+            vj.push(serde_json::json!({"name": v.name, "values": values, "report": null, "ensemble": [], "no_finished_seeds": true}));
+            continue;
+        }
+        let rep = report::report(&runs, &v.resolved.config.report, &dir, &v.resolved.to_json())?;
         vj.push(serde_json::json!({"name": v.name, "values": values, "report": dir, "ensemble": rep.ensemble}));
         ens.push(VariantEnsemble {
             name: v.name.clone(),

@@ -542,6 +542,23 @@ fn a_sweep_runs_each_variant_and_reports_the_sensitivity() {
     assert_eq!(sj["variants"].as_array().unwrap().len(), 2);
     assert_eq!(sj["variants"][1]["values"]["systems.*.turntable.slot_s"], 120);
     assert_eq!(sj["seeds"].as_array().unwrap().len(), 4);
+    // The gather step (the Slurm gather job) over seed-runs of which one did not finish: listed
+    // with its task, the others reported, exit 1; a variant with no finished seed is listed too.
+    std::fs::remove_file(out.join("variant=slot_s-60__bias-1/seed=2/run.json")).unwrap();
+    let (code, _, err) = run(&["study", s(&cfg), "--out", s(&out), "--gather"]);
+    assert_eq!(code, 1, "{err}");
+    let sj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
+    let failed = sj["failed"].as_array().unwrap();
+    assert_eq!(failed.len(), 1, "{sj}");
+    assert_eq!((failed[0]["task"].as_u64(), failed[0]["seed"].as_u64()), (Some(1), Some(2)));
+    assert!(failed[0]["reason"].as_str().unwrap().contains("did not finish"), "{failed:?}");
+    assert_eq!(sj["seeds"].as_array().unwrap().len(), 3);
+    std::fs::remove_file(out.join("variant=slot_s-60__bias-1/seed=1/run.json")).unwrap();
+    let (code, _, err) = run(&["study", s(&cfg), "--out", s(&out), "--gather"]);
+    assert_eq!(code, 1, "{err}");
+    let sj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
+    assert_eq!(sj["variants"][0]["no_finished_seeds"], true, "{}", sj["variants"]);
+    assert_eq!(sj["failed"].as_array().unwrap().len(), 2);
     // DuckDB over the partitions.
     if !python_with("duckdb", "duckdb") {
         return;
