@@ -649,10 +649,17 @@ fn sweep_reports(
             vj.push(serde_json::json!({"name": v.name, "values": values, "report": null, "ensemble": [], "no_finished_seeds": true}));
             continue;
         }
-        let rep = report::report(&runs, &v.resolved.config.report, &dir, &v.resolved.to_json())?;
+        let mut rep = report::report(&runs, &v.resolved.config.report, &dir, &v.resolved.to_json())?;
+        if rep.ensemble.is_empty() {
+            // One seed: its own figures (the report writes no ensemble table for one run).
+            rep.ensemble = report::ensemble_of(&rep.runs, v.resolved.config.report.baseline_mode.name())?;
+        }
         vj.push(serde_json::json!({"name": v.name, "values": values, "report": dir, "ensemble": rep.ensemble}));
+        let changed: serde_json::Map<String, serde_json::Value> =
+            v.values.iter().zip(&variants[0].values).filter(|(a, b)| a.1 != b.1).map(|(a, _)| a.clone()).collect();
         ens.push(VariantEnsemble {
             name: v.name.clone(),
+            changed_json: serde_json::Value::Object(changed).to_string(),
             values_json: serde_json::Value::Object(values).to_string(),
             x: Some(if single_numeric { v.numeric[0].unwrap_or(i as f64) } else { i as f64 }),
             ensemble: rep.ensemble,

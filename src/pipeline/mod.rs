@@ -101,6 +101,8 @@ pub struct StudySection {
     /// (`DIR/variant=<name>/seed=<n>/`), see [`sweep`].
     pub sweep: sweep::Sweep,
     pub sweep_mode: sweep::SweepMode,
+    /// The variants' names, in order (default: from the keys and values).
+    pub sweep_names: Vec<String>,
     /// What `--executor slurm` asks of the scheduler.
     pub slurm: slurm::SlurmSection,
 }
@@ -115,6 +117,7 @@ impl Default for StudySection {
             keep_sensor_tables: false,
             sweep: Default::default(),
             sweep_mode: Default::default(),
+            sweep_names: Vec::new(),
             slurm: Default::default(),
         }
     }

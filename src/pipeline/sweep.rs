@@ -69,6 +69,9 @@ pub fn variants(r: &Resolved) -> Result<Vec<Variant>, PipelineError> {
             (0..n).map(|i| vec![i; lists.len()]).collect()
         }
     };
+    if !st.sweep_names.is_empty() && st.sweep_names.len() != points.len() {
+        return Err(bad(format!("sweep_names has {} names for {} variants", st.sweep_names.len(), points.len())));
+    }
     const MAX_VARIANTS: usize = 10_000;
     if points.len() > MAX_VARIANTS {
         return Err(bad(format!("{} variants (at most {MAX_VARIANTS})", points.len())));
@@ -78,6 +81,7 @@ pub fn variants(r: &Resolved) -> Result<Vec<Variant>, PipelineError> {
     if let Some(s) = base.get_mut("study").and_then(|s| s.as_object_mut()) {
         s.remove("sweep");
         s.remove("sweep_mode");
+        s.remove("sweep_names");
     }
     let mut out: Vec<Variant> = Vec::new();
     for p in points {
@@ -90,8 +94,14 @@ pub fn variants(r: &Resolved) -> Result<Vec<Variant>, PipelineError> {
             values.push((key.to_string(), val.clone()));
             parts.push(format!("{}-{}", leaf(key), value_label(val, i)));
         }
-        let mut name = sanitize(&parts.join("__"));
+        let mut name = match st.sweep_names.get(out.len()) {
+            Some(n) => sanitize(n),
+            None => sanitize(&parts.join("__")),
+        };
         if out.iter().any(|o| o.name == name) {
+            if !st.sweep_names.is_empty() {
+                return Err(bad(format!("sweep_names: \"{name}\" twice")));
+            }
             name = format!("{name}__{}", out.len() + 1);
         }
         let resolved = resolve(r, v, &name)?;
@@ -224,6 +234,10 @@ mod tests {
             z.iter().map(|x| x.name.as_str()).collect::<Vec<_>>(),
             ["rate_dps-6.0__slot_s-60", "rate_dps-10.0__slot_s-120"]
         );
+        let named = sample("[study]\nsweep_mode = \"zip\"\nsweep_names = [\"base\", \"long slots\"]\n[study.sweep]\n\"systems.*.turntable.slot_s\" = [60, 120]\n").unwrap();
+        assert_eq!(named.iter().map(|x| x.name.as_str()).collect::<Vec<_>>(), ["base", "long_slots"]);
+        assert!(sample("[study]\nsweep_names = [\"x\"]\n[study.sweep]\n\"systems.*.turntable.slot_s\" = [60, 120]\n")
+            .is_err());
         let e = sample("[study]\nsweep_mode = \"zip\"\n[study.sweep]\n\"systems.*.turntable.slot_s\" = [60, 120]\n\"systems.*.turntable.rate_dps\" = [6.0]\n").unwrap_err();
         assert!(e.to_string().contains("one length"), "{e}");
         // A typo, a wrong type, a wildcard matching nothing, an empty list: named.
@@ -236,5 +250,27 @@ mod tests {
             let e = sample(&format!("[study.sweep]\n{extra}\n")).unwrap_err().to_string();
             assert!(e.contains(want) && (e.contains("sweep") || e.contains("variant")), "{extra}: {e}");
         }
+    }
+
+    #[test]
+    fn the_committed_paper_sensitivity_sweep_is_one_change_per_variant() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data");
+        let r = crate::pipeline::load(Some(&dir.join("paper-sensitivity.toml")), &[]).unwrap();
+        let v = variants(&r).unwrap();
+        assert_eq!(v.len(), 10);
+        assert_eq!(v[0].name, "baseline");
+        let base = v[0].resolved.scenario.as_ref().unwrap();
+        let plain = crate::pipeline::load(Some(&dir.join("paper-typical-static.toml")), &[]).unwrap();
+        assert_eq!(base, plain.scenario.as_ref().unwrap(), "the baseline is the static study's scenario");
+        for x in &v[1..] {
+            let s = x.resolved.scenario.as_ref().unwrap();
+            let changes = x.values.iter().zip(&v[0].values).filter(|(a, b)| a.1 != b.1).count();
+            // The z-bias variants change A's and B's bias together.
+            let want = if x.name.starts_with("z-bias") { 2 } else { 1 };
+            assert_eq!(changes, want, "{}", x.name);
+            assert_ne!(s, base, "{}", x.name);
+        }
+        let seq = &v[8].resolved.scenario.as_ref().unwrap().systems["b"].turntable;
+        assert_eq!(seq.sequence, crate::sim::schedule::Preset::TwoPosition);
     }
 }

@@ -469,6 +469,12 @@ pub fn report(
     Ok(ReportOutputs { tables, files, runs: results, ensemble })
 }
 
+/// The ensemble statistics of `runs` (per mode and metric), also of a single run (σ none): a
+/// sweep's sensitivity table has a row per variant even with one seed.
+pub fn ensemble_of(runs: &[RunResult], baseline: &str) -> Result<Vec<EnsembleRow>, ReportError> {
+    frames::ensemble(runs, baseline)
+}
+
 /// Groups nav tables into runs by the dataset each was computed from (matched on the sha256 of
 /// the dataset's input logs); a nav table of none of the `datasets` is an error naming it.
 /// Runs are labelled with their dataset directory's name.

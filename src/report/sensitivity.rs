@@ -18,6 +18,9 @@ pub struct VariantEnsemble {
     pub name: String,
     /// `{"key": value, …}` of the swept keys.
     pub values_json: String,
+    /// The same, of the keys whose value differs from the first variant's (what `report.md`
+    /// shows; `{}` for the first).
+    pub changed_json: String,
     /// The value the plots put it at: the one swept key's when it is a number, else its index.
     pub x: Option<f64>,
     pub ensemble: Vec<EnsembleRow>,
@@ -58,7 +61,7 @@ pub fn markdown(v: &[VariantEnsemble], baseline: &str) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "| variant | swept values | mode | seeds | max radial (n mile) | at 72 h (n mile) | improvement vs {baseline} |"
+        "| variant | swept values (those unlike the first variant's) | mode | seeds | max radial (n mile) | at 72 h (n mile) | improvement vs {baseline} |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|");
     for x in v {
@@ -78,7 +81,7 @@ pub fn markdown(v: &[VariantEnsemble], baseline: &str) -> String {
                 s,
                 "| {} | `{}` | {} | {} | {} | {} | {} |",
                 x.name,
-                x.values_json,
+                x.changed_json,
                 m,
                 max.map(|r| r.runs).unwrap_or(0),
                 pm(max),

@@ -60,6 +60,10 @@ pub struct ScheduleSpec {
     pub slot_s: f64,
     /// First slot in which this system moves (`joint`: 0 for A, 1 for B).
     pub slot_offset: u32,
+    /// The sequence of moves `joint` spreads over its slots: `eight-order` (the paper's),
+    /// `four-position` or `two-position`.
+    #[serde(skip_serializing_if = "is_eight_order")]
+    pub sequence: Preset,
     /// Reversal period of `continuous`, s (0: never).
     pub reverse_every_s: f64,
     /// Encoder angle of the IMU at t = 0, °.
@@ -87,6 +91,7 @@ impl Default for ScheduleSpec {
             dwell_s: 90.0,
             slot_s: 60.0,
             slot_offset: 0,
+            sequence: Preset::EightOrder,
             reverse_every_s: 0.0,
             start_deg: 0.0,
             moves: Vec::new(),
@@ -95,6 +100,10 @@ impl Default for ScheduleSpec {
             creep_dps: 0.0,
         }
     }
+}
+
+fn is_eight_order(p: &Preset) -> bool {
+    *p == Preset::EightOrder
 }
 
 fn is_default_hunting_hz(x: &f64) -> bool {
@@ -161,7 +170,15 @@ impl Schedule {
                 if spec.slot_s <= 0.0 {
                     return Err("joint schedule needs slot_s > 0".into());
                 }
-                for (i, a) in spec.preset.moves_deg().iter().enumerate() {
+                let seq = match spec.sequence {
+                    Preset::EightOrder | Preset::FourPosition | Preset::TwoPosition => spec.sequence.moves_deg(),
+                    other => {
+                        return Err(format!(
+                            "joint schedule: sequence {other:?} (eight-order, four-position or two-position)"
+                        ))
+                    }
+                };
+                for (i, a) in seq.iter().enumerate() {
                     let start = (spec.slot_offset as f64 + 2.0 * i as f64) * spec.slot_s;
                     let (_, _, d) = trapezoid(a.to_radians(), rate, acc, 0.0);
                     if d > spec.slot_s {
@@ -169,7 +186,7 @@ impl Schedule {
                     }
                     moves.push((start, a.to_radians()));
                 }
-                16.0 * spec.slot_s
+                2.0 * seq.len() as f64 * spec.slot_s
             }
             Preset::Custom => {
                 if spec.moves.is_empty() {
@@ -325,6 +342,30 @@ mod tests {
             s += th.sin();
         }
         assert!((c / n as f64).abs() < 0.01 && (s / n as f64).abs() < 0.01, "{c} {s}");
+    }
+
+    #[test]
+    fn joint_schedules_take_the_other_sequences_in_the_same_slots() {
+        for (seq, n, stops) in
+            [(Preset::FourPosition, 4, vec![180, 90, 270, 0]), (Preset::TwoPosition, 2, vec![180, 0])]
+        {
+            let spec = |o| ScheduleSpec { preset: Preset::Joint, sequence: seq, slot_offset: o, ..Default::default() };
+            let (a, b) = (Schedule::new(&spec(0)).unwrap(), Schedule::new(&spec(1)).unwrap());
+            assert_eq!(a.cycle_s(), 2.0 * n as f64 * 60.0);
+            let (mut got, mut was, mut t) = (Vec::new(), false, 0.0);
+            while t < a.cycle_s() {
+                assert!(!(a.at(t).2 && b.at(t).2), "{seq:?}: both moving at {t}");
+                let (th, _, m) = a.at(t);
+                if was && !m {
+                    got.push(th.to_degrees().round().rem_euclid(360.0) as i64);
+                }
+                was = m;
+                t += 0.05;
+            }
+            assert_eq!(got, stops, "{seq:?}");
+        }
+        let bad = ScheduleSpec { preset: Preset::Joint, sequence: Preset::Continuous, ..Default::default() };
+        assert!(Schedule::new(&bad).unwrap_err().contains("sequence"));
     }
 
     #[test]

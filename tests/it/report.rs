@@ -542,6 +542,12 @@ fn a_sweep_runs_each_variant_and_reports_the_sensitivity() {
     assert_eq!(sj["variants"].as_array().unwrap().len(), 2);
     assert_eq!(sj["variants"][1]["values"]["systems.*.turntable.slot_s"], 120);
     assert_eq!(sj["seeds"].as_array().unwrap().len(), 4);
+    // One seed per variant: the sensitivity table still has the variants' figures (σ none).
+    let one = d.path().join("one");
+    let (code, _, err) = run(&["study", s(&cfg), "--out", s(&one), "--seeds", "1"]);
+    assert_eq!(code, 0, "{err}");
+    let t1 = read_table(&one.join("report/sensitivity.parquet"));
+    assert!(rows(&t1) >= 2 * 3 * 4 && col_i64(&t1, "runs").iter().all(|&n| n == 1), "{} rows", rows(&t1));
     // The gather step (the Slurm gather job) over seed-runs of which one did not finish: listed
     // with its task, the others reported, exit 1; a variant with no finished seed is listed too.
     std::fs::remove_file(out.join("variant=slot_s-60__bias-1/seed=2/run.json")).unwrap();
