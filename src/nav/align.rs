@@ -297,7 +297,7 @@ impl FineAlign {
     pub fn fix(&mut self, f: &PositionFix) {
         self.propagate();
         let e = &self.at;
-        let z = Vector3::new((self.lon - f.lon) * e.rn_h * e.cos_lat, (self.lat - f.lat) * e.rm_h, self.h - f.h);
+        let z = Vector3::new(wrap_pi(self.lon - f.lon) * e.rn_h * e.cos_lat, (self.lat - f.lat) * e.rm_h, self.h - f.h);
         let (sh, sv) = (f.sigma_h_m * f.sigma_h_m, f.sigma_v_m * f.sigma_v_m);
         self.update(6, &z, &[sh, sh, sv]);
     }
@@ -630,6 +630,16 @@ impl Alignment {
     }
 }
 
+/// A longitude difference wrapped to (−π, π] (a window across the antimeridian).
+fn wrap_pi(d: f64) -> f64 {
+    let r = (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    if r == -std::f64::consts::PI {
+        std::f64::consts::PI
+    } else {
+        r
+    }
+}
+
 /// The fine filter's start: moored, the site at rest; under way, the last fix of the coarse
 /// phase carried to now with the velocity of the first to the last fix (ENU, m/s).
 fn fine_start(start: &FineStart, fixes: Option<&FixSpan>, now_s: f64, earth: &EarthModel) -> FineStart {
@@ -637,7 +647,7 @@ fn fine_start(start: &FineStart, fixes: Option<&FixSpan>, now_s: f64, earth: &Ea
     let e = earth.at(b.lat, b.h, &[0.0; 3]);
     let dt = t1 - t0;
     let v = if dt > 0.0 {
-        Vector3::new((b.lon - a.lon) * e.rn_h * e.cos_lat / dt, (b.lat - a.lat) * e.rm_h / dt, (b.h - a.h) / dt)
+        Vector3::new(wrap_pi(b.lon - a.lon) * e.rn_h * e.cos_lat / dt, (b.lat - a.lat) * e.rm_h / dt, (b.h - a.h) / dt)
     } else {
         start.v_n
     };

@@ -443,9 +443,20 @@ pub fn execute_study_step(
         let config = root_abs.join("slurm").join("config.toml");
         let sc = super::slurm::scripts(&c.study.slurm, &name, &exe, &config, &root_abs, jobs_list.len());
         let plans = jobs_list.into_iter().map(|j| j.plan).collect();
-        let mut o = empty(root, plans);
+        let mut o = empty(root.clone(), plans);
         if !opts.dry_run {
-            o.submitted = Some(super::slurm::submit(&sc, &r.to_toml(), &config)?);
+            // The tasks read the resolved config from DIR/slurm/: its scenario inline (not
+            // `run.scenario`, relative to a directory they do not run in), its logs absolute.
+            let mut standalone = r.clone();
+            standalone.config.run.scenario = None;
+            standalone.config.run.logs = r.config.run.logs.iter().map(|l| r.base_dir.join(l)).collect();
+            let cwd = std::env::current_dir().map_err(io(&root))?;
+            for l in &mut standalone.config.run.logs {
+                if l.is_relative() {
+                    *l = cwd.join(&*l);
+                }
+            }
+            o.submitted = Some(super::slurm::submit(&sc, &standalone.to_toml(), &config)?);
         }
         o.scripts = Some(sc);
         return Ok(o);

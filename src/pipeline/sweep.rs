@@ -56,6 +56,14 @@ pub fn variants(r: &Resolved) -> Result<Vec<Variant>, PipelineError> {
     if let Some(k) = keys.iter().zip(&lists).find(|(_, l)| l.is_empty()).map(|(k, _)| k) {
         return Err(bad(format!("\"{k}\" has no values")));
     }
+    const MAX_VARIANTS: usize = 10_000;
+    let count = match st.sweep_mode {
+        SweepMode::Cross => lists.iter().try_fold(1usize, |n, l| n.checked_mul(l.len())),
+        SweepMode::Zip => Some(lists[0].len()),
+    };
+    if count.is_none_or(|n| n > MAX_VARIANTS) {
+        return Err(bad(format!("more than {MAX_VARIANTS} variants")));
+    }
     let points: Vec<Vec<usize>> = match st.sweep_mode {
         SweepMode::Cross => lists.iter().fold(vec![Vec::new()], |acc, l| {
             acc.iter().flat_map(|p| (0..l.len()).map(move |i| [p.as_slice(), &[i]].concat())).collect()
@@ -71,10 +79,6 @@ pub fn variants(r: &Resolved) -> Result<Vec<Variant>, PipelineError> {
     };
     if !st.sweep_names.is_empty() && st.sweep_names.len() != points.len() {
         return Err(bad(format!("sweep_names has {} names for {} variants", st.sweep_names.len(), points.len())));
-    }
-    const MAX_VARIANTS: usize = 10_000;
-    if points.len() > MAX_VARIANTS {
-        return Err(bad(format!("{} variants (at most {MAX_VARIANTS})", points.len())));
     }
     let mut base = r.to_json();
     // A variant is not itself a sweep.
@@ -137,6 +141,12 @@ fn set_key(root: &mut serde_json::Value, key: &str, val: &serde_json::Value, has
     let segs: Vec<&str> = key.split('.').collect();
     if segs.iter().any(|s| s.is_empty()) {
         return Err("an empty key segment".into());
+    }
+    // Keys the study reads once for all variants (its seeds, where its scenario comes from)
+    // would make variants that differ in name only.
+    if segs[0] == "study" || (segs[0] == "run" && segs.get(1).is_some_and(|k| ["scenario", "logs", "out"].contains(k)))
+    {
+        return Err("the study's own keys (study.*, run.scenario, run.logs, run.out) cannot be swept".into());
     }
     let (target, path) = if SECTIONS.contains(&segs[0]) {
         (root, &segs[..])
@@ -246,6 +256,12 @@ mod tests {
             ("\"systems.a.turntable.slot_s\" = [\"x\"]", "slot_s"),
             ("\"systems.*.nope.*.x\" = [1]", "matches no key"),
             ("\"replay.max_dt_s\" = []", "no values"),
+            ("\"study.seeds\" = [1, 2]", "cannot be swept"),
+            ("\"run.scenario\" = [\"x.toml\"]", "cannot be swept"),
+            (
+                "\"replay.max_dt_s\" = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]\n\"replay.bridge_gaps_s\" = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0]\n\"replay.output.period_s\" = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n\"replay.output.phase_s\" = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0]\n\"report.window_h\" = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]",
+                "more than 10000 variants",
+            ),
         ] {
             let e = sample(&format!("[study.sweep]\n{extra}\n")).unwrap_err().to_string();
             assert!(e.contains(want) && (e.contains("sweep") || e.contains("variant")), "{extra}: {e}");

@@ -560,6 +560,7 @@ fn align_system(
     meta: &IngestManifest,
     system: System,
     end_at: Option<i64>,
+    t_from: Option<i64>,
 ) -> Result<SystemWindow, ReplayError> {
     let k = system.index();
     let mut p = Pass::new(dataset, false);
@@ -575,6 +576,9 @@ fn align_system(
     let mut track = TurntableTrack::new(&tt, erx, mount);
     let mut w = WindowAlign::new(dataset, cfg, meta, system)?;
     w.end_at = end_at;
+    if t_from.is_some() {
+        w.t_from = t_from;
+    }
     let table = imu.display().to_string();
     let mut prev: Option<i64> = None;
     let mut angles = std::collections::VecDeque::new();
@@ -591,8 +595,10 @@ fn align_system(
             let dth = [g[0].value(i), g[1].value(i), g[2].value(i)];
             let dv = [a[0].value(i), a[1].value(i), a[2].value(i)];
             let done = w.push(t, fl[i], &dth, &dv, dt, &mut Some(&mut track))?;
-            if w.elapsed_s() > 0.0 {
-                angles.push_back((t, track.angle_at(t)?));
+            // An encoder gap inside the window costs its angles there, not the alignment (the
+            // end's are checked where they are used).
+            if let (true, Ok(th)) = (w.elapsed_s() > 0.0, track.angle_at(t)) {
+                angles.push_back((t, th));
                 while angles.front().is_some_and(|&(t0, _)| t - t0 > TURN_SPAN_NS) {
                     angles.pop_front();
                 }
@@ -630,19 +636,25 @@ pub(super) struct JointAligned {
 
 /// Aligns both systems for the joint mode (a pass over each one's window; B's ends with A's)
 /// and the initial state the joint navigation starts from.
-/// `clock`: B's clock against A's, as the joint replay uses it (B's window ends at A's end on
-/// B's clock: under 5°/10 s sway the ship rolls 3°/s, 5″ per half millisecond).
+/// `clock_at(t0)`: B's clock against A's as the joint replay starting at `t0` uses it. B's
+/// window starts and ends at A's start and end on B's clock (under 5°/10 s sway the ship rolls
+/// 3°/s: 5″ per half millisecond).
 pub(super) fn align_joint(
     dataset: &Path,
     cfg: &ReplayConfig,
-    clock: &crate::fusion::ClockModel,
+    clock_at: &dyn Fn(i64) -> crate::fusion::ClockModel,
 ) -> Result<JointAligned, ReplayError> {
     let meta = dataset_manifest(dataset)?;
-    let a = align_system(dataset, cfg, &meta, System::A, None)?;
+    let a = align_system(dataset, cfg, &meta, System::A, None, None)?;
     let t = a.o.end_ns;
-    // A's end on B's clock (to_common inverted to first order in the drift).
-    let t_b = t + clock.offset_ns + ((t - clock.ref_ns) as f64 * clock.drift_ppm * 1e-6).round() as i64;
-    let b = align_system(dataset, cfg, &meta, System::B, Some(t_b))?;
+    let clock = clock_at(t);
+    // A's time on B's clock: to_common inverted (t_b − offset − drift·(t_b − ref) = t).
+    let on_b = |t: i64| {
+        let tb0 = t + clock.offset_ns;
+        tb0 + ((tb0 - clock.ref_ns) as f64 * clock.drift_ppm * 1e-6).round() as i64
+    };
+    let t_b = on_b(t);
+    let b = align_system(dataset, cfg, &meta, System::B, Some(t_b), Some(on_b(a.o.start_ns)))?;
     let d = Dataset::at(dataset);
     let (qa, qb) = (a.ship_at(t, &d.turntable(System::A))?, b.ship_at(t_b, &d.turntable(System::B))?);
     let turn = [a.turn() / AS, b.turn() / AS];

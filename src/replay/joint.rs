@@ -701,8 +701,9 @@ pub(super) fn align_if_configured(
     match cfg.initial.source {
         InitialSource::Align => {
             let meta = dataset_manifest(dataset)?;
-            let (clock, _) = clock_model(joint, &meta, cfg.initial.t_ns.unwrap_or(0));
-            super::align::align_joint(dataset, cfg, &clock).map(|j| Some(Box::new(j)))
+            // The clock model the replay will use from its start, A's window end.
+            let clock_at = |t0: i64| clock_model(joint, &meta, t0).0;
+            super::align::align_joint(dataset, cfg, &clock_at).map(|j| Some(Box::new(j)))
         }
         _ => Ok(None),
     }
