@@ -1,4 +1,4 @@
-//! The self-alignment alone (`nav::align::Alignment`: 300 s coarse, then the 12-state filter
+//! The self-alignment alone (`nav::align::Alignment`: 300 s coarse, then the 15-state filter
 //! with zero-velocity updates at 1 Hz and covariance propagation at 10 Hz), over a 2 h window of
 //! 200 Hz increments generated beforehand (a static base seen through a turning table, values
 //! only plausible), so only the alignment is timed. Prints figures (BENCHMARKS.md), asserts
@@ -7,7 +7,7 @@
 use std::time::Instant;
 
 use nalgebra::Vector3;
-use rinspipe::nav::align::{AlignSettings, Alignment, FineConfig, FineStart};
+use rinspipe::nav::align::{Alignment, FineStart};
 use rinspipe::nav::earth::EarthModel;
 
 fn main() {
@@ -36,21 +36,9 @@ fn main() {
             (wp * dt, Vector3::new(0.0, 0.0, g) * dt)
         })
         .collect();
-    let deg_h = std::f64::consts::PI / 180.0 / 3600.0;
-    let settings = AlignSettings {
-        coarse_s: 300.0,
-        window_s: seconds,
-        fine: FineConfig {
-            propagate_s: 0.1,
-            zupt_s: 1.0,
-            zupt_sigma_mps: 0.005,
-            zero_velocity: true,
-            arw: 0.0005 * deg_h * 60.0,
-            vrw: 5e-6 * g,
-            sigma0: [(1f64 / 60.0).to_radians(), 3f64.to_radians(), 0.1, 10.0, 0.01 * deg_h, 100e-6 * g],
-        },
-    };
-    let site = FineStart { lat, lon: 0.0, h: 0.0, v_n: nalgebra::Vector3::zeros() };
+    // The replay's own settings for a 2 h moored window (`[replay.align]` defaults).
+    let settings = rinspipe::replay::AlignConfig { window_s: seconds, ..Default::default() }.settings(g);
+    let site = FineStart { lat, lon: 0.0, h: 0.0, v_n: Vector3::zeros() };
     let mut best = f64::INFINITY;
     for _ in 0..3 {
         let t0 = Instant::now();

@@ -436,29 +436,9 @@ pub fn execute_study_step(
         submitted: None,
     };
     if step == StudyStep::Slurm {
-        let exe =
-            std::env::current_exe().map_err(|e| PipelineError::Internal(format!("the rinspipe binary's path: {e}")))?;
-        let root_abs =
-            if root.is_absolute() { root.clone() } else { std::env::current_dir().map_err(io(&root))?.join(&root) };
-        let config = root_abs.join("slurm").join("config.toml");
-        let sc = super::slurm::scripts(&c.study.slurm, &name, &exe, &config, &root_abs, jobs_list.len());
-        let plans = jobs_list.into_iter().map(|j| j.plan).collect();
-        let mut o = empty(root.clone(), plans);
-        if !opts.dry_run {
-            // The tasks read the resolved config from DIR/slurm/: its scenario inline (not
-            // `run.scenario`, relative to a directory they do not run in), its logs absolute.
-            let mut standalone = r.clone();
-            standalone.config.run.scenario = None;
-            standalone.config.run.logs = r.config.run.logs.iter().map(|l| r.base_dir.join(l)).collect();
-            let cwd = std::env::current_dir().map_err(io(&root))?;
-            for l in &mut standalone.config.run.logs {
-                if l.is_relative() {
-                    *l = cwd.join(&*l);
-                }
-            }
-            o.submitted = Some(super::slurm::submit(&sc, &standalone.to_toml(), &config)?);
-        }
-        o.scripts = Some(sc);
+        let (scripts, submitted) = slurm_step(r, &root, &name, jobs_list.len(), opts.dry_run)?;
+        let mut o = empty(root, jobs_list.into_iter().map(|j| j.plan).collect());
+        (o.scripts, o.submitted) = (Some(scripts), submitted);
         return Ok(o);
     }
     if opts.dry_run {
@@ -489,29 +469,14 @@ pub fn execute_study_step(
         c.study.jobs
     };
     // Each seed-run's outcome; the gather job takes those that finished and lists the others.
-    let mut failed: Vec<serde_json::Value> = Vec::new();
-    let done: Vec<Option<Outcome>> = if step == StudyStep::Gather {
-        let skip = ExecOptions { dry_run: false, if_exists: IfExists::Skip };
-        jobs_list
-            .iter()
-            .enumerate()
-            .map(|(i, j)| {
-                let why = match check_existing(&j.plan, IfExists::Skip) {
-                    Ok(true) => return execute_run(j.r, &j.plan, skip, &mut |_, _, _| {}).map(Some),
-                    Ok(false) => format!("{} does not exist: the task did not finish", j.plan.run_json.display()),
-                    Err(e) => e.to_string(),
-                };
-                let (job, log) = super::slurm::task_log(&root, i).unzip();
-                failed.push(serde_json::json!({"task": i, "variant": j.variant.map(|v| variants[v].name.clone()), "seed": j.seed, "job_id": job, "log": log, "reason": why}));
-                Ok(None)
-            })
-            .collect::<Result<_, PipelineError>>()?
+    let (done, failed) = if step == StudyStep::Gather {
+        gather(&jobs_list, &root, &variants)?
     } else {
         let mut v = Vec::new();
         for res in run_jobs(&jobs_list, jobs, opts, c.study.keep_sensor_tables) {
             v.push(Some(res?));
         }
-        v
+        (v, Vec::new())
     };
     let runs_of = |v: Option<usize>| -> Vec<RunInput> {
         jobs_list
@@ -582,6 +547,57 @@ pub fn execute_study_step(
         scripts: None,
         submitted: None,
     })
+}
+
+/// `--executor slurm`: the array and gather scripts for `tasks` seed-runs and, unless a dry run,
+/// their submission. The tasks read the resolved config from `DIR/slurm/`: its scenario inline
+/// (not `run.scenario`, relative to a directory they do not run in), its logs absolute.
+fn slurm_step(
+    r: &Resolved,
+    root: &Path,
+    name: &str,
+    tasks: usize,
+    dry_run: bool,
+) -> Result<(super::slurm::Scripts, Option<super::slurm::Submitted>), PipelineError> {
+    let exe =
+        std::env::current_exe().map_err(|e| PipelineError::Internal(format!("the rinspipe binary's path: {e}")))?;
+    let cwd = std::env::current_dir().map_err(io(root))?;
+    let root_abs = cwd.join(root);
+    let config = root_abs.join("slurm").join("config.toml");
+    let sc = super::slurm::scripts(&r.config.study.slurm, name, &exe, &config, &root_abs, tasks);
+    if dry_run {
+        return Ok((sc, None));
+    }
+    let mut standalone = r.clone();
+    standalone.config.run.scenario = None;
+    standalone.config.run.logs = r.config.run.logs.iter().map(|l| cwd.join(r.base_dir.join(l))).collect();
+    let submitted = super::slurm::submit(&sc, &standalone.to_toml(), &config)?;
+    Ok((sc, Some(submitted)))
+}
+
+/// Per seed-run its outcome (none: not finished), and a record of each that did not finish.
+type Gathered = (Vec<Option<Outcome>>, Vec<serde_json::Value>);
+
+/// The gather step: the outcome of each seed-run that finished with the same fingerprint (none
+/// for the others), and a record of each that did not (task, seed, Slurm job id and log).
+fn gather(jobs_list: &[StudyJob], root: &Path, variants: &[super::sweep::Variant]) -> Result<Gathered, PipelineError> {
+    let skip = ExecOptions { dry_run: false, if_exists: IfExists::Skip };
+    let mut failed = Vec::new();
+    let mut done = Vec::new();
+    for (i, j) in jobs_list.iter().enumerate() {
+        let why = match check_existing(&j.plan, IfExists::Skip) {
+            Ok(true) => {
+                done.push(Some(execute_run(j.r, &j.plan, skip, &mut |_, _, _| {})?));
+                continue;
+            }
+            Ok(false) => format!("{} does not exist: the task did not finish", j.plan.run_json.display()),
+            Err(e) => e.to_string(),
+        };
+        let (job, log) = super::slurm::task_log(root, i).unzip();
+        failed.push(serde_json::json!({"task": i, "variant": j.variant.map(|v| variants[v].name.clone()), "seed": j.seed, "job_id": job, "log": log, "reason": why}));
+        done.push(None);
+    }
+    Ok((done, failed))
 }
 
 /// Runs the seed-runs on `jobs` plain threads taking the next one from a counter. Not a rayon

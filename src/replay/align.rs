@@ -125,9 +125,10 @@ impl AlignConfig {
         Ok(())
     }
 
-    /// The filter's settings; initial σ: level 1′ and heading 3° after the coarse alignment,
-    /// 0.1 m/s, 10 m, 0.01 °/h, 100 µg (a coarse result's usual spread, the paper's sensor grade).
-    fn settings(&self, g: f64) -> AlignSettings {
+    /// The filter's settings (`g`: gravity at the site, m/s²); initial σ: level 1′ and heading 3°
+    /// after the coarse alignment, 0.1 m/s, 10 m, 0.01 °/h, 100 µg (a coarse result's usual
+    /// spread, the paper's sensor grade).
+    pub fn settings(&self, g: f64) -> AlignSettings {
         AlignSettings {
             coarse_s: self.coarse_s,
             window_s: self.window_s,
@@ -156,6 +157,22 @@ pub(super) fn applied_biases(cfg: &AlignConfig, f: &FineState) -> Option<(Vector
         g.z = 0.0;
     }
     Some((g, f.accel_bias))
+}
+
+/// Gyro and accelerometer bias (rad/s, m/s²) removed from one sample's increments over its
+/// interval `dt_s`, at most `max_dt_s`: a sample after a dropout covers its own interval, not
+/// the gap. The one rule of the single and the joint replay.
+#[inline]
+pub(super) fn unbias(
+    dth: [f64; 3],
+    dv: [f64; 3],
+    bias: &(Vector3<f64>, Vector3<f64>),
+    dt_s: f64,
+    max_dt_s: f64,
+) -> ([f64; 3], [f64; 3]) {
+    let dt = dt_s.min(max_dt_s);
+    let (eg, ea) = bias;
+    ([0, 1, 2].map(|k| dth[k] - eg[k] * dt), [0, 1, 2].map(|k| dv[k] - ea[k] * dt))
 }
 
 /// The checks of an align source that need no data: the settings and, moored, the site.
@@ -192,6 +209,8 @@ struct FixStream {
     batch: Option<RecordBatch>,
     row: usize,
     sigma: Option<[f64; 2]>,
+    /// The fix `peek` returned, until `take`.
+    peeked: Option<Fix>,
     last_t: Option<i64>,
 }
 
@@ -205,11 +224,26 @@ impl FixStream {
         let rd = ParquetRecordBatchReaderBuilder::try_new(f)
             .and_then(|b| b.with_batch_size(4096).build())
             .map_err(|e| bad(e.to_string()))?;
-        Ok(Self { path: p, rd, batch: None, row: 0, sigma, last_t: None })
+        Ok(Self { path: p, rd, batch: None, row: 0, sigma, peeked: None, last_t: None })
     }
 
     /// The next fix with finite position, without taking it.
     fn peek(&mut self) -> Result<Option<Fix>, ReplayError> {
+        if self.peeked.is_none() {
+            self.peeked = self.read_next()?;
+        }
+        Ok(self.peeked)
+    }
+
+    /// Takes the fix `peek` returned.
+    fn take(&mut self) {
+        if let Some(f) = self.peeked.take() {
+            self.last_t = Some(f.t_ns);
+        }
+    }
+
+    /// Reads the next fix with finite position.
+    fn read_next(&mut self) -> Result<Option<Fix>, ReplayError> {
         loop {
             if let Some(b) = &self.batch {
                 if self.row < b.num_rows() {
@@ -245,6 +279,7 @@ impl FixStream {
                             what: format!("fix times do not increase at t_ns {t_ns}"),
                         });
                     }
+                    self.row += 1;
                     return Ok(Some(Fix { t_ns, lat: la.to_radians(), lon: lo.to_radians(), h: hh, sigma }));
                 }
             }
@@ -257,18 +292,6 @@ impl FixStream {
                 None => return Ok(None),
             }
         }
-    }
-
-    /// Takes the fix `peek` returned.
-    fn take(&mut self) {
-        if let Some(b) = &self.batch {
-            if self.row < b.num_rows() {
-                self.last_t = pass::column::<Int64Array>(b, &PathBuf::from(&self.path), "t_ns", "int64")
-                    .ok()
-                    .map(|t| t.value(self.row));
-            }
-        }
-        self.row += 1;
     }
 }
 
@@ -298,12 +321,12 @@ pub(super) struct WindowAlign {
     /// The window's first sample (its increments lie before the window); configured or the
     /// first sample (moored), the first sample at or after the first fix (under way).
     t_from: Option<i64>,
-    start: Option<i64>,
     max_dt_ns: i64,
     /// End at the first sample at or after this time instead of after `window_s` (the joint's
     /// second system, ending with the first).
     pub end_at: Option<i64>,
-    aligner: Option<Alignment>,
+    /// The window's first sample and its alignment, once it has started.
+    aligner: Option<(i64, Alignment)>,
     history: Vec<(i64, Option<FineState>)>,
     fixes: Option<FixStream>,
     lever_b: Vector3<f64>,
@@ -328,7 +351,6 @@ impl WindowAlign {
             base: cfg.align.base,
             site: FineStart { lat, lon: i.lon_deg.to_radians(), h, v_n: Vector3::zeros() },
             t_from: i.t_ns,
-            start: None,
             max_dt_ns: mech.max_dt_ns,
             end_at: None,
             aligner: None,
@@ -342,14 +364,14 @@ impl WindowAlign {
 
     /// Seconds of the window fed so far.
     pub fn elapsed_s(&self) -> f64 {
-        self.aligner.as_ref().map_or(0.0, |a| a.elapsed_s())
+        self.aligner.as_ref().map_or(0.0, |(_, a)| a.elapsed_s())
     }
 
-    /// Where the window starts: the sample `t` starts it, or comes before it (Ok(false)).
-    fn starts_at(&mut self, t: i64) -> Result<bool, ReplayError> {
+    /// Starts the window at sample `t` unless `t` comes before it.
+    fn start_at(&mut self, t: i64) -> Result<(), ReplayError> {
         let from = *self.t_from.get_or_insert(t);
         if t < from {
-            return Ok(false);
+            return Ok(());
         }
         let mut at = self.site;
         if let Some(fs) = self.fixes.as_mut() {
@@ -367,7 +389,7 @@ impl WindowAlign {
                 }
             };
             if t < first.t_ns {
-                return Ok(false);
+                return Ok(());
             }
             if first.lat.to_degrees().abs() > 85.0 {
                 return Err(ReplayError::Input {
@@ -381,9 +403,8 @@ impl WindowAlign {
             }
             at = FineStart { lat: first.lat, lon: first.lon, h: first.h, v_n: Vector3::zeros() };
         }
-        self.start = Some(t);
-        self.aligner = Some(Alignment::new(self.settings, &self.earth, &at));
-        Ok(true)
+        self.aligner = Some((t, Alignment::new(self.settings, &self.earth, &at)));
+        Ok(())
     }
 
     /// One IMU sample (compensated increments over `dt` s ending at `t`); the outcome once the
@@ -397,8 +418,8 @@ impl WindowAlign {
         dt: f64,
         track: &mut Option<&mut TurntableTrack>,
     ) -> Result<Option<AlignOutcome>, ReplayError> {
-        let Some(start) = self.start else {
-            self.starts_at(t)?;
+        let Some(start) = self.aligner.as_ref().map(|w| w.0) else {
+            self.start_at(t)?;
             return Ok(None);
         };
         let input = |what: String| ReplayError::Input { path: self.table.clone(), what };
@@ -414,7 +435,7 @@ impl WindowAlign {
                 "a {dt:.3} s gap before t_ns {t}, inside the alignment window that began at {start}: start the window after it (replay.initial.t_ns)"
             )));
         }
-        let Some(a) = self.aligner.as_mut() else { return Ok(None) };
+        let Some((_, a)) = self.aligner.as_mut() else { return Ok(None) };
         let (th, dvv) = (Vector3::from(*dth), Vector3::from(*dv));
         let mut done = a.push(&th, &dvv, dt).map_err(|what| ReplayError::Input { path: self.table.clone(), what })?;
         if dt > 0.0 {

@@ -145,15 +145,13 @@ impl Feed {
         }
     }
 
-    /// A sample's increments less the bias to remove (over its interval, a dropout not counted).
+    /// A sample's increments less the bias to remove (`align::unbias`); without one, as read.
     #[inline]
     fn unbiased(&mut self, k: usize, t: i64, g: [f64; 3], a: [f64; 3]) -> Inc {
-        let dt = self.prev_t[k].map_or(0.0, |p| ((t - p) as f64 * 1e-9).min(self.max_dt_s));
+        let Some(b) = &self.bias[k] else { return (g, a) };
+        let dt = self.prev_t[k].map_or(0.0, |p| (t - p) as f64 * 1e-9);
         self.prev_t[k] = Some(t);
-        match &self.bias[k] {
-            None => (g, a),
-            Some((eg, ea)) => ([0, 1, 2].map(|i| g[i] - eg[i] * dt), [0, 1, 2].map(|i| a[i] - ea[i] * dt)),
-        }
+        super::align::unbias(g, a, b, dt, self.max_dt_s)
     }
 
     /// A splice error as an input error naming the tables.
@@ -662,7 +660,7 @@ pub struct JointReport {
 
 /// The mounting and clock estimate when `joint.estimate` asks for one (its own pass over both
 /// systems, before the replay's).
-pub(super) fn estimate_if_configured(
+fn estimate_if_configured(
     dataset: &Path,
     cfg: &ReplayConfig,
     joint: &JointConfig,
@@ -683,17 +681,28 @@ pub fn run_joint(
     joint: &JointConfig,
     out: &Path,
 ) -> Result<JointReport, ReplayError> {
-    let aligned = align_if_configured(dataset, cfg, joint)?;
-    let alignment = estimate_if_configured(dataset, &aligned_config(cfg, aligned.as_deref()), joint)?;
+    let (aligned, alignment) = prepare(dataset, cfg, joint)?;
     let mut pass = Pass::new(dataset, cfg.verify_inputs);
     let inputs = subscribe(&mut pass);
     pass.start()?;
     run_with(dataset, cfg, joint, out, inputs, alignment, aligned)
 }
 
+/// Both systems' alignment windows and the mounting/clock estimate, each when configured.
+pub(super) type Prepared = (Option<Box<super::align::JointAligned>>, Option<AlignmentEstimate>);
+
+/// What a joint replay does before its pass over the log: both systems' alignment windows (with
+/// the align source), then the mounting and clock estimate (when configured) from the state the
+/// alignment gives.
+pub(super) fn prepare(dataset: &Path, cfg: &ReplayConfig, joint: &JointConfig) -> Result<Prepared, ReplayError> {
+    let aligned = align_if_configured(dataset, cfg, joint)?;
+    let estimate = estimate_if_configured(dataset, &aligned_config(cfg, aligned.as_deref()), joint)?;
+    Ok((aligned, estimate))
+}
+
 /// Both systems' self-alignment when `replay.initial.source = "align"` (passes over the window
 /// of each, before the replay's).
-pub(super) fn align_if_configured(
+fn align_if_configured(
     dataset: &Path,
     cfg: &ReplayConfig,
     joint: &JointConfig,
@@ -711,7 +720,7 @@ pub(super) fn align_if_configured(
 
 /// The configuration the joint replay runs with: the aligned initial state in place of the
 /// align source.
-pub(super) fn aligned_config(cfg: &ReplayConfig, aligned: Option<&super::align::JointAligned>) -> ReplayConfig {
+fn aligned_config(cfg: &ReplayConfig, aligned: Option<&super::align::JointAligned>) -> ReplayConfig {
     match aligned {
         Some(j) => ReplayConfig { initial: j.init.clone(), ..cfg.clone() },
         None => cfg.clone(),

@@ -689,13 +689,8 @@ fn integrate(
             first_t.get_or_insert(t);
             last_t = Some(t);
             let (mut dth, mut dv) = comp.apply([gx[i], gy[i], gz[i]], [ax[i], ay[i], az[i]], dt);
-            if let Some((eg, ea)) = &bias {
-                // A sample after a dropout covers its own interval, not the gap.
-                let dt_b = dt.min(cfg.max_dt_s);
-                for k in 0..3 {
-                    dth[k] -= eg[k] * dt_b;
-                    dv[k] -= ea[k] * dt_b;
-                }
+            if let Some(b) = &bias {
+                (dth, dv) = align::unbias(dth, dv, b, dt, cfg.max_dt_s);
             }
             match m.as_mut() {
                 Some(m) => {
@@ -1024,9 +1019,7 @@ fn run_modes_in(
         .iter()
         .map(|(mode, _)| match mode.system() {
             None => {
-                let aligned = joint::align_if_configured(dataset, cfg, joint)?;
-                let est =
-                    joint::estimate_if_configured(dataset, &joint::aligned_config(cfg, aligned.as_deref()), joint)?;
+                let (aligned, est) = joint::prepare(dataset, cfg, joint)?;
                 Ok(Planned::Joint(joint::subscribe(&mut pass), est.map(Box::new), aligned))
             }
             Some(system) => {
