@@ -660,6 +660,91 @@ fn fine_start(start: &FineStart, fixes: Option<&FixSpan>, now_s: f64, earth: &Ea
     }
 }
 
+/// The part of two self-alignments' level errors that turns with each table.
+///
+/// A gyro triad whose x and y axes sense some of the table's rotation about z (misalignment)
+/// mechanizes each turn about a slightly tilted axis; the filter's level then carries an error
+/// fixed in the IMU frame, ε, that a table turning about z cannot tell from tilt plus
+/// accelerometer bias (on the paper's 10″ misalignments, ε ≈ 10″ per axis). The single replay
+/// navigates the same turns and stays consistent with it; the joint splice navigates on still IMUs
+/// at the tables' positions in turn, where it averages out — so its start wants each system's
+/// level without ε. The ship's sway (hundreds of arcsec at sea) is in both systems' attitudes
+/// alike, so the fit takes their difference over pairs of attitudes at one instant: the up axes'
+/// east/north tilts obey u_A − u_B = Δc + R(ψ_A)·ε_A − R(ψ_B)·ε_B, Δc the (constant) difference of
+/// the ship tilts they see (B's mounting), ψ each IMU's yaw. The joint schedule keeps the two
+/// tables at different positions, which separates ε_A from ε_B.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LevelFit {
+    /// ε of A and of B (IMU frame, x and y), rad.
+    pub imu_fixed: [[f64; 2]; 2],
+    /// Δc = c_A − c_B, east and north, rad.
+    pub tilt_difference_en: [f64; 2],
+    pub rms_residual: f64,
+    pub pairs: u64,
+}
+
+/// The east/north tilt of `nav_from_imu`'s up axis, and the IMU's yaw (counter-clockwise from
+/// east, of its x axis), rad.
+fn tilt_and_yaw(q: &UnitQuaternion<f64>) -> ([f64; 2], f64) {
+    let (u, x) = (q * Vector3::z(), q * Vector3::x());
+    ([u.x, u.y], x.y.atan2(x.x))
+}
+
+/// R(ψ)·ε for a yaw ψ.
+fn turned(psi: f64, e: [f64; 2]) -> [f64; 2] {
+    let (s, c) = psi.sin_cos();
+    [c * e[0] - s * e[1], s * e[0] + c * e[1]]
+}
+
+/// Fits [`LevelFit`] over pairs of A's and B's `nav_from_imu` at one instant; none with fewer
+/// than 60 pairs or when the tables' positions do not separate the unknowns (the normal matrix
+/// near singular: a table at one position, or both turning in step).
+pub fn level_modulation(pairs: &[(UnitQuaternion<f64>, UnitQuaternion<f64>)]) -> Option<LevelFit> {
+    type V6 = SVector<f64, 6>;
+    if pairs.len() < 60 {
+        return None;
+    }
+    // Rows for the east and north difference: [1, 0, R(ψ_A) columns, −R(ψ_B) columns].
+    let rows = |(qa, qb): &(UnitQuaternion<f64>, UnitQuaternion<f64>)| {
+        let ((ua, pa), (ub, pb)) = (tilt_and_yaw(qa), tilt_and_yaw(qb));
+        let ((sa, ca), (sb, cb)) = (pa.sin_cos(), pb.sin_cos());
+        [
+            (V6::from([1.0, 0.0, ca, -sa, -cb, sb]), ua[0] - ub[0]),
+            (V6::from([0.0, 1.0, sa, ca, -sb, -cb]), ua[1] - ub[1]),
+        ]
+    };
+    let (mut ata, mut atb) = (SMatrix::<f64, 6, 6>::zeros(), V6::zeros());
+    for (r, y) in pairs.iter().flat_map(rows) {
+        ata += r * r.transpose();
+        atb += r * y;
+    }
+    let n = pairs.len() as f64;
+    // Per pair the eigenvalues lie in [0, 3]; both tables at positions spread round the circle
+    // independently of each other give about 1 and more; 0.1 asks for a real spread.
+    if ata.symmetric_eigenvalues().min() / n < 0.1 {
+        return None;
+    }
+    let x = ata.try_inverse()? * atb;
+    let ss: f64 = pairs.iter().flat_map(rows).map(|(r, y)| (y - r.dot(&x)).powi(2)).sum();
+    Some(LevelFit {
+        imu_fixed: [[x[2], x[3]], [x[4], x[5]]],
+        tilt_difference_en: [x[0], x[1]],
+        rms_residual: (ss / (2.0 * n)).sqrt(),
+        pairs: pairs.len() as u64,
+    })
+}
+
+impl LevelFit {
+    /// System `k`'s (0: A, 1: B) `nav_from_imu` with the IMU-fixed part of its level error
+    /// removed: a nav-frame rotation that moves its up axis by −R(ψ)·ε.
+    pub fn without_modulation(&self, k: usize, nav_from_imu: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+        let (_, psi) = tilt_and_yaw(nav_from_imu);
+        let d = turned(psi, self.imu_fixed[k]);
+        // A small rotation φ moves the up axis by φ × z = (φ_y, −φ_x): φ = (d_N, −d_E) undoes d.
+        rv2q(&Vector3::new(d[1], -d[0], 0.0)) * nav_from_imu
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -908,5 +993,73 @@ mod tests {
         assert!(sig[2] < 600.0, "the heading is observable under way: σ {}″", sig[2]);
         assert!(dpos < 3.0 && dv < 0.05, "position {dpos} m, velocity {dv} m/s");
         assert!(r.convergence_s[2].is_some_and(|t| t > 300.0 && t <= 7200.0), "{:?}", r.convergence_s);
+    }
+
+    /// Pairs of attitudes of two IMUs on one swaying ship (a 0.5° sine roll, which the fit must
+    /// not see), each at yaw ψ_k(t) with its up axis off by c_k + R(ψ_k)·ε_k (plus 0.2″ of noise).
+    fn modulated(
+        c: [[f64; 2]; 2],
+        eps: [[f64; 2]; 2],
+        yaws_deg: [&[f64]; 2],
+        n: usize,
+    ) -> Vec<(UnitQuaternion<f64>, UnitQuaternion<f64>)> {
+        let mut rng = crate::sim::errors::Rng::new(3);
+        (0..n)
+            .map(|i| {
+                let sway = Vector3::new((0.5f64).to_radians() * (i as f64 * 0.7).sin(), 0.0, 0.0);
+                let mut one = |k: usize| {
+                    let y = yaws_deg[k];
+                    let psi = y[(i * 7 + 3 * k) * y.len() / n % y.len()].to_radians();
+                    let d = turned(psi, eps[k]);
+                    let t = [c[k][0] + d[0] + 0.2 * AS * rng.gauss(), c[k][1] + d[1] + 0.2 * AS * rng.gauss()];
+                    rv2q(&Vector3::new(-t[1], t[0], 0.0))
+                        * rv2q(&sway)
+                        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), psi)
+                };
+                (one(0), one(1))
+            })
+            .collect()
+    }
+
+    const FOUR: &[f64] = &[0.0, 90.0, 180.0, 270.0, 180.0, 90.0];
+
+    #[test]
+    fn level_modulation_separates_each_imu_fixed_error_under_sway() {
+        let c = [[0.0, 0.0], [-0.3 * AS, 13.0 * AS]];
+        let eps = [[10.0 * AS, -10.0 * AS], [10.0 * AS, 10.0 * AS]];
+        let p = modulated(c, eps, [FOUR, &[90.0, 180.0, 270.0, 0.0, 270.0]], 3600);
+        let f = level_modulation(&p).expect("the tables at positions apart separate it");
+        for k in 0..2 {
+            for i in 0..2 {
+                assert!(
+                    (f.imu_fixed[k][i] - eps[k][i]).abs() < 0.1 * AS,
+                    "ε {k}: {:?}",
+                    f.imu_fixed[k].map(|x| x / AS)
+                );
+            }
+            assert!((f.tilt_difference_en[k] - (c[0][k] - c[1][k])).abs() < 0.1 * AS);
+        }
+        assert!(f.rms_residual / AS < 0.5, "the sway is not in the residual: {}″", f.rms_residual / AS);
+        // The corrected up axis of A's last attitude is off by A's c plus the sway alone.
+        let (qa, _) = p.last().unwrap();
+        let fixed = f.without_modulation(0, qa);
+        let (u, u0) = (fixed * Vector3::z(), qa * Vector3::z());
+        let (_, psi) = tilt_and_yaw(qa);
+        let d = turned(psi, eps[0]);
+        assert!(((u0.x - u.x) - d[0]).abs() < 0.2 * AS && ((u0.y - u.y) - d[1]).abs() < 0.2 * AS);
+        // The yaw is left as it was.
+        let (x, x0) = (fixed * Vector3::x(), qa * Vector3::x());
+        assert!((x.y.atan2(x.x) - x0.y.atan2(x0.x)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn level_modulation_needs_the_tables_at_positions_apart() {
+        let e = [[10.0 * AS; 2]; 2];
+        let fit = |ya: &[f64], yb: &[f64], n| level_modulation(&modulated([[0.0; 2]; 2], e, [ya, yb], n));
+        assert!(fit(&[45.0], FOUR, 3600).is_none(), "A at one position");
+        assert!(fit(&[0.0, 2.0], FOUR, 3600).is_none(), "A's positions 2° apart");
+        assert!(fit(FOUR, FOUR, 59).is_none(), "too few pairs");
+        assert!(fit(FOUR, FOUR, 3600).is_none(), "both tables turning in step");
+        assert!(fit(FOUR, &[90.0, 180.0, 270.0, 0.0], 600).is_some());
     }
 }

@@ -19,7 +19,9 @@ use crate::dataset::layout::Dataset;
 use crate::dataset::manifest::IngestManifest;
 use crate::dataset::provenance::Provenance;
 use crate::log::System;
-use crate::nav::align::{AlignResult, AlignSettings, Alignment, FineStart, FineState, PositionFix};
+use crate::nav::align::{
+    level_modulation, AlignResult, AlignSettings, Alignment, FineStart, FineState, LevelFit, PositionFix,
+};
 use crate::nav::attitude::{euler_of_q, q2rv, rv2q};
 use crate::nav::earth::EarthModel;
 use crate::qc::flags;
@@ -67,6 +69,8 @@ pub struct AlignConfig {
     /// with the paper's sensors), worse than a calibrated z gyro; 0.003 °/h of azimuth bias is
     /// 5.6 n mile in 72 h at 30°N (domain.md §6.4). The estimate is reported either way.
     pub apply_z_gyro_bias: bool,
+    /// The joint mode's initial attitude from the two alignments (default: their mean).
+    pub joint_start: JointStart,
 }
 
 impl Default for AlignConfig {
@@ -82,6 +86,7 @@ impl Default for AlignConfig {
             accel_vrw_ug_per_sqrt_hz: 5.0,
             apply_biases: true,
             apply_z_gyro_bias: false,
+            joint_start: JointStart::Mean,
         }
     }
 }
@@ -553,9 +558,13 @@ impl SystemWindow {
 
     /// The ship's attitude at `t` (≤ the window's end, within one sample interval): the filter's
     /// `nav_from_imu` stepped back on its last gyro rate, through the encoder and the mounting.
-    fn ship_at(&self, t: i64, path: &Path) -> Result<UnitQuaternion<f64>, ReplayError> {
+    /// With `level`, the level error that turns with the table taken out first.
+    fn ship_at(&self, t: i64, path: &Path, level: Option<&LevelFit>) -> Result<UnitQuaternion<f64>, ReplayError> {
         let back = (self.o.end_ns - t) as f64 * 1e-9;
-        let q_np = self.o.result.fine.nav_from_imu * rv2q(&(-self.o.last_rate * back));
+        let mut q_np = self.o.result.fine.nav_from_imu * rv2q(&(-self.o.last_rate * back));
+        if let Some(f) = level {
+            q_np = f.without_modulation(self.o.system.index(), &q_np);
+        }
         let th = self.angle_at(t).ok_or_else(|| ReplayError::Input {
             path: path.display().to_string(),
             what: format!("no encoder angle at t_ns {t}, the alignment window's end"),
@@ -640,8 +649,10 @@ fn align_system(
 pub(super) struct JointAligned {
     pub a: AlignOutcome,
     pub b: AlignOutcome,
-    /// The system the navigation starts from.
-    pub from: System,
+    /// The system whose table was still at the window's end.
+    pub stationary: System,
+    /// How the navigation's initial attitude was taken from the two ([`JointStart`]).
+    pub start: JointStart,
     /// The initial state it gives (explicit, at A's window end; position and velocity of the
     /// ship reference point).
     pub init: InitialState,
@@ -653,10 +664,59 @@ pub(super) struct JointAligned {
     pub heading_difference_sigma_arcsec: f64,
     /// How far each system's table turned in the 2 s before the window's end, arcsec.
     pub table_turn_arcsec: [f64; 2],
+    /// Each system's ship attitude at the start through the logged mountings (`nav_from_body`).
+    ship: [UnitQuaternion<f64>; 2],
+    /// B's mounting as the splice applies it against the logged one (identity, or the estimate).
+    b_correction: UnitQuaternion<f64>,
+    /// Each system's level error fixed in the IMU frame, taken out of `ship` (none: not
+    /// separable — a table at one position, or the two turning in step).
+    pub level: Option<LevelFit>,
+}
+
+/// How the joint navigation takes its initial attitude from the two systems' alignments.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum JointStart {
+    /// Halfway between both systems' ship attitudes (through the mountings the splice applies).
+    /// The splice navigates on A's and on B's sensors by turns, each about half the time, so its
+    /// level is the mean of the two accelerometer triads' and its gyrocompass heading the mean of
+    /// the two residual east-gyro biases' (domain.md §4, §7): a start from one system alone
+    /// leaves half their difference as a Schuler excitation (a 20″ level difference: ~0.3 n mile).
+    #[default]
+    Mean,
+    /// The system whose table is still at the window's end.
+    Stationary,
+}
+
+/// A's and B's filter attitudes at one instant over the second half of the window (the filters
+/// settled): each of A's once-a-second states with B's nearest to it on B's clock (`on_b`),
+/// within half a second.
+fn paired_attitudes(
+    a: &AlignOutcome,
+    b: &AlignOutcome,
+    on_b: &dyn Fn(i64) -> i64,
+) -> Vec<(UnitQuaternion<f64>, UnitQuaternion<f64>)> {
+    let half = a.start_ns + (a.end_ns - a.start_ns) / 2;
+    let bs: Vec<(i64, UnitQuaternion<f64>)> =
+        b.history.iter().filter_map(|(t, s)| s.as_ref().map(|s| (*t, s.nav_from_imu))).collect();
+    let mut j = 0;
+    let mut out = Vec::new();
+    for (t, s) in a.history.iter().filter(|(t, _)| *t >= half) {
+        let (Some(s), tb) = (s, on_b(*t)) else { continue };
+        while j + 1 < bs.len() && (bs[j + 1].0 - tb).abs() <= (bs[j].0 - tb).abs() {
+            j += 1;
+        }
+        match bs.get(j) {
+            Some((t1, q)) if (t1 - tb).abs() <= 500_000_000 => out.push((s.nav_from_imu, *q)),
+            _ => {}
+        }
+    }
+    out
 }
 
 /// Aligns both systems for the joint mode (a pass over each one's window; B's ends with A's)
-/// and the initial state the joint navigation starts from.
+/// and the initial state the joint navigation starts from (through the logged mountings; see
+/// [`JointAligned::apply_b_mounting`] when the splice applies an estimate).
 /// `clock_at(t0)`: B's clock against A's as the joint replay starting at `t0` uses it. B's
 /// window starts and ends at A's start and end on B's clock (under 5°/10 s sway the ship rolls
 /// 3°/s: 5″ per half millisecond).
@@ -677,52 +737,107 @@ pub(super) fn align_joint(
     let t_b = on_b(t);
     let b = align_system(dataset, cfg, &meta, System::B, Some(t_b), Some(on_b(a.o.start_ns)))?;
     let d = Dataset::at(dataset);
-    let (qa, qb) = (a.ship_at(t, &d.turntable(System::A))?, b.ship_at(t_b, &d.turntable(System::B))?);
+    let level = level_modulation(&paired_attitudes(&a.o, &b.o, &on_b));
+    let (qa, qb) = (
+        a.ship_at(t, &d.turntable(System::A), level.as_ref())?,
+        b.ship_at(t_b, &d.turntable(System::B), level.as_ref())?,
+    );
     let turn = [a.turn() / AS, b.turn() / AS];
-    // The joint scheme keeps one table still at every instant: start from the stiller one.
-    let from = if turn[0] <= turn[1] { System::A } else { System::B };
-    let (o, q_nb) = if from == System::A { (&a.o, qa) } else { (&b.o, qb) };
-    let f = &o.result.fine;
-    let under_way = cfg.align.base == AlignBase::Sailing;
-    let (lat, lon, h, v) = if under_way {
-        // The reference point: the IMU's position less the lever arm, its velocity less ω × l.
-        let l = Vector3::from(lever_arm(&meta, from));
-        let e = cfg.mech().earth.at(f.lat, f.h, &[0.0; 3]);
-        let dn = q_nb * l;
-        let w_b = q_nb.inverse() * (f.nav_from_imu * o.last_rate);
-        let v = f.v_n - q_nb * w_b.cross(&l);
-        (f.lat - dn.y * e.inv_rm_h, f.lon - dn.x * e.inv_rn_h * e.inv_cos_lat, f.h - dn.z, v)
-    } else {
-        let i = &cfg.initial;
-        (i.lat_deg.to_radians(), i.lon_deg.to_radians(), i.height_m, Vector3::zeros())
-    };
-    let (r, p, y) = euler_of_q(&q_nb);
-    let init = InitialState {
-        source: InitialSource::Explicit,
-        t_ns: Some(t),
-        lat_deg: lat.to_degrees(),
-        lon_deg: lon.to_degrees(),
-        height_m: h,
-        v_enu_mps: [v.x, v.y, v.z],
-        roll_deg: r.to_degrees(),
-        pitch_deg: p.to_degrees(),
-        heading_deg: y.to_degrees(),
-        align_window_s: cfg.initial.align_window_s,
-    };
     let rot = q2rv(&(qa.inverse() * qb)) / AS;
     let (ha, hb) = (euler_of_q(&qa).2, euler_of_q(&qb).2);
     let dh = (ha - hb + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
     let sig = a.o.result.fine.sigma[2].hypot(b.o.result.fine.sigma[2]) / AS;
-    Ok(JointAligned {
+    let mut j = JointAligned {
         a: a.o,
         b: b.o,
-        from,
-        init,
+        stationary: if turn[0] <= turn[1] { System::A } else { System::B },
+        start: cfg.align.joint_start,
+        init: cfg.initial.clone(),
         b_from_a_arcsec: [rot.x, rot.y, rot.z],
         heading_a_minus_b_arcsec: dh / AS,
         heading_difference_sigma_arcsec: sig,
         table_turn_arcsec: turn,
-    })
+        ship: [qa, qb],
+        b_correction: UnitQuaternion::identity(),
+        level,
+    };
+    j.init = j.initial_state(cfg, &meta);
+    Ok(j)
+}
+
+impl JointAligned {
+    /// Each system's biases to remove from its increments after the window (`apply_biases`).
+    pub(super) fn biases(&self, cfg: &AlignConfig) -> [Option<(Vector3<f64>, Vector3<f64>)>; 2] {
+        [&self.a, &self.b].map(|o| applied_biases(cfg, &o.result.fine))
+    }
+
+    /// Starts again with B's mounting as the splice applies it: `correction` × the logged one
+    /// (the mounting estimate's exp([φ×]) in the body frame).
+    pub(super) fn apply_b_mounting(
+        &mut self,
+        correction: UnitQuaternion<f64>,
+        cfg: &ReplayConfig,
+        meta: &IngestManifest,
+    ) {
+        self.b_correction = correction;
+        self.init = self.initial_state(cfg, meta);
+    }
+
+    /// Each system's ship attitude through the mounting the splice applies to it: with B's
+    /// base `c × m`, B's `nav_from_body` is the logged one's × c⁻¹.
+    fn ship_applied(&self, k: System) -> UnitQuaternion<f64> {
+        match k {
+            System::A => self.ship[0],
+            System::B => self.ship[1] * self.b_correction.inverse(),
+        }
+    }
+
+    /// The ship reference point's position and velocity from system `k`'s alignment: moored the
+    /// site at rest; under way the IMU's less the lever arm, and its velocity less ω × l.
+    fn reference_point(&self, k: System, cfg: &ReplayConfig, meta: &IngestManifest) -> ([f64; 3], Vector3<f64>) {
+        if cfg.align.base != AlignBase::Sailing {
+            let i = &cfg.initial;
+            return ([i.lat_deg.to_radians(), i.lon_deg.to_radians(), i.height_m], Vector3::zeros());
+        }
+        let (o, q_nb) = (if k == System::A { &self.a } else { &self.b }, self.ship_applied(k));
+        let f = &o.result.fine;
+        let l = Vector3::from(lever_arm(meta, k));
+        let e = cfg.mech().earth.at(f.lat, f.h, &[0.0; 3]);
+        let dn = q_nb * l;
+        let w_b = q_nb.inverse() * (f.nav_from_imu * o.last_rate);
+        let v = f.v_n - q_nb * w_b.cross(&l);
+        ([f.lat - dn.y * e.inv_rm_h, f.lon - dn.x * e.inv_rn_h * e.inv_cos_lat, f.h - dn.z], v)
+    }
+
+    /// The joint navigation's initial state by the `start` rule.
+    fn initial_state(&self, cfg: &ReplayConfig, meta: &IngestManifest) -> InitialState {
+        let (q_nb, p, v) = match self.start {
+            JointStart::Stationary => {
+                let (p, v) = self.reference_point(self.stationary, cfg, meta);
+                (self.ship_applied(self.stationary), p, v)
+            }
+            JointStart::Mean => {
+                let (qa, qb) = (self.ship_applied(System::A), self.ship_applied(System::B));
+                let half = rv2q(&(q2rv(&(qa.inverse() * qb)) * 0.5));
+                let ((pa, va), (pb, vb)) =
+                    (self.reference_point(System::A, cfg, meta), self.reference_point(System::B, cfg, meta));
+                (qa * half, [0, 1, 2].map(|i| 0.5 * (pa[i] + pb[i])), 0.5 * (va + vb))
+            }
+        };
+        let (r, pitch, y) = euler_of_q(&q_nb);
+        InitialState {
+            source: InitialSource::Explicit,
+            t_ns: Some(self.a.end_ns),
+            lat_deg: p[0].to_degrees(),
+            lon_deg: p[1].to_degrees(),
+            height_m: p[2],
+            v_enu_mps: [v.x, v.y, v.z],
+            roll_deg: r.to_degrees(),
+            pitch_deg: pitch.to_degrees(),
+            heading_deg: y.to_degrees(),
+            align_window_s: cfg.initial.align_window_s,
+        }
+    }
 }
 
 /// One system's alignment as `nav_<mode>.align.json` gives it.
@@ -833,9 +948,18 @@ pub(super) fn write_joint(
             "b_from_a_less_estimate_arcsec": [d[0] - e.phi_arcsec[0], d[1] - e.phi_arcsec[1], d[2] - e.phi_arcsec[2]],
         })
     });
+    let starts_from = match j.start {
+        JointStart::Mean => "mean",
+        JointStart::Stationary => j.stationary.letter(),
+    };
+    let c = q2rv(&j.b_correction) / AS;
     let v = align_provenance(cfg, meta).extend(serde_json::json!({
         "systems": {"a": outcome_json(&j.a, cfg, g), "b": outcome_json(&j.b, cfg, g)},
-        "navigation_starts_from": j.from.letter(),
+        "navigation_starts_from": starts_from,
+        "navigation_starts_from_means": "a or b: that system's ship attitude; mean: halfway between both (replay.align.joint_start), each through the mounting the splice applies",
+        "stationary_at_start": j.stationary.letter(),
+        "level_turning_with_the_table": level_json(j.level.as_ref()),
+        "b_mounting_applied_against_logged_arcsec": [c.x, c.y, c.z],
         "initial_state": j.init,
         "table_turn_in_last_2_s_arcsec": {"a": j.table_turn_arcsec[0], "b": j.table_turn_arcsec[1]},
         "cross_check": {
@@ -843,7 +967,7 @@ pub(super) fn write_joint(
             "heading_a_minus_b_arcsec": j.heading_a_minus_b_arcsec,
             "heading_difference_sigma_arcsec": j.heading_difference_sigma_arcsec,
             "b_from_a_body_rotation_arcsec": j.b_from_a_arcsec,
-            "means": "the ship attitude each system's alignment gives (through its encoder and the logged mounting), B's against A's: alignment errors plus B's mounting error the log's calibration left",
+            "means": "the ship attitude each system's alignment gives (through its encoder and the logged mounting, the level error turning with the table taken out), B's against A's: alignment errors plus B's mounting error the log's calibration left",
             "with_the_mounting_estimate": est,
         },
     }));
@@ -855,6 +979,20 @@ pub(super) fn write_joint(
         Provenance::new("replay")
             .extend(serde_json::json!({"time_scale": meta.time_scale.name(), "config": cfg.align})),
     )
+}
+
+/// A [`LevelFit`] in arcsec for `nav_joint.align.json`.
+fn level_json(f: Option<&LevelFit>) -> serde_json::Value {
+    let means = "each alignment's level error fixed in its IMU frame, eps (fitted over the window's second half on A's and B's attitudes at one instant, whose difference holds no sway: u_A - u_B = dc + R(yaw_A) eps_A - R(yaw_B) eps_B; nav::align::level_modulation), taken out of each system's ship attitude at the start: the splice navigates on still IMUs at the tables' positions in turn, where it averages out; null: not separable (a table at one position, or both turning in step)";
+    f.map_or(serde_json::json!({"fit": null, "means": means}), |f| {
+        serde_json::json!({
+            "imu_fixed_eps_arcsec": {"a": f.imu_fixed[0].map(|x| x / AS), "b": f.imu_fixed[1].map(|x| x / AS)},
+            "ship_tilt_a_minus_b_east_north_arcsec": f.tilt_difference_en.map(|x| x / AS),
+            "rms_residual_arcsec": f.rms_residual / AS,
+            "pairs": f.pairs,
+            "means": means,
+        })
+    })
 }
 
 /// `nav_<mode>.align.parquet`: each window once a second (`schema::tables::ALIGN_TABLE`).

@@ -557,11 +557,15 @@ fn flush_pairs(
     ra.drain(..).zip(rb.drain(..)).for_each(|p| ls.add(p));
 }
 
-/// Estimates B's mounting and clock offset relative to A (one pass over both systems).
+/// Estimates B's mounting and clock offset relative to A (one pass over both systems), on the
+/// increments as the joint replay will splice them: less each system's estimated biases
+/// (`bias`, from a self-alignment; none: as logged), so the mounting it finds is the one that
+/// makes B's corrected sensors agree with A's.
 pub fn estimate_alignment(
     dataset: &Path,
     cfg: &ReplayConfig,
     joint: &JointConfig,
+    bias: [Option<(Vector3<f64>, Vector3<f64>)>; 2],
 ) -> Result<AlignmentEstimate, ReplayError> {
     let meta = dataset_manifest(dataset)?;
     let (_, t0) = initial_time(cfg, dataset)?;
@@ -575,6 +579,8 @@ pub fn estimate_alignment(
     pass.start()?;
     let splice = splice_config(joint, &meta, t0, mounts, clock, true)?;
     let mut feed = Feed::new(dataset, &mut inputs, splice, joint.both_missing == BothMissing::NewSegment)?;
+    feed.bias = bias;
+    feed.max_dt_s = cfg.max_dt_s;
     let mut ls = AlignmentLs::default();
     let (mut ra, mut rb) = (Vec::new(), Vec::new());
     while let Some(item) = feed.next()? {
@@ -664,12 +670,16 @@ fn estimate_if_configured(
     dataset: &Path,
     cfg: &ReplayConfig,
     joint: &JointConfig,
+    aligned: Option<&super::align::JointAligned>,
 ) -> Result<Option<AlignmentEstimate>, ReplayError> {
     // Checked before the estimate's pass over the log, not after it.
     check_segments(cfg, joint)?;
     match joint.estimate {
         EstimateUse::None => Ok(None),
-        EstimateUse::Report | EstimateUse::Apply => estimate_alignment(dataset, cfg, joint).map(Some),
+        EstimateUse::Report | EstimateUse::Apply => {
+            let bias = aligned.map_or([None; 2], |j| j.biases(&cfg.align));
+            estimate_alignment(dataset, cfg, joint, bias).map(Some)
+        }
     }
 }
 
@@ -694,10 +704,27 @@ pub(super) type Prepared = (Option<Box<super::align::JointAligned>>, Option<Alig
 /// What a joint replay does before its pass over the log: both systems' alignment windows (with
 /// the align source), then the mounting and clock estimate (when configured) from the state the
 /// alignment gives.
+/// An applied estimate moves B's mounting, and with it the joint's start from B's alignment.
 pub(super) fn prepare(dataset: &Path, cfg: &ReplayConfig, joint: &JointConfig) -> Result<Prepared, ReplayError> {
-    let aligned = align_if_configured(dataset, cfg, joint)?;
-    let estimate = estimate_if_configured(dataset, &aligned_config(cfg, aligned.as_deref()), joint)?;
+    let mut aligned = align_if_configured(dataset, cfg, joint)?;
+    let estimate =
+        estimate_if_configured(dataset, &aligned_config(cfg, aligned.as_deref()), joint, aligned.as_deref())?;
+    if let (Some(j), Some(c)) = (aligned.as_deref_mut(), applied_b_correction(estimate.as_ref(), joint)) {
+        j.apply_b_mounting(c, cfg, &dataset_manifest(dataset)?);
+    }
     Ok((aligned, estimate))
+}
+
+/// B's mounting correction the splice applies (`joint.estimate = "apply"`): exp([φ×]), body
+/// frame, times the logged mounting.
+fn applied_b_correction(est: Option<&AlignmentEstimate>, joint: &JointConfig) -> Option<UnitQuaternion<f64>> {
+    match (est, joint.estimate) {
+        (Some(est), EstimateUse::Apply) => {
+            let p = est.phi_arcsec.map(|x| x * ARCSEC);
+            Some(UnitQuaternion::from_scaled_axis(Vector3::new(p[0], p[1], p[2])))
+        }
+        _ => None,
+    }
 }
 
 /// Both systems' self-alignment when `replay.initial.source = "align"` (passes over the window
@@ -748,7 +775,7 @@ pub(super) fn run_with(
     let new_segments = joint.both_missing == BothMissing::NewSegment;
     let mut feed = Feed::new(dataset, &mut inputs, splice, new_segments)?;
     if let Some(j) = &aligned {
-        feed.bias = [&j.a, &j.b].map(|o| super::align::applied_biases(&cfg.align, &o.result.fine));
+        feed.bias = j.biases(&cfg.align);
         feed.max_dt_s = cfg.max_dt_s;
     }
     let mut epochs = OutputClock::new(&cfg.output);
@@ -912,9 +939,8 @@ fn plan(
     let (init, t0) = initial_time(cfg, dataset)?;
     let mut mounts = [base_mount(&meta, System::A), base_mount(&meta, System::B)];
     let (mut clock, mut clock_source) = clock_model(joint, &meta, t0);
-    if let (Some(est), EstimateUse::Apply) = (alignment, joint.estimate) {
-        let p = est.phi_arcsec.map(|x| x * ARCSEC);
-        mounts[1] = UnitQuaternion::from_scaled_axis(Vector3::new(p[0], p[1], p[2])) * mounts[1];
+    if let (Some(est), Some(c)) = (alignment, applied_b_correction(alignment, joint)) {
+        mounts[1] = c * mounts[1];
         if est.clock_observable {
             clock = est.clock;
             clock_source = "estimated from the both-stationary intervals";

@@ -61,7 +61,7 @@ pub fn alignment_table(r: &RunResult) -> String {
             s,
             "| {} | {} | {:.2} | {:.2} / {:.2} | {:.1} | {} | {} / {} | {} |",
             m.mode,
-            a.system.letter(),
+            a.aligned(),
             a.window_s / 3600.0,
             a.sigma_level_arcsec[0],
             a.sigma_level_arcsec[1],

@@ -140,11 +140,19 @@ pub struct ModeResult {
 /// started from: the filter's σ at the window's end and when the heading converged.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AlignmentSummary {
-    pub system: System,
+    /// The aligned system the navigation started from; none: the mean of both (joint).
+    pub system: Option<System>,
     pub sigma_level_arcsec: [f64; 2],
     pub sigma_heading_arcsec: f64,
     pub heading_convergence_s: Option<f64>,
     pub window_s: f64,
+}
+
+impl AlignmentSummary {
+    /// The aligned system the navigation started from, in words.
+    pub fn aligned(&self) -> &'static str {
+        self.system.map_or("mean of a and b", |k| k.letter())
+    }
 }
 
 /// The part of an alignment record the report reads (typed: a missing key is an error naming
@@ -180,7 +188,8 @@ struct AlignConvergence {
     heading: Option<f64>,
 }
 
-/// A joint run's record: both systems and the one the navigation started from.
+/// A joint run's record: both systems and the one the navigation started from (`a`, `b`, or
+/// `mean`: halfway between both).
 #[derive(Debug, Deserialize)]
 struct JointAlignRecord {
     systems: std::collections::BTreeMap<String, AlignRecord>,
@@ -198,24 +207,43 @@ fn alignment_of(nav: &Path) -> Result<Option<AlignmentSummary>, ReportError> {
     };
     let bad = |e: serde_json::Error| ReportError::Input { path: p.display().to_string(), what: e.to_string() };
     let v: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
-    let rec: AlignRecord = if v.get("systems").is_some() {
-        let mut j: JointAlignRecord = serde_json::from_value(v).map_err(bad)?;
-        let from = j.navigation_starts_from.clone();
-        j.systems.remove(&from).ok_or_else(|| ReportError::Input {
-            path: p.display().to_string(),
-            what: format!("navigation_starts_from = {from:?} is not among its systems"),
-        })?
-    } else {
-        serde_json::from_value(v).map_err(bad)?
+    if v.get("systems").is_none() {
+        let rec: AlignRecord = serde_json::from_value(v).map_err(bad)?;
+        return Ok(Some(summary(&rec, Some(rec.system))));
+    }
+    let mut j: JointAlignRecord = serde_json::from_value(v).map_err(bad)?;
+    let from = j.navigation_starts_from.clone();
+    let missing = |k: &str| ReportError::Input {
+        path: p.display().to_string(),
+        what: format!("navigation_starts_from = {from:?}: system {k:?} is not among its systems"),
     };
-    let s = &rec.attitude_at_end.sigma_arcsec;
+    if from != "mean" {
+        let rec = j.systems.remove(&from).ok_or_else(|| missing(&from))?;
+        return Ok(Some(summary(&rec, Some(rec.system))));
+    }
+    // Halfway between two independent alignments: σ = ½·√(σa² + σb²); converged when both are.
+    let (a, b) = (j.systems.get("a").ok_or_else(|| missing("a"))?, j.systems.get("b").ok_or_else(|| missing("b"))?);
+    let (sa, sb) = (summary(a, None), summary(b, None));
+    let half = |x: f64, y: f64| 0.5 * x.hypot(y);
     Ok(Some(AlignmentSummary {
-        system: rec.system,
+        system: None,
+        sigma_level_arcsec: [0, 1].map(|k| half(sa.sigma_level_arcsec[k], sb.sigma_level_arcsec[k])),
+        sigma_heading_arcsec: half(sa.sigma_heading_arcsec, sb.sigma_heading_arcsec),
+        heading_convergence_s: sa.heading_convergence_s.zip(sb.heading_convergence_s).map(|(x, y)| x.max(y)),
+        window_s: sa.window_s,
+    }))
+}
+
+/// One system's alignment record as the report shows it.
+fn summary(rec: &AlignRecord, system: Option<System>) -> AlignmentSummary {
+    let s = &rec.attitude_at_end.sigma_arcsec;
+    AlignmentSummary {
+        system,
         sigma_level_arcsec: [s.tilt_east, s.tilt_north],
         sigma_heading_arcsec: s.heading,
         heading_convergence_s: rec.convergence_s.heading,
         window_s: (rec.window.end_ns - rec.window.start_ns) as f64 * 1e-9,
-    }))
+    }
 }
 
 #[derive(Debug, Clone)]

@@ -524,7 +524,7 @@ fn a_run_aligns_at_the_mooring_then_sails() {
         eprintln!(
             "{}: aligned {} over {:.0} s, σ heading {:.0}″, heading error at start {:.0}″; max radial {:.3} n mile over the sailing",
             m.mode,
-            a.system.letter(),
+            a.aligned(),
             a.window_s,
             a.sigma_heading_arcsec,
             e[2],

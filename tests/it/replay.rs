@@ -309,6 +309,23 @@ fn the_manifest_vouches_for_the_inputs_and_a_changed_table_is_refused() {
 /// sensor errors but the installation misalignments, both turntables on their schedule;
 /// ingested.
 fn alignment_log(seconds: f64, sailing: bool) -> (tempfile::TempDir, rinspipe::sim::scenario::Scenario) {
+    // The triads' installation misalignment (10″ in the paper's grade) tilts the sensor frame
+    // against the turntable's by that much; left out here (see
+    // `joint_self_alignment_with_the_triads_misaligned_and_b_mounted_off_its_calibration`).
+    alignment_log_with(seconds, sailing, |s| {
+        for sys in s.systems.values_mut() {
+            sys.errors.gyro.misalignment_arcsec = [[0.0; 3]; 3];
+            sys.errors.accel.misalignment_arcsec = [[0.0; 3]; 3];
+        }
+    })
+}
+
+/// [`alignment_log`] with the scenario changed by `edit` instead of the misalignments removed.
+fn alignment_log_with(
+    seconds: f64,
+    sailing: bool,
+    edit: impl FnOnce(&mut rinspipe::sim::scenario::Scenario),
+) -> (tempfile::TempDir, rinspipe::sim::scenario::Scenario) {
     use rinspipe::sim::motion::Wave;
     use rinspipe::sim::scenario::{simulate, Scenario};
     let name = if sailing { "paper-typical-sailing.toml" } else { "paper-typical-static.toml" };
@@ -325,13 +342,7 @@ fn alignment_log(seconds: f64, sailing: bool) -> (tempfile::TempDir, rinspipe::s
         s.motion.sway.roll = Wave::sine(0.5, 10.0, 0.0);
         s.motion.sway.pitch = Wave::sine(0.5, 8.0, 40.0);
     }
-    // The triads' installation misalignment (10″ in the paper's grade) tilts the sensor frame
-    // against the turntable's by that much: no self-alignment can see it (it is calibration), so
-    // it would enter the ship attitude compared below one for one. Left out here.
-    for sys in s.systems.values_mut() {
-        sys.errors.gyro.misalignment_arcsec = [[0.0; 3]; 3];
-        sys.errors.accel.misalignment_arcsec = [[0.0; 3]; 3];
-    }
+    edit(&mut s);
     let d = tempfile::tempdir().unwrap();
     let log = d.path().join("s.mcap");
     drop(simulate(&s, std::io::BufWriter::new(std::fs::File::create(&log).unwrap())).unwrap());
@@ -453,21 +464,25 @@ fn align_three_modes(seconds: f64, window_s: f64, sailing: bool) {
         single.push(j);
     }
     // The joint mode: each system aligned on its own data — A's window the single mode's
-    // exactly — the navigation started from the one whose table is still, their cross-check.
+    // exactly — the navigation started halfway between the two (the default
+    // `replay.align.joint_start`), the still table named, their cross-check.
     let j = read_json(&ds.path().join("nav_joint.align.json"));
     let ja = &j["systems"]["a"];
     assert_eq!(ja["attitude_at_end"], single[0]["attitude_at_end"]);
     assert_eq!(ja["gyro_bias_deg_per_h"], single[0]["gyro_bias_deg_per_h"]);
-    let from = j["navigation_starts_from"].as_str().unwrap();
+    assert_eq!(j["navigation_starts_from"], "mean");
+    let still = j["stationary_at_start"].as_str().unwrap();
     let turn = &j["table_turn_in_last_2_s_arcsec"];
-    assert!(turn[from].as_f64().unwrap() < 60.0, "starts from a still table: {turn}");
+    assert!(turn[still].as_f64().unwrap() < 60.0, "the still table: {turn}");
     let cc = &j["cross_check"];
     let (dh, sdh) =
         (cc["heading_a_minus_b_arcsec"].as_f64().unwrap(), cc["heading_difference_sigma_arcsec"].as_f64().unwrap());
     let [er, ep, eh] = first_row_error(&ds.path().join("nav_joint.parquet"), &truth, 0);
-    let sh = j["systems"][from]["attitude_at_end"]["sigma_arcsec"]["heading"].as_f64().unwrap();
+    // The mean of two independent alignments: σ = ½·√(σa² + σb²).
+    let sigma_h = |k: &str| j["systems"][k]["attitude_at_end"]["sigma_arcsec"]["heading"].as_f64().unwrap();
+    let sh = 0.5 * sigma_h("a").hypot(sigma_h("b"));
     eprintln!(
-        "joint: starts from {from} (tables turned {turn}″ in the last 2 s); A − B heading {dh:.1}″ (σ {sdh:.1}″); \
+        "joint: starts from the mean (tables turned {turn}″ in the last 2 s); A − B heading {dh:.1}″ (σ {sdh:.1}″); \
          first row roll {er:.2}″ pitch {ep:.2}″ heading {eh:.1}″ (σ {sh:.1}″)"
     );
     assert!(dh.abs() < 3.0 * sdh, "the two alignments disagree: {dh}″ against σ {sdh}″");
@@ -502,7 +517,7 @@ fn align_three_modes(seconds: f64, window_s: f64, sailing: bool) {
     let r = rinspipe::report::report(&[run], &opts, &rep, &serde_json::json!({})).unwrap();
     let joint = r.runs[0].modes.iter().find(|m| m.mode == "joint").unwrap();
     let a = joint.alignment.expect("the joint's alignment");
-    assert_eq!(a.system.letter(), from);
+    assert_eq!(a.system, None, "the mean of both");
     assert!((a.sigma_heading_arcsec - sh).abs() < 1e-9);
     let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
     assert!(md.contains("Self-alignment") && md.contains("| joint | ") && md.contains("σ heading"), "{md}");
@@ -512,6 +527,57 @@ fn align_three_modes(seconds: f64, window_s: f64, sailing: bool) {
 #[test]
 fn self_alignment_at_the_mooring_over_two_hours() {
     align_three_modes(7300.0, 7200.0, false);
+}
+
+/// The joint self-alignment on inputs closer to a real log's: the paper's triad misalignments
+/// left in (10″ per axis: the gyros' x and y sense some of each table turn, so each filter's
+/// level carries an error of that size fixed in the IMU frame, turning with the table), mooring
+/// sway, and B mounted 12″/−6″ (about body x/y) off its recorded calibration. Before the
+/// level's turning part was taken out, the alignments' B ← A difference held it (±20″ by the
+/// tables' positions at the window's end) and the joint started 23″ off in pitch, drifting
+/// 0.49 n mile in 30 min on such a log (README). Now: the turning part found in both systems
+/// through the sway, B ← A equal to B's unrecorded mounting in tilt, and the joint's first epoch
+/// halfway between the two ship attitudes (the splice, without a mounting estimate, navigates on
+/// A's level and B's by turns): its level error half B's mounting.
+#[test]
+fn joint_self_alignment_with_the_triads_misaligned_and_b_mounted_off_its_calibration() {
+    let phi = [12.0, -6.0, 0.0];
+    let (ds, s) = alignment_log_with(7300.0, false, |s| {
+        s.systems.get_mut("b").unwrap().unrecorded_mounting_arcsec = phi;
+    });
+    let cfg = ReplayConfig {
+        initial: InitialState {
+            source: InitialSource::Align,
+            lat_deg: s.lat_deg,
+            lon_deg: s.lon_deg,
+            height_m: s.height_m,
+            ..Default::default()
+        },
+        vertical: Vertical::Hold { height_m: s.height_m },
+        output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
+        ..Default::default()
+    };
+    let nav = ds.path().join("nav_joint.parquet");
+    replay::run_joint(ds.path(), &cfg, &Default::default(), &nav).unwrap();
+    let j = read_json(&ds.path().join("nav_joint.align.json"));
+    let f = &j["level_turning_with_the_table"];
+    eprintln!("level turning with the table: {f}");
+    for k in ["a", "b"] {
+        let eps = f["imu_fixed_eps_arcsec"][k].as_array().unwrap_or_else(|| panic!("{k}: {f}"));
+        let e = eps[0].as_f64().unwrap().hypot(eps[1].as_f64().unwrap());
+        assert!((5.0..30.0).contains(&e), "{k}: |ε| {e}″");
+    }
+    // The sway (0.5°, thousands of arcsec) is not in the fit: A's and B's attitudes see it alike.
+    assert!(f["rms_residual_arcsec"].as_f64().unwrap() < 5.0, "{f}");
+    let rot = &j["cross_check"]["b_from_a_body_rotation_arcsec"];
+    eprintln!("B ← A {rot}″ against B's unrecorded mounting {phi:?}″");
+    for k in 0..2 {
+        assert!((rot[k].as_f64().unwrap() - phi[k]).abs() < 2.0, "tilt axis {k}: {rot}");
+    }
+    // Heading 0: a rotation about body x (right) is pitch, about y (forward) roll.
+    let [er, ep, eh] = first_row_error(&nav, &ds.path().join("truth.parquet"), 0);
+    eprintln!("joint first epoch: roll {er:.2}″ pitch {ep:.2}″ heading {eh:.1}″");
+    assert!((ep - phi[0] / 2.0).abs() < 2.0 && (er - phi[1] / 2.0).abs() < 2.0, "joint level {er}″ {ep}″");
 }
 
 /// Issue 14's in-motion case: 2 h at 10 kn with sway, 1 Hz fixes of 3 m noise.
