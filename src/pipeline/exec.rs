@@ -206,6 +206,7 @@ pub fn execute_run(
         std::fs::remove_file(&plan.run_json).map_err(io(&plan.run_json))?;
     }
     let c = &r.config;
+    let mut transient = TransientLog(None);
     // simulate
     if let (Some(seed), Some(s)) = (plan.simulate, &r.scenario) {
         let t = Instant::now();
@@ -216,6 +217,9 @@ pub fn execute_run(
         let w = crate::dataset::direct::DirectWriter::new(f.file_mut()).map_err(io(log))?;
         let (_, rep) = crate::sim::scenario::simulate(&s, w)?;
         f.commit().map_err(io(log))?;
+        if !plan.keep_log {
+            transient.0 = Some(log.clone());
+        }
         tracing::info!(
             "{}: simulated {} messages in {:.1} s → {}",
             plan.name,
@@ -233,6 +237,7 @@ pub fn execute_run(
     // ingest
     let t = Instant::now();
     let ing = crate::ingest::run(&plan.logs, &plan.dataset, &c.ingest, progress)?;
+    transient.remove()?;
     tracing::info!(
         "{}: ingested {} tables in {:.1} s{}",
         plan.name,
@@ -288,11 +293,30 @@ pub fn execute_run(
     });
     tracing::info!("{}: report in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), plan.report.display());
     out.report = Some(rep);
-    if plan.simulate.is_some() && !plan.keep_log {
-        std::fs::remove_file(&plan.logs[0]).map_err(io(&plan.logs[0]))?;
-    }
     write_summary(&plan.run_json, "run", r, &out, started_unix)?;
     Ok(out)
+}
+
+/// The simulated log of a run that does not keep it: removed as soon as ingest is done with it,
+/// and on a failure once it is written (a 72 h log is 10.5 GB: a failed seed must not leave one
+/// behind for the next seeds to run out of disk on).
+struct TransientLog(Option<PathBuf>);
+
+impl TransientLog {
+    fn remove(&mut self) -> Result<(), PipelineError> {
+        match self.0.take() {
+            Some(p) => std::fs::remove_file(&p).map_err(io(&p)),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for TransientLog {
+    fn drop(&mut self) {
+        if let Some(p) = self.0.take() {
+            let _ = std::fs::remove_file(p);
+        }
+    }
 }
 
 fn unix_now() -> f64 {

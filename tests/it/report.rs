@@ -275,6 +275,27 @@ fn small_study(dir: &Path) -> PathBuf {
     cfg
 }
 
+/// A seed-run that fails after ingest (here its replay: no reference fix at the asked start)
+/// leaves no simulated log behind when it does not keep it: the log goes as soon as ingest is
+/// done with it (a 72 h log is 10.5 GB; three seeds of a study once failed on a full disk after
+/// the first one's was left).
+#[test]
+fn a_failed_seed_run_leaves_no_simulated_log_behind() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_study(d.path());
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "[replay.initial]\nsource = \"truth\"",
+        "[replay.initial]\nsource = \"reference\"\nt_ns = 9000000000000000000",
+    );
+    std::fs::write(&cfg, text).unwrap();
+    let out = d.path().join("study");
+    let (code, _, err) = run(&["study", s(&cfg), "--out", s(&out), "--seeds", "1"]);
+    assert_ne!(code, 0, "the replay cannot start: {err}");
+    let seed = out.join("seed=1");
+    assert!(seed.join("dataset").join("ingest.json").exists(), "ingest ran: {err}");
+    assert!(!seed.join("log.mcap").exists(), "the transient log is gone: {err}");
+}
+
 #[test]
 fn study_runs_seeds_in_parallel_and_reports_the_ensemble() {
     let d = tempfile::tempdir().unwrap();
