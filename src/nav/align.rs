@@ -1030,12 +1030,8 @@ mod tests {
         let p = modulated(c, eps, [FOUR, &[90.0, 180.0, 270.0, 0.0, 270.0]], 3600);
         let f = level_modulation(&p).expect("the tables at positions apart separate it");
         for k in 0..2 {
-            for i in 0..2 {
-                assert!(
-                    (f.imu_fixed[k][i] - eps[k][i]).abs() < 0.1 * AS,
-                    "ε {k}: {:?}",
-                    f.imu_fixed[k].map(|x| x / AS)
-                );
+            for (got, want) in f.imu_fixed[k].iter().zip(eps[k]) {
+                assert!((got - want).abs() < 0.1 * AS, "ε {k}: {:?}", f.imu_fixed[k].map(|x| x / AS));
             }
             assert!((f.tilt_difference_en[k] - (c[0][k] - c[1][k])).abs() < 0.1 * AS);
         }
