@@ -372,6 +372,23 @@ fn read_json(p: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
+/// A replay self-aligned at the scenario's site (`align`), output once a second, height held.
+fn aligned_config(s: &rinspipe::sim::scenario::Scenario, align: replay::AlignConfig) -> ReplayConfig {
+    ReplayConfig {
+        initial: InitialState {
+            source: InitialSource::Align,
+            lat_deg: s.lat_deg,
+            lon_deg: s.lon_deg,
+            height_m: s.height_m,
+            ..Default::default()
+        },
+        align,
+        vertical: Vertical::Hold { height_m: s.height_m },
+        output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
+        ..Default::default()
+    }
+}
+
 /// Self-alignment (`replay.initial.source = "align"`, issue 14) of both single modes and the
 /// joint one in one invocation: each ship attitude at the window's end against the truth,
 /// within 3σ of the filter's heading (and, moored, under the gyrocompass limit the output
@@ -380,19 +397,7 @@ fn read_json(p: &Path) -> serde_json::Value {
 fn align_three_modes(seconds: f64, window_s: f64, sailing: bool) {
     let (ds, s) = alignment_log(seconds, sailing);
     let base = if sailing { replay::AlignBase::Sailing } else { replay::AlignBase::Moored };
-    let cfg = ReplayConfig {
-        initial: InitialState {
-            source: InitialSource::Align,
-            lat_deg: s.lat_deg,
-            lon_deg: s.lon_deg,
-            height_m: s.height_m,
-            ..Default::default()
-        },
-        align: replay::AlignConfig { base, window_s, ..Default::default() },
-        vertical: Vertical::Hold { height_m: s.height_m },
-        output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
-        ..Default::default()
-    };
+    let cfg = aligned_config(&s, replay::AlignConfig { base, window_s, ..Default::default() });
     let modes: Vec<_> = [replay::Mode::SingleA, replay::Mode::SingleB, replay::Mode::Joint]
         .iter()
         .map(|m| (*m, ds.path().join(m.nav_file())))
@@ -545,18 +550,7 @@ fn joint_self_alignment_with_the_triads_misaligned_and_b_mounted_off_its_calibra
     let (ds, s) = alignment_log_with(7300.0, false, |s| {
         s.systems.get_mut("b").unwrap().unrecorded_mounting_arcsec = phi;
     });
-    let cfg = ReplayConfig {
-        initial: InitialState {
-            source: InitialSource::Align,
-            lat_deg: s.lat_deg,
-            lon_deg: s.lon_deg,
-            height_m: s.height_m,
-            ..Default::default()
-        },
-        vertical: Vertical::Hold { height_m: s.height_m },
-        output: OutputEpochs { period_s: 1.0, phase_s: 0.0 },
-        ..Default::default()
-    };
+    let cfg = aligned_config(&s, Default::default());
     let nav = ds.path().join("nav_joint.parquet");
     replay::run_joint(ds.path(), &cfg, &Default::default(), &nav).unwrap();
     let j = read_json(&ds.path().join("nav_joint.align.json"));
