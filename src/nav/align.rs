@@ -631,7 +631,7 @@ impl Alignment {
 }
 
 /// A longitude difference wrapped to (−π, π] (a window across the antimeridian).
-fn wrap_pi(d: f64) -> f64 {
+pub fn wrap_pi(d: f64) -> f64 {
     let r = (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
     if r == -std::f64::consts::PI {
         std::f64::consts::PI
@@ -677,6 +677,8 @@ fn fine_start(start: &FineStart, fixes: Option<&FixSpan>, now_s: f64, earth: &Ea
 pub struct LevelFit {
     /// ε of A and of B (IMU frame, x and y), rad.
     pub imu_fixed: [[f64; 2]; 2],
+    /// Their 1σ from the residual's scatter, rad.
+    pub sigma_imu_fixed: [[f64; 2]; 2],
     /// Δc = c_A − c_B, east and north, rad.
     pub tilt_difference_en: [f64; 2],
     pub rms_residual: f64,
@@ -696,9 +698,14 @@ fn turned(psi: f64, e: [f64; 2]) -> [f64; 2] {
     [c * e[0] - s * e[1], s * e[0] + c * e[1]]
 }
 
+/// The largest 1σ of ε a fit may have to be used: taking out a less certain one would add about
+/// as much as the error it removes (the paper's grade: ε ≈ 10″ per axis, σ ≈ 0.01–0.2″).
+pub const MAX_LEVEL_FIT_SIGMA_RAD: f64 = 3.0 * std::f64::consts::PI / 648_000.0;
+
 /// Fits [`LevelFit`] over pairs of A's and B's `nav_from_imu` at one instant; none with fewer
-/// than 60 pairs or when the tables' positions do not separate the unknowns (the normal matrix
-/// near singular: a table at one position, or both turning in step).
+/// than 60 pairs, when the tables' positions do not separate the unknowns (the normal matrix
+/// near singular: a table at one position, or both turning in step), or when ε is known no
+/// better than [`MAX_LEVEL_FIT_SIGMA_RAD`].
 pub fn level_modulation(pairs: &[(UnitQuaternion<f64>, UnitQuaternion<f64>)]) -> Option<LevelFit> {
     type V6 = SVector<f64, 6>;
     if pairs.len() < 60 {
@@ -724,14 +731,20 @@ pub fn level_modulation(pairs: &[(UnitQuaternion<f64>, UnitQuaternion<f64>)]) ->
     if ata.symmetric_eigenvalues().min() / n < 0.1 {
         return None;
     }
-    let x = ata.try_inverse()? * atb;
+    let inv = ata.try_inverse()?;
+    let x = inv * atb;
     let ss: f64 = pairs.iter().flat_map(rows).map(|(r, y)| (y - r.dot(&x)).powi(2)).sum();
-    Some(LevelFit {
+    let var = ss / (2.0 * n - 6.0);
+    let sigma = |i: usize| (var * inv[(i, i)]).sqrt();
+    let fit = LevelFit {
         imu_fixed: [[x[2], x[3]], [x[4], x[5]]],
+        sigma_imu_fixed: [[sigma(2), sigma(3)], [sigma(4), sigma(5)]],
         tilt_difference_en: [x[0], x[1]],
         rms_residual: (ss / (2.0 * n)).sqrt(),
         pairs: pairs.len() as u64,
-    })
+    };
+    let worst = fit.sigma_imu_fixed.iter().flatten().fold(0.0f64, |m, &x| m.max(x));
+    (worst <= MAX_LEVEL_FIT_SIGMA_RAD).then_some(fit)
 }
 
 impl LevelFit {
@@ -1003,6 +1016,17 @@ mod tests {
         yaws_deg: [&[f64]; 2],
         n: usize,
     ) -> Vec<(UnitQuaternion<f64>, UnitQuaternion<f64>)> {
+        noisy(c, eps, yaws_deg, n, 0.2)
+    }
+
+    /// [`modulated`] with `noise_arcsec` of noise on each tilt.
+    fn noisy(
+        c: [[f64; 2]; 2],
+        eps: [[f64; 2]; 2],
+        yaws_deg: [&[f64]; 2],
+        n: usize,
+        noise_arcsec: f64,
+    ) -> Vec<(UnitQuaternion<f64>, UnitQuaternion<f64>)> {
         let mut rng = crate::sim::errors::Rng::new(3);
         (0..n)
             .map(|i| {
@@ -1011,7 +1035,10 @@ mod tests {
                     let y = yaws_deg[k];
                     let psi = y[(i * 7 + 3 * k) * y.len() / n % y.len()].to_radians();
                     let d = turned(psi, eps[k]);
-                    let t = [c[k][0] + d[0] + 0.2 * AS * rng.gauss(), c[k][1] + d[1] + 0.2 * AS * rng.gauss()];
+                    let t = [
+                        c[k][0] + d[0] + noise_arcsec * AS * rng.gauss(),
+                        c[k][1] + d[1] + noise_arcsec * AS * rng.gauss(),
+                    ];
                     rv2q(&Vector3::new(-t[1], t[0], 0.0))
                         * rv2q(&sway)
                         * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), psi)
@@ -1056,6 +1083,14 @@ mod tests {
         assert!(fit(&[0.0, 2.0], FOUR, 3600).is_none(), "A's positions 2° apart");
         assert!(fit(FOUR, FOUR, 59).is_none(), "too few pairs");
         assert!(fit(FOUR, FOUR, 3600).is_none(), "both tables turning in step");
-        assert!(fit(FOUR, &[90.0, 180.0, 270.0, 0.0], 600).is_some());
+        let other: &[f64] = &[90.0, 180.0, 270.0, 0.0];
+        let f = fit(FOUR, other, 600).expect("separable");
+        assert!(
+            f.sigma_imu_fixed.iter().flatten().all(|&s| s > 0.005 * AS && s < 0.05 * AS),
+            "{:?}",
+            f.sigma_imu_fixed
+        );
+        // 60″ of noise over 100 pairs: ε known to ~6″ only, not used.
+        assert!(level_modulation(&noisy([[0.0; 2]; 2], e, [FOUR, other], 100, 60.0)).is_none(), "too noisy");
     }
 }

@@ -305,7 +305,10 @@ struct TransientLog(Option<PathBuf>);
 impl TransientLog {
     fn remove(&mut self) -> Result<(), PipelineError> {
         match self.0.take() {
-            Some(p) => std::fs::remove_file(&p).map_err(io(&p)),
+            Some(p) => match std::fs::remove_file(&p) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io(&p)(e)),
+                _ => Ok(()),
+            },
             None => Ok(()),
         }
     }

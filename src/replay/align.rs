@@ -309,6 +309,8 @@ pub(super) struct AlignOutcome {
     pub euler: (f64, f64, f64),
     /// Once a second over the window: the sample time and the filter's state (None: coarse).
     pub history: Vec<(i64, Option<FineState>)>,
+    /// The gyro's rate (rad/s, IMU frame) at each history entry's sample.
+    pub history_rate: Vec<Vector3<f64>>,
     /// The gyro's rate at the last sample, rad/s in p (for the back-step of the joint's
     /// cross-check and the lever arm's velocity).
     pub last_rate: Vector3<f64>,
@@ -333,6 +335,7 @@ pub(super) struct WindowAlign {
     /// The window's first sample and its alignment, once it has started.
     aligner: Option<(i64, Alignment)>,
     history: Vec<(i64, Option<FineState>)>,
+    history_rate: Vec<Vector3<f64>>,
     fixes: Option<FixStream>,
     lever_b: Vector3<f64>,
     last_rate: Vector3<f64>,
@@ -360,6 +363,7 @@ impl WindowAlign {
             end_at: None,
             aligner: None,
             history: Vec::new(),
+            history_rate: Vec::new(),
             fixes,
             lever_b: Vector3::from(lever_arm(meta, system)),
             last_rate: Vector3::zeros(),
@@ -460,6 +464,7 @@ impl WindowAlign {
         }
         if self.history.last().is_none_or(|l| t - l.0 >= 1_000_000_000) {
             self.history.push((t, a.snapshot()));
+            self.history_rate.push(self.last_rate);
         }
         let Some(result) = done else { return Ok(None) };
         let nav_from_imu = result.fine.nav_from_imu;
@@ -474,6 +479,7 @@ impl WindowAlign {
             end_ns: t,
             euler: (r, p, y),
             history: std::mem::take(&mut self.history),
+            history_rate: std::mem::take(&mut self.history_rate),
             last_rate: self.last_rate,
             system: self.system,
         }))
@@ -690,15 +696,20 @@ pub enum JointStart {
 
 /// A's and B's filter attitudes at one instant over the second half of the window (the filters
 /// settled): each of A's once-a-second states with B's nearest to it on B's clock (`on_b`),
-/// within half a second.
+/// within [`PAIR_WITHIN_NS`], stepped to that instant on B's gyro rate there (B samples off A's
+/// grid by its phase and clock: under 5° sway the ship rolls 3°/s, 10″ per millisecond).
 fn paired_attitudes(
     a: &AlignOutcome,
     b: &AlignOutcome,
     on_b: &dyn Fn(i64) -> i64,
 ) -> Vec<(UnitQuaternion<f64>, UnitQuaternion<f64>)> {
     let half = a.start_ns + (a.end_ns - a.start_ns) / 2;
-    let bs: Vec<(i64, UnitQuaternion<f64>)> =
-        b.history.iter().filter_map(|(t, s)| s.as_ref().map(|s| (*t, s.nav_from_imu))).collect();
+    let bs: Vec<(i64, UnitQuaternion<f64>, Vector3<f64>)> = b
+        .history
+        .iter()
+        .zip(&b.history_rate)
+        .filter_map(|((t, s), w)| s.as_ref().map(|s| (*t, s.nav_from_imu, *w)))
+        .collect();
     let mut j = 0;
     let mut out = Vec::new();
     for (t, s) in a.history.iter().filter(|(t, _)| *t >= half) {
@@ -707,12 +718,18 @@ fn paired_attitudes(
             j += 1;
         }
         match bs.get(j) {
-            Some((t1, q)) if (t1 - tb).abs() <= 500_000_000 => out.push((s.nav_from_imu, *q)),
+            Some((t1, q, w)) if (t1 - tb).abs() <= PAIR_WITHIN_NS => {
+                out.push((s.nav_from_imu, q * rv2q(&(w * ((tb - t1) as f64 * 1e-9)))))
+            }
             _ => {}
         }
     }
     out
 }
+
+/// The largest time between A's attitude and B's paired with it (B's history entries fall on
+/// its own samples, up to a sample interval plus its phase away).
+const PAIR_WITHIN_NS: i64 = 50_000_000;
 
 /// Aligns both systems for the joint mode (a pass over each one's window; B's ends with A's)
 /// and the initial state the joint navigation starts from (through the logged mountings; see
@@ -792,6 +809,14 @@ impl JointAligned {
         }
     }
 
+    fn outcome(&self, k: System) -> &AlignOutcome {
+        if k == System::A {
+            &self.a
+        } else {
+            &self.b
+        }
+    }
+
     /// The ship reference point's position and velocity from system `k`'s alignment: moored the
     /// site at rest; under way the IMU's less the lever arm, and its velocity less ω × l.
     fn reference_point(&self, k: System, cfg: &ReplayConfig, meta: &IngestManifest) -> ([f64; 3], Vector3<f64>) {
@@ -799,12 +824,15 @@ impl JointAligned {
             let i = &cfg.initial;
             return ([i.lat_deg.to_radians(), i.lon_deg.to_radians(), i.height_m], Vector3::zeros());
         }
-        let (o, q_nb) = (if k == System::A { &self.a } else { &self.b }, self.ship_applied(k));
+        let (o, q_nb) = (self.outcome(k), self.ship_applied(k));
         let f = &o.result.fine;
         let l = Vector3::from(lever_arm(meta, k));
         let e = cfg.mech().earth.at(f.lat, f.h, &[0.0; 3]);
         let dn = q_nb * l;
-        let w_b = q_nb.inverse() * (f.nav_from_imu * o.last_rate);
+        // The ship's rate in the body frame, from the system whose table is still (the other's
+        // gyros also hold its table's turn).
+        let (os, qs) = (self.outcome(self.stationary), self.ship_applied(self.stationary));
+        let w_b = qs.inverse() * (os.result.fine.nav_from_imu * os.last_rate);
         let v = f.v_n - q_nb * w_b.cross(&l);
         ([f.lat - dn.y * e.inv_rm_h, f.lon - dn.x * e.inv_rn_h * e.inv_cos_lat, f.h - dn.z], v)
     }
@@ -821,7 +849,11 @@ impl JointAligned {
                 let half = rv2q(&(q2rv(&(qa.inverse() * qb)) * 0.5));
                 let ((pa, va), (pb, vb)) =
                     (self.reference_point(System::A, cfg, meta), self.reference_point(System::B, cfg, meta));
-                (qa * half, [0, 1, 2].map(|i| 0.5 * (pa[i] + pb[i])), 0.5 * (va + vb))
+                // B's longitude taken next to A's before the mean (a window across the antimeridian).
+                let pb = [pb[0], pa[1] + crate::nav::align::wrap_pi(pb[1] - pa[1]), pb[2]];
+                let mut p = [0, 1, 2].map(|i| 0.5 * (pa[i] + pb[i]));
+                p[1] = crate::nav::align::wrap_pi(p[1]);
+                (qa * half, p, 0.5 * (va + vb))
             }
         };
         let (r, pitch, y) = euler_of_q(&q_nb);
@@ -983,11 +1015,12 @@ pub(super) fn write_joint(
 
 /// A [`LevelFit`] in arcsec for `nav_joint.align.json`.
 fn level_json(f: Option<&LevelFit>) -> serde_json::Value {
-    let means = "each alignment's level error fixed in its IMU frame, eps (fitted over the window's second half on A's and B's attitudes at one instant, whose difference holds no sway: u_A - u_B = dc + R(yaw_A) eps_A - R(yaw_B) eps_B; nav::align::level_modulation), taken out of each system's ship attitude at the start: the splice navigates on still IMUs at the tables' positions in turn, where it averages out; null: not separable (a table at one position, or both turning in step)";
+    let means = "each alignment's level error fixed in its IMU frame, eps (fitted over the window's second half on A's and B's attitudes at one instant, whose difference holds no sway: u_A - u_B = dc + R(yaw_A) eps_A - R(yaw_B) eps_B; nav::align::level_modulation), taken out of each system's ship attitude at the start: the splice navigates on still IMUs at the tables' positions in turn, where it averages out; null: not separable (a table at one position, or both turning in step) or known no better than 3 arcsec";
     f.map_or(serde_json::json!({"fit": null, "means": means}), |f| {
         serde_json::json!({
             "imu_fixed_eps_arcsec": {"a": f.imu_fixed[0].map(|x| x / AS), "b": f.imu_fixed[1].map(|x| x / AS)},
             "ship_tilt_a_minus_b_east_north_arcsec": f.tilt_difference_en.map(|x| x / AS),
+            "imu_fixed_eps_sigma_arcsec": {"a": f.sigma_imu_fixed[0].map(|x| x / AS), "b": f.sigma_imu_fixed[1].map(|x| x / AS)},
             "rms_residual_arcsec": f.rms_residual / AS,
             "pairs": f.pairs,
             "means": means,
