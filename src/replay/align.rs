@@ -677,6 +677,8 @@ pub(super) struct JointAligned {
     /// Each system's level error fixed in the IMU frame, taken out of `ship` (none: not
     /// separable — a table at one position, or the two turning in step).
     pub level: Option<LevelFit>,
+    /// Added to each system's accelerometer bias estimate for the joint ([`accel_bias_shift`]).
+    accel_shift: [Vector3<f64>; 2],
 }
 
 /// How the joint navigation takes its initial attitude from the two systems' alignments.
@@ -731,6 +733,21 @@ fn paired_attitudes(
 /// its own samples, up to a sample interval plus its phase away).
 const PAIR_WITHIN_NS: i64 = 50_000_000;
 
+/// Per system, what the accelerometer bias estimate holds of the level error ε (m/s², IMU
+/// frame): the filter balanced its tilted attitude q with b̂ = f − q⁻¹·g_up, so the bias that
+/// agrees with the attitude without ε, q′, is b̂ + q⁻¹·g_up − q′⁻¹·g_up (constant in the IMU
+/// frame: ε·g, 68 µg for ε = 14″). With it the still IMUs' increments agree with the joint's
+/// start at every table position, not only on the average over them; and the mounting estimate,
+/// made on those increments, does not take R(θ_A)·ε_A − R(θ_B)·ε_B at the few positions its
+/// both-still intervals may see for B's mounting (18″ off in a 100 s test, with a σ of 0.3″).
+fn accel_bias_shift(o: &AlignOutcome, level: Option<&LevelFit>, earth: &EarthModel) -> Vector3<f64> {
+    let Some(fit) = level else { return Vector3::zeros() };
+    let f = &o.result.fine;
+    let g_up = Vector3::new(0.0, 0.0, earth.at(f.lat, f.h, &[0.0; 3]).g);
+    let q1 = fit.without_modulation(o.system.index(), &f.nav_from_imu);
+    f.nav_from_imu.inverse() * g_up - q1.inverse() * g_up
+}
+
 /// Aligns both systems for the joint mode (a pass over each one's window; B's ends with A's)
 /// and the initial state the joint navigation starts from (through the logged mountings; see
 /// [`JointAligned::apply_b_mounting`] when the splice applies an estimate).
@@ -764,6 +781,7 @@ pub(super) fn align_joint(
     let (ha, hb) = (euler_of_q(&qa).2, euler_of_q(&qb).2);
     let dh = (ha - hb + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
     let sig = a.o.result.fine.sigma[2].hypot(b.o.result.fine.sigma[2]) / AS;
+    let accel_shift = [&a.o, &b.o].map(|o| accel_bias_shift(o, level.as_ref(), &cfg.mech().earth));
     let mut j = JointAligned {
         a: a.o,
         b: b.o,
@@ -776,6 +794,7 @@ pub(super) fn align_joint(
         table_turn_arcsec: turn,
         ship: [qa, qb],
         b_correction: UnitQuaternion::identity(),
+        accel_shift,
         level,
     };
     j.init = j.initial_state(cfg, &meta);
@@ -784,8 +803,11 @@ pub(super) fn align_joint(
 
 impl JointAligned {
     /// Each system's biases to remove from its increments after the window (`apply_biases`).
+    /// The accelerometer's, with the level error turning with the table taken out, is the bias
+    /// that makes the increments agree with the joint's start ([`Self::accel_bias_shift`]).
     pub(super) fn biases(&self, cfg: &AlignConfig) -> [Option<(Vector3<f64>, Vector3<f64>)>; 2] {
-        [&self.a, &self.b].map(|o| applied_biases(cfg, &o.result.fine))
+        [(&self.a, self.accel_shift[0]), (&self.b, self.accel_shift[1])]
+            .map(|(o, d)| applied_biases(cfg, &o.result.fine).map(|(g, a)| (g, a + d)))
     }
 
     /// Starts again with B's mounting as the splice applies it: `correction` × the logged one
@@ -990,6 +1012,7 @@ pub(super) fn write_joint(
         "navigation_starts_from": starts_from,
         "navigation_starts_from_means": "a or b: that system's ship attitude; mean: halfway between both (replay.align.joint_start), each through the mounting the splice applies",
         "stationary_at_start": j.stationary.letter(),
+        "accel_bias_shift_ug": accel_shift_json(j, g),
         "level_turning_with_the_table": level_json(j.level.as_ref()),
         "b_mounting_applied_against_logged_arcsec": [c.x, c.y, c.z],
         "initial_state": j.init,
@@ -1011,6 +1034,16 @@ pub(super) fn write_joint(
         Provenance::new("replay")
             .extend(serde_json::json!({"time_scale": meta.time_scale.name(), "config": cfg.align})),
     )
+}
+
+/// [`JointAligned::accel_shift`] in µg for `nav_joint.align.json`.
+fn accel_shift_json(j: &JointAligned, g: f64) -> serde_json::Value {
+    let ug = |v: &Vector3<f64>| [v.x, v.y, v.z].map(|x| x / (g * 1e-6));
+    serde_json::json!({
+        "a": ug(&j.accel_shift[0]),
+        "b": ug(&j.accel_shift[1]),
+        "means": "added to each system's estimated accelerometer bias for the joint: the part of it that balanced the level error turning with the table (level_turning_with_the_table)",
+    })
 }
 
 /// A [`LevelFit`] in arcsec for `nav_joint.align.json`.

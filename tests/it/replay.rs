@@ -541,7 +541,8 @@ fn self_alignment_at_the_mooring_over_two_hours() {
 /// level's turning part was taken out, the alignments' B ← A difference held it (±20″ by the
 /// tables' positions at the window's end) and the joint started 23″ off in pitch, drifting
 /// 0.49 n mile in 30 min on such a log (README). Now: the turning part found in both systems
-/// through the sway, B ← A equal to B's unrecorded mounting in tilt, and the joint's first epoch
+/// through the sway, B ← A and B's mounting estimate equal to B's unrecorded mounting in tilt,
+/// and the joint's first epoch
 /// halfway between the two ship attitudes (the splice, without a mounting estimate, navigates on
 /// A's level and B's by turns): its level error half B's mounting.
 #[test]
@@ -552,7 +553,9 @@ fn joint_self_alignment_with_the_triads_misaligned_and_b_mounted_off_its_calibra
     });
     let cfg = aligned_config(&s, Default::default());
     let nav = ds.path().join("nav_joint.parquet");
-    replay::run_joint(ds.path(), &cfg, &Default::default(), &nav).unwrap();
+    // The mounting estimate reported, not applied (the splice keeps the logged mounting).
+    let joint = rinspipe::fusion::JointConfig { estimate: rinspipe::fusion::EstimateUse::Report, ..Default::default() };
+    replay::run_joint(ds.path(), &cfg, &joint, &nav).unwrap();
     let j = read_json(&ds.path().join("nav_joint.align.json"));
     let f = &j["level_turning_with_the_table"];
     eprintln!("level turning with the table: {f}");
@@ -567,6 +570,14 @@ fn joint_self_alignment_with_the_triads_misaligned_and_b_mounted_off_its_calibra
     eprintln!("B ← A {rot}″ against B's unrecorded mounting {phi:?}″");
     for k in 0..2 {
         assert!((rot[k].as_f64().unwrap() - phi[k]).abs() < 2.0, "tilt axis {k}: {rot}");
+    }
+    // The estimate sees only the 100 s after the window (25 s with both tables still, at one pair
+    // of positions): on increments less biases that still held ε·g it found B's mounting 18″ off
+    // about y (σ 0.3″); with ε's part taken out of the accelerometer biases, within 1.5″.
+    let est = &j["cross_check"]["with_the_mounting_estimate"]["mounting_estimate_arcsec"];
+    eprintln!("B's mounting estimate {est}″");
+    for k in 0..2 {
+        assert!((est[k].as_f64().unwrap() - phi[k]).abs() < 1.5, "estimate axis {k}: {est}");
     }
     // Heading 0: a rotation about body x (right) is pitch, about y (forward) roll.
     let [er, ep, eh] = first_row_error(&nav, &ds.path().join("truth.parquet"), 0);
