@@ -147,6 +147,10 @@ pub struct Resolved {
     pub source: String,
     /// Environment overrides applied, as `section.key` paths.
     pub env_overrides: Vec<String>,
+    /// Pipeline sections of the `run.scenario` file that this config does not have and so does
+    /// not use (only the file's scenario part is taken): e.g. a realistic scenario's `[joint]
+    /// estimate = "apply"`. Logged as a warning.
+    pub unused_scenario_sections: Vec<String>,
 }
 
 impl Resolved {
@@ -275,8 +279,10 @@ pub fn parse(text: &str, source: &str, base_dir: &Path, env: &[(String, String)]
             sections.insert(s.to_string(), v);
         }
     }
+    let own: Vec<String> = sections.keys().cloned().collect();
     let config: PipelineConfig = from_value(toml::Value::Table(sections), "")
         .map_err(|e| PipelineError::Config(format!("{source}: {}", e.to_string().trim_start_matches('.'))))?;
+    let mut unused_scenario_sections = Vec::new();
     let scenario = match &config.run.scenario {
         // A scenario file (its pipeline sections, if it is a whole config, left aside), with the
         // config's own top-level keys over it: a variant of a committed scenario.
@@ -287,7 +293,13 @@ pub fn parse(text: &str, source: &str, base_dir: &Path, env: &[(String, String)]
             let mut base: toml::Table =
                 toml::from_str(&t).map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))?;
             for s in SECTIONS {
-                base.remove(s);
+                if base.remove(s).is_some() && !own.iter().any(|o| o == s) {
+                    tracing::warn!(
+                        "{}: its [{s}] section is not used: run.scenario takes the file's scenario part only (copy the section into {source} to use it)",
+                        path.display()
+                    );
+                    unused_scenario_sections.push(s.to_string());
+                }
             }
             merge(&mut base, table);
             let s: Scenario = from_value(toml::Value::Table(base), "scenario").map_err(|e| {
@@ -302,7 +314,14 @@ pub fn parse(text: &str, source: &str, base_dir: &Path, env: &[(String, String)]
                 .map_err(|e| PipelineError::Config(format!("{source}: {e} (top-level keys are the scenario's)")))?,
         ),
     };
-    let r = Resolved { config, scenario, base_dir: base_dir.to_path_buf(), source: source.to_string(), env_overrides };
+    let r = Resolved {
+        config,
+        scenario,
+        base_dir: base_dir.to_path_buf(),
+        source: source.to_string(),
+        env_overrides,
+        unused_scenario_sections,
+    };
     r.validate()?;
     Ok(r)
 }
@@ -396,6 +415,15 @@ turntable = { preset = "none" }
         assert_eq!(s.motion, b.motion);
         assert_eq!(r.config.replay.initial.source, crate::replay::InitialSource::Align);
         assert_eq!(r.config.study.seeds, 8);
+        assert!(r.unused_scenario_sections.is_empty(), "it has each of the file's sections");
+        // The realistic study's self-aligned config copies its [joint]; without it the file's
+        // `estimate = "apply"` would silently not apply: named.
+        let r = load(Some(&dir.join("paper-realistic-static-aligned.toml")), &[]).unwrap();
+        assert!(r.unused_scenario_sections.is_empty(), "{:?}", r.unused_scenario_sections);
+        assert_eq!(r.config.joint.estimate, crate::fusion::EstimateUse::Apply);
+        let text = "[run]\nscenario = \"paper-realistic-static.toml\"\n[replay.initial]\nsource = \"truth\"\n";
+        let r = parse(text, "c.toml", &dir, &[]).unwrap();
+        assert_eq!(r.unused_scenario_sections, ["study", "joint"]);
         // A nested key overrides one key of its table, the rest kept.
         let text = "[run]\nscenario = \"paper-typical-static.toml\"\n[systems.b]\nclock_offset_ns = 7\n";
         let r = parse(text, "c.toml", &dir, &[]).unwrap();

@@ -195,8 +195,14 @@ fn resolve(r: &Resolved, mut v: serde_json::Value, name: &str) -> Result<Resolve
         None => None,
     };
     let config = from_value_json(v, "").map_err(|e| PipelineError::Config(format!("{source}: {e}")))?;
-    let out =
-        Resolved { config, scenario, base_dir: r.base_dir.clone(), source, env_overrides: r.env_overrides.clone() };
+    let out = Resolved {
+        config,
+        scenario,
+        base_dir: r.base_dir.clone(),
+        source,
+        env_overrides: r.env_overrides.clone(),
+        unused_scenario_sections: r.unused_scenario_sections.clone(),
+    };
     out.validate()?;
     Ok(out)
 }
