@@ -59,6 +59,9 @@ pub fn run(a: Args) -> Result<i32, Failure> {
                         format!("; environment: {}", r.env_overrides.join(", "))
                     }
                 );
+                if !r.unused_scenario_keys.is_empty() {
+                    println!("# not used from run.scenario's file: {}", r.unused_scenario_keys.join(", "));
+                }
                 print!("{}", r.to_toml());
             }
             Ok(EXIT_OK)

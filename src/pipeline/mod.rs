@@ -147,10 +147,10 @@ pub struct Resolved {
     pub source: String,
     /// Environment overrides applied, as `section.key` paths.
     pub env_overrides: Vec<String>,
-    /// Pipeline sections of the `run.scenario` file that this config does not have and so does
-    /// not use (only the file's scenario part is taken): e.g. a realistic scenario's `[joint]
-    /// estimate = "apply"`. Logged as a warning.
-    pub unused_scenario_sections: Vec<String>,
+    /// Pipeline keys of the `run.scenario` file (dotted, e.g. `joint.estimate`) that this config
+    /// does not set and so does not use — only the file's scenario part is taken: e.g. a
+    /// realistic scenario's `joint.estimate = "apply"`. Logged as a warning, kept in run.json.
+    pub unused_scenario_keys: Vec<String>,
 }
 
 impl Resolved {
@@ -258,6 +258,25 @@ fn from_value_json<T: serde::de::DeserializeOwned>(v: serde_json::Value, what: &
     })
 }
 
+/// The dotted paths of the keys under `file` (a pipeline section of a `run.scenario` file, at
+/// `path`) that `own` (the config's) does not have.
+fn missing_keys(file: &toml::Value, own: Option<&toml::Value>, path: &str, out: &mut Vec<String>) {
+    match (file, own) {
+        (toml::Value::Table(f), Some(toml::Value::Table(o))) => {
+            for (k, v) in f {
+                missing_keys(v, o.get(k), &format!("{path}.{k}"), out);
+            }
+        }
+        (toml::Value::Table(f), None) => {
+            for (k, v) in f {
+                missing_keys(v, None, &format!("{path}.{k}"), out);
+            }
+        }
+        (_, None) => out.push(path.to_string()),
+        _ => {}
+    }
+}
+
 fn from_value<T: serde::de::DeserializeOwned>(v: toml::Value, what: &str) -> Result<T, PipelineError> {
     serde_path_to_error::deserialize(v).map_err(|e| {
         let p = e.path().to_string();
@@ -279,10 +298,10 @@ pub fn parse(text: &str, source: &str, base_dir: &Path, env: &[(String, String)]
             sections.insert(s.to_string(), v);
         }
     }
-    let own: Vec<String> = sections.keys().cloned().collect();
+    let own = sections.clone();
     let config: PipelineConfig = from_value(toml::Value::Table(sections), "")
         .map_err(|e| PipelineError::Config(format!("{source}: {}", e.to_string().trim_start_matches('.'))))?;
-    let mut unused_scenario_sections = Vec::new();
+    let mut unused_scenario_keys = Vec::new();
     let scenario = match &config.run.scenario {
         // A scenario file (its pipeline sections, if it is a whole config, left aside), with the
         // config's own top-level keys over it: a variant of a committed scenario.
@@ -293,13 +312,16 @@ pub fn parse(text: &str, source: &str, base_dir: &Path, env: &[(String, String)]
             let mut base: toml::Table =
                 toml::from_str(&t).map_err(|e| PipelineError::Config(format!("{}: {e}", path.display())))?;
             for s in SECTIONS {
-                if base.remove(s).is_some() && !own.iter().any(|o| o == s) {
-                    tracing::warn!(
-                        "{}: its [{s}] section is not used: run.scenario takes the file's scenario part only (copy the section into {source} to use it)",
-                        path.display()
-                    );
-                    unused_scenario_sections.push(s.to_string());
+                if let Some(v) = base.remove(s) {
+                    missing_keys(&v, own.get(s), s, &mut unused_scenario_keys);
                 }
+            }
+            if !unused_scenario_keys.is_empty() {
+                tracing::warn!(
+                    "{}: {} not used: run.scenario takes the file's scenario part only (set them in {source} to use them)",
+                    path.display(),
+                    unused_scenario_keys.join(", ")
+                );
             }
             merge(&mut base, table);
             let s: Scenario = from_value(toml::Value::Table(base), "scenario").map_err(|e| {
@@ -320,7 +342,7 @@ pub fn parse(text: &str, source: &str, base_dir: &Path, env: &[(String, String)]
         base_dir: base_dir.to_path_buf(),
         source: source.to_string(),
         env_overrides,
-        unused_scenario_sections,
+        unused_scenario_keys,
     };
     r.validate()?;
     Ok(r)
@@ -415,15 +437,28 @@ turntable = { preset = "none" }
         assert_eq!(s.motion, b.motion);
         assert_eq!(r.config.replay.initial.source, crate::replay::InitialSource::Align);
         assert_eq!(r.config.study.seeds, 8);
-        assert!(r.unused_scenario_sections.is_empty(), "it has each of the file's sections");
-        // The realistic study's self-aligned config copies its [joint]; without it the file's
-        // `estimate = "apply"` would silently not apply: named.
+        assert!(r.unused_scenario_keys.is_empty(), "{:?}", r.unused_scenario_keys);
+        // The realistic study's self-aligned config sets the file's pipeline keys; a config that
+        // does not would silently drop `joint.estimate = "apply"`: each key is named, also
+        // inside a section the config has, and with the section given only by the environment.
         let r = load(Some(&dir.join("paper-realistic-static-aligned.toml")), &[]).unwrap();
-        assert!(r.unused_scenario_sections.is_empty(), "{:?}", r.unused_scenario_sections);
+        assert!(r.unused_scenario_keys.is_empty(), "{:?}", r.unused_scenario_keys);
         assert_eq!(r.config.joint.estimate, crate::fusion::EstimateUse::Apply);
         let text = "[run]\nscenario = \"paper-realistic-static.toml\"\n[replay.initial]\nsource = \"truth\"\n";
-        let r = parse(text, "c.toml", &dir, &[]).unwrap();
-        assert_eq!(r.unused_scenario_sections, ["study", "joint"]);
+        let env = [("RINSPIPE_JOINT__MOUNTING_PRIOR_ARCSEC".to_string(), "5".to_string())];
+        let r = parse(text, "c.toml", &dir, &env).unwrap();
+        assert_eq!(
+            r.unused_scenario_keys,
+            [
+                "run.keep_log",
+                "run.modes",
+                "study.seeds",
+                "replay.bridge_gaps_s",
+                "replay.vertical.height_m",
+                "replay.vertical.mode",
+                "joint.estimate"
+            ]
+        );
         // A nested key overrides one key of its table, the rest kept.
         let text = "[run]\nscenario = \"paper-typical-static.toml\"\n[systems.b]\nclock_offset_ns = 7\n";
         let r = parse(text, "c.toml", &dir, &[]).unwrap();

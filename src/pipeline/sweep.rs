@@ -201,7 +201,7 @@ fn resolve(r: &Resolved, mut v: serde_json::Value, name: &str) -> Result<Resolve
         base_dir: r.base_dir.clone(),
         source,
         env_overrides: r.env_overrides.clone(),
-        unused_scenario_sections: r.unused_scenario_sections.clone(),
+        unused_scenario_keys: r.unused_scenario_keys.clone(),
     };
     out.validate()?;
     Ok(out)

@@ -804,7 +804,7 @@ pub(super) fn align_joint(
 impl JointAligned {
     /// Each system's biases to remove from its increments after the window (`apply_biases`).
     /// The accelerometer's, with the level error turning with the table taken out, is the bias
-    /// that makes the increments agree with the joint's start ([`Self::accel_bias_shift`]).
+    /// that makes the increments agree with the joint's start ([`accel_bias_shift`]).
     pub(super) fn biases(&self, cfg: &AlignConfig) -> [Option<(Vector3<f64>, Vector3<f64>)>; 2] {
         [(&self.a, self.accel_shift[0]), (&self.b, self.accel_shift[1])]
             .map(|(o, d)| applied_biases(cfg, &o.result.fine).map(|(g, a)| (g, a + d)))
@@ -1012,7 +1012,7 @@ pub(super) fn write_joint(
         "navigation_starts_from": starts_from,
         "navigation_starts_from_means": "a or b: that system's ship attitude; mean: halfway between both (replay.align.joint_start), each through the mounting the splice applies",
         "stationary_at_start": j.stationary.letter(),
-        "accel_bias_shift_ug": accel_shift_json(j, g),
+        "accel_bias_shift_ug": accel_shift_json(j, g, cfg.align.apply_biases),
         "level_turning_with_the_table": level_json(j.level.as_ref()),
         "b_mounting_applied_against_logged_arcsec": [c.x, c.y, c.z],
         "initial_state": j.init,
@@ -1037,12 +1037,13 @@ pub(super) fn write_joint(
 }
 
 /// [`JointAligned::accel_shift`] in µg for `nav_joint.align.json`.
-fn accel_shift_json(j: &JointAligned, g: f64) -> serde_json::Value {
+fn accel_shift_json(j: &JointAligned, g: f64, applied: bool) -> serde_json::Value {
     let ug = |v: &Vector3<f64>| [v.x, v.y, v.z].map(|x| x / (g * 1e-6));
     serde_json::json!({
         "a": ug(&j.accel_shift[0]),
         "b": ug(&j.accel_shift[1]),
-        "means": "added to each system's estimated accelerometer bias for the joint: the part of it that balanced the level error turning with the table (level_turning_with_the_table)",
+        "applied": applied,
+        "means": "added to each system's estimated accelerometer bias for the joint, when the biases are applied (apply_biases): the part of it that balanced the level error turning with the table (level_turning_with_the_table)",
     })
 }
 
