@@ -261,18 +261,19 @@ fn from_value_json<T: serde::de::DeserializeOwned>(v: serde_json::Value, what: &
 /// The dotted paths of the keys under `file` (a pipeline section of a `run.scenario` file, at
 /// `path`) that `own` (the config's) does not have.
 fn missing_keys(file: &toml::Value, own: Option<&toml::Value>, path: &str, out: &mut Vec<String>) {
-    match (file, own) {
-        (toml::Value::Table(f), Some(toml::Value::Table(o))) => {
+    let own_table = match own {
+        Some(toml::Value::Table(o)) => Some(o),
+        // The config sets this key itself (a value, or a table where the file has a value).
+        Some(_) => return,
+        None => None,
+    };
+    match file {
+        toml::Value::Table(f) => {
             for (k, v) in f {
-                missing_keys(v, o.get(k), &format!("{path}.{k}"), out);
+                missing_keys(v, own_table.and_then(|o| o.get(k)), &format!("{path}.{k}"), out);
             }
         }
-        (toml::Value::Table(f), None) => {
-            for (k, v) in f {
-                missing_keys(v, None, &format!("{path}.{k}"), out);
-            }
-        }
-        (_, None) => out.push(path.to_string()),
+        _ if own.is_none() => out.push(path.to_string()),
         _ => {}
     }
 }

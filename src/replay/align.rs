@@ -20,7 +20,7 @@ use crate::dataset::manifest::IngestManifest;
 use crate::dataset::provenance::Provenance;
 use crate::log::System;
 use crate::nav::align::{
-    level_modulation, AlignResult, AlignSettings, Alignment, FineStart, FineState, LevelFit, PositionFix,
+    level_modulation, wrap_pi, AlignResult, AlignSettings, Alignment, FineStart, FineState, LevelFit, PositionFix,
 };
 use crate::nav::attitude::{euler_of_q, q2rv, rv2q};
 use crate::nav::earth::EarthModel;
@@ -779,7 +779,7 @@ pub(super) fn align_joint(
     let turn = [a.turn() / AS, b.turn() / AS];
     let rot = q2rv(&(qa.inverse() * qb)) / AS;
     let (ha, hb) = (euler_of_q(&qa).2, euler_of_q(&qb).2);
-    let dh = (ha - hb + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    let dh = wrap_pi(ha - hb);
     let sig = a.o.result.fine.sigma[2].hypot(b.o.result.fine.sigma[2]) / AS;
     let accel_shift = [&a.o, &b.o].map(|o| accel_bias_shift(o, level.as_ref(), &cfg.mech().earth));
     let mut j = JointAligned {
@@ -872,9 +872,9 @@ impl JointAligned {
                 let ((pa, va), (pb, vb)) =
                     (self.reference_point(System::A, cfg, meta), self.reference_point(System::B, cfg, meta));
                 // B's longitude taken next to A's before the mean (a window across the antimeridian).
-                let pb = [pb[0], pa[1] + crate::nav::align::wrap_pi(pb[1] - pa[1]), pb[2]];
+                let pb = [pb[0], pa[1] + wrap_pi(pb[1] - pa[1]), pb[2]];
                 let mut p = [0, 1, 2].map(|i| 0.5 * (pa[i] + pb[i]));
-                p[1] = crate::nav::align::wrap_pi(p[1]);
+                p[1] = wrap_pi(p[1]);
                 (qa * half, p, 0.5 * (va + vb))
             }
         };
