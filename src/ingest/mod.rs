@@ -1,6 +1,7 @@
 //! `ingest`: logs (MCAP, PSINS `.imu`, KF-GINS text) → Parquet tables, with an exact account of
 //! every record and the QC findings. Library side; the verb in `cli::ingest` is a thin wrapper.
 
+pub mod memory;
 pub mod streams;
 
 use std::collections::BTreeMap;

@@ -29,6 +29,15 @@ pub enum LogCompression {
     None,
 }
 
+/// The entries of the log metadata record as a log carries them: `entries` merged over the
+/// format version key (what ingest reads from a log, and gets in memory on the direct path).
+pub fn log_metadata_record(entries: &BTreeMap<String, String>) -> BTreeMap<String, String> {
+    let mut metadata = BTreeMap::new();
+    metadata.insert("rinspipe.log_format".to_string(), LOG_FORMAT_VERSION.to_string());
+    metadata.extend(entries.iter().map(|(k, v)| (k.clone(), v.clone())));
+    metadata
+}
+
 #[derive(Debug, Clone)]
 pub struct LogWriterOptions {
     pub compression: LogCompression,
@@ -333,9 +342,7 @@ impl<W: Write + Seek> LogWriter<W> {
     /// Writes the log metadata record as given (a test may write any text). `entries` are
     /// merged over the format version key.
     pub fn write_log_metadata(&mut self, entries: &BTreeMap<String, String>) -> McapResult<()> {
-        let mut metadata = BTreeMap::new();
-        metadata.insert("rinspipe.log_format".to_string(), LOG_FORMAT_VERSION.to_string());
-        metadata.extend(entries.iter().map(|(k, v)| (k.clone(), v.clone())));
+        let metadata = log_metadata_record(entries);
         // Metadata records live outside chunks, after the chunks before them.
         self.finish_chunk()?;
         self.drain()?;

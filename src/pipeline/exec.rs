@@ -8,6 +8,8 @@ use serde::Serialize;
 use super::{PipelineError, Resolved};
 use crate::dataset::{self, atomic::AtomicFile};
 use crate::replay::Mode;
+use crate::ingest::AnyMsg;
+use crate::log::Stream;
 use crate::report::{self, ReportOutputs, RunInput};
 
 /// What to do when a run's outputs exist.
@@ -41,6 +43,9 @@ pub struct RunPlan {
     pub report: PathBuf,
     pub run_json: PathBuf,
     pub keep_log: bool,
+    /// How the simulated messages reach ingest (`mcap`: through `logs[0]`; `direct`: in memory,
+    /// no log).
+    pub log: super::LogPath,
     /// sha256 of the resolved config JSON and the inputs' paths and sizes: equal fingerprints
     /// mean the same job, which `--if-exists skip` may skip.
     pub fingerprint: String,
@@ -57,14 +62,36 @@ pub fn plan(
     out: Option<&Path>,
     seed: Option<u64>,
     keep_log: Option<bool>,
+    log: Option<super::LogPath>,
 ) -> Result<RunPlan, PipelineError> {
     let c = &r.config;
     let name = r.name();
     let out =
         out.map(Path::to_path_buf).or_else(|| c.run.out.clone()).unwrap_or_else(|| PathBuf::from("out").join(&name));
     let seed = seed.or(c.run.seed);
+    let log = log.unwrap_or(c.run.log);
+    let direct = log == super::LogPath::Direct;
+    // `run.keep_log` (default true) has nothing to keep on the direct path; a study's
+    // `keep_logs = true` asks for logs it would not get.
+    let keep_log = match keep_log {
+        Some(true) if direct => {
+            return Err(PipelineError::Config(format!(
+                "{}: study.keep_logs asks for the seeds' logs, but the direct path (study.log / run.log = \"direct\") writes none",
+                r.source
+            )))
+        }
+        Some(k) => k,
+        None => c.run.keep_log && !direct,
+    };
     let (simulate, logs) = match &r.scenario {
+        Some(s) if direct => (Some(seed.unwrap_or(s.seed)), Vec::new()),
         Some(s) => (Some(seed.unwrap_or(s.seed)), vec![out.join("log.mcap")]),
+        None if direct => {
+            return Err(PipelineError::Config(format!(
+                "{}: run.log / study.log = \"direct\" hands a simulation to ingest: it needs a scenario, not run.logs",
+                r.source
+            )))
+        }
         None if c.run.logs.is_empty() => {
             return Err(PipelineError::Config(format!(
                 "{}: nothing to run: give a scenario (inline or run.scenario) or run.logs",
@@ -92,7 +119,8 @@ pub fn plan(
         navs,
         simulate,
         logs,
-        keep_log: keep_log.unwrap_or(c.run.keep_log),
+        keep_log,
+        log,
         fingerprint: sha256_hex(fp.to_string().as_bytes()),
         out,
     };
@@ -206,6 +234,59 @@ pub fn execute_run(
         std::fs::remove_file(&plan.run_json).map_err(io(&plan.run_json))?;
     }
     let c = &r.config;
+    let ing = match (plan.simulate, &r.scenario) {
+        (Some(seed), Some(s)) if plan.log == super::LogPath::Direct => simulate_direct(s, seed, plan, c, &mut out)?,
+        _ => simulate_and_ingest(r, plan, &mut out, progress)?,
+    };
+    if !ing.losses.is_empty() {
+        out.exit_code = 3;
+        out.exit_reason = format!("records were lost in ingest: {}", ing.losses.join("; "));
+    }
+    // replays: all modes at once (each streams its own tables)
+    let results = crate::replay::run_modes(&plan.dataset, &c.replay, &c.joint, &plan.navs);
+    for ((mode, nav), (res, wall)) in plan.navs.iter().zip(results) {
+        let rep = res.map_err(|source| PipelineError::Replay { mode: *mode, source })?;
+        let detail = match &rep {
+            crate::replay::ModeReport::Joint(j) => {
+                serde_json::json!({"samples_integrated": j.samples_integrated, "from_a": j.from_a, "from_b": j.from_b, "fallback_epochs": j.fallback_epochs, "averaged_epochs": j.averaged_epochs, "handovers": j.handovers.len(), "clock_offset_b_ns": j.clock_offset_b_ns, "clock_offset_source": j.clock_offset_source, "alignment": j.alignment, "estimates": j.estimates_output})
+            }
+            crate::replay::ModeReport::Single(s) => {
+                serde_json::json!({"samples_integrated": s.samples_integrated, "duplicates_skipped": s.duplicates_skipped})
+            }
+        };
+        tracing::info!("{}: replay {mode} in {wall:.1} s → {}", plan.name, nav.display());
+        out.stages.push(StageRecord { stage: format!("replay {mode}"), wall_s: wall, outputs: rep.outputs(), detail });
+    }
+    // report
+    let t = Instant::now();
+    let run_input = RunInput {
+        label: plan.name.clone(),
+        dataset: plan.dataset.clone(),
+        navs: plan.navs.iter().map(|n| n.1.clone()).collect(),
+    };
+    let rep = report::report(&[run_input], &c.report, &plan.report, &r.to_json())?;
+    out.comparison = report::comparison_table(&rep.runs[0], c.report.baseline_mode.name());
+    out.stages.push(StageRecord {
+        stage: "report".into(),
+        wall_s: t.elapsed().as_secs_f64(),
+        outputs: rep.tables.clone(),
+        detail: serde_json::json!({"files": rep.files}),
+    });
+    tracing::info!("{}: report in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), plan.report.display());
+    out.report = Some(rep);
+    write_summary(&plan.run_json, "run", r, &out, started_unix)?;
+    Ok(out)
+}
+
+/// Simulates the scenario into its log (`plan.logs[0]`) and ingests the log (or ingests the
+/// given logs), recording both stages.
+fn simulate_and_ingest(
+    r: &Resolved,
+    plan: &RunPlan,
+    out: &mut Outcome,
+    progress: crate::ingest::Progress<'_>,
+) -> Result<crate::dataset::manifest::IngestManifest, PipelineError> {
+    let c = &r.config;
     let mut transient = TransientLog(None);
     // simulate
     if let (Some(seed), Some(s)) = (plan.simulate, &r.scenario) {
@@ -245,56 +326,83 @@ pub fn execute_run(
         t.elapsed().as_secs_f64(),
         if ing.losses.is_empty() { String::new() } else { format!(" — {} losses", ing.losses.len()) }
     );
-    if !ing.losses.is_empty() {
-        out.exit_code = 3;
-        out.exit_reason = format!("records were lost in ingest: {}", ing.losses.join("; "));
-    }
+    out.stages.push(ingest_stage(&ing, t.elapsed().as_secs_f64(), plan));
+    Ok(ing)
+}
+
+
+/// Simulates the scenario and hands its messages to ingest in memory (`log = "direct"`): one
+/// stage, the two running side by side.
+fn simulate_direct(
+    s: &crate::sim::scenario::Scenario,
+    seed: u64,
+    plan: &RunPlan,
+    c: &super::PipelineConfig,
+    out: &mut Outcome,
+) -> Result<crate::dataset::manifest::IngestManifest, PipelineError> {
+    use crate::sim::scenario::Msg;
+    let t = Instant::now();
+    let mut s = s.clone();
+    s.seed = seed;
+    let md = crate::sim::scenario::log_metadata(&s);
+    let source = crate::ingest::memory::MessageSource {
+        name: format!("simulation of {} (seed {seed}), in memory", s.name),
+        format: "simulation".into(),
+        sha256: sha256_hex(md.trial.get("scenario_toml").map(String::as_bytes).unwrap_or_default()),
+    };
+    let streams = crate::sim::scenario::streams(&s)?;
+    let (ing, rep) = crate::ingest::memory::run_messages(&plan.dataset, &c.ingest, &source, |mi| {
+        mi.metadata(&crate::log::mcap_write::log_metadata_record(&md.to_map()));
+        for st in &streams {
+            mi.declare(*st);
+        }
+        let (_, rep) = crate::sim::scenario::simulate_into(&s, "ingest-direct", |rx| {
+            while let Some(batch) = rx.recv() {
+                for m in &batch {
+                    match m {
+                        Msg::Imu(sys, lt, m) => mi.message(Stream::Imu(*sys), AnyMsg::Imu(*m), *lt)?,
+                        Msg::Table(sys, lt, m) => mi.message(Stream::Turntable(*sys), AnyMsg::Turntable(*m), *lt)?,
+                        Msg::Nav(st, lt, m) => mi.message(*st, AnyMsg::Nav(**m), *lt)?,
+                    }
+                }
+                rx.recycle(batch);
+            }
+            Ok::<_, PipelineError>(())
+        })?;
+        Ok::<_, PipelineError>(rep)
+    })?;
+    let wall = t.elapsed().as_secs_f64();
+    tracing::info!(
+        "{}: simulated {} messages into ingest in memory, {} tables in {wall:.1} s",
+        plan.name,
+        rep.messages,
+        ing.outputs.len()
+    );
     out.stages.push(StageRecord {
+        stage: "simulate".into(),
+        wall_s: wall,
+        outputs: Vec::new(),
+        detail: serde_json::json!({"seed": seed, "log": null, "direct": "messages handed to ingest in memory; the wall time is the two stages together", "report": rep}),
+    });
+    out.stages.push(ingest_stage(&ing, wall, plan));
+    Ok(ing)
+}
+
+/// Ingest's record in `run.json`.
+fn ingest_stage(ing: &crate::dataset::manifest::IngestManifest, wall_s: f64, plan: &RunPlan) -> StageRecord {
+    StageRecord {
         stage: "ingest".into(),
-        wall_s: t.elapsed().as_secs_f64(),
+        wall_s,
         outputs: ing.outputs.clone(),
         detail: serde_json::json!({
+
             "inputs": ing.inputs.iter().map(|i| serde_json::json!({"path": i.path, "bytes": i.bytes, "sha256": i.sha256})).collect::<Vec<_>>(),
             "losses": ing.losses,
             "rejected_total": ing.rejected_total,
             "clock_offset_b_vs_a": ing.clock_offset_b_vs_a,
             "summary": crate::dataset::layout::Dataset::at(&plan.dataset).manifest_path().display().to_string(),
         }),
-    });
-    // replays: all modes at once (each streams its own tables)
-    let results = crate::replay::run_modes(&plan.dataset, &c.replay, &c.joint, &plan.navs);
-    for ((mode, nav), (res, wall)) in plan.navs.iter().zip(results) {
-        let rep = res.map_err(|source| PipelineError::Replay { mode: *mode, source })?;
-        let detail = match &rep {
-            crate::replay::ModeReport::Joint(j) => {
-                serde_json::json!({"samples_integrated": j.samples_integrated, "from_a": j.from_a, "from_b": j.from_b, "fallback_epochs": j.fallback_epochs, "averaged_epochs": j.averaged_epochs, "handovers": j.handovers.len(), "clock_offset_b_ns": j.clock_offset_b_ns, "clock_offset_source": j.clock_offset_source, "alignment": j.alignment, "estimates": j.estimates_output})
-            }
-            crate::replay::ModeReport::Single(s) => {
-                serde_json::json!({"samples_integrated": s.samples_integrated, "duplicates_skipped": s.duplicates_skipped})
-            }
-        };
-        tracing::info!("{}: replay {mode} in {wall:.1} s → {}", plan.name, nav.display());
-        out.stages.push(StageRecord { stage: format!("replay {mode}"), wall_s: wall, outputs: rep.outputs(), detail });
     }
-    // report
-    let t = Instant::now();
-    let run_input = RunInput {
-        label: plan.name.clone(),
-        dataset: plan.dataset.clone(),
-        navs: plan.navs.iter().map(|n| n.1.clone()).collect(),
-    };
-    let rep = report::report(&[run_input], &c.report, &plan.report, &r.to_json())?;
-    out.comparison = report::comparison_table(&rep.runs[0], c.report.baseline_mode.name());
-    out.stages.push(StageRecord {
-        stage: "report".into(),
-        wall_s: t.elapsed().as_secs_f64(),
-        outputs: rep.tables.clone(),
-        detail: serde_json::json!({"files": rep.files}),
-    });
-    tracing::info!("{}: report in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), plan.report.display());
-    out.report = Some(rep);
-    write_summary(&plan.run_json, "run", r, &out, started_unix)?;
-    Ok(out)
 }
 
 /// The simulated log of a run that does not keep it: removed as soon as ingest is done with it,
@@ -440,14 +548,14 @@ pub fn execute_study_step(
     let mut jobs_list: Vec<StudyJob> = Vec::new();
     if variants.is_empty() {
         for &s in &seeds {
-            let plan = plan(r, Some(&root.join(format!("seed={s}"))), Some(s), Some(c.study.keep_logs))?;
+            let plan = plan(r, Some(&root.join(format!("seed={s}"))), Some(s), Some(c.study.keep_logs), c.study.log)?;
             jobs_list.push(StudyJob { variant: None, seed: s, r, plan });
         }
     } else {
         for (i, v) in variants.iter().enumerate() {
             for &s in &seeds {
                 let dir = root.join(format!("variant={}", v.name)).join(format!("seed={s}"));
-                let plan = plan(&v.resolved, Some(&dir), Some(s), Some(c.study.keep_logs))?;
+                let plan = plan(&v.resolved, Some(&dir), Some(s), Some(c.study.keep_logs), c.study.log)?;
                 jobs_list.push(StudyJob { variant: Some(i), seed: s, r: &v.resolved, plan });
             }
         }

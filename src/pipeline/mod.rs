@@ -71,16 +71,41 @@ pub struct RunSection {
     pub logs: Vec<PathBuf>,
     /// Replay modes, in order.
     pub modes: Vec<Mode>,
-    /// Keep the simulated log in the output directory (a 72 h log is about 8.7 GB).
+    /// Keep the simulated log in the output directory (a 72 h log is about 10.5 GB); the direct
+    /// path (`log = "direct"`) writes none.
     pub keep_log: bool,
     /// Overrides the scenario's seed.
     pub seed: Option<u64>,
+    /// How a simulated run reaches ingest: through an MCAP log (default) or in memory.
+    pub log: LogPath,
 }
 
 impl Default for RunSection {
     fn default() -> Self {
-        Self { out: None, scenario: None, logs: Vec::new(), modes: DEFAULT_MODES.to_vec(), keep_log: true, seed: None }
+        Self {
+            out: None,
+            scenario: None,
+            logs: Vec::new(),
+            modes: DEFAULT_MODES.to_vec(),
+            keep_log: true,
+            seed: None,
+            log: LogPath::Mcap,
+        }
     }
+}
+
+/// How a simulated run's messages reach ingest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LogPath {
+    /// Written as an MCAP log, which ingest reads: the log a real logger would leave (and a
+    /// test of every decoder on the way).
+    #[default]
+    Mcap,
+    /// Handed to ingest in memory ([`crate::ingest::messages`]): the same messages in the same
+    /// order, so the same tables, without encoding, compressing, writing and reading the log
+    /// (a 72 h seed's is 10.5 GB and most of a seed's time).
+    Direct,
 }
 
 /// `[study]`
@@ -97,6 +122,8 @@ pub struct StudySection {
     /// Keep each seed's IMU and turntable tables (a 72 h seed's are ~5 GB); the nav tables,
     /// reference/truth tables, `ingest.json` and reports are always kept.
     pub keep_sensor_tables: bool,
+    /// How each seed's messages reach ingest (default: `run.log`).
+    pub log: Option<LogPath>,
     /// Dotted config keys → the values each takes: a study over every variant
     /// (`DIR/variant=<name>/seed=<n>/`), see [`sweep`].
     pub sweep: sweep::Sweep,
@@ -115,6 +142,7 @@ impl Default for StudySection {
             jobs: 0,
             keep_logs: false,
             keep_sensor_tables: false,
+            log: None,
             sweep: Default::default(),
             sweep_mode: Default::default(),
             sweep_names: Vec::new(),

@@ -238,7 +238,7 @@ impl Scenario {
 
 /// The log metadata of a scenario: what a real logger would record (the calibrated mounting
 /// and lever arms, never the truth's further offsets).
-fn metadata(s: &Scenario) -> LogMetadata {
+pub fn log_metadata(s: &Scenario) -> LogMetadata {
     let mut m = LogMetadata {
         systems: Some(s.systems.keys().filter_map(|k| System::parse(k)).collect()),
         time_scale: Some(TimeScale::Gps),
@@ -402,8 +402,9 @@ pub struct SimReport {
     pub duplicated: BTreeMap<String, u64>,
 }
 
-/// One message of the log, as the generator emits it for the writer thread.
-enum Msg {
+/// One message of the log, as the generator emits it (in log order) for its consumer: the log
+/// writer, or ingest's message path (`study.log = "direct"`). The `u64` is the log time, ns.
+pub enum Msg {
     Imu(System, u64, ImuIncrement),
     Table(System, u64, TurntableAngle),
     /// Boxed: the fixes are rare, and unboxed their size would be every IMU message's.
@@ -474,33 +475,54 @@ pub fn simulate<W: Write + Seek + Send>(s: &Scenario, w: W) -> Result<(W, SimRep
     let level = if compression == LogCompression::None { 0 } else { s.compression_level };
     let opts = LogWriterOptions { compression, level, chunk_size: 4 << 20, summary: true, background: true };
     let mut lw = LogWriter::new(w, &opts)?;
-    lw.write_metadata(&metadata(s))?;
+    lw.write_metadata(&log_metadata(s))?;
+    for st in streams(s)? {
+        lw.declare(st)?;
+    }
+    simulate_into(s, "write-log", move |rx| write_all(lw, rx))
+}
+
+/// The streams of a scenario's log, in the order the log declares them.
+pub fn streams(s: &Scenario) -> Result<Vec<Stream>, SimError> {
+    let mut v = Vec::new();
     for k in s.systems.keys() {
         let sys = System::parse(k).ok_or_else(|| SimError::Scenario(format!("system {k}")))?;
-        lw.declare(Stream::Imu(sys))?;
-        lw.declare(Stream::Turntable(sys))?;
+        v.extend([Stream::Imu(sys), Stream::Turntable(sys)]);
     }
     if s.reference_rate_hz > 0.0 {
-        lw.declare(Stream::Reference)?;
+        v.push(Stream::Reference);
     }
     if s.truth_rate_hz > 0.0 {
-        lw.declare(Stream::Truth)?;
+        v.push(Stream::Truth);
     }
+    Ok(v)
+}
+
+/// Runs the generator on the calling thread and hands its messages, in log order and in
+/// batches, to `consume` on a thread of its own (named `name`); returns what `consume`
+/// returned and what was generated. The messages are the same whatever the timing, so a
+/// consumer sees what the log writer would have written.
+pub fn simulate_into<T: Send, E: From<SimError> + Send>(
+    s: &Scenario,
+    name: &str,
+    consume: impl FnOnce(BatchReceiver<Msg>) -> Result<T, E> + Send,
+) -> Result<(T, SimReport), E> {
+    s.validate()?;
     let (tx, rx) = batch_channel(BATCHES_IN_FLIGHT, MSG_BATCH);
     std::thread::scope(|sc| {
-        let writer = std::thread::Builder::new()
-            .name("write-log".into())
-            .spawn_scoped(sc, move || write_all(lw, rx))
-            .map_err(|e| SimError::Scenario(format!("starting the writer thread: {e}")))?;
+        let consumer = std::thread::Builder::new()
+            .name(name.into())
+            .spawn_scoped(sc, move || consume(rx))
+            .map_err(|e| SimError::Scenario(format!("starting the {name} thread: {e}")))?;
         let mut em = Emitter { batch: tx.empty(), tx };
         let generated = generate(s, &mut em, sc).and_then(|r| em.send().map(|_| r));
         tracing::debug!(cpu_s = crate::cpu::thread_cpu_s(), "simulator generator done");
         drop(em);
-        let written = writer.join().map_err(|_| SimError::Internal("the log writer thread panicked".into()))?;
-        match (generated, written) {
-            // The writer's own error explains a generator stopped by it.
+        let consumed = consumer.join().map_err(|_| SimError::Internal(format!("the {name} thread panicked")))?;
+        match (generated, consumed) {
+            // The consumer's own error explains a generator stopped by it.
             (Err(SimError::WriterStopped), Err(e)) | (Ok(_), Err(e)) => Err(e),
-            (Err(e), _) => Err(e),
+            (Err(e), _) => Err(e.into()),
             (Ok(r), Ok(w)) => Ok((w, r)),
         }
     })

@@ -599,3 +599,81 @@ fn a_sweep_runs_each_variant_and_reports_the_sensitivity() {
     assert_eq!(rows_[0][1], 1);
     assert_eq!(v["types"], serde_json::json!(["VARCHAR", "BIGINT"]));
 }
+
+/// The provenance JSON of a rinspipe table (its `rinspipe` footer key).
+fn provenance(p: &Path) -> serde_json::Value {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let r = SerializedFileReader::new(std::fs::File::open(p).unwrap()).unwrap();
+    let kv = r.metadata().file_metadata().key_value_metadata().cloned().unwrap_or_default();
+    let v = kv.iter().find(|k| k.key == "rinspipe").and_then(|k| k.value.clone()).expect("a rinspipe key");
+    serde_json::from_str(&v).unwrap()
+}
+
+/// `run.log = "direct"` (issue 16): the simulator's messages handed to ingest in memory give the
+/// tables the MCAP path gives, row for row — the sensor tables, the QC events, every nav table
+/// (the joint with its mounting/clock estimate pass) and the report — on 5 minutes of the
+/// realistic sailing scenario with what a real log has (an IMU dropout in each system, B's
+/// duplicates, its clock offset and drift, encoder noise and hunting, sway). Only the record of
+/// the input differs (a file there, the simulation here), and no log is written.
+#[test]
+fn the_direct_path_gives_the_tables_of_the_log_path() {
+    let d = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-realistic-sailing.toml"),
+    )
+    .unwrap();
+    let mut lines: Vec<String> = Vec::new();
+    let mut dropouts = 0;
+    for l in text.lines() {
+        if l.starts_with("duration_s") {
+            lines.push("duration_s = 300.0".into());
+        } else if l.starts_with("dropouts") {
+            dropouts += 1;
+            lines.push(if dropouts == 1 { "dropouts = [[100.0, 2.0]]".into() } else { "dropouts = [[150.3, 1.0]]\nduplicate_every = 7001".into() });
+        } else {
+            lines.push(l.into());
+        }
+    }
+    assert_eq!(dropouts, 2, "the scenario's two systems have dropouts");
+    let cfg = d.path().join("c.toml");
+    std::fs::write(&cfg, lines.join("\n")).unwrap();
+    let (via_log, direct) = (d.path().join("log"), d.path().join("direct"));
+    let (code, _, err) = run(&["run", s(&cfg), "--out", s(&via_log)]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&direct)], &[("RINSPIPE_RUN__LOG", "direct")]);
+    assert_eq!(code, 0, "{err}");
+    assert!(!direct.join("log.mcap").exists(), "the direct path writes no log");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(direct.join("dataset/ingest.json")).unwrap()).unwrap();
+    assert_eq!(m["inputs"][0]["format"], "simulation");
+    assert!(m["inputs"][0]["path"].as_str().unwrap().contains("(seed 1), in memory"), "{}", m["inputs"][0]);
+    let ml: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(via_log.join("dataset/ingest.json")).unwrap()).unwrap();
+    for k in ["streams", "clock_offset_b_vs_a", "encoder_noise", "qc_event_totals", "log_metadata", "losses"] {
+        assert_eq!(m[k], ml[k], "ingest.json {k}");
+    }
+    assert!(m["streams"][1]["series"]["duplicates"].as_u64().unwrap_or(0) > 0 || m["qc_event_totals"].to_string().contains("duplicate"), "B's duplicates are in: {}", m["streams"][1]);
+    let mut tables = 0;
+    for sub in ["", "dataset", "report"] {
+        for e in std::fs::read_dir(via_log.join(sub)).unwrap().flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "parquet") {
+                let q = direct.join(sub).join(e.file_name());
+                assert_eq!(table_data(&p), table_data(&q), "{}", p.display());
+                tables += 1;
+            }
+        }
+    }
+    assert!(tables >= 15, "{tables} tables compared");
+    // The sensor tables' provenance (QC, frames, log metadata) is the same but for the input.
+    for t in ["imu_a", "imu_b", "turntable_a", "turntable_b"] {
+        let f = format!("dataset/{t}.parquet");
+        let (mut a, mut b) = (provenance(&via_log.join(&f)), provenance(&direct.join(&f)));
+        assert_ne!(a["inputs"], b["inputs"]);
+        a["inputs"] = serde_json::Value::Null;
+        b["inputs"] = serde_json::Value::Null;
+        assert_eq!(a, b, "{t}");
+    }
+    let md = |p: &Path| std::fs::read_to_string(p.join("report/report.md")).unwrap().replace(s(p), "OUT");
+    assert_eq!(md(&via_log), md(&direct));
+}

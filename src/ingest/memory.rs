@@ -1,0 +1,146 @@
+//! Ingest of messages handed over in memory rather than read from a log file: the simulator's
+//! `study.log = "direct"` path. The messages go through the same stream states — reorder
+//! buffer, QC, the clock and encoder-noise estimators, the column builders and table writers —
+//! as a log's decoded messages, in the order a log of them would hold them; only the encoding,
+//! the file and its framing checks are left out. So the tables' rows are those an ingest of
+//! the same messages written as a log gives; the manifest names the source instead of a file.
+
+use std::path::Path;
+
+use super::{finish_streams, plausible_time, unit, write_dataset, AnyMsg, Ingest, IngestError, Rejected};
+use super::{IngestManifest, IngestOptions, TIME_LIMIT_YEARS};
+use crate::log::Stream;
+use crate::qc::accounting::{ChannelAccount, FileAccount};
+use crate::schema::messages;
+
+/// Where in-memory messages come from, as the manifest's `inputs` records it.
+#[derive(Debug, Clone)]
+pub struct MessageSource {
+    /// What produced them, e.g. `simulation of paper-typical-static (seed 3)`.
+    pub name: String,
+    /// Format name in the manifest (`simulation`).
+    pub format: String,
+    /// sha256 of what determines them (for a simulation: the scenario with its seed).
+    pub sha256: String,
+}
+
+/// The six streams' slots in the channel accounts.
+fn slot(s: Stream) -> usize {
+    use crate::log::System::{A, B};
+    match s {
+        Stream::Imu(A) => 0,
+        Stream::Imu(B) => 1,
+        Stream::Turntable(A) => 2,
+        Stream::Turntable(B) => 3,
+        Stream::Reference => 4,
+        Stream::Truth => 5,
+    }
+}
+
+/// An ingest fed message by message (see the module doc).
+pub struct MessageIngest<'o> {
+    ing: Ingest<'o>,
+    acct: FileAccount,
+    channels: [Option<ChannelAccount>; 6],
+}
+
+impl MessageIngest<'_> {
+    /// The log metadata record (entries as a log carries them:
+    /// [`crate::log::mcap_write::log_metadata_record`]).
+    pub fn metadata(&mut self, entries: &std::collections::BTreeMap<String, String>) {
+        let src = self.acct.path.clone();
+        self.ing.absorb_metadata(&src, entries);
+    }
+
+    /// A stream the source carries (it gets a table even with no rows, as a declared channel).
+    pub fn declare(&mut self, s: Stream) {
+        self.ing.st.present.insert(s);
+        let k = s.kind();
+        self.channels[slot(s)].get_or_insert_with(|| ChannelAccount {
+            topic: s.topic().to_string(),
+            schema_name: k.schema_name.to_string(),
+            schema_encoding: messages::SCHEMA_ENCODING.to_string(),
+            message_encoding: messages::MESSAGE_ENCODING.to_string(),
+            table: Some(s.table_name().to_string()),
+            ..Default::default()
+        });
+    }
+
+    /// One message of stream `s` (declared), logged at `log_time_ns`: accepted into its stream,
+    /// filtered (outside the configured time range) or rejected (an implausible time, or late
+    /// beyond the reorder window), and accounted either way.
+    pub(crate) fn message(&mut self, s: Stream, m: AnyMsg, log_time_ns: u64) -> Result<(), IngestError> {
+        let log_time = i64::try_from(log_time_ns).ok();
+        let rejected = if !plausible_time(m.t_ns()) {
+            Some((
+                "time_out_of_range",
+                format!("{}: sensor time {} ns is beyond ±{} years", s.topic(), m.t_ns(), TIME_LIMIT_YEARS),
+            ))
+        } else if !self.ing.in_time_range(m.t_ns()) {
+            let a = self.account(s)?;
+            a.seen += 1;
+            *a.filtered.entry("outside_time_range".into()).or_default() += 1;
+            return Ok(());
+        } else {
+            self.ing.push_row(s, m, log_time, 0)?.map(|detail| ("late_beyond_reorder_window", detail))
+        };
+        let a = self.account(s)?;
+        a.seen += 1;
+        let Some((why, detail)) = rejected else {
+            a.decoded += 1;
+            return Ok(());
+        };
+        *a.rejected.entry(why.into()).or_default() += 1;
+        let r = Rejected {
+            source: self.acct.path.clone(),
+            byte_offset: 0,
+            offset_in_chunk: None,
+            channel: Some(s.topic().to_string()),
+            log_time_ns: log_time,
+            sequence: i64::try_from(m.seq()).ok(),
+            reason: why.to_string(),
+            detail,
+        };
+        self.ing.reject(r)
+    }
+
+    fn account(&mut self, s: Stream) -> Result<&mut ChannelAccount, IngestError> {
+        self.channels[slot(s)]
+            .as_mut()
+            .ok_or_else(|| IngestError::Internal(format!("{}: a message of a stream never declared", s.topic())))
+    }
+}
+
+/// Ingests the messages `feed` hands to a [`MessageIngest`] into the dataset directory
+/// `out_dir`, as one unit like [`super::run`] (locked, staged, committed whole); returns the
+/// manifest and what `feed` returned. `feed`'s error type takes ingest's errors.
+pub fn run_messages<T, E: From<IngestError>>(
+    out_dir: &Path,
+    opts: &IngestOptions,
+    source: &MessageSource,
+    feed: impl FnOnce(&mut MessageIngest<'_>) -> Result<T, E>,
+) -> Result<(IngestManifest, T), E> {
+    let started = std::time::Instant::now();
+    opts.validate().map_err(IngestError::Usage)?;
+    let lock = unit::WriteLock::acquire(out_dir).map_err(IngestError::from)?;
+    unit::check_replaceable(out_dir).map_err(IngestError::from)?;
+    let staging = unit::Staging::create(out_dir, &lock).map_err(IngestError::from)?;
+    let mut mi = MessageIngest {
+        ing: Ingest::new(opts, staging.path()),
+        acct: FileAccount {
+            path: source.name.clone(),
+            format: source.format.clone(),
+            sha256: source.sha256.clone(),
+            ..Default::default()
+        },
+        channels: Default::default(),
+    };
+    let fed = feed(&mut mi)?;
+    let MessageIngest { mut ing, mut acct, channels } = mi;
+    let (reports, writers, clock_summary) = finish_streams(&mut ing)?;
+    acct.channels = channels.into_iter().flatten().map(|c| (c.topic.clone(), c)).collect();
+    acct.settle();
+    let manifest = write_dataset(ing, vec![acct], reports, writers, clock_summary, out_dir, started)?;
+    staging.commit().map_err(IngestError::from)?;
+    Ok((manifest, fed))
+}
