@@ -76,7 +76,7 @@ pub fn run(a: RunArgs, common: &Common) -> Result<i32, Failure> {
         r.config.run.modes = a.modes.clone();
         r.validate()?;
     }
-    let plan = pipeline::plan(&r, a.out.as_deref(), a.seed, None, None)?;
+    let plan = pipeline::plan(&r, a.out.as_deref(), pipeline::RunOverrides { seed: a.seed, ..Default::default() })?;
     let opts = ExecOptions { dry_run: a.dry_run, if_exists: if_exists(&a.if_exists) };
     let mut prog = Progress::new(common.progress && !a.dry_run, "ingest");
     let o = pipeline::execute_run(&r, &plan, opts, &mut |d, t, n| prog.update(d, t, n))?;

@@ -13,7 +13,7 @@ pub const QC_EVENTS_FILE: &str = "qc_events.parquet";
 pub const REJECTED_FILE: &str = "rejected.parquet";
 
 /// Every file a dataset directory may hold (what `overwrite` may replace).
-pub const DATASET_FILES: [&str; 9] = [
+pub const DATASET_FILES: [&str; 11] = [
     MANIFEST_FILE,
     SENSOR_FILES[0],
     SENSOR_FILES[1],
@@ -23,7 +23,11 @@ pub const DATASET_FILES: [&str; 9] = [
     "truth.parquet",
     QC_EVENTS_FILE,
     REJECTED_FILE,
+    SPOOL_FILES[0],
+    SPOOL_FILES[1],
 ];
+/// The IMU spools of the direct path ([`crate::dataset::spool`]), transient.
+pub const SPOOL_FILES: [&str; 2] = ["imu_a.spool", "imu_b.spool"];
 
 /// A dataset directory.
 #[derive(Debug, Clone, PartialEq, Eq)]

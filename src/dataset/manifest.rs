@@ -50,6 +50,11 @@ pub struct IngestManifest {
     pub rejected_total: u64,
     /// The dataset's tables (rows, bytes, sha256).
     pub outputs: Vec<TableOutput>,
+    /// IMU rows written to a transient spool instead of a table (the direct path without
+    /// `keep_sensor_tables`: [`crate::dataset::spool`]); the files go once the run's replays
+    /// are done, so a later replay of the dataset is refused with the reason.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub spooled: Vec<crate::dataset::spool::SpoolOutput>,
     /// The ingest options as recorded (their text's sha256 is `config_sha256`).
     pub config: serde_json::Value,
     pub config_sha256: String,

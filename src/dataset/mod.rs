@@ -12,6 +12,7 @@ pub mod direct;
 pub mod layout;
 pub mod manifest;
 pub mod provenance;
+pub mod spool;
 pub mod unit;
 
 use std::fs::File;

@@ -24,6 +24,15 @@ pub struct MessageSource {
     pub sha256: String,
 }
 
+/// Where the IMU streams' rows go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImuRows {
+    /// Into the dataset's IMU tables, as from a log.
+    Tables,
+    /// Into transient spools the run's replays read and then remove ([`crate::dataset::spool`]).
+    Spool,
+}
+
 /// The six streams' slots in the channel accounts.
 fn slot(s: Stream) -> usize {
     use crate::log::System::{A, B};
@@ -118,6 +127,7 @@ pub fn run_messages<T, E: From<IngestError>>(
     out_dir: &Path,
     opts: &IngestOptions,
     source: &MessageSource,
+    rows: ImuRows,
     feed: impl FnOnce(&mut MessageIngest<'_>) -> Result<T, E>,
 ) -> Result<(IngestManifest, T), E> {
     let started = std::time::Instant::now();
@@ -135,6 +145,11 @@ pub fn run_messages<T, E: From<IngestError>>(
         },
         channels: Default::default(),
     };
+    if rows == ImuRows::Spool {
+        for st in &mut mi.ing.st.imu {
+            st.spool = true;
+        }
+    }
     let fed = feed(&mut mi)?;
     let MessageIngest { mut ing, mut acct, channels } = mi;
     let (reports, writers, clock_summary) = finish_streams(&mut ing)?;

@@ -752,7 +752,7 @@ type InputFile = (PathBuf, InputFormat, u64);
 /// The hashing thread of the text inputs: each path with its sha256, or the error reading it.
 type TextHashes = std::thread::JoinHandle<Vec<Result<(PathBuf, String), (PathBuf, std::io::Error)>>>;
 /// The drained streams: each present stream's report and table writer, and the clock estimate.
-type Drained = (Vec<StreamReport>, Vec<(Stream, TableWriter)>, Option<ClockSummary>);
+type Drained = (Vec<StreamReport>, Vec<(Stream, streams::Sink)>, Option<ClockSummary>);
 
 /// Validates the inputs before anything is written (an unreadable input is a failure, an input
 /// inside the output directory a usage error) and puts several logs of one trial in order.
@@ -911,7 +911,7 @@ fn finish_streams(ing: &mut Ingest<'_>) -> Result<Drained, IngestError> {
         segment_gap_samples: opts.segment_gap_samples,
     };
     let mut reports = Vec::new();
-    let mut writers: Vec<(Stream, TableWriter)> = Vec::new();
+    let mut writers: Vec<(Stream, streams::Sink)> = Vec::new();
     {
         let mut ctx = Ctx { events: &mut ing.events, clock: &mut ing.clock, time_scale: ing.time_scale };
         let od = ing.out_dir.clone();
@@ -1004,7 +1004,7 @@ fn write_dataset(
     mut ing: Ingest<'_>,
     accounts: Vec<FileAccount>,
     reports: Vec<StreamReport>,
-    writers: Vec<(Stream, TableWriter)>,
+    writers: Vec<(Stream, streams::Sink)>,
     clock_summary: Option<ClockSummary>,
     out_dir: &Path,
     started: std::time::Instant,
@@ -1038,11 +1038,18 @@ fn write_dataset(
         |table: &str, def: &TableDef, qc: serde_json::Value| base.clone().table(table, def).with("qc", qc).text();
 
     let mut outputs = Vec::new();
+    let mut spooled = Vec::new();
     for ((stream, w), rep) in writers.into_iter().zip(&reports) {
         let mut extra = serde_json::to_value(rep).unwrap_or_default();
         extra["system"] = stream.system().map(|s| s.letter()).into();
         extra["topic"] = stream.topic().into();
-        outputs.push(w.finish(provenance(stream.table_name(), &stream.table(), extra))?);
+        match w {
+            streams::Sink::Table(w) => outputs.push(w.finish(provenance(stream.table_name(), &stream.table(), extra))?),
+            streams::Sink::Spool(w) => spooled.push(w.finish().map_err(|source| IngestError::Io {
+                path: Dataset::at(&ing.out_dir).table(stream).display().to_string(),
+                source,
+            })?),
+        }
     }
     // QC events.
     let ev_writer = TableWriter::create(&Dataset::at(&ing.out_dir).qc_events(), &QC_EVENTS_TABLE, "qc_events")?;
@@ -1109,6 +1116,7 @@ fn write_dataset(
         qc_event_totals: totals,
         rejected_total: ing.rejected_total,
         outputs,
+        spooled,
         config,
         config_sha256,
         timings: Timings {
@@ -1120,6 +1128,11 @@ fn write_dataset(
     // The tables' paths as they will be once the staging directory is in place.
     let mut report = report;
     for o in &mut report.outputs {
+        if let Some(name) = Path::new(&o.path).file_name() {
+            o.path = out_dir.join(name).display().to_string();
+        }
+    }
+    for o in &mut report.spooled {
         if let Some(name) = Path::new(&o.path).file_name() {
             o.path = out_dir.join(name).display().to_string();
         }

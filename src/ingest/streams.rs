@@ -6,6 +6,7 @@ use arrow_array::RecordBatch;
 use arrow_schema::SchemaRef;
 
 use crate::dataset::columns::{batch_in, f64_vec, i64_vec, opt_f64_vec, opt_i64_vec, u32_vec, utc_us_vec, Named};
+use crate::dataset::spool::{spool_name, SpoolWriter};
 use crate::dataset::{DatasetError, TableWriter};
 use crate::log::Stream;
 use crate::qc::report::{LagStats, StreamReport};
@@ -336,7 +337,16 @@ pub struct StreamState<M: Kind> {
     flag_counts: [u64; 32],
     lag: LagStats,
     writer: Option<TableWriter>,
+    /// Rows go to a transient spool instead of the table ([`crate::dataset::spool`]).
+    pub spool: bool,
+    spool_writer: Option<SpoolWriter>,
     schema: SchemaRef,
+}
+
+/// Where a stream's rows went: its table, or (IMU streams on the direct path) a spool.
+pub enum Sink {
+    Table(TableWriter),
+    Spool(SpoolWriter),
 }
 
 impl<M: Kind> StreamState<M> {
@@ -359,6 +369,8 @@ impl<M: Kind> StreamState<M> {
             flag_counts: [0; 32],
             lag: LagStats::default(),
             writer: None,
+            spool: false,
+            spool_writer: None,
             schema: stream.table().arrow_schema(),
         }
     }
@@ -474,6 +486,14 @@ impl<M: Kind> StreamState<M> {
 
     fn flush(&mut self, out_dir: &Path) -> Result<(), DatasetError> {
         let b = M::take(&mut self.cols, &self.schema);
+        if self.spool {
+            let w = self.open_spool(out_dir)?;
+            if b.num_rows() > 0 {
+                let path = out_dir.display().to_string();
+                w.write(&b).map_err(|source| DatasetError::Io { path, source })?;
+            }
+            return Ok(());
+        }
         let w = self.open(out_dir)?;
         if b.num_rows() > 0 {
             w.write(b)?;
@@ -553,8 +573,25 @@ impl<M: Kind> StreamState<M> {
         })
     }
 
-    pub fn take_writer(&mut self, out_dir: &Path) -> Result<TableWriter, DatasetError> {
+    fn open_spool(&mut self, out_dir: &Path) -> Result<&mut SpoolWriter, DatasetError> {
+        if self.spool_writer.is_none() {
+            let name = self.stream.table_name();
+            let path = out_dir.join(spool_name(&format!("{name}.parquet")));
+            let w = SpoolWriter::create(&path, name)
+                .map_err(|source| DatasetError::Io { path: path.display().to_string(), source })?;
+            self.spool_writer = Some(w);
+        }
+        self.spool_writer.as_mut().ok_or_else(|| DatasetError::WriterGone { path: out_dir.display().to_string() })
+    }
+
+    pub fn take_writer(&mut self, out_dir: &Path) -> Result<Sink, DatasetError> {
+        if self.spool {
+            self.open_spool(out_dir)?;
+            let w = self.spool_writer.take();
+            return w.map(Sink::Spool).ok_or_else(|| DatasetError::WriterGone { path: out_dir.display().to_string() });
+        }
         self.open(out_dir)?;
-        Ok(self.writer.take().expect("writer open"))
+        let w = self.writer.take();
+        w.map(Sink::Table).ok_or_else(|| DatasetError::WriterGone { path: out_dir.display().to_string() })
     }
 }

@@ -8,6 +8,7 @@ use serde::Serialize;
 use super::{PipelineError, Resolved};
 use crate::dataset::{self, atomic::AtomicFile};
 use crate::replay::Mode;
+use crate::ingest::memory::ImuRows;
 use crate::ingest::AnyMsg;
 use crate::log::Stream;
 use crate::report::{self, ReportOutputs, RunInput};
@@ -46,6 +47,9 @@ pub struct RunPlan {
     /// How the simulated messages reach ingest (`mcap`: through `logs[0]`; `direct`: in memory,
     /// no log).
     pub log: super::LogPath,
+    /// Keep the IMU and turntable tables after the run (else removed after the report; on the
+    /// direct path the IMU rows then go through a transient spool instead of tables).
+    pub keep_sensor_tables: bool,
     /// sha256 of the resolved config JSON and the inputs' paths and sizes: equal fingerprints
     /// mean the same job, which `--if-exists skip` may skip.
     pub fingerprint: String,
@@ -56,14 +60,18 @@ fn sha256_hex(b: &[u8]) -> String {
     dataset::hex(&sha2::Sha256::digest(b))
 }
 
-/// The plan of a run into `out` (the study passes each seed's directory and seed).
-pub fn plan(
-    r: &Resolved,
-    out: Option<&Path>,
-    seed: Option<u64>,
-    keep_log: Option<bool>,
-    log: Option<super::LogPath>,
-) -> Result<RunPlan, PipelineError> {
+/// What a study (or the command line) sets for one run instead of its `[run]` section.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunOverrides {
+    pub seed: Option<u64>,
+    pub keep_log: Option<bool>,
+    pub log: Option<super::LogPath>,
+    pub keep_sensor_tables: Option<bool>,
+}
+
+/// The plan of a run into `out` (the study passes each seed's directory, seed and settings).
+pub fn plan(r: &Resolved, out: Option<&Path>, o: RunOverrides) -> Result<RunPlan, PipelineError> {
+    let RunOverrides { seed, keep_log, log, keep_sensor_tables } = o;
     let c = &r.config;
     let name = r.name();
     let out =
@@ -121,6 +129,7 @@ pub fn plan(
         logs,
         keep_log,
         log,
+        keep_sensor_tables: keep_sensor_tables.unwrap_or(c.run.keep_sensor_tables),
         fingerprint: sha256_hex(fp.to_string().as_bytes()),
         out,
     };
@@ -238,6 +247,8 @@ pub fn execute_run(
         (Some(seed), Some(s)) if plan.log == super::LogPath::Direct => simulate_direct(s, seed, plan, c, &mut out)?,
         _ => simulate_and_ingest(r, plan, &mut out, progress)?,
     };
+    // The IMU spools serve the replays only; they go when the run ends, failed or not.
+    let mut spools = Transient(ing.spooled.iter().map(|s| PathBuf::from(&s.path)).collect());
     if !ing.losses.is_empty() {
         out.exit_code = 3;
         out.exit_reason = format!("records were lost in ingest: {}", ing.losses.join("; "));
@@ -274,6 +285,11 @@ pub fn execute_run(
     });
     tracing::info!("{}: report in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), plan.report.display());
     out.report = Some(rep);
+    spools.remove()?;
+    if !plan.keep_sensor_tables {
+        let tables = SENSOR_TABLES.iter().map(|t| plan.dataset.join(t)).filter(|f| f.exists());
+        Transient(tables.collect()).remove()?;
+    }
     write_summary(&plan.run_json, "run", r, &out, started_unix)?;
     Ok(out)
 }
@@ -287,7 +303,7 @@ fn simulate_and_ingest(
     progress: crate::ingest::Progress<'_>,
 ) -> Result<crate::dataset::manifest::IngestManifest, PipelineError> {
     let c = &r.config;
-    let mut transient = TransientLog(None);
+    let mut transient = Transient(Vec::new());
     // simulate
     if let (Some(seed), Some(s)) = (plan.simulate, &r.scenario) {
         let t = Instant::now();
@@ -299,7 +315,7 @@ fn simulate_and_ingest(
         let (_, rep) = crate::sim::scenario::simulate(&s, w)?;
         f.commit().map_err(io(log))?;
         if !plan.keep_log {
-            transient.0 = Some(log.clone());
+            transient.0.push(log.clone());
         }
         tracing::info!(
             "{}: simulated {} messages in {:.1} s → {}",
@@ -351,7 +367,8 @@ fn simulate_direct(
         sha256: sha256_hex(md.trial.get("scenario_toml").map(String::as_bytes).unwrap_or_default()),
     };
     let streams = crate::sim::scenario::streams(&s)?;
-    let (ing, rep) = crate::ingest::memory::run_messages(&plan.dataset, &c.ingest, &source, |mi| {
+    let rows = if plan.keep_sensor_tables { ImuRows::Tables } else { ImuRows::Spool };
+    let (ing, rep) = crate::ingest::memory::run_messages(&plan.dataset, &c.ingest, &source, rows, |mi| {
         mi.metadata(&crate::log::mcap_write::log_metadata_record(&md.to_map()));
         for st in &streams {
             mi.declare(*st);
@@ -405,26 +422,27 @@ fn ingest_stage(ing: &crate::dataset::manifest::IngestManifest, wall_s: f64, pla
     }
 }
 
-/// The simulated log of a run that does not keep it: removed as soon as ingest is done with it,
-/// and on a failure once it is written (a 72 h log is 10.5 GB: a failed seed must not leave one
-/// behind for the next seeds to run out of disk on).
-struct TransientLog(Option<PathBuf>);
+/// Files a run removes when it is done with them, and on a failure once they are written: the
+/// simulated log it does not keep (a 72 h log is 10.5 GB: a failed seed must not leave one
+/// behind for the next seeds to run out of disk on), the IMU spools of the direct path, the
+/// sensor tables it does not keep.
+struct Transient(Vec<PathBuf>);
 
-impl TransientLog {
+impl Transient {
     fn remove(&mut self) -> Result<(), PipelineError> {
-        match self.0.take() {
-            Some(p) => match std::fs::remove_file(&p) {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io(&p)(e)),
-                _ => Ok(()),
-            },
-            None => Ok(()),
+        for p in std::mem::take(&mut self.0) {
+            match std::fs::remove_file(&p) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io(&p)(e)),
+                _ => {}
+            }
         }
+        Ok(())
     }
 }
 
-impl Drop for TransientLog {
+impl Drop for Transient {
     fn drop(&mut self) {
-        if let Some(p) = self.0.take() {
+        for p in self.0.drain(..) {
             let _ = std::fs::remove_file(p);
         }
     }
@@ -548,14 +566,14 @@ pub fn execute_study_step(
     let mut jobs_list: Vec<StudyJob> = Vec::new();
     if variants.is_empty() {
         for &s in &seeds {
-            let plan = plan(r, Some(&root.join(format!("seed={s}"))), Some(s), Some(c.study.keep_logs), c.study.log)?;
+            let plan = plan(r, Some(&root.join(format!("seed={s}"))), study_overrides(c, s))?;
             jobs_list.push(StudyJob { variant: None, seed: s, r, plan });
         }
     } else {
         for (i, v) in variants.iter().enumerate() {
             for &s in &seeds {
                 let dir = root.join(format!("variant={}", v.name)).join(format!("seed={s}"));
-                let plan = plan(&v.resolved, Some(&dir), Some(s), Some(c.study.keep_logs), c.study.log)?;
+                let plan = plan(&v.resolved, Some(&dir), study_overrides(c, s))?;
                 jobs_list.push(StudyJob { variant: Some(i), seed: s, r: &v.resolved, plan });
             }
         }
@@ -588,7 +606,7 @@ pub fn execute_study_step(
         let j = jobs_list.get(i).ok_or_else(|| {
             PipelineError::Config(format!("--task {i}: the study has {n} seed-runs (tasks 0–{})", n.saturating_sub(1)))
         })?;
-        let o = run_jobs(std::slice::from_ref(j), 1, opts, c.study.keep_sensor_tables).remove(0)?;
+        let o = run_jobs(std::slice::from_ref(j), 1, opts).remove(0)?;
         let mut out = empty(root, vec![j.plan.clone()]);
         out.exit_code = o.exit_code;
         out.seeds = vec![o];
@@ -609,7 +627,7 @@ pub fn execute_study_step(
         gather(&jobs_list, &root, &variants)?
     } else {
         let mut v = Vec::new();
-        for res in run_jobs(&jobs_list, jobs, opts, c.study.keep_sensor_tables) {
+        for res in run_jobs(&jobs_list, jobs, opts) {
             v.push(Some(res?));
         }
         (v, Vec::new())
@@ -737,6 +755,16 @@ fn gather(jobs_list: &[StudyJob], root: &Path, variants: &[super::sweep::Variant
     Ok((done, failed))
 }
 
+/// What a study sets for each seed-run.
+fn study_overrides(c: &super::PipelineConfig, seed: u64) -> RunOverrides {
+    RunOverrides {
+        seed: Some(seed),
+        keep_log: Some(c.study.keep_logs),
+        log: c.study.log,
+        keep_sensor_tables: Some(c.study.keep_sensor_tables),
+    }
+}
+
 /// Runs the seed-runs on `jobs` plain threads taking the next one from a counter. Not a rayon
 /// pool: a rayon worker that waits for another pool (polars' in the report) runs queued jobs of
 /// its own pool meanwhile, so a seed's report waited for a whole other seed (measured: a 1.5 s
@@ -745,7 +773,6 @@ fn run_jobs(
     list: &[StudyJob],
     jobs: usize,
     opts: ExecOptions,
-    keep_sensor_tables: bool,
 ) -> Vec<Result<Outcome, PipelineError>> {
     let next = std::sync::atomic::AtomicUsize::new(0);
     let slots: Vec<std::sync::Mutex<Option<Result<Outcome, PipelineError>>>> =
@@ -757,17 +784,7 @@ fn run_jobs(
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
                 let Some(j) = list.get(i) else { break };
                 let p = &j.plan;
-                let r = execute_run(j.r, p, opts, &mut |_, _, _| {}).and_then(|o| {
-                    if !keep_sensor_tables && !o.skipped {
-                        for t in SENSOR_TABLES {
-                            let f = p.dataset.join(t);
-                            if f.exists() {
-                                std::fs::remove_file(&f).map_err(io(&f))?;
-                            }
-                        }
-                    }
-                    Ok(o)
-                });
+                let r = execute_run(j.r, p, opts, &mut |_, _, _| {});
                 if let Ok(mut s) = slots[i].lock() {
                     *s = Some(r);
                 }

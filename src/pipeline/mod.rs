@@ -23,7 +23,8 @@ use crate::report::ReportOptions;
 use crate::sim::scenario::Scenario;
 
 pub use exec::{
-    execute_run, execute_study, execute_study_step, plan, ExecOptions, IfExists, Outcome, RunPlan, StudyOutcome,
+    execute_run, execute_study, execute_study_step, plan, ExecOptions, IfExists, Outcome, RunOverrides, RunPlan,
+    StudyOutcome,
     StudyStep,
 };
 
@@ -78,6 +79,10 @@ pub struct RunSection {
     pub seed: Option<u64>,
     /// How a simulated run reaches ingest: through an MCAP log (default) or in memory.
     pub log: LogPath,
+    /// Keep the IMU and turntable tables (default); `false` removes them after the report, and
+    /// on the direct path sends the IMU rows through a transient spool instead (a 72 h seed's
+    /// tables are ~5 GB and most of its time to write).
+    pub keep_sensor_tables: bool,
 }
 
 impl Default for RunSection {
@@ -90,6 +95,7 @@ impl Default for RunSection {
             keep_log: true,
             seed: None,
             log: LogPath::Mcap,
+            keep_sensor_tables: true,
         }
     }
 }

@@ -245,6 +245,9 @@ pub enum DigestCheck {
     Manifest,
     /// Computed from the file and equal to the manifest's (`verify_inputs`).
     Verified,
+    /// None: the rows came from the transient spool of the direct path (`sha256` is empty);
+    /// the dataset's `ingest.json` names their source (the simulation and its sha256).
+    Spool,
 }
 
 /// An input table's sha256 and how it was established.
@@ -381,8 +384,16 @@ impl Pass {
             }
         }
         let [ia, ib] = self.imu;
+        let mut spooled = Vec::new();
         for (k, fan) in [ia, ib].into_iter().enumerate() {
             let p = self.dataset.join(TABLES[k]);
+            if let Some(sp) = spool_of(&meta, &self.dataset, k)? {
+                if !fan.txs.is_empty() {
+                    spooled.push(TABLES[k]);
+                }
+                fan.start(p, move || open_spool(&sp), SpoolImu::next_batch)?;
+                continue;
+            }
             let q = p.clone();
             let rows = self.imu_batch_rows;
             fan.start(p, move || ImuReader::with_batch_rows(&q, rows), ImuReader::next_batch)?;
@@ -400,7 +411,14 @@ impl Pass {
             .spawn(move || {
                 let h: Hashes = files
                     .iter()
-                    .map(|&name| (name.to_string(), digest(&dir.join(name), entry(&manifest, name), verify)))
+                    .map(|&name| {
+                        let d = if spooled.contains(&name) {
+                            Ok(InputDigest { sha256: String::new(), check: DigestCheck::Spool })
+                        } else {
+                            digest(&dir.join(name), entry(&manifest, name), verify)
+                        };
+                        (name.to_string(), d)
+                    })
                     .collect();
                 for tx in txs {
                     let _ = tx.send(h.clone());
@@ -408,6 +426,56 @@ impl Pass {
             })
             .map(|_| ())
             .map_err(|e| ReplayError::Internal(format!("starting the hashing thread: {e}")))
+    }
+}
+
+/// The spool holding IMU table `k`'s rows, when ingest wrote them to one: checked to be there
+/// with the size ingest recorded (the run that made the dataset removes it after its replays).
+fn spool_of(
+    meta: &crate::dataset::manifest::IngestManifest,
+    dataset: &Path,
+    k: usize,
+) -> Result<Option<PathBuf>, ReplayError> {
+    let table = TABLES[k].trim_end_matches(".parquet");
+    let Some(sp) = meta.spooled.iter().find(|s| s.table == table) else { return Ok(None) };
+    let p = dataset.join(crate::dataset::spool::spool_name(TABLES[k]));
+    let size = std::fs::metadata(&p).map(|m| m.len()).ok();
+    if size != Some(sp.bytes) {
+        return Err(ReplayError::Config(format!(
+            "{}: this dataset's {table} rows went to a transient spool for the direct run that made it (log = \"direct\"), {}; run it again with keep_sensor_tables = true to keep the IMU tables",
+            p.display(),
+            match size {
+                None => "removed after its replays".to_string(),
+                Some(n) => format!("which holds {n} bytes where ingest.json records {}", sp.bytes),
+            }
+        )));
+    }
+    Ok(Some(p))
+}
+
+/// IMU batches read from a spool (and its path, for errors).
+struct SpoolImu(crate::dataset::spool::SpoolReader, String);
+
+fn open_spool(p: &Path) -> Result<SpoolImu, ReplayError> {
+    let path = p.display().to_string();
+    crate::dataset::spool::SpoolReader::open(p)
+        .map(|r| SpoolImu(r, path.clone()))
+        .map_err(|e| ReplayError::Input { path, what: e.to_string() })
+}
+
+impl SpoolImu {
+    /// The next block as a batch (the reader's errors name the byte offset).
+    fn next_batch(&mut self) -> Result<Option<ImuBatch>, ReplayError> {
+        let b = self.0.next_block().map_err(|e| ReplayError::Input { path: self.1.clone(), what: e.to_string() })?;
+        Ok(b.map(|b| {
+            let [a, b2, c, d, e, f] = b.increments;
+            ImuBatch {
+                t_ns: Int64Array::from(b.t_ns),
+                dtheta: [Float64Array::from(a), Float64Array::from(b2), Float64Array::from(c)],
+                dv: [Float64Array::from(d), Float64Array::from(e), Float64Array::from(f)],
+                flags: UInt32Array::from(b.qc_flags),
+            }
+        }))
     }
 }
 

@@ -152,7 +152,7 @@ fn sailing(seconds: f64, extra_scenario: &str, joint: &str) -> String {
 fn pipeline_joint(text: &str) -> (f64, serde_json::Value) {
     let d = tempfile::tempdir().unwrap();
     let r = rinspipe::pipeline::parse(text, "test", Path::new("."), &[]).unwrap();
-    let plan = rinspipe::pipeline::plan(&r, Some(&d.path().join("run")), None, None, None).unwrap();
+    let plan = rinspipe::pipeline::plan(&r, Some(&d.path().join("run")), Default::default()).unwrap();
     let opts = rinspipe::pipeline::ExecOptions { dry_run: false, if_exists: rinspipe::pipeline::IfExists::Error };
     let o = rinspipe::pipeline::execute_run(&r, &plan, opts, &mut |_, _, _| {}).unwrap();
     let m = &o.report.as_ref().unwrap().runs[0].modes[0];
@@ -514,7 +514,7 @@ fn a_run_aligns_at_the_mooring_then_sails() {
     );
     let d = tempfile::tempdir().unwrap();
     let r = rinspipe::pipeline::parse(&text, "test", Path::new("."), &[]).unwrap();
-    let plan = rinspipe::pipeline::plan(&r, Some(&d.path().join("run")), None, None, None).unwrap();
+    let plan = rinspipe::pipeline::plan(&r, Some(&d.path().join("run")), Default::default()).unwrap();
     let opts = rinspipe::pipeline::ExecOptions { dry_run: false, if_exists: rinspipe::pipeline::IfExists::Error };
     let o = rinspipe::pipeline::execute_run(&r, &plan, opts, &mut |_, _, _| {}).unwrap();
     let rep = o.report.as_ref().unwrap();

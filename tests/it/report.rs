@@ -676,4 +676,36 @@ fn the_direct_path_gives_the_tables_of_the_log_path() {
     }
     let md = |p: &Path| std::fs::read_to_string(p.join("report/report.md")).unwrap().replace(s(p), "OUT");
     assert_eq!(md(&via_log), md(&direct));
+
+    // Without the sensor tables the IMU rows reach the replays through a transient spool: the
+    // same nav tables and report, no IMU or turntable table left, the spools gone, and a later
+    // replay of the dataset refused with the reason.
+    let spooled = d.path().join("spooled");
+    let env = [("RINSPIPE_RUN__LOG", "direct"), ("RINSPIPE_RUN__KEEP_SENSOR_TABLES", "false")];
+    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&spooled)], &env);
+    assert_eq!(code, 0, "{err}");
+    for e in std::fs::read_dir(via_log.join("report")).unwrap().flatten() {
+        if e.path().extension().is_some_and(|x| x == "parquet") {
+            assert_eq!(table_data(&e.path()), table_data(&spooled.join("report").join(e.file_name())));
+        }
+    }
+    for n in ["nav_single-a", "nav_single-b", "nav_joint", "nav_joint.handovers"] {
+        let f = format!("{n}.parquet");
+        assert_eq!(table_data(&via_log.join(&f)), table_data(&spooled.join(&f)), "{n}");
+    }
+    assert_eq!(md(&via_log), md(&spooled));
+    let left: Vec<String> = std::fs::read_dir(spooled.join("dataset"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(left.iter().all(|f| !f.starts_with("imu_") && !f.starts_with("turntable_")), "{left:?}");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(spooled.join("dataset/ingest.json")).unwrap()).unwrap();
+    assert_eq!(m["spooled"][1]["table"], "imu_b");
+    assert_eq!(m["spooled"][1]["rows"], ml["streams"][1]["rows"]);
+    let (code, _, err) =
+        run(&["replay", s(&spooled.join("dataset")), "--modes", "single-a", "--out", s(&d.path().join("again"))]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("imu_a.spool") && err.contains("removed after its replays") && err.contains("keep_sensor_tables"), "{err}");
 }
