@@ -148,12 +148,7 @@ impl SpoolWriter {
     /// Closes the file.
     pub fn finish(mut self) -> io::Result<SpoolOutput> {
         let bytes = self.join()?;
-        Ok(SpoolOutput {
-            table: self.table.clone(),
-            path: self.path.display().to_string(),
-            rows: self.rows,
-            bytes,
-        })
+        Ok(SpoolOutput { table: self.table.clone(), path: self.path.display().to_string(), rows: self.rows, bytes })
     }
 }
 
@@ -210,13 +205,18 @@ impl SpoolReader {
         let b = &self.buf;
         let f64s = |k: usize| -> Vec<f64> {
             let from = rows * 8 * (1 + k);
-            b[from..from + rows * 8].chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect()
+            b[from..from + rows * 8]
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+                .collect()
         };
         let t_ns = b[..rows * 8].chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect();
         let increments = [0, 1, 2, 3, 4, 5].map(f64s);
         let from = rows * 8 * 7;
-        let qc_flags =
-            b[from..from + rows * 4].chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().unwrap_or([0; 4]))).collect();
+        let qc_flags = b[from..from + rows * 4]
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes(c.try_into().unwrap_or([0; 4])))
+            .collect();
         Ok(Some(SpoolBlock { t_ns, increments, qc_flags }))
     }
 }
@@ -271,7 +271,8 @@ mod tests {
         let have: Vec<(i64, [u64; 6], u32)> = got
             .iter()
             .flat_map(|b| {
-                (0..b.t_ns.len()).map(move |i| (b.t_ns[i], [0, 1, 2, 3, 4, 5].map(|j| b.increments[j][i].to_bits()), b.qc_flags[i]))
+                (0..b.t_ns.len())
+                    .map(move |i| (b.t_ns[i], [0, 1, 2, 3, 4, 5].map(|j| b.increments[j][i].to_bits()), b.qc_flags[i]))
             })
             .collect();
         assert_eq!(have, want);

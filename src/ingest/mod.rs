@@ -1044,7 +1044,9 @@ fn write_dataset(
         extra["system"] = stream.system().map(|s| s.letter()).into();
         extra["topic"] = stream.topic().into();
         match w {
-            streams::Sink::Table(w) => outputs.push(w.finish(provenance(stream.table_name(), &stream.table(), extra))?),
+            streams::Sink::Table(w) => {
+                outputs.push(w.finish(provenance(stream.table_name(), &stream.table(), extra))?)
+            }
             streams::Sink::Spool(w) => spooled.push(w.finish().map_err(|source| IngestError::Io {
                 path: Dataset::at(&ing.out_dir).table(stream).display().to_string(),
                 source,

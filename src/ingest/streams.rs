@@ -88,9 +88,20 @@ impl Common {
         self.status.push(status);
         self.flags.push(flags);
     }
-    /// The leading columns, and `status` and `qc_flags`, which close every sensor table.
+    /// The leading columns, and `status` and `qc_flags`, which close every sensor table; the
+    /// next batch's columns start at its full size (growing them by doubling copied each row
+    /// once more).
     fn take(&mut self) -> (Vec<Named>, Named, Named) {
-        let c = std::mem::take(self);
+        let n = BATCH_ROWS;
+        let next = Common {
+            t: Vec::with_capacity(n),
+            utc: Vec::with_capacity(n),
+            log: Vec::with_capacity(n),
+            seq: Vec::with_capacity(n),
+            status: Vec::with_capacity(n),
+            flags: Vec::with_capacity(n),
+        };
+        let c = std::mem::replace(self, next);
         let lead = vec![
             ("t_ns", i64_vec(c.t)),
             ("time_utc", utc_us_vec(c.utc)),
@@ -149,7 +160,7 @@ impl Kind for ImuIncrement {
         const NAMES: [&str; 6] = ["dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps"];
         let (mut a, status, fl) = cols.c.take();
         for (name, v) in NAMES.into_iter().zip(&mut cols.v) {
-            a.push((name, f64_vec(std::mem::take(v))));
+            a.push((name, f64_vec(std::mem::replace(v, Vec::with_capacity(BATCH_ROWS)))));
         }
         a.push(status);
         a.push(fl);
@@ -295,7 +306,7 @@ impl Kind for NavState {
         ];
         let (mut a, status, fl) = cols.c.take();
         for (name, v) in POS.into_iter().zip(&mut cols.pos) {
-            a.push((name, f64_vec(std::mem::take(v))));
+            a.push((name, f64_vec(std::mem::replace(v, Vec::with_capacity(BATCH_ROWS)))));
         }
         for (name, v) in OPT.into_iter().zip(&mut cols.opt) {
             a.push((name, opt_f64_vec(std::mem::take(v))));
@@ -320,7 +331,9 @@ pub struct Late {
 pub struct StreamState<M: Kind> {
     pub stream: Stream,
     window: usize,
-    buf: Vec<Row<M>>,
+    /// A ring: draining the front leaves the rest where it is (a `Vec` moved the whole
+    /// window forward on every drain).
+    buf: std::collections::VecDeque<Row<M>>,
     /// `buf` is sorted by (t_ns, seq).
     in_order: bool,
     last_emitted_t: Option<i64>,
@@ -354,7 +367,7 @@ impl<M: Kind> StreamState<M> {
         Self {
             stream,
             window: window.max(1),
-            buf: Vec::new(),
+            buf: Default::default(),
             in_order: true,
             last_emitted_t: None,
             max_t_seen: None,
@@ -401,10 +414,10 @@ impl<M: Kind> StreamState<M> {
         if r.flags & flags::UNVERIFIED != 0 {
             self.unverified += 1;
         }
-        if self.buf.last().is_some_and(|l| (l.m.t_ns(), l.m.seq()) > (t, r.m.seq())) {
+        if self.buf.back().is_some_and(|l| (l.m.t_ns(), l.m.seq()) > (t, r.m.seq())) {
             self.in_order = false;
         }
-        self.buf.push(r);
+        self.buf.push_back(r);
         if self.buf.len() >= 2 * self.window {
             self.drain(self.window, out_dir, setup, ctx)?;
         }
@@ -415,7 +428,7 @@ impl<M: Kind> StreamState<M> {
         // Stable: equal (t, seq) keep arrival order, so a duplicate follows its original. Skipped
         // when every row arrived in order (the common case).
         if !self.in_order {
-            self.buf.sort_by_key(|r| (r.m.t_ns(), r.m.seq()));
+            self.buf.make_contiguous().sort_by_key(|r| (r.m.t_ns(), r.m.seq()));
             self.in_order = true;
         }
         let n = n.min(self.buf.len());

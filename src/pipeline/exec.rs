@@ -7,10 +7,10 @@ use serde::Serialize;
 
 use super::{PipelineError, Resolved};
 use crate::dataset::{self, atomic::AtomicFile};
-use crate::replay::Mode;
 use crate::ingest::memory::ImuRows;
 use crate::ingest::AnyMsg;
 use crate::log::Stream;
+use crate::replay::Mode;
 use crate::report::{self, ReportOutputs, RunInput};
 
 /// What to do when a run's outputs exist.
@@ -58,6 +58,46 @@ pub struct RunPlan {
 fn sha256_hex(b: &[u8]) -> String {
     use sha2::Digest;
     dataset::hex(&sha2::Sha256::digest(b))
+}
+
+/// The config as a run's fingerprint sees it: the keys that differ from their defaults (so a
+/// key a later version adds, at a default that keeps what earlier versions did, leaves their
+/// runs skippable: a key added with `run.log` once made every finished seed-run "another
+/// config"), without the keys that do not change a run's outputs (where it writes, whether it
+/// keeps its log and tables, the route of the messages — both give the same tables, tested —
+/// and the `[study]` section, whose sweep is already in each variant's config).
+fn fingerprint_config(r: &Resolved) -> serde_json::Value {
+    fn prune(v: &mut serde_json::Value, d: &serde_json::Value) {
+        if let (Some(o), Some(d)) = (v.as_object_mut(), d.as_object()) {
+            o.retain(|k, x| match d.get(k) {
+                Some(dx) if dx == x => false,
+                Some(dx) => {
+                    prune(x, dx);
+                    true
+                }
+                None => true,
+            });
+        }
+    }
+    let json = |x: serde_json::Result<serde_json::Value>| x.unwrap_or_default();
+    let mut v = r.to_json();
+    prune(&mut v, &json(serde_json::to_value(super::PipelineConfig::default())));
+    if let Some(sc) = v.get_mut("scenario") {
+        prune(sc, &json(serde_json::to_value(crate::sim::scenario::Scenario::default())));
+        let d = json(serde_json::to_value(crate::sim::scenario::SystemSpec::default()));
+        for sys in sc.get_mut("systems").and_then(|x| x.as_object_mut()).into_iter().flat_map(|o| o.values_mut()) {
+            prune(sys, &d);
+        }
+    }
+    if let Some(o) = v.as_object_mut() {
+        o.remove("study");
+        if let Some(run) = o.get_mut("run").and_then(|x| x.as_object_mut()) {
+            for k in ["out", "keep_log", "log", "keep_sensor_tables"] {
+                run.remove(k);
+            }
+        }
+    }
+    v
 }
 
 /// What a study (or the command line) sets for one run instead of its `[run]` section.
@@ -109,7 +149,7 @@ pub fn plan(r: &Resolved, out: Option<&Path>, o: RunOverrides) -> Result<RunPlan
         None => (None, c.run.logs.iter().map(|l| r.base_dir.join(l)).collect()),
     };
     let navs: Vec<(Mode, PathBuf)> = c.run.modes.iter().map(|m| (*m, out.join(m.nav_file()))).collect();
-    let mut fp = serde_json::json!({"config": r.to_json(), "seed": simulate});
+    let mut fp = serde_json::json!({"config": fingerprint_config(r), "seed": simulate});
     if simulate.is_none() {
         let mut inputs = Vec::new();
         for l in &logs {
@@ -345,7 +385,6 @@ fn simulate_and_ingest(
     out.stages.push(ingest_stage(&ing, t.elapsed().as_secs_f64(), plan));
     Ok(ing)
 }
-
 
 /// Simulates the scenario and hands its messages to ingest in memory (`log = "direct"`): one
 /// stage, the two running side by side.
@@ -612,6 +651,13 @@ pub fn execute_study_step(
         out.seeds = vec![o];
         return Ok(out);
     }
+    // A seed-run that `--if-exists` refuses stops the study before any work (it once came
+    // after every other seed had run, and then without the ensemble report).
+    if step != StudyStep::Gather {
+        for j in &jobs_list {
+            check_existing(&j.plan, opts.if_exists)?;
+        }
+    }
     std::fs::create_dir_all(&root).map_err(io(&root))?;
     if study_json.exists() {
         std::fs::remove_file(&study_json).map_err(io(&study_json))?;
@@ -684,7 +730,7 @@ pub fn execute_study_step(
         "ensemble": rep.ensemble,
         "report": {"tables": rep.tables, "files": rep.files},
         "jobs": jobs,
-        "removed_after_each_seed": if c.study.keep_sensor_tables { vec![] } else { SENSOR_TABLES.map(|t| format!("dataset/{t}")).to_vec() },
+        "removed_after_each_seed": removed_after_each_seed(c),
         "exit_code": exit_code,
         "started_unix_s": started_unix,
         "finished_unix_s": unix_now(),
@@ -755,6 +801,17 @@ fn gather(jobs_list: &[StudyJob], root: &Path, variants: &[super::sweep::Variant
     Ok((done, failed))
 }
 
+/// What a study removes of each seed-run's dataset (study.json): the sensor tables, or on the
+/// direct path the IMU spools and the turntable tables (its IMU tables are never written).
+fn removed_after_each_seed(c: &super::PipelineConfig) -> Vec<String> {
+    if c.study.keep_sensor_tables {
+        return Vec::new();
+    }
+    let direct = c.study.log.unwrap_or(c.run.log) == super::LogPath::Direct;
+    let imu = if direct { crate::dataset::layout::SPOOL_FILES } else { [SENSOR_TABLES[0], SENSOR_TABLES[1]] };
+    imu.iter().chain(&SENSOR_TABLES[2..]).map(|t| format!("dataset/{t}")).collect()
+}
+
 /// What a study sets for each seed-run.
 fn study_overrides(c: &super::PipelineConfig, seed: u64) -> RunOverrides {
     RunOverrides {
@@ -769,11 +826,7 @@ fn study_overrides(c: &super::PipelineConfig, seed: u64) -> RunOverrides {
 /// pool: a rayon worker that waits for another pool (polars' in the report) runs queued jobs of
 /// its own pool meanwhile, so a seed's report waited for a whole other seed (measured: a 1.5 s
 /// report took 677 s).
-fn run_jobs(
-    list: &[StudyJob],
-    jobs: usize,
-    opts: ExecOptions,
-) -> Vec<Result<Outcome, PipelineError>> {
+fn run_jobs(list: &[StudyJob], jobs: usize, opts: ExecOptions) -> Vec<Result<Outcome, PipelineError>> {
     let next = std::sync::atomic::AtomicUsize::new(0);
     let slots: Vec<std::sync::Mutex<Option<Result<Outcome, PipelineError>>>> =
         list.iter().map(|_| std::sync::Mutex::new(None)).collect();

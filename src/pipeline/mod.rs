@@ -24,8 +24,7 @@ use crate::sim::scenario::Scenario;
 
 pub use exec::{
     execute_run, execute_study, execute_study_step, plan, ExecOptions, IfExists, Outcome, RunOverrides, RunPlan,
-    StudyOutcome,
-    StudyStep,
+    StudyOutcome, StudyStep,
 };
 
 /// Replay modes a run performs by default: the paper's comparison.

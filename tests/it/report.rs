@@ -352,6 +352,32 @@ fn study_runs_seeds_in_parallel_and_reports_the_ensemble() {
     let (code, stdout2, err) = run(&["study", s(&cfg), "--out", s(&out), "--if-exists", "skip"]);
     assert_eq!(code, 0, "{err}");
     assert_eq!(stdout, stdout2);
+    // The fingerprint is what determines the outputs: keys set to their defaults, the direct
+    // path (same tables) and the jobs do not make the seed-runs another job…
+    let same = d.path().join("same.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "[study]\nseeds = 3\njobs = 2\n",
+        "[study]\nseeds = 3\njobs = 1\nlog = \"direct\"\n[joint]\nestimate = \"none\"\n",
+    );
+    std::fs::write(&same, text).unwrap();
+    let (code, stdout3, err) = run(&["study", s(&same), "--out", s(&out), "--if-exists", "skip"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(stdout, stdout3);
+    let sj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
+    assert!(sj["seeds"].as_array().unwrap().iter().all(|x| x["skipped"] == true), "{sj}");
+    // …a key that changes them does, and the refusal comes before any work: a fourth seed is
+    // not run and the earlier study.json stays.
+    let other = d.path().join("other.toml");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("[study]\nseeds = 3\n", "[study]\nseeds = 4\n")
+        .replace("[report]\n", "[report]\nschedule_window_s = 7.0\n");
+    std::fs::write(&other, text).unwrap();
+    let (code, _, err) = run(&["study", s(&other), "--out", s(&out), "--if-exists", "skip"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("seed=1") && err.contains("another config"), "{err}");
+    assert!(!out.join("seed=4").exists(), "nothing ran: {err}");
+    assert!(out.join("study.json").exists());
 }
 
 const PY_READ_REPORT: &str = r#"
@@ -618,10 +644,9 @@ fn provenance(p: &Path) -> serde_json::Value {
 #[test]
 fn the_direct_path_gives_the_tables_of_the_log_path() {
     let d = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-realistic-sailing.toml"),
-    )
-    .unwrap();
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-realistic-sailing.toml"))
+            .unwrap();
     let mut lines: Vec<String> = Vec::new();
     let mut dropouts = 0;
     for l in text.lines() {
@@ -629,7 +654,11 @@ fn the_direct_path_gives_the_tables_of_the_log_path() {
             lines.push("duration_s = 300.0".into());
         } else if l.starts_with("dropouts") {
             dropouts += 1;
-            lines.push(if dropouts == 1 { "dropouts = [[100.0, 2.0]]".into() } else { "dropouts = [[150.3, 1.0]]\nduplicate_every = 7001".into() });
+            lines.push(if dropouts == 1 {
+                "dropouts = [[100.0, 2.0]]".into()
+            } else {
+                "dropouts = [[150.3, 1.0]]\nduplicate_every = 7001".into()
+            });
         } else {
             lines.push(l.into());
         }
@@ -652,7 +681,12 @@ fn the_direct_path_gives_the_tables_of_the_log_path() {
     for k in ["streams", "clock_offset_b_vs_a", "encoder_noise", "qc_event_totals", "log_metadata", "losses"] {
         assert_eq!(m[k], ml[k], "ingest.json {k}");
     }
-    assert!(m["streams"][1]["series"]["duplicates"].as_u64().unwrap_or(0) > 0 || m["qc_event_totals"].to_string().contains("duplicate"), "B's duplicates are in: {}", m["streams"][1]);
+    assert!(
+        m["streams"][1]["series"]["duplicates"].as_u64().unwrap_or(0) > 0
+            || m["qc_event_totals"].to_string().contains("duplicate"),
+        "B's duplicates are in: {}",
+        m["streams"][1]
+    );
     let mut tables = 0;
     for sub in ["", "dataset", "report"] {
         for e in std::fs::read_dir(via_log.join(sub)).unwrap().flatten() {
@@ -707,5 +741,8 @@ fn the_direct_path_gives_the_tables_of_the_log_path() {
     let (code, _, err) =
         run(&["replay", s(&spooled.join("dataset")), "--modes", "single-a", "--out", s(&d.path().join("again"))]);
     assert_eq!(code, 2, "{err}");
-    assert!(err.contains("imu_a.spool") && err.contains("removed after its replays") && err.contains("keep_sensor_tables"), "{err}");
+    assert!(
+        err.contains("imu_a.spool") && err.contains("removed after its replays") && err.contains("keep_sensor_tables"),
+        "{err}"
+    );
 }
