@@ -288,7 +288,7 @@ pub fn execute_run(
         _ => simulate_and_ingest(r, plan, &mut out, progress)?,
     };
     // The IMU spools serve the replays only; they go when the run ends, failed or not.
-    let mut spools = Transient(ing.spooled.iter().map(|s| PathBuf::from(&s.path)).collect());
+    let mut spools = Transient::of(ing.spooled.iter().map(|s| PathBuf::from(&s.path)));
     if !ing.losses.is_empty() {
         out.exit_code = 3;
         out.exit_reason = format!("records were lost in ingest: {}", ing.losses.join("; "));
@@ -328,7 +328,7 @@ pub fn execute_run(
     spools.remove()?;
     if !plan.keep_sensor_tables {
         let tables = SENSOR_TABLES.iter().map(|t| plan.dataset.join(t)).filter(|f| f.exists());
-        Transient(tables.collect()).remove()?;
+        Transient::of(tables).remove()?;
     }
     write_summary(&plan.run_json, "run", r, &out, started_unix)?;
     Ok(out)
@@ -343,7 +343,7 @@ fn simulate_and_ingest(
     progress: crate::ingest::Progress<'_>,
 ) -> Result<crate::dataset::manifest::IngestManifest, PipelineError> {
     let c = &r.config;
-    let mut transient = Transient(Vec::new());
+    let mut transient = Transient::of([]);
     // simulate
     if let (Some(seed), Some(s)) = (plan.simulate, &r.scenario) {
         let t = Instant::now();
@@ -355,7 +355,7 @@ fn simulate_and_ingest(
         let (_, rep) = crate::sim::scenario::simulate(&s, w)?;
         f.commit().map_err(io(log))?;
         if !plan.keep_log {
-            transient.0.push(log.clone());
+            transient.push(log.clone());
         }
         tracing::info!(
             "{}: simulated {} messages in {:.1} s → {}",
@@ -465,11 +465,26 @@ fn ingest_stage(ing: &crate::dataset::manifest::IngestManifest, wall_s: f64, pla
 /// simulated log it does not keep (a 72 h log is 10.5 GB: a failed seed must not leave one
 /// behind for the next seeds to run out of disk on), the IMU spools of the direct path, the
 /// sensor tables it does not keep.
+/// They are registered with the interrupt handler too, so Ctrl-C or SIGTERM removes them.
 struct Transient(Vec<PathBuf>);
 
 impl Transient {
+    fn of(paths: impl IntoIterator<Item = PathBuf>) -> Self {
+        let mut t = Transient(Vec::new());
+        for p in paths {
+            t.push(p);
+        }
+        t
+    }
+
+    fn push(&mut self, p: PathBuf) {
+        crate::dataset::atomic::register_temporary(&p);
+        self.0.push(p);
+    }
+
     fn remove(&mut self) -> Result<(), PipelineError> {
         for p in std::mem::take(&mut self.0) {
+            crate::dataset::atomic::unregister_temporary(&p);
             match std::fs::remove_file(&p) {
                 Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io(&p)(e)),
                 _ => {}
@@ -482,6 +497,7 @@ impl Transient {
 impl Drop for Transient {
     fn drop(&mut self) {
         for p in self.0.drain(..) {
+            crate::dataset::atomic::unregister_temporary(&p);
             let _ = std::fs::remove_file(p);
         }
     }

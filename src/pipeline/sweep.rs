@@ -281,6 +281,7 @@ mod tests {
         let v = variants(&r).unwrap();
         assert_eq!(v.len(), 10);
         assert_eq!(v[0].name, "baseline");
+        assert_eq!(r.config.study.log, Some(crate::pipeline::LogPath::Direct), "the sweep's seeds skip the log");
         let base = v[0].resolved.scenario.as_ref().unwrap();
         let plain = crate::pipeline::load(Some(&dir.join("paper-typical-static.toml")), &[]).unwrap();
         assert_eq!(base, plain.scenario.as_ref().unwrap(), "the baseline is the static study's scenario");

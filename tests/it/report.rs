@@ -746,3 +746,37 @@ fn the_direct_path_gives_the_tables_of_the_log_path() {
         "{err}"
     );
 }
+
+/// A direct run stopped by SIGTERM while its replays read the IMU spools removes them (and a
+/// run through the log its log) on the way out: 6–10 GB a 72 h seed, which a killed study once
+/// left behind.
+#[test]
+fn a_terminated_direct_run_leaves_no_spool() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_study(d.path());
+    let text = std::fs::read_to_string(&cfg).unwrap().replace("duration_s = 20.0", "duration_s = 1800.0");
+    std::fs::write(&cfg, text).unwrap();
+    let out = d.path().join("run");
+    let mut child = bin()
+        .args(["-q", "run", s(&cfg), "--out", s(&out)])
+        .env("RINSPIPE_RUN__LOG", "direct")
+        .env("RINSPIPE_RUN__KEEP_SENSOR_TABLES", "false")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let spool = out.join("dataset/imu_a.spool");
+    let t0 = std::time::Instant::now();
+    while !spool.exists() {
+        if let Some(st) = child.try_wait().unwrap() {
+            panic!("the run ended ({st}) before its replays were seen reading the spool");
+        }
+        assert!(t0.elapsed().as_secs() < 300, "no spool after 5 min");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    // SAFETY: kill sends a signal to the child we started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let st = child.wait().unwrap();
+    assert_eq!(st.code(), Some(128 + libc::SIGTERM), "{st}");
+    assert!(!spool.exists() && !out.join("dataset/imu_b.spool").exists(), "the spools are removed");
+}
