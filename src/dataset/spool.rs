@@ -71,7 +71,7 @@ fn encode(b: &RecordBatch, out: &mut Vec<u8>) -> Result<(), String> {
         out.extend_from_slice(&VERSION.to_le_bytes());
         out.extend_from_slice(&(rows as u32).to_le_bytes());
         out.extend_from_slice(&0u32.to_le_bytes());
-        // The native bytes are little-endian on every target we build for (checked below).
+        // The native bytes are little-endian on every target we build for (the compile_error above).
         out.extend_from_slice(t.values()[from..from + rows].to_byte_slice());
         for c in &inc {
             out.extend_from_slice(c.values()[from..from + rows].to_byte_slice());
@@ -105,19 +105,22 @@ pub struct SpoolWriter {
 }
 
 impl SpoolWriter {
+    /// Creates the file, registered for removal on SIGINT/SIGTERM (a 72 h spool is 3 GB).
     pub fn create(path: &Path, table: &str) -> io::Result<Self> {
         let mut file = File::create(path)?;
+        super::atomic::register_temporary(path);
+        let shown = path.display().to_string();
         let (tx, rx) = sync_channel::<Vec<u8>>(IN_FLIGHT);
         let handle = std::thread::Builder::new().name(format!("spool-{table}")).spawn(move || {
-            let mut w = DirectWriter::new(&mut file)?;
+            let named = |e: io::Error| io::Error::new(e.kind(), format!("{shown}: {e}"));
+            let mut w = DirectWriter::new(&mut file).map_err(named)?;
             let mut bytes = 0u64;
             for b in rx {
-                w.write_all(&b)?;
+                w.write_all(&b).map_err(named)?;
                 bytes += b.len() as u64;
             }
-            w.flush()?;
-            drop(w);
-            file.sync_data().ok();
+            // No fsync: the file lives only as long as the run that reads it.
+            w.flush().map_err(named)?;
             Ok(bytes)
         })?;
         Ok(Self { table: table.into(), path: path.into(), tx: Some(tx), handle: Some(handle), rows: 0 })
@@ -133,15 +136,18 @@ impl SpoolWriter {
             Ok(())
         } else {
             // The thread stopped: its error says why.
-            Err(self.join().err().unwrap_or_else(|| io::Error::other("the spool writer stopped")))
+            let stopped = io::Error::other(format!("{}: the spool writer stopped", self.path.display()));
+            Err(self.join().err().unwrap_or(stopped))
         }
     }
 
     fn join(&mut self) -> io::Result<u64> {
         self.tx = None;
         match self.handle.take() {
-            Some(h) => h.join().map_err(|_| io::Error::other("the spool writer thread panicked"))?,
-            None => Err(io::Error::other("the spool writer already stopped")),
+            Some(h) => h
+                .join()
+                .map_err(|_| io::Error::other(format!("{}: the spool writer thread panicked", self.path.display())))?,
+            None => Err(io::Error::other(format!("{}: the spool writer already stopped", self.path.display()))),
         }
     }
 
@@ -165,12 +171,19 @@ pub struct SpoolReader {
     path: String,
     r: DirectReader,
     at: u64,
+    rows: u64,
     buf: Vec<u8>,
 }
 
 impl SpoolReader {
     pub fn open(path: &Path) -> io::Result<Self> {
-        Ok(Self { path: path.display().to_string(), r: DirectReader::new(File::open(path)?), at: 0, buf: Vec::new() })
+        let r = DirectReader::new(File::open(path)?);
+        Ok(Self { path: path.display().to_string(), r, at: 0, rows: 0, buf: Vec::new() })
+    }
+
+    /// Rows read so far.
+    pub fn rows(&self) -> u64 {
+        self.rows
     }
 
     fn bad(&self, what: String) -> io::Error {
@@ -189,7 +202,7 @@ impl SpoolReader {
             }
         }
         let word = |i: usize| u32::from_le_bytes([h[i], h[i + 1], h[i + 2], h[i + 3]]);
-        if &h[..4] != MAGIC || word(4) != VERSION {
+        if &h[..4] != MAGIC || word(4) != VERSION || word(12) != 0 {
             return Err(self.bad("not a block of a rinspipe IMU spool (version 1)".into()));
         }
         let rows = word(8) as usize;
@@ -202,6 +215,7 @@ impl SpoolReader {
             return Err(self.bad(format!("the file ends inside a block of {rows} rows ({e})")));
         }
         self.at += (HEADER + len) as u64;
+        self.rows += rows as u64;
         let b = &self.buf;
         let f64s = |k: usize| -> Vec<f64> {
             let from = rows * 8 * (1 + k);

@@ -3,7 +3,9 @@
 //! buffer, QC, the clock and encoder-noise estimators, the column builders and table writers —
 //! as a log's decoded messages, in the order a log of them would hold them; only the encoding,
 //! the file and its framing checks are left out. So the tables' rows are those an ingest of
-//! the same messages written as a log gives; the manifest names the source instead of a file.
+//! the same messages written as a log gives — except where a row names its place in a file:
+//! a rejected message has no byte offset (0) nor record sequence here — and the manifest names
+//! the source instead of a file.
 
 use std::path::Path;
 
@@ -51,6 +53,8 @@ pub struct MessageIngest<'o> {
     ing: Ingest<'o>,
     acct: FileAccount,
     channels: [Option<ChannelAccount>; 6],
+    /// Streams left out by `ingest.topics` (accounted as filtered, no table, as from a log).
+    unselected: [bool; 6],
 }
 
 impl MessageIngest<'_> {
@@ -63,14 +67,19 @@ impl MessageIngest<'_> {
 
     /// A stream the source carries (it gets a table even with no rows, as a declared channel).
     pub fn declare(&mut self, s: Stream) {
-        self.ing.st.present.insert(s);
+        let topics = &self.ing.opts.topics;
+        let selected = topics.is_empty() || topics.iter().any(|t| t == s.topic());
+        self.unselected[slot(s)] = !selected;
+        if selected {
+            self.ing.st.present.insert(s);
+        }
         let k = s.kind();
         self.channels[slot(s)].get_or_insert_with(|| ChannelAccount {
             topic: s.topic().to_string(),
             schema_name: k.schema_name.to_string(),
             schema_encoding: messages::SCHEMA_ENCODING.to_string(),
             message_encoding: messages::MESSAGE_ENCODING.to_string(),
-            table: Some(s.table_name().to_string()),
+            table: selected.then(|| s.table_name().to_string()),
             ..Default::default()
         });
     }
@@ -80,6 +89,12 @@ impl MessageIngest<'_> {
     /// beyond the reorder window), and accounted either way.
     pub(crate) fn message(&mut self, s: Stream, m: AnyMsg, log_time_ns: u64) -> Result<(), IngestError> {
         let log_time = i64::try_from(log_time_ns).ok();
+        if self.unselected[slot(s)] {
+            let a = self.account(s)?;
+            a.seen += 1;
+            *a.filtered.entry("topic_not_selected".into()).or_default() += 1;
+            return Ok(());
+        }
         let rejected = if !plausible_time(m.t_ns()) {
             Some((
                 "time_out_of_range",
@@ -106,7 +121,7 @@ impl MessageIngest<'_> {
             offset_in_chunk: None,
             channel: Some(s.topic().to_string()),
             log_time_ns: log_time,
-            sequence: i64::try_from(m.seq()).ok(),
+            sequence: None,
             reason: why.to_string(),
             detail,
         };
@@ -132,6 +147,14 @@ pub fn run_messages<T, E: From<IngestError>>(
 ) -> Result<(IngestManifest, T), E> {
     let started = std::time::Instant::now();
     opts.validate().map_err(IngestError::Usage)?;
+    if let Some(f) = opts.format.filter(|f| *f != super::InputFormat::Mcap) {
+        return Err(IngestError::Usage(format!(
+            "ingest.format = {:?} names a log file's format; {} has none (leave ingest.format unset)",
+            f.name(),
+            source.name
+        ))
+        .into());
+    }
     let lock = unit::WriteLock::acquire(out_dir).map_err(IngestError::from)?;
     unit::check_replaceable(out_dir).map_err(IngestError::from)?;
     let staging = unit::Staging::create(out_dir, &lock).map_err(IngestError::from)?;
@@ -144,6 +167,7 @@ pub fn run_messages<T, E: From<IngestError>>(
             ..Default::default()
         },
         channels: Default::default(),
+        unselected: [false; 6],
     };
     if rows == ImuRows::Spool {
         for st in &mut mi.ing.st.imu {
@@ -151,7 +175,7 @@ pub fn run_messages<T, E: From<IngestError>>(
         }
     }
     let fed = feed(&mut mi)?;
-    let MessageIngest { mut ing, mut acct, channels } = mi;
+    let MessageIngest { mut ing, mut acct, channels, .. } = mi;
     let (reports, writers, clock_summary) = finish_streams(&mut ing)?;
     acct.channels = channels.into_iter().flatten().map(|c| (c.topic.clone(), c)).collect();
     acct.settle();

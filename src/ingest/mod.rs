@@ -1047,10 +1047,9 @@ fn write_dataset(
             streams::Sink::Table(w) => {
                 outputs.push(w.finish(provenance(stream.table_name(), &stream.table(), extra))?)
             }
-            streams::Sink::Spool(w) => spooled.push(w.finish().map_err(|source| IngestError::Io {
-                path: Dataset::at(&ing.out_dir).table(stream).display().to_string(),
-                source,
-            })?),
+            streams::Sink::Spool(w) => {
+                spooled.push(w.finish().map_err(|source| IngestError::Io { path: "spool".into(), source })?)
+            }
         }
     }
     // QC events.

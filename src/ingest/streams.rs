@@ -502,8 +502,8 @@ impl<M: Kind> StreamState<M> {
         if self.spool {
             let w = self.open_spool(out_dir)?;
             if b.num_rows() > 0 {
-                let path = out_dir.display().to_string();
-                w.write(&b).map_err(|source| DatasetError::Io { path, source })?;
+                // The writer's errors name its file.
+                w.write(&b).map_err(|source| DatasetError::Io { path: "spool".into(), source })?;
             }
             return Ok(());
         }

@@ -224,7 +224,7 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
 }
 
 /// Checks `--if-exists` against an existing `run.json`; `Ok(true)` means skip.
-fn check_existing(plan: &RunPlan, if_exists: IfExists) -> Result<bool, PipelineError> {
+fn check_existing(r: &Resolved, plan: &RunPlan, if_exists: IfExists) -> Result<bool, PipelineError> {
     if !plan.run_json.exists() {
         return Ok(false);
     }
@@ -233,7 +233,15 @@ fn check_existing(plan: &RunPlan, if_exists: IfExists) -> Result<bool, PipelineE
     let same = old["fingerprint"].as_str() == Some(plan.fingerprint.as_str());
     match if_exists {
         IfExists::Overwrite => Ok(false),
-        IfExists::Skip if same && old["exit_code"].as_i64().is_some_and(|c| c == 0 || c == 3) => Ok(true),
+        IfExists::Skip if same && old["exit_code"].as_i64().is_some_and(|c| c == 0 || c == 3) => {
+            match not_skippable(r, plan, &old) {
+                None => Ok(true),
+                Some(why) => Err(PipelineError::Exists(format!(
+                    "{} exists from the same config, but {why}; not skipped: pass --if-exists overwrite",
+                    plan.run_json.display()
+                ))),
+            }
+        }
         IfExists::Skip => Err(PipelineError::Exists(format!(
             "{} exists from {} (fingerprint {}); not skipped: pass --if-exists overwrite or another output directory",
             plan.run_json.display(),
@@ -245,6 +253,47 @@ fn check_existing(plan: &RunPlan, if_exists: IfExists) -> Result<bool, PipelineE
             plan.run_json.display()
         ))),
     }
+}
+
+/// Why a finished run with the same fingerprint is still not this job, if it is not: a default
+/// that changed since (the fingerprint leaves keys at their defaults out, so a changed default
+/// shows only in the full config `run.json` keeps), or a file this run is to keep that that
+/// run did not keep.
+fn not_skippable(r: &Resolved, plan: &RunPlan, old: &serde_json::Value) -> Option<String> {
+    fn diff(a: &serde_json::Value, b: &serde_json::Value, path: &str, out: &mut Vec<String>) {
+        match (a.as_object(), b.as_object()) {
+            (Some(x), Some(y)) => {
+                for (k, v) in x {
+                    if let Some(w) = y.get(k) {
+                        diff(v, w, &if path.is_empty() { k.clone() } else { format!("{path}.{k}") }, out);
+                    }
+                }
+            }
+            _ if a != b => out.push(format!("{path} = {a} then, {b} now")),
+            _ => {}
+        }
+    }
+    let mut changed = Vec::new();
+    diff(&old["config"], &r.to_json(), "", &mut changed);
+    let ignored = |p: &str| {
+        p.starts_with("study.") || ["run.out", "run.keep_log", "run.log", "run.keep_sensor_tables"].contains(&p)
+    };
+    changed.retain(|p| !ignored(p.split(' ').next().unwrap_or_default()));
+    if !changed.is_empty() {
+        return Some(format!("a default changed since: {}", changed.join(", ")));
+    }
+    if plan.keep_log && plan.simulate.is_some() && plan.logs.iter().any(|l| !l.exists()) {
+        return Some("that run did not keep its log".into());
+    }
+    if plan.keep_sensor_tables {
+        let m = crate::dataset::manifest::IngestManifest::read(&plan.dataset).ok()?;
+        let gone =
+            m.outputs.iter().any(|o| SENSOR_TABLES.iter().any(|t| o.path.ends_with(t)) && !Path::new(&o.path).exists());
+        if gone || !m.spooled.is_empty() {
+            return Some("that run did not keep its sensor tables".into());
+        }
+    }
+    None
 }
 
 /// Runs one job: simulate or the given logs → ingest → the replays → report → `run.json`.
@@ -264,7 +313,7 @@ pub fn execute_run(
         comparison: String::new(),
         report: None,
     };
-    if check_existing(plan, opts.if_exists)? {
+    if check_existing(r, plan, opts.if_exists)? {
         out.skipped = true;
         out.exit_reason = format!("skipped: {} exists with the same fingerprint", plan.run_json.display());
         return Ok(out);
@@ -287,8 +336,11 @@ pub fn execute_run(
         (Some(seed), Some(s)) if plan.log == super::LogPath::Direct => simulate_direct(s, seed, plan, c, &mut out)?,
         _ => simulate_and_ingest(r, plan, &mut out, progress)?,
     };
-    // The IMU spools serve the replays only; they go when the run ends, failed or not.
+    // The IMU spools serve the replays only, the sensor tables not kept the replays and the
+    // report: they go when the run ends, failed or not.
     let mut spools = Transient::of(ing.spooled.iter().map(|s| PathBuf::from(&s.path)));
+    let unkept = SENSOR_TABLES.iter().map(|t| plan.dataset.join(t)).filter(|f| !plan.keep_sensor_tables && f.exists());
+    let mut unkept = Transient::of(unkept.collect::<Vec<_>>());
     if !ing.losses.is_empty() {
         out.exit_code = 3;
         out.exit_reason = format!("records were lost in ingest: {}", ing.losses.join("; "));
@@ -326,10 +378,7 @@ pub fn execute_run(
     tracing::info!("{}: report in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), plan.report.display());
     out.report = Some(rep);
     spools.remove()?;
-    if !plan.keep_sensor_tables {
-        let tables = SENSOR_TABLES.iter().map(|t| plan.dataset.join(t)).filter(|f| f.exists());
-        Transient::of(tables).remove()?;
-    }
+    unkept.remove()?;
     write_summary(&plan.run_json, "run", r, &out, started_unix)?;
     Ok(out)
 }
@@ -438,9 +487,10 @@ fn simulate_direct(
         stage: "simulate".into(),
         wall_s: wall,
         outputs: Vec::new(),
-        detail: serde_json::json!({"seed": seed, "log": null, "direct": "messages handed to ingest in memory; the wall time is the two stages together", "report": rep}),
+        detail: serde_json::json!({"seed": seed, "log": null, "direct": "messages handed to ingest in memory; the wall time is the two stages together (ingest's says 0)", "report": rep}),
     });
-    out.stages.push(ingest_stage(&ing, wall, plan));
+    // Ingest ran inside the simulate stage: its wall time is counted there once.
+    out.stages.push(ingest_stage(&ing, 0.0, plan));
     Ok(ing)
 }
 
@@ -482,15 +532,17 @@ impl Transient {
         self.0.push(p);
     }
 
+    /// Removes every file (all are tried), returning the first error.
     fn remove(&mut self) -> Result<(), PipelineError> {
+        let mut first = Ok(());
         for p in std::mem::take(&mut self.0) {
             crate::dataset::atomic::unregister_temporary(&p);
             match std::fs::remove_file(&p) {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io(&p)(e)),
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound && first.is_ok() => first = Err(io(&p)(e)),
                 _ => {}
             }
         }
-        Ok(())
+        first
     }
 }
 
@@ -652,7 +704,7 @@ pub fn execute_study_step(
     }
     if opts.dry_run {
         for j in &jobs_list {
-            check_existing(&j.plan, opts.if_exists)?;
+            check_existing(j.r, &j.plan, opts.if_exists)?;
         }
         return Ok(empty(root, jobs_list.into_iter().map(|j| j.plan).collect()));
     }
@@ -671,7 +723,7 @@ pub fn execute_study_step(
     // after every other seed had run, and then without the ensemble report).
     if step != StudyStep::Gather {
         for j in &jobs_list {
-            check_existing(&j.plan, opts.if_exists)?;
+            check_existing(j.r, &j.plan, opts.if_exists)?;
         }
     }
     std::fs::create_dir_all(&root).map_err(io(&root))?;
@@ -802,7 +854,7 @@ fn gather(jobs_list: &[StudyJob], root: &Path, variants: &[super::sweep::Variant
     let mut failed = Vec::new();
     let mut done = Vec::new();
     for (i, j) in jobs_list.iter().enumerate() {
-        let why = match check_existing(&j.plan, IfExists::Skip) {
+        let why = match check_existing(j.r, &j.plan, IfExists::Skip) {
             Ok(true) => {
                 done.push(Some(execute_run(j.r, &j.plan, skip, &mut |_, _, _| {})?));
                 continue;
@@ -933,4 +985,65 @@ fn sweep_reports(
         .collect();
     let rep = ReportOutputs { tables, files, runs: Vec::new(), ensemble: Vec::new() };
     Ok((rep, table, vj.into(), rows.into()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn resolved(extra: &str) -> Resolved {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data");
+        let text = format!("[run]\nscenario = \"dual-rins-sample.toml\"\n{extra}");
+        super::super::parse(&text, "c.toml", &dir, &[]).unwrap()
+    }
+
+    /// A finished run as `run.json` records it: its fingerprint, full config and exit code.
+    fn finished(plan: &RunPlan, config: serde_json::Value) {
+        std::fs::create_dir_all(&plan.out).unwrap();
+        let v = serde_json::json!({"fingerprint": plan.fingerprint, "config": config, "exit_code": 0});
+        std::fs::write(&plan.run_json, v.to_string()).unwrap();
+    }
+
+    #[test]
+    fn the_fingerprint_leaves_out_defaults_and_what_does_not_change_the_outputs() {
+        let d = tempfile::tempdir().unwrap();
+        let fp = |extra: &str| plan(&resolved(extra), Some(d.path()), RunOverrides::default()).unwrap().fingerprint;
+        let base = fp("");
+        // A key at its default, the message route, what is kept, the study section: the same job.
+        assert_eq!(
+            fp("log = \"direct\"\nkeep_sensor_tables = false\n[joint]\nestimate = \"none\"\n[study]\njobs = 1\n"),
+            base
+        );
+        // A key that changes the outputs, another seed: another job.
+        assert_ne!(fp("[joint]\nestimate = \"apply\"\n"), base);
+        assert_ne!(fp("seed = 2\n"), base);
+        assert_ne!(fp("[report]\nschedule_window_s = 7.0\n"), base);
+    }
+
+    #[test]
+    fn a_finished_run_is_not_skipped_when_a_default_changed_since_or_it_kept_less() {
+        let d = tempfile::tempdir().unwrap();
+        let r = resolved("");
+        let p = plan(&r, Some(&d.path().join("run")), RunOverrides::default()).unwrap();
+        finished(&p, r.to_json());
+        std::fs::write(&p.logs[0], b"x").unwrap();
+        assert!(check_existing(&r, &p, IfExists::Skip).unwrap(), "the same job is skipped");
+        // The same fingerprint, but the full config shows a default the run had then.
+        let mut then = r.to_json();
+        then["replay"]["output"]["period_s"] = serde_json::json!(7.5);
+        finished(&p, then);
+        let e = check_existing(&r, &p, IfExists::Skip).unwrap_err().to_string();
+        assert!(e.contains("a default changed since") && e.contains("replay.output.period_s = 7.5 then"), "{e}");
+        // A key the run did not know yet (added later at a neutral default) is no reason.
+        let mut then = r.to_json();
+        then["replay"].as_object_mut().unwrap().remove("output");
+        finished(&p, then);
+        assert!(check_existing(&r, &p, IfExists::Skip).unwrap());
+        // This run keeps its log (run.keep_log, default), the finished one did not.
+        assert!(p.keep_log);
+        finished(&p, r.to_json());
+        std::fs::remove_file(&p.logs[0]).unwrap();
+        let e = check_existing(&r, &p, IfExists::Skip).unwrap_err().to_string();
+        assert!(e.contains("did not keep its log"), "{e}");
+    }
 }

@@ -107,7 +107,7 @@ pub enum LogPath {
     /// test of every decoder on the way).
     #[default]
     Mcap,
-    /// Handed to ingest in memory ([`crate::ingest::messages`]): the same messages in the same
+    /// Handed to ingest in memory ([`crate::ingest::memory`]): the same messages in the same
     /// order, so the same tables, without encoding, compressing, writing and reading the log
     /// (a 72 h seed's is 10.5 GB and most of a seed's time).
     Direct,

@@ -387,11 +387,11 @@ impl Pass {
         let mut spooled = Vec::new();
         for (k, fan) in [ia, ib].into_iter().enumerate() {
             let p = self.dataset.join(TABLES[k]);
-            if let Some(sp) = spool_of(&meta, &self.dataset, k)? {
-                if !fan.txs.is_empty() {
-                    spooled.push(TABLES[k]);
-                }
-                fan.start(p, move || open_spool(&sp), SpoolImu::next_batch)?;
+            // (A table no mode reads is not looked at.)
+            let spool = if fan.txs.is_empty() { None } else { spool_of(&meta, &self.dataset, k)? };
+            if let Some((sp, rows)) = spool {
+                spooled.push(TABLES[k]);
+                fan.start(p, move || open_spool(&sp, rows), SpoolImu::next_batch)?;
                 continue;
             }
             let q = p.clone();
@@ -435,7 +435,7 @@ fn spool_of(
     meta: &crate::dataset::manifest::IngestManifest,
     dataset: &Path,
     k: usize,
-) -> Result<Option<PathBuf>, ReplayError> {
+) -> Result<Option<(PathBuf, u64)>, ReplayError> {
     let table = TABLES[k].trim_end_matches(".parquet");
     let Some(sp) = meta.spooled.iter().find(|s| s.table == table) else { return Ok(None) };
     let p = dataset.join(crate::dataset::spool::spool_name(TABLES[k]));
@@ -450,23 +450,28 @@ fn spool_of(
             }
         )));
     }
-    Ok(Some(p))
+    Ok(Some((p, sp.rows)))
 }
 
-/// IMU batches read from a spool (and its path, for errors).
-struct SpoolImu(crate::dataset::spool::SpoolReader, String);
+/// IMU batches read from a spool (its path, for errors, and the rows ingest wrote to it).
+struct SpoolImu(crate::dataset::spool::SpoolReader, String, u64);
 
-fn open_spool(p: &Path) -> Result<SpoolImu, ReplayError> {
+fn open_spool(p: &Path, rows: u64) -> Result<SpoolImu, ReplayError> {
     let path = p.display().to_string();
     crate::dataset::spool::SpoolReader::open(p)
-        .map(|r| SpoolImu(r, path.clone()))
+        .map(|r| SpoolImu(r, path.clone(), rows))
         .map_err(|e| ReplayError::Input { path, what: e.to_string() })
 }
 
 impl SpoolImu {
-    /// The next block as a batch (the reader's errors name the byte offset).
+    /// The next block as a batch (the reader's errors name the byte offset); at the end, the
+    /// rows read must be the rows ingest wrote.
     fn next_batch(&mut self) -> Result<Option<ImuBatch>, ReplayError> {
-        let b = self.0.next_block().map_err(|e| ReplayError::Input { path: self.1.clone(), what: e.to_string() })?;
+        let bad = |what: String| ReplayError::Input { path: self.1.clone(), what };
+        let b = self.0.next_block().map_err(|e| bad(e.to_string()))?;
+        if b.is_none() && self.0.rows() != self.2 {
+            return Err(bad(format!("{} rows where ingest.json records {}", self.0.rows(), self.2)));
+        }
         Ok(b.map(|b| {
             let [a, b2, c, d, e, f] = b.increments;
             ImuBatch {

@@ -780,3 +780,48 @@ fn a_terminated_direct_run_leaves_no_spool() {
     assert_eq!(st.code(), Some(128 + libc::SIGTERM), "{st}");
     assert!(!spool.exists() && !out.join("dataset/imu_b.spool").exists(), "the spools are removed");
 }
+
+/// `ingest.topics` on the direct path as through the log: the streams left out get no table and
+/// are accounted as filtered, so a single-system run of system A gives the same dataset and nav
+/// table either way; `ingest.format` (a log file's format) is refused there.
+#[test]
+fn the_direct_path_filters_topics_as_ingest_of_the_log_does() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_study(d.path());
+    let text = std::fs::read_to_string(&cfg).unwrap()
+        + "\n[run]\nmodes = [\"single-a\"]\n[ingest]\ntopics = [\"/rins_a/imu\", \"/rins_a/turntable\", \"/truth/nav\"]\n";
+    std::fs::write(&cfg, text).unwrap();
+    let (via_log, direct) = (d.path().join("log"), d.path().join("direct"));
+    let (code, _, err) = run(&["run", s(&cfg), "--out", s(&via_log)]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&direct)], &[("RINSPIPE_RUN__LOG", "direct")]);
+    assert_eq!(code, 0, "{err}");
+    let names = |p: &Path| {
+        let mut v: Vec<String> = std::fs::read_dir(p.join("dataset"))
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(names(&via_log), names(&direct));
+    assert!(!names(&direct).contains(&"imu_b.parquet".to_string()), "{:?}", names(&direct));
+    let m = |p: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(p.join("dataset/ingest.json")).unwrap()).unwrap()
+    };
+    let (ml, md) = (m(&via_log), m(&direct));
+    for k in ["streams", "clock_offset_b_vs_a", "qc_event_totals"] {
+        assert_eq!(ml[k], md[k], "{k}");
+    }
+    let acct = |m: &serde_json::Value| m["inputs"][0]["channels"]["/rins_b/imu"].clone();
+    assert_eq!(acct(&md)["filtered"]["topic_not_selected"], acct(&ml)["filtered"]["topic_not_selected"]);
+    assert!(acct(&md)["filtered"]["topic_not_selected"].as_u64().unwrap() > 0);
+    assert_eq!(table_data(&via_log.join("nav_single-a.parquet")), table_data(&direct.join("nav_single-a.parquet")));
+    let (code, _, err) = run_env(
+        &["run", s(&cfg), "--out", s(&d.path().join("fmt"))],
+        &[("RINSPIPE_RUN__LOG", "direct"), ("RINSPIPE_INGEST__FORMAT", "\"psins\"")],
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("ingest.format"), "{err}");
+}
