@@ -863,8 +863,7 @@ pub(super) fn run_with(
         .iter()
         .map(|f| {
             let p = dataset.join(f);
-            let d = inputs.sha256(&p)?;
-            Ok(serde_json::json!({"path": p.display().to_string(), "sha256": d.sha256, "sha256_check": d.check}))
+            Ok(inputs.sha256(&p)?.provenance(&p))
         })
         .collect::<Result<Vec<_>, ReplayError>>()?;
     let gap_handovers = handovers.iter().filter(|h| h.gap).count();

@@ -854,7 +854,7 @@ fn finish(
                 "of the mechanized IMU frame (right-forward-up) w.r.t. local level; aerospace ZYX Euler angles, heading clockwise from true north"
             },
         },
-        "inputs": read.iter().map(|(p, d)| serde_json::json!({"path": p.display().to_string(), "sha256": d.sha256, "sha256_check": d.check})).collect::<Vec<_>>(),
+        "inputs": read.iter().map(|(p, d)| d.provenance(p)).collect::<Vec<_>>(),
         "dataset_inputs": dataset_inputs(meta),
         "config": serde_json::to_value(cfg).unwrap_or_default(),
         "samples_integrated": m.steps,

@@ -255,6 +255,16 @@ pub enum DigestCheck {
 pub struct InputDigest {
     pub sha256: String,
     pub check: DigestCheck,
+    /// The file the rows were read from when it is not the table: the IMU spool.
+    pub read_from: Option<PathBuf>,
+}
+
+impl InputDigest {
+    /// The input as the provenance of a nav table lists it (`table`: the table's path).
+    pub fn provenance(&self, table: &Path) -> serde_json::Value {
+        let path = self.read_from.as_deref().unwrap_or(table);
+        serde_json::json!({"path": path.display().to_string(), "sha256": self.sha256, "sha256_check": self.check})
+    }
 }
 
 /// Each input table's digest, or why it could not be established (by file name).
@@ -278,7 +288,7 @@ fn mismatch(p: &Path, what: &str) -> ReplayError {
 fn digest(p: &Path, m: Option<&dataset::TableOutput>, verify: bool) -> Result<InputDigest, DigestFailure> {
     let m = m.ok_or_else(|| DigestFailure::Mismatch("not among the tables ingest.json lists".into()))?;
     if !verify {
-        return Ok(InputDigest { sha256: m.sha256.clone(), check: DigestCheck::Manifest });
+        return Ok(InputDigest { sha256: m.sha256.clone(), check: DigestCheck::Manifest, read_from: None });
     }
     let (_, sha256) = dataset::file_sha256(p).map_err(|e| DigestFailure::Io(e.to_string()))?;
     if m.sha256 != sha256 {
@@ -287,7 +297,7 @@ fn digest(p: &Path, m: Option<&dataset::TableOutput>, verify: bool) -> Result<In
             m.sha256
         )));
     }
-    Ok(InputDigest { sha256, check: DigestCheck::Verified })
+    Ok(InputDigest { sha256, check: DigestCheck::Verified, read_from: None })
 }
 
 /// What one mode reads: its queues (None for tables it does not read) and the input hashes.
@@ -413,7 +423,8 @@ impl Pass {
                     .iter()
                     .map(|&name| {
                         let d = if spooled.contains(&name) {
-                            Ok(InputDigest { sha256: String::new(), check: DigestCheck::Spool })
+                            let read_from = Some(dir.join(crate::dataset::spool::spool_name(name)));
+                            Ok(InputDigest { sha256: String::new(), check: DigestCheck::Spool, read_from })
                         } else {
                             digest(&dir.join(name), entry(&manifest, name), verify)
                         };

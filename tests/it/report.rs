@@ -728,6 +728,11 @@ fn the_direct_path_gives_the_tables_of_the_log_path() {
         assert_eq!(table_data(&via_log.join(&f)), table_data(&spooled.join(&f)), "{n}");
     }
     assert_eq!(md(&via_log), md(&spooled));
+    let inputs = provenance(&spooled.join("nav_joint.parquet"))["inputs"].clone();
+    assert!(
+        inputs[0]["path"].as_str().unwrap().ends_with("imu_a.spool") && inputs[0]["sha256_check"] == "spool",
+        "{inputs}"
+    );
     let left: Vec<String> = std::fs::read_dir(spooled.join("dataset"))
         .unwrap()
         .flatten()
