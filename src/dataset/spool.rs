@@ -38,9 +38,9 @@ pub const INCREMENTS: [&str; 6] = ["dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad
 /// Blocks queued for the writer thread.
 const IN_FLIGHT: usize = 4;
 
-/// The spool file of an IMU table file name (`imu_a.parquet` → `imu_a.spool`).
-pub fn spool_name(table_file: &str) -> String {
-    format!("{}.spool", table_file.trim_end_matches(".parquet"))
+/// The spool file of an IMU table (`imu_a` → `imu_a.spool`).
+pub fn spool_name(table: &str) -> String {
+    format!("{table}.spool")
 }
 
 /// One block of rows, decoded.

@@ -9,8 +9,8 @@
 
 use std::path::Path;
 
-use super::{finish_streams, plausible_time, unit, write_dataset, AnyMsg, Ingest, IngestError, Rejected};
-use super::{IngestManifest, IngestOptions, TIME_LIMIT_YEARS};
+use super::{finish_streams, unit, write_dataset, AnyMsg, Ingest, IngestError, Outcome, Rejected};
+use super::{IngestManifest, IngestOptions};
 use crate::log::Stream;
 use crate::qc::accounting::{ChannelAccount, FileAccount};
 use crate::schema::messages;
@@ -85,36 +85,18 @@ impl MessageIngest<'_> {
     }
 
     /// One message of stream `s` (declared), logged at `log_time_ns`: accepted into its stream,
-    /// filtered (outside the configured time range) or rejected (an implausible time, or late
-    /// beyond the reorder window), and accounted either way.
+    /// filtered (a topic not selected, outside the configured time range) or rejected (an
+    /// implausible time, or late beyond the reorder window) as a log's message is
+    /// ([`Ingest::admit`]), and accounted either way.
     pub(crate) fn message(&mut self, s: Stream, m: AnyMsg, log_time_ns: u64) -> Result<(), IngestError> {
         let log_time = i64::try_from(log_time_ns).ok();
-        if self.unselected[slot(s)] {
-            let a = self.account(s)?;
-            a.seen += 1;
-            *a.filtered.entry("topic_not_selected".into()).or_default() += 1;
-            return Ok(());
-        }
-        let rejected = if !plausible_time(m.t_ns()) {
-            Some((
-                "time_out_of_range",
-                format!("{}: sensor time {} ns is beyond ±{} years", s.topic(), m.t_ns(), TIME_LIMIT_YEARS),
-            ))
-        } else if !self.ing.in_time_range(m.t_ns()) {
-            let a = self.account(s)?;
-            a.seen += 1;
-            *a.filtered.entry("outside_time_range".into()).or_default() += 1;
-            return Ok(());
+        let outcome = if self.unselected[slot(s)] {
+            Outcome::Filtered("topic_not_selected")
         } else {
-            self.ing.push_row(s, m, log_time, 0)?.map(|detail| ("late_beyond_reorder_window", detail))
+            self.ing.admit(s, m, log_time, 0)?
         };
-        let a = self.account(s)?;
-        a.seen += 1;
-        let Some((why, detail)) = rejected else {
-            a.decoded += 1;
-            return Ok(());
-        };
-        *a.rejected.entry(why.into()).or_default() += 1;
+        outcome.count(self.account(s)?);
+        let Outcome::Rejected(why, detail) = outcome else { return Ok(()) };
         let r = Rejected {
             source: self.acct.path.clone(),
             byte_offset: 0,

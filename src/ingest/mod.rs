@@ -403,6 +403,46 @@ impl AnyMsg {
     }
 }
 
+/// What became of one message: into its stream, filtered on purpose, or rejected (a loss).
+pub(crate) enum Outcome {
+    Filtered(&'static str),
+    Decoded,
+    Rejected(&'static str, String),
+}
+
+impl Outcome {
+    /// Counts the message in its channel's account (seen = decoded + rejected + filtered).
+    fn count(&self, a: &mut ChannelAccount) {
+        a.seen += 1;
+        match self {
+            Outcome::Decoded => a.decoded += 1,
+            Outcome::Filtered(why) => *a.filtered.entry((*why).into()).or_default() += 1,
+            Outcome::Rejected(why, _) => *a.rejected.entry((*why).into()).or_default() += 1,
+        }
+    }
+}
+
+impl Ingest<'_> {
+    /// A decoded message of stream `s`, from a log or handed over in memory: rejected when its
+    /// sensor time is implausible or it comes later than the reorder window allows, filtered
+    /// outside the configured time range, else into its stream.
+    fn admit(&mut self, s: Stream, m: AnyMsg, log_time_ns: Option<i64>, fl: u32) -> Result<Outcome, IngestError> {
+        Ok(if !plausible_time(m.t_ns()) {
+            Outcome::Rejected(
+                "time_out_of_range",
+                format!("{}: sensor time {} ns is beyond ±{} years", s.topic(), m.t_ns(), TIME_LIMIT_YEARS),
+            )
+        } else if !self.in_time_range(m.t_ns()) {
+            Outcome::Filtered("outside_time_range")
+        } else {
+            match self.push_row(s, m, log_time_ns, fl)? {
+                None => Outcome::Decoded,
+                Some(detail) => Outcome::Rejected("late_beyond_reorder_window", detail),
+            }
+        })
+    }
+}
+
 fn decode_reason(e: &DecodeError) -> &'static str {
     match e {
         DecodeError::Short { .. } => "short_message",
@@ -500,11 +540,6 @@ impl McapVisitor<'_, '_> {
     }
 
     fn handle(&mut self, ch: Option<&ChannelInfo>, msg: RawMessage<'_>) -> Result<(), IngestError> {
-        enum Outcome {
-            Filtered(&'static str),
-            Decoded,
-            Rejected(&'static str, String),
-        }
         let stream = match ch.and_then(|c| self.routes.get(&c.id)) {
             Some(Route::Stream(s)) => Ok(*s),
             Some(Route::Filter(why)) => Err(Outcome::Filtered(why)),
@@ -525,42 +560,26 @@ impl McapVisitor<'_, '_> {
             Err(o) => o,
             Ok(s) => match AnyMsg::decode(s, msg.data) {
                 Err(e) => Outcome::Rejected(decode_reason(&e), format!("{}: {e}", s.topic())),
-                Ok(m) if !plausible_time(m.t_ns()) => Outcome::Rejected(
-                    "time_out_of_range",
-                    format!("{}: sensor time {} ns is beyond ±{} years", s.topic(), m.t_ns(), TIME_LIMIT_YEARS),
-                ),
-                Ok(m) if !self.ing.in_time_range(m.t_ns()) => Outcome::Filtered("outside_time_range"),
-                Ok(m) => {
-                    let fl = if msg.loc.unverified { flags::UNVERIFIED } else { 0 };
-                    match self.ing.push_row(s, m, log_time, fl)? {
-                        None => Outcome::Decoded,
-                        Some(detail) => Outcome::Rejected("late_beyond_reorder_window", detail),
-                    }
-                }
+                Ok(m) => self.ing.admit(s, m, log_time, if msg.loc.unverified { flags::UNVERIFIED } else { 0 })?,
             },
         };
         let a = self.account(ch, msg.channel_id);
-        a.seen += 1;
+        outcome.count(a);
         if msg.loc.unverified {
             a.recovered_unverified += 1;
         }
-        match outcome {
-            Outcome::Decoded => a.decoded += 1,
-            Outcome::Filtered(why) => *a.filtered.entry(why.into()).or_default() += 1,
-            Outcome::Rejected(why, detail) => {
-                *a.rejected.entry(why.into()).or_default() += 1;
-                let r = Rejected {
-                    source: self.acct.path.clone(),
-                    byte_offset: msg.loc.byte_offset,
-                    offset_in_chunk: msg.loc.offset_in_chunk,
-                    channel: ch.map(|c| c.topic.clone()),
-                    log_time_ns: log_time,
-                    sequence: Some(msg.sequence as i64),
-                    reason: why.to_string(),
-                    detail,
-                };
-                self.ing.reject(r)?;
-            }
+        if let Outcome::Rejected(why, detail) = outcome {
+            let r = Rejected {
+                source: self.acct.path.clone(),
+                byte_offset: msg.loc.byte_offset,
+                offset_in_chunk: msg.loc.offset_in_chunk,
+                channel: ch.map(|c| c.topic.clone()),
+                log_time_ns: log_time,
+                sequence: Some(msg.sequence as i64),
+                reason: why.to_string(),
+                detail,
+            };
+            self.ing.reject(r)?;
         }
         Ok(())
     }

@@ -589,7 +589,7 @@ impl<M: Kind> StreamState<M> {
     fn open_spool(&mut self, out_dir: &Path) -> Result<&mut SpoolWriter, DatasetError> {
         if self.spool_writer.is_none() {
             let name = self.stream.table_name();
-            let path = out_dir.join(spool_name(&format!("{name}.parquet")));
+            let path = out_dir.join(spool_name(name));
             let w = SpoolWriter::create(&path, name)
                 .map_err(|source| DatasetError::Io { path: path.display().to_string(), source })?;
             self.spool_writer = Some(w);

@@ -60,6 +60,10 @@ fn sha256_hex(b: &[u8]) -> String {
     dataset::hex(&sha2::Sha256::digest(b))
 }
 
+/// `[run]` keys that do not change a run's outputs: where it writes, what it keeps, the route
+/// of the messages (both routes give the same tables, tested).
+const RUN_KEYS_NOT_IN_OUTPUTS: [&str; 4] = ["out", "keep_log", "log", "keep_sensor_tables"];
+
 /// The config as a run's fingerprint sees it: the keys that differ from their defaults (so a
 /// key a later version adds, at a default that keeps what earlier versions did, leaves their
 /// runs skippable: a key added with `run.log` once made every finished seed-run "another
@@ -92,7 +96,7 @@ fn fingerprint_config(r: &Resolved) -> serde_json::Value {
     if let Some(o) = v.as_object_mut() {
         o.remove("study");
         if let Some(run) = o.get_mut("run").and_then(|x| x.as_object_mut()) {
-            for k in ["out", "keep_log", "log", "keep_sensor_tables"] {
+            for k in RUN_KEYS_NOT_IN_OUTPUTS {
                 run.remove(k);
             }
         }
@@ -276,7 +280,7 @@ fn not_skippable(r: &Resolved, plan: &RunPlan, old: &serde_json::Value) -> Optio
     let mut changed = Vec::new();
     diff(&old["config"], &r.to_json(), "", &mut changed);
     let ignored = |p: &str| {
-        p.starts_with("study.") || ["run.out", "run.keep_log", "run.log", "run.keep_sensor_tables"].contains(&p)
+        p.starts_with("study.") || p.strip_prefix("run.").is_some_and(|k| RUN_KEYS_NOT_IN_OUTPUTS.contains(&k))
     };
     changed.retain(|p| !ignored(p.split(' ').next().unwrap_or_default()));
     if !changed.is_empty() {
@@ -339,8 +343,8 @@ pub fn execute_run(
     // The IMU spools serve the replays only, the sensor tables not kept the replays and the
     // report: they go when the run ends, failed or not.
     let mut spools = Transient::of(ing.spooled.iter().map(|s| PathBuf::from(&s.path)));
-    let unkept = SENSOR_TABLES.iter().map(|t| plan.dataset.join(t)).filter(|f| !plan.keep_sensor_tables && f.exists());
-    let mut unkept = Transient::of(unkept.collect::<Vec<_>>());
+    let unkept = SENSOR_TABLES.iter().map(|t| plan.dataset.join(t)).filter(|f| f.exists());
+    let mut unkept = Transient::of(if plan.keep_sensor_tables { Vec::new() } else { unkept.collect() });
     if !ing.losses.is_empty() {
         out.exit_code = 3;
         out.exit_reason = format!("records were lost in ingest: {}", ing.losses.join("; "));
@@ -501,7 +505,6 @@ fn ingest_stage(ing: &crate::dataset::manifest::IngestManifest, wall_s: f64, pla
         wall_s,
         outputs: ing.outputs.clone(),
         detail: serde_json::json!({
-
             "inputs": ing.inputs.iter().map(|i| serde_json::json!({"path": i.path, "bytes": i.bytes, "sha256": i.sha256})).collect::<Vec<_>>(),
             "losses": ing.losses,
             "rejected_total": ing.rejected_total,
@@ -702,10 +705,15 @@ pub fn execute_study_step(
         (o.scripts, o.submitted) = (Some(scripts), submitted);
         return Ok(o);
     }
-    if opts.dry_run {
+    // A dry run, and a local study before any work, check every seed-run against
+    // `--if-exists` (a refusal once came after every other seed had run, and then without the
+    // ensemble report); a task checks its own, the gather job lists the refused as failed.
+    if opts.dry_run || step == StudyStep::Local {
         for j in &jobs_list {
             check_existing(j.r, &j.plan, opts.if_exists)?;
         }
+    }
+    if opts.dry_run {
         return Ok(empty(root, jobs_list.into_iter().map(|j| j.plan).collect()));
     }
     if let StudyStep::Task(i) = step {
@@ -718,13 +726,6 @@ pub fn execute_study_step(
         out.exit_code = o.exit_code;
         out.seeds = vec![o];
         return Ok(out);
-    }
-    // A seed-run that `--if-exists` refuses stops the study before any work (it once came
-    // after every other seed had run, and then without the ensemble report).
-    if step != StudyStep::Gather {
-        for j in &jobs_list {
-            check_existing(j.r, &j.plan, opts.if_exists)?;
-        }
     }
     std::fs::create_dir_all(&root).map_err(io(&root))?;
     if study_json.exists() {

@@ -400,7 +400,7 @@ impl Pass {
             // (A table no mode reads is not looked at.)
             let spool = if fan.txs.is_empty() { None } else { spool_of(&meta, &self.dataset, k)? };
             if let Some((sp, rows)) = spool {
-                spooled.push(TABLES[k]);
+                spooled.push((TABLES[k], sp.clone()));
                 fan.start(p, move || open_spool(&sp, rows), SpoolImu::next_batch)?;
                 continue;
             }
@@ -422,8 +422,8 @@ impl Pass {
                 let h: Hashes = files
                     .iter()
                     .map(|&name| {
-                        let d = if spooled.contains(&name) {
-                            let read_from = Some(dir.join(crate::dataset::spool::spool_name(name)));
+                        let d = if let Some((_, sp)) = spooled.iter().find(|(t, _)| *t == name) {
+                            let read_from = Some(sp.clone());
                             Ok(InputDigest { sha256: String::new(), check: DigestCheck::Spool, read_from })
                         } else {
                             digest(&dir.join(name), entry(&manifest, name), verify)
@@ -449,7 +449,7 @@ fn spool_of(
 ) -> Result<Option<(PathBuf, u64)>, ReplayError> {
     let table = TABLES[k].trim_end_matches(".parquet");
     let Some(sp) = meta.spooled.iter().find(|s| s.table == table) else { return Ok(None) };
-    let p = dataset.join(crate::dataset::spool::spool_name(TABLES[k]));
+    let p = dataset.join(crate::dataset::spool::spool_name(table));
     let size = std::fs::metadata(&p).map(|m| m.len()).ok();
     if size != Some(sp.bytes) {
         return Err(ReplayError::Config(format!(
