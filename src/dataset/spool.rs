@@ -10,9 +10,11 @@
 //! The values are the table's bits, so a replay of the spool equals a replay of the table.
 //!
 //! Layout: blocks of up to [`BLOCK_ROWS`] rows, each a 16-byte header (`RSPL`, version, rows,
-//! 0) and then the columns one after another: `t_ns` i64, the six increments f64, `qc_flags`
-//! u32 (padded to 8 bytes). A file that ends inside a block or has a bad header is an error
-//! naming the file and the byte offset.
+//! CRC-32 of the block's columns) and then the columns one after another: `t_ns` i64, the six
+//! increments f64, `qc_flags` u32 (padded to 8 bytes). A file that ends inside a block, has a
+//! bad header or a block whose bytes changed after they were written (the CRC; the file is read
+//! back seconds to minutes after it was written, past the page cache) is an error naming the
+//! file and the byte offset.
 
 use std::fs::File;
 use std::io::{self, Read, Write};
@@ -20,7 +22,6 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, SyncSender};
 use std::thread::JoinHandle;
 
-use arrow_array::{Array, Float64Array, Int64Array, RecordBatch, UInt32Array};
 use arrow_buffer::ToByteSlice;
 
 #[cfg(not(target_endian = "little"))]
@@ -29,7 +30,8 @@ compile_error!("the IMU spool is written in native byte order, which must be lit
 use super::direct::{DirectReader, DirectWriter};
 
 const MAGIC: &[u8; 4] = b"RSPL";
-const VERSION: u32 = 1;
+/// 2: the header's last word holds the CRC-32 of the block's columns (1 had 0 there).
+const VERSION: u32 = 2;
 const HEADER: usize = 16;
 /// Rows per block (the replay's IMU batch length).
 pub const BLOCK_ROWS: usize = 1 << 16;
@@ -44,7 +46,7 @@ pub fn spool_name(table: &str) -> String {
 }
 
 /// One block of rows, decoded.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct SpoolBlock {
     pub t_ns: Vec<i64>,
     pub increments: [Vec<f64>; 6],
@@ -55,31 +57,68 @@ fn bytes_of_block(rows: usize) -> usize {
     HEADER + rows * (8 + 6 * 8) + (rows * 4).next_multiple_of(8)
 }
 
-/// Encodes rows of an IMU table batch (columns by name) as blocks appended to `out`.
-fn encode(b: &RecordBatch, out: &mut Vec<u8>) -> Result<(), String> {
-    fn col<'a, A: Array + 'static>(b: &'a RecordBatch, n: &str) -> Result<&'a A, String> {
-        b.column_by_name(n).and_then(|c| c.as_any().downcast_ref::<A>()).ok_or(format!("column {n} missing"))
+impl SpoolBlock {
+    /// An empty block with room for `rows` rows.
+    pub fn with_capacity(rows: usize) -> Self {
+        Self {
+            t_ns: Vec::with_capacity(rows),
+            increments: std::array::from_fn(|_| Vec::with_capacity(rows)),
+            qc_flags: Vec::with_capacity(rows),
+        }
     }
-    let t = col::<Int64Array>(b, "t_ns")?;
-    let inc: Vec<&Float64Array> = INCREMENTS.iter().map(|n| col::<Float64Array>(b, n)).collect::<Result<_, _>>()?;
-    let fl = col::<UInt32Array>(b, "qc_flags")?;
-    let n = b.num_rows();
+
+    /// Appends one row: its time, the three angle then the three velocity increments, its flags.
+    #[inline]
+    pub fn push(&mut self, t_ns: i64, dtheta_rad: &[f64; 3], dv_mps: &[f64; 3], qc_flags: u32) {
+        self.t_ns.push(t_ns);
+        for i in 0..3 {
+            self.increments[i].push(dtheta_rad[i]);
+            self.increments[3 + i].push(dv_mps[i]);
+        }
+        self.qc_flags.push(qc_flags);
+    }
+
+    pub fn len(&self) -> usize {
+        self.t_ns.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.t_ns.is_empty()
+    }
+
+    /// Empties the block, keeping its room.
+    pub fn clear(&mut self) {
+        self.t_ns.clear();
+        self.increments.iter_mut().for_each(Vec::clear);
+        self.qc_flags.clear();
+    }
+}
+
+/// Encodes rows (columns of equal length) as blocks of at most [`BLOCK_ROWS`] appended to `out`.
+fn encode(b: &SpoolBlock, out: &mut Vec<u8>) -> Result<(), String> {
+    let n = b.len();
+    if b.increments.iter().any(|c| c.len() != n) || b.qc_flags.len() != n {
+        return Err(format!("columns of unequal length (t_ns has {n} rows)"));
+    }
     for from in (0..n).step_by(BLOCK_ROWS) {
         let rows = (n - from).min(BLOCK_ROWS);
         out.reserve(bytes_of_block(rows));
+        let header_at = out.len();
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&VERSION.to_le_bytes());
         out.extend_from_slice(&(rows as u32).to_le_bytes());
         out.extend_from_slice(&0u32.to_le_bytes());
         // The native bytes are little-endian on every target we build for (the compile_error above).
-        out.extend_from_slice(t.values()[from..from + rows].to_byte_slice());
-        for c in &inc {
-            out.extend_from_slice(c.values()[from..from + rows].to_byte_slice());
+        out.extend_from_slice(b.t_ns[from..from + rows].to_byte_slice());
+        for c in &b.increments {
+            out.extend_from_slice(c[from..from + rows].to_byte_slice());
         }
-        out.extend_from_slice(fl.values()[from..from + rows].to_byte_slice());
+        out.extend_from_slice(b.qc_flags[from..from + rows].to_byte_slice());
         if rows % 2 == 1 {
             out.extend_from_slice(&[0; 4]);
         }
+        let crc = crc32fast::hash(&out[header_at + HEADER..]);
+        out[header_at + 12..header_at + HEADER].copy_from_slice(&crc.to_le_bytes());
     }
     Ok(())
 }
@@ -126,11 +165,11 @@ impl SpoolWriter {
         Ok(Self { table: table.into(), path: path.into(), tx: Some(tx), handle: Some(handle), rows: 0 })
     }
 
-    /// Appends a batch of the IMU table (its columns by name).
-    pub fn write(&mut self, b: &RecordBatch) -> io::Result<()> {
+    /// Appends rows.
+    pub fn write(&mut self, b: &SpoolBlock) -> io::Result<()> {
         let mut buf = Vec::new();
         encode(b, &mut buf).map_err(|e| io::Error::other(format!("{}: {e}", self.path.display())))?;
-        self.rows += b.num_rows() as u64;
+        self.rows += b.len() as u64;
         let sent = self.tx.as_ref().is_some_and(|tx| tx.send(buf).is_ok());
         if sent {
             Ok(())
@@ -202,8 +241,8 @@ impl SpoolReader {
             }
         }
         let word = |i: usize| u32::from_le_bytes([h[i], h[i + 1], h[i + 2], h[i + 3]]);
-        if &h[..4] != MAGIC || word(4) != VERSION || word(12) != 0 {
-            return Err(self.bad("not a block of a rinspipe IMU spool (version 1)".into()));
+        if &h[..4] != MAGIC || word(4) != VERSION {
+            return Err(self.bad(format!("not a block of a rinspipe IMU spool (version {VERSION})")));
         }
         let rows = word(8) as usize;
         if rows == 0 || rows > BLOCK_ROWS {
@@ -213,6 +252,13 @@ impl SpoolReader {
         self.buf.resize(len, 0);
         if let Err(e) = self.r.read_exact(&mut self.buf) {
             return Err(self.bad(format!("the file ends inside a block of {rows} rows ({e})")));
+        }
+        let (stored, computed) = (word(12), crc32fast::hash(&self.buf));
+        if stored != computed {
+            return Err(self.bad(format!(
+                "the block of {rows} rows fails its CRC-32 (stored {stored:08x}, computed {computed:08x}): \
+                 its bytes changed after they were written"
+            )));
         }
         self.at += (HEADER + len) as u64;
         self.rows += rows as u64;
@@ -238,17 +284,14 @@ impl SpoolReader {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::sync::Arc;
 
-    fn batch(n: usize, k: i64) -> RecordBatch {
-        let t = Int64Array::from_iter_values((0..n as i64).map(|i| k * 1_000_000 + i * 5));
-        let mut cols: Vec<(&str, Arc<dyn Array>)> = vec![("t_ns", Arc::new(t))];
-        for (j, name) in INCREMENTS.iter().enumerate() {
-            let v = Float64Array::from_iter_values((0..n).map(|i| (i as f64 + j as f64 * 0.1).sin() * 1e-5));
-            cols.push((name, Arc::new(v)));
+    fn batch(n: usize, k: i64) -> SpoolBlock {
+        let mut b = SpoolBlock::with_capacity(n);
+        for i in 0..n {
+            let v = |j: usize| (i as f64 + j as f64 * 0.1).sin() * 1e-5;
+            b.push(k * 1_000_000 + i as i64 * 5, &[v(0), v(1), v(2)], &[v(3), v(4), v(5)], i as u32 % 7);
         }
-        cols.push(("qc_flags", Arc::new(UInt32Array::from_iter_values((0..n as u32).map(|i| i % 7)))));
-        RecordBatch::try_from_iter(cols).unwrap()
+        b
     }
 
     #[test]
@@ -275,11 +318,8 @@ mod tests {
             .enumerate()
             .flat_map(|(k, n)| {
                 let b = batch(*n, k as i64);
-                let t = b.column(0).as_any().downcast_ref::<Int64Array>().unwrap().clone();
-                let inc: Vec<Float64Array> =
-                    (1..7).map(|j| b.column(j).as_any().downcast_ref::<Float64Array>().unwrap().clone()).collect();
-                let fl = b.column(7).as_any().downcast_ref::<UInt32Array>().unwrap().clone();
-                (0..*n).map(move |i| (t.value(i), [0, 1, 2, 3, 4, 5].map(|j| inc[j].value(i).to_bits()), fl.value(i)))
+                (0..*n)
+                    .map(move |i| (b.t_ns[i], [0, 1, 2, 3, 4, 5].map(|j| b.increments[j][i].to_bits()), b.qc_flags[i]))
             })
             .collect();
         let have: Vec<(i64, [u64; 6], u32)> = got
@@ -309,6 +349,14 @@ mod tests {
             let e = r.next_block().unwrap_err().to_string();
             assert!(e.contains("imu_b.spool") && e.contains(&format!("byte {block}")) && e.contains(what), "{e}");
         }
+        // One bit flipped in the second block's flags: that block is refused, at its offset.
+        let mut flipped = bytes.clone();
+        flipped[block + HEADER + 10 * 56 + 5] ^= 0x10;
+        std::fs::write(&p, &flipped).unwrap();
+        let mut r = SpoolReader::open(&p).unwrap();
+        assert!(r.next_block().unwrap().is_some());
+        let e = r.next_block().unwrap_err().to_string();
+        assert!(e.contains(&format!("byte {block}")) && e.contains("CRC-32") && e.contains("10 rows"), "{e}");
         let mut foreign = bytes.clone();
         foreign[0] = b'X';
         std::fs::write(&p, &foreign).unwrap();

@@ -6,7 +6,7 @@ use arrow_array::RecordBatch;
 use arrow_schema::SchemaRef;
 
 use crate::dataset::columns::{batch_in, f64_vec, i64_vec, opt_f64_vec, opt_i64_vec, u32_vec, utc_us_vec, Named};
-use crate::dataset::spool::{spool_name, SpoolWriter};
+use crate::dataset::spool::{spool_name, SpoolBlock, SpoolWriter};
 use crate::dataset::{DatasetError, TableWriter};
 use crate::log::Stream;
 use crate::qc::report::{LagStats, StreamReport};
@@ -353,6 +353,9 @@ pub struct StreamState<M: Kind> {
     /// Rows go to a transient spool instead of the table ([`crate::dataset::spool`]).
     pub spool: bool,
     spool_writer: Option<SpoolWriter>,
+    /// The rows bound for the spool: only the columns it holds (the table's time in UTC, log
+    /// time, sequence and status are not built for it).
+    spool_rows: SpoolBlock,
     schema: SchemaRef,
 }
 
@@ -384,6 +387,7 @@ impl<M: Kind> StreamState<M> {
             writer: None,
             spool: false,
             spool_writer: None,
+            spool_rows: SpoolBlock::with_capacity(0),
             schema: stream.table().arrow_schema(),
         }
     }
@@ -486,9 +490,18 @@ impl<M: Kind> StreamState<M> {
             if let Some(lt) = r.log_time_ns {
                 self.lag.add(lt.saturating_sub(r.m.t_ns()));
             }
-            M::push(&mut self.cols, &r, ctx.time_scale.to_utc_us(r.m.t_ns()));
+            let pending = match (self.spool, r.m.imu()) {
+                (true, Some(m)) => {
+                    self.spool_rows.push(m.t_ns, &m.dtheta_rad, &m.dv_mps, r.flags);
+                    self.spool_rows.len()
+                }
+                _ => {
+                    M::push(&mut self.cols, &r, ctx.time_scale.to_utc_us(r.m.t_ns()));
+                    M::len(&self.cols)
+                }
+            };
             self.prev = Some(r.m);
-            if M::len(&self.cols) >= BATCH_ROWS {
+            if pending >= BATCH_ROWS {
                 result = self.flush(out_dir);
             }
         }
@@ -498,15 +511,18 @@ impl<M: Kind> StreamState<M> {
     }
 
     fn flush(&mut self, out_dir: &Path) -> Result<(), DatasetError> {
-        let b = M::take(&mut self.cols, &self.schema);
         if self.spool {
+            let rows = std::mem::take(&mut self.spool_rows);
             let w = self.open_spool(out_dir)?;
-            if b.num_rows() > 0 {
+            if !rows.is_empty() {
                 // The writer's errors name its file.
-                w.write(&b).map_err(|source| DatasetError::Io { path: "spool".into(), source })?;
+                w.write(&rows).map_err(|source| DatasetError::Io { path: "spool".into(), source })?;
             }
+            self.spool_rows = rows;
+            self.spool_rows.clear();
             return Ok(());
         }
+        let b = M::take(&mut self.cols, &self.schema);
         let w = self.open(out_dir)?;
         if b.num_rows() > 0 {
             w.write(b)?;
