@@ -5,7 +5,10 @@ use std::path::PathBuf;
 use rinspipe::dataset::manifest::IngestManifest;
 use rinspipe::ingest::{self, IngestOptions, InputFormat};
 
-use super::{progress::Progress, usage, Common, Failure, EXIT_DATA_LOSS, EXIT_OK};
+use super::{
+    progress::{Progress, Unit},
+    usage, Common, Failure, EXIT_DATA_LOSS, EXIT_OK,
+};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -106,7 +109,7 @@ pub fn run(a: Args, common: &Common) -> Result<i32, Failure> {
             }
         }
     }
-    let mut prog = Progress::new(common.progress, "ingest");
+    let mut prog = Progress::new(common.progress, "ingest", Unit::Bytes);
     let report = ingest::run(&a.inputs, &a.out, &opts, &mut |d, t, r| prog.update(d, t, r))?;
     prog.finish();
     if a.format_out == "json" {

@@ -7,25 +7,37 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 pub struct Progress {
     bar: Option<ProgressBar>,
+    unit: Unit,
     last_log: Instant,
     every: Duration,
 }
 
+/// What the figures count.
+#[derive(Clone, Copy, PartialEq)]
+pub enum Unit {
+    /// Bytes of the logs read.
+    Bytes,
+    /// Seconds of the scenario simulated (the direct path, where there is no log).
+    SimulatedSeconds,
+}
+
 impl Progress {
-    pub fn new(enabled: bool, what: &str) -> Self {
+    pub fn new(enabled: bool, what: &str, unit: Unit) -> Self {
         let bar = (enabled && std::io::stderr().is_terminal()).then(|| {
             let b = ProgressBar::new(0);
+            let template = match unit {
+                Unit::Bytes => "{prefix} [{bar:40}] {bytes}/{total_bytes} {bytes_per_sec} {msg} ETA {eta}",
+                Unit::SimulatedSeconds => "{prefix} [{bar:40}] {pos}/{len} s of the scenario {msg} ETA {eta}",
+            };
             b.set_style(
-                ProgressStyle::with_template(
-                    "{prefix} [{bar:40}] {bytes}/{total_bytes} {bytes_per_sec} {msg} ETA {eta}",
-                )
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
+                ProgressStyle::with_template(template)
+                    .unwrap_or_else(|_| ProgressStyle::default_bar())
+                    .progress_chars("=> "),
             );
             b.set_prefix(what.to_string());
             b
         });
-        Self { bar, last_log: Instant::now(), every: Duration::from_secs(5) }
+        Self { bar, unit, last_log: Instant::now(), every: Duration::from_secs(5) }
     }
 
     pub fn update(&mut self, done: u64, total: u64, rows: u64) {
@@ -36,7 +48,11 @@ impl Progress {
         } else if self.last_log.elapsed() >= self.every {
             self.last_log = Instant::now();
             let pct = if total > 0 { 100.0 * done as f64 / total as f64 } else { 0.0 };
-            tracing::info!("progress: {done}/{total} bytes ({pct:.1} %), {rows} rows");
+            let unit = match self.unit {
+                Unit::Bytes => "bytes",
+                Unit::SimulatedSeconds => "s of the scenario",
+            };
+            tracing::info!("progress: {done}/{total} {unit} ({pct:.1} %), {rows} rows");
         }
     }
 

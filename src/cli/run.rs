@@ -4,7 +4,10 @@ use std::path::PathBuf;
 
 use rinspipe::pipeline::{self, ExecOptions, IfExists};
 
-use super::{progress::Progress, Common, Failure, EXIT_OK};
+use super::{
+    progress::{Progress, Unit},
+    Common, Failure, EXIT_OK,
+};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -78,7 +81,10 @@ pub fn run(a: RunArgs, common: &Common) -> Result<i32, Failure> {
     }
     let plan = pipeline::plan(&r, a.out.as_deref(), pipeline::RunOverrides { seed: a.seed, ..Default::default() })?;
     let opts = ExecOptions { dry_run: a.dry_run, if_exists: if_exists(&a.if_exists) };
-    let mut prog = Progress::new(common.progress && !a.dry_run, "ingest");
+    // The direct path has no log to count bytes of: its bar counts the scenario's seconds.
+    let direct = plan.simulate.is_some() && plan.log == pipeline::LogPath::Direct;
+    let (what, unit) = if direct { ("simulate+ingest", Unit::SimulatedSeconds) } else { ("ingest", Unit::Bytes) };
+    let mut prog = Progress::new(common.progress && !a.dry_run, what, unit);
     let o = pipeline::execute_run(&r, &plan, opts, &mut |d, t, n| prog.update(d, t, n))?;
     prog.finish();
     if a.dry_run {

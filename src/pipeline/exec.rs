@@ -337,7 +337,9 @@ pub fn execute_run(
     }
     let c = &r.config;
     let ing = match (plan.simulate, &r.scenario) {
-        (Some(seed), Some(s)) if plan.log == super::LogPath::Direct => simulate_direct(s, seed, plan, c, &mut out)?,
+        (Some(seed), Some(s)) if plan.log == super::LogPath::Direct => {
+            simulate_direct(s, seed, plan, c, &mut out, progress)?
+        }
         _ => simulate_and_ingest(r, plan, &mut out, progress)?,
     };
     // The IMU spools serve the replays only, the sensor tables not kept the replays and the
@@ -447,6 +449,7 @@ fn simulate_direct(
     plan: &RunPlan,
     c: &super::PipelineConfig,
     out: &mut Outcome,
+    progress: crate::ingest::Progress<'_>,
 ) -> Result<crate::dataset::manifest::IngestManifest, PipelineError> {
     use crate::sim::scenario::Msg;
     let t = Instant::now();
@@ -465,15 +468,24 @@ fn simulate_direct(
         for st in &streams {
             mi.declare(*st);
         }
+        // Progress in seconds of the scenario, by the log time of each batch's last message.
+        let (t0_ns, total_s) = (s.t0_ns, s.duration_s.max(0.0) as u64);
         let (_, rep) = crate::sim::scenario::simulate_into(&s, "ingest-direct", |rx| {
+            let mut messages = 0u64;
             while let Some(batch) = rx.recv() {
+                let mut last_ns = 0;
                 for m in &batch {
-                    match m {
-                        Msg::Imu(sys, lt, m) => mi.message(Stream::Imu(*sys), AnyMsg::Imu(*m), *lt)?,
-                        Msg::Table(sys, lt, m) => mi.message(Stream::Turntable(*sys), AnyMsg::Turntable(*m), *lt)?,
-                        Msg::Nav(st, lt, m) => mi.message(*st, AnyMsg::Nav(**m), *lt)?,
-                    }
+                    last_ns = match m {
+                        Msg::Imu(sys, lt, m) => mi.message(Stream::Imu(*sys), AnyMsg::Imu(*m), *lt).map(|_| *lt)?,
+                        Msg::Table(sys, lt, m) => {
+                            mi.message(Stream::Turntable(*sys), AnyMsg::Turntable(*m), *lt).map(|_| *lt)?
+                        }
+                        Msg::Nav(st, lt, m) => mi.message(*st, AnyMsg::Nav(**m), *lt).map(|_| *lt)?,
+                    };
                 }
+                messages += batch.len() as u64;
+                let done_s = (last_ns as i64).saturating_sub(t0_ns).max(0) as u64 / 1_000_000_000;
+                progress(done_s.min(total_s), total_s, messages);
                 rx.recycle(batch);
             }
             Ok::<_, PipelineError>(())
