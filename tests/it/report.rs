@@ -830,3 +830,46 @@ fn the_direct_path_filters_topics_as_ingest_of_the_log_does() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("ingest.format"), "{err}");
 }
+
+/// `ingest.start_ns`/`end_ns` on the direct path as through the log: the messages outside the
+/// range are accounted as filtered on every channel, the tables hold only the range, and the
+/// replays (started from the truth at the range's first sample) and report are the same.
+#[test]
+fn the_direct_path_filters_a_time_range_as_ingest_of_the_log_does() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_study(d.path());
+    // The scenario starts at 1_767_225_618 s; keep its seconds 4 to 15 of 20.
+    let (from, to) = (1_767_225_622_000_000_000i64, 1_767_225_633_000_000_000i64);
+    let text = std::fs::read_to_string(&cfg).unwrap() + &format!("\n[ingest]\nstart_ns = {from}\nend_ns = {to}\n");
+    std::fs::write(&cfg, text).unwrap();
+    let (via_log, direct) = (d.path().join("log"), d.path().join("direct"));
+    let (code, _, err) = run(&["run", s(&cfg), "--out", s(&via_log)]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&direct)], &[("RINSPIPE_RUN__LOG", "direct")]);
+    assert_eq!(code, 0, "{err}");
+    let m = |p: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(p.join("dataset/ingest.json")).unwrap()).unwrap()
+    };
+    let (ml, md) = (m(&via_log), m(&direct));
+    for k in ["streams", "clock_offset_b_vs_a", "encoder_noise", "qc_event_totals", "losses"] {
+        assert_eq!(ml[k], md[k], "ingest.json {k}");
+    }
+    let (cl, cd) = (&ml["inputs"][0]["channels"], &md["inputs"][0]["channels"]);
+    for topic in ["/rins_a/imu", "/rins_b/imu", "/rins_a/turntable", "/rins_b/turntable", "/truth/nav"] {
+        let (fl, fd) = (&cl[topic]["filtered"], &cd[topic]["filtered"]);
+        assert_eq!(fl, fd, "{topic}");
+        assert!(fd.as_object().is_some_and(|o| o.values().any(|n| n.as_u64().unwrap_or(0) > 0)), "{topic}: {fd}");
+    }
+    let imu = read_table(&direct.join("dataset/imu_a.parquet"));
+    let t = col_i64(&imu, "t_ns");
+    assert!(t.iter().all(|&x| x >= from && x < to), "only the range");
+    assert!(t[0] - from < 10_000_000 && to - t[t.len() - 1] < 10_000_000, "the whole range");
+    for sub in ["", "dataset", "report"] {
+        for e in std::fs::read_dir(via_log.join(sub)).unwrap().flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "parquet") {
+                assert_eq!(table_data(&p), table_data(&direct.join(sub).join(e.file_name())), "{}", p.display());
+            }
+        }
+    }
+}
