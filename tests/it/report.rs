@@ -672,12 +672,10 @@ fn the_direct_path_gives_the_tables_of_the_log_path() {
     let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&direct)], &[("RINSPIPE_RUN__LOG", "direct")]);
     assert_eq!(code, 0, "{err}");
     assert!(!direct.join("log.mcap").exists(), "the direct path writes no log");
-    let m: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(direct.join("dataset/ingest.json")).unwrap()).unwrap();
+    let m = ingest_json(&direct);
     assert_eq!(m["inputs"][0]["format"], "simulation");
     assert!(m["inputs"][0]["path"].as_str().unwrap().contains("(seed 1), in memory"), "{}", m["inputs"][0]);
-    let ml: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(via_log.join("dataset/ingest.json")).unwrap()).unwrap();
+    let ml = ingest_json(&via_log);
     for k in ["streams", "clock_offset_b_vs_a", "encoder_noise", "qc_event_totals", "log_metadata", "losses"] {
         assert_eq!(m[k], ml[k], "ingest.json {k}");
     }
@@ -687,27 +685,9 @@ fn the_direct_path_gives_the_tables_of_the_log_path() {
         "B's duplicates are in: {}",
         m["streams"][1]
     );
-    let mut tables = 0;
-    for sub in ["", "dataset", "report"] {
-        for e in std::fs::read_dir(via_log.join(sub)).unwrap().flatten() {
-            let p = e.path();
-            if p.extension().is_some_and(|x| x == "parquet") {
-                let q = direct.join(sub).join(e.file_name());
-                assert_eq!(table_data(&p), table_data(&q), "{}", p.display());
-                tables += 1;
-            }
-        }
-    }
+    let tables = assert_same_tables(&via_log, &direct);
     assert!(tables >= 15, "{tables} tables compared");
-    // The sensor tables' provenance (QC, frames, log metadata) is the same but for the input.
-    for t in ["imu_a", "imu_b", "turntable_a", "turntable_b"] {
-        let f = format!("dataset/{t}.parquet");
-        let (mut a, mut b) = (provenance(&via_log.join(&f)), provenance(&direct.join(&f)));
-        assert_ne!(a["inputs"], b["inputs"]);
-        a["inputs"] = serde_json::Value::Null;
-        b["inputs"] = serde_json::Value::Null;
-        assert_eq!(a, b, "{t}");
-    }
+    assert_sensor_tables_equal_but_for_the_input(&via_log, &direct);
     let md = |p: &Path| std::fs::read_to_string(p.join("report/report.md")).unwrap().replace(s(p), "OUT");
     assert_eq!(md(&via_log), md(&direct));
 
@@ -739,8 +719,7 @@ fn the_direct_path_gives_the_tables_of_the_log_path() {
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .collect();
     assert!(left.iter().all(|f| !f.starts_with("imu_") && !f.starts_with("turntable_")), "{left:?}");
-    let m: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(spooled.join("dataset/ingest.json")).unwrap()).unwrap();
+    let m = ingest_json(&spooled);
     assert_eq!(m["spooled"][1]["table"], "imu_b");
     assert_eq!(m["spooled"][1]["rows"], ml["streams"][1]["rows"]);
     let (code, _, err) =
@@ -786,21 +765,86 @@ fn a_terminated_direct_run_leaves_no_spool() {
     assert!(!spool.exists() && !out.join("dataset/imu_b.spool").exists(), "the spools are removed");
 }
 
+/// The small study's config with `extra` appended, run through the log and on the direct path:
+/// (through the log, direct).
+fn run_both_routes(dir: &Path, extra: &str) -> (PathBuf, PathBuf) {
+    let cfg = small_study(dir);
+    let text = std::fs::read_to_string(&cfg).unwrap() + extra;
+    std::fs::write(&cfg, text).unwrap();
+    let (via_log, direct) = (dir.join("log"), dir.join("direct"));
+    let (code, _, err) = run(&["run", s(&cfg), "--out", s(&via_log)]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&direct)], &[("RINSPIPE_RUN__LOG", "direct")]);
+    assert_eq!(code, 0, "{err}");
+    (via_log, direct)
+}
+
+/// The `ingest.json` of a run's dataset.
+fn ingest_json(run_dir: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(run_dir.join("dataset/ingest.json")).unwrap()).unwrap()
+}
+
+/// Every Parquet table of run `a` (beside run.json, in its dataset and its report) has the data
+/// of the same table of run `b`; returns how many were compared.
+fn assert_same_tables(a: &Path, b: &Path) -> usize {
+    let mut tables = 0;
+    for sub in ["", "dataset", "report"] {
+        for e in std::fs::read_dir(a.join(sub)).unwrap().flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "parquet") {
+                assert_eq!(table_data(&p), table_data(&b.join(sub).join(e.file_name())), "{}", p.display());
+                tables += 1;
+            }
+        }
+    }
+    tables
+}
+
+/// The sensor tables of two runs' datasets are the same bytes up to the Parquet footer (every
+/// page, so the same encoding), and their provenance in the footer is the same but for the
+/// record of the input (a log file there, the simulation here).
+fn assert_sensor_tables_equal_but_for_the_input(a: &Path, b: &Path) {
+    /// A Parquet file's bytes before its footer (`…footer, footer length u32, "PAR1"`).
+    fn pages(p: &Path) -> Vec<u8> {
+        let bytes = std::fs::read(p).unwrap();
+        let n = bytes.len();
+        assert!(n > 12 && &bytes[n - 4..] == b"PAR1", "{}", p.display());
+        let footer = u32::from_le_bytes(bytes[n - 8..n - 4].try_into().unwrap()) as usize;
+        bytes[..n - 8 - footer].to_vec()
+    }
+    for t in ["imu_a", "imu_b", "turntable_a", "turntable_b"] {
+        let f = format!("dataset/{t}.parquet");
+        assert!(pages(&a.join(&f)) == pages(&b.join(&f)), "{t}: the pages differ");
+        let (mut pa, mut pb) = (provenance(&a.join(&f)), provenance(&b.join(&f)));
+        assert_ne!(pa["inputs"], pb["inputs"]);
+        pa["inputs"] = serde_json::Value::Null;
+        pb["inputs"] = serde_json::Value::Null;
+        assert_eq!(pa, pb, "{t}");
+    }
+}
+
+/// The bundled sample scenario (`sample-data/dual-rins-sample.toml`, the first 20 s) on the
+/// direct path with the sensor tables kept: the tables ingest of its simulated log writes, page
+/// for page, and the same nav tables and report.
+#[test]
+fn the_direct_path_writes_the_sample_scenario_s_sensor_tables_as_ingest_of_its_log() {
+    let d = tempfile::tempdir().unwrap();
+    let (via_log, direct) = run_both_routes(d.path(), "");
+    assert!(assert_same_tables(&via_log, &direct) >= 15);
+    assert_sensor_tables_equal_but_for_the_input(&via_log, &direct);
+}
+
 /// `ingest.topics` on the direct path as through the log: the streams left out get no table and
 /// are accounted as filtered, so a single-system run of system A gives the same dataset and nav
 /// table either way; `ingest.format` (a log file's format) is refused there.
 #[test]
 fn the_direct_path_filters_topics_as_ingest_of_the_log_does() {
     let d = tempfile::tempdir().unwrap();
-    let cfg = small_study(d.path());
-    let text = std::fs::read_to_string(&cfg).unwrap()
-        + "\n[run]\nmodes = [\"single-a\"]\n[ingest]\ntopics = [\"/rins_a/imu\", \"/rins_a/turntable\", \"/truth/nav\"]\n";
-    std::fs::write(&cfg, text).unwrap();
-    let (via_log, direct) = (d.path().join("log"), d.path().join("direct"));
-    let (code, _, err) = run(&["run", s(&cfg), "--out", s(&via_log)]);
-    assert_eq!(code, 0, "{err}");
-    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&direct)], &[("RINSPIPE_RUN__LOG", "direct")]);
-    assert_eq!(code, 0, "{err}");
+    let (via_log, direct) = run_both_routes(
+        d.path(),
+        "\n[run]\nmodes = [\"single-a\"]\n[ingest]\ntopics = [\"/rins_a/imu\", \"/rins_a/turntable\", \"/truth/nav\"]\n",
+    );
+    let cfg = d.path().join("study.toml");
     let names = |p: &Path| {
         let mut v: Vec<String> = std::fs::read_dir(p.join("dataset"))
             .unwrap()
@@ -812,10 +856,7 @@ fn the_direct_path_filters_topics_as_ingest_of_the_log_does() {
     };
     assert_eq!(names(&via_log), names(&direct));
     assert!(!names(&direct).contains(&"imu_b.parquet".to_string()), "{:?}", names(&direct));
-    let m = |p: &Path| -> serde_json::Value {
-        serde_json::from_slice(&std::fs::read(p.join("dataset/ingest.json")).unwrap()).unwrap()
-    };
-    let (ml, md) = (m(&via_log), m(&direct));
+    let (ml, md) = (ingest_json(&via_log), ingest_json(&direct));
     for k in ["streams", "clock_offset_b_vs_a", "qc_event_totals"] {
         assert_eq!(ml[k], md[k], "{k}");
     }
@@ -837,20 +878,10 @@ fn the_direct_path_filters_topics_as_ingest_of_the_log_does() {
 #[test]
 fn the_direct_path_filters_a_time_range_as_ingest_of_the_log_does() {
     let d = tempfile::tempdir().unwrap();
-    let cfg = small_study(d.path());
     // The scenario starts at 1_767_225_618 s; keep its seconds 4 to 15 of 20.
     let (from, to) = (1_767_225_622_000_000_000i64, 1_767_225_633_000_000_000i64);
-    let text = std::fs::read_to_string(&cfg).unwrap() + &format!("\n[ingest]\nstart_ns = {from}\nend_ns = {to}\n");
-    std::fs::write(&cfg, text).unwrap();
-    let (via_log, direct) = (d.path().join("log"), d.path().join("direct"));
-    let (code, _, err) = run(&["run", s(&cfg), "--out", s(&via_log)]);
-    assert_eq!(code, 0, "{err}");
-    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&direct)], &[("RINSPIPE_RUN__LOG", "direct")]);
-    assert_eq!(code, 0, "{err}");
-    let m = |p: &Path| -> serde_json::Value {
-        serde_json::from_slice(&std::fs::read(p.join("dataset/ingest.json")).unwrap()).unwrap()
-    };
-    let (ml, md) = (m(&via_log), m(&direct));
+    let (via_log, direct) = run_both_routes(d.path(), &format!("\n[ingest]\nstart_ns = {from}\nend_ns = {to}\n"));
+    let (ml, md) = (ingest_json(&via_log), ingest_json(&direct));
     for k in ["streams", "clock_offset_b_vs_a", "encoder_noise", "qc_event_totals", "losses"] {
         assert_eq!(ml[k], md[k], "ingest.json {k}");
     }
@@ -864,12 +895,5 @@ fn the_direct_path_filters_a_time_range_as_ingest_of_the_log_does() {
     let t = col_i64(&imu, "t_ns");
     assert!(t.iter().all(|&x| x >= from && x < to), "only the range");
     assert!(t[0] - from < 10_000_000 && to - t[t.len() - 1] < 10_000_000, "the whole range");
-    for sub in ["", "dataset", "report"] {
-        for e in std::fs::read_dir(via_log.join(sub)).unwrap().flatten() {
-            let p = e.path();
-            if p.extension().is_some_and(|x| x == "parquet") {
-                assert_eq!(table_data(&p), table_data(&direct.join(sub).join(e.file_name())), "{}", p.display());
-            }
-        }
-    }
+    assert!(assert_same_tables(&via_log, &direct) >= 10);
 }
