@@ -45,6 +45,8 @@ pub struct ImuErrors {
 #[derive(Debug, Clone)]
 pub struct Rng {
     s: [u64; 4],
+    /// The ziggurat's table, looked up once (not through its `OnceLock` at every draw).
+    zig: &'static Ziggurat,
 }
 
 /// The 128-layer ziggurat for the standard normal (Marsaglia & Tsang 2000, "The Ziggurat Method
@@ -57,6 +59,7 @@ const ZIG_M: f64 = (1u64 << 52) as f64;
 
 /// Layer `i`: right edge `w[i]·2^52`, `k[i]`: the integer bound under which a point of the
 /// layer lies wholly under the curve, `f[i]`: the density at the edge.
+#[derive(Debug)]
 struct Ziggurat {
     k: [u64; 128],
     w: [f64; 128],
@@ -98,7 +101,7 @@ impl Rng {
             z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
             z ^ (z >> 31)
         };
-        Self { s: [next(), next(), next(), next()] }
+        Self { s: [next(), next(), next(), next()], zig: ziggurat() }
     }
 
     pub fn next_u64(&mut self) -> u64 {
@@ -121,12 +124,27 @@ impl Rng {
     /// A standard normal deviate by the ziggurat: one 64-bit draw, a table lookup and a
     /// multiplication in 98.8 % of the calls (the simulator draws six per IMU sample; the polar
     /// method's logarithm and square root were a tenth of the generator's time).
+    #[inline]
     pub fn gauss(&mut self) -> f64 {
-        let z = ziggurat();
+        let z = self.zig;
+        let u = self.next_u64();
+        let i = (u & 127) as usize;
+        // Bits 11..63 as a signed integer, |j| ≤ 2^52, independent of the layer's bits.
+        let j = (u as i64) >> 11;
+        if j.unsigned_abs() < z.k[i] {
+            return j as f64 * z.w[i];
+        }
+        self.gauss_beyond(u)
+    }
+
+    /// The rest of a draw `u` outside its layer's rectangle (1.2 % of the draws), then further
+    /// draws until one is accepted: out of line, so the common path stays small and inlined.
+    #[cold]
+    #[inline(never)]
+    fn gauss_beyond(&mut self, mut u: u64) -> f64 {
+        let z = self.zig;
         loop {
-            let u = self.next_u64();
             let i = (u & 127) as usize;
-            // Bits 11..63 as a signed integer, |j| ≤ 2^52, independent of the layer's bits.
             let j = (u as i64) >> 11;
             let x = j as f64 * z.w[i];
             if j.unsigned_abs() < z.k[i] {
@@ -145,6 +163,7 @@ impl Rng {
             if z.f[i] + self.uniform() * (z.f[i - 1] - z.f[i]) < (-0.5 * x * x).exp() {
                 return x;
             }
+            u = self.next_u64();
         }
     }
 }
