@@ -40,19 +40,20 @@ impl Progress {
         Self { bar, unit, last_log: Instant::now(), every: Duration::from_secs(5) }
     }
 
-    pub fn update(&mut self, done: u64, total: u64, rows: u64) {
+    /// `count`: rows written (a log's ingest) or messages handed to ingest (the direct path).
+    pub fn update(&mut self, done: u64, total: u64, count: u64) {
+        let (unit, counted) = match self.unit {
+            Unit::Bytes => ("bytes", "rows"),
+            Unit::SimulatedSeconds => ("s of the scenario", "messages"),
+        };
         if let Some(b) = &self.bar {
             b.set_length(total);
             b.set_position(done);
-            b.set_message(format!("{rows} rows"));
+            b.set_message(format!("{count} {counted}"));
         } else if self.last_log.elapsed() >= self.every {
             self.last_log = Instant::now();
             let pct = if total > 0 { 100.0 * done as f64 / total as f64 } else { 0.0 };
-            let unit = match self.unit {
-                Unit::Bytes => "bytes",
-                Unit::SimulatedSeconds => "s of the scenario",
-            };
-            tracing::info!("progress: {done}/{total} {unit} ({pct:.1} %), {rows} rows");
+            tracing::info!("progress: {done}/{total} {unit} ({pct:.1} %), {count} {counted}");
         }
     }
 

@@ -227,8 +227,9 @@ pub struct Rejected {
     pub detail: String,
 }
 
-/// Progress callback: (done, total, rows so far) — bytes of the logs, or on the direct path
-/// simulated seconds of the scenario. `Send`: the direct path calls it from ingest's thread.
+/// Progress callback: (done, total, count) — bytes of the logs and rows written, or on the
+/// direct path seconds of the scenario and messages handed to ingest. `Send`: the direct path
+/// calls it from ingest's thread.
 pub type Progress<'a> = &'a mut (dyn FnMut(u64, u64, u64) + Send);
 
 /// The six stream states.
