@@ -471,9 +471,8 @@ fn simulate_direct(
         // Progress in seconds of the scenario, by the log time of each batch's last message.
         let (t0_ns, total_s) = (s.t0_ns, s.duration_s.max(0.0) as u64);
         let (_, rep) = crate::sim::scenario::simulate_into(&s, "ingest-direct", |rx| {
-            let mut messages = 0u64;
+            let (mut messages, mut last_ns) = (0u64, 0u64);
             while let Some(batch) = rx.recv() {
-                let mut last_ns = 0;
                 for m in &batch {
                     last_ns = match m {
                         Msg::Imu(sys, lt, m) => mi.message(Stream::Imu(*sys), AnyMsg::Imu(*m), *lt).map(|_| *lt)?,

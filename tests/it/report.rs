@@ -784,11 +784,22 @@ fn ingest_json(run_dir: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(run_dir.join("dataset/ingest.json")).unwrap()).unwrap()
 }
 
-/// Every Parquet table of run `a` (beside run.json, in its dataset and its report) has the data
-/// of the same table of run `b`; returns how many were compared.
+/// Runs `a` and `b` have the same Parquet tables (beside run.json, in the dataset and in the
+/// report), each with the same data; returns how many were compared.
 fn assert_same_tables(a: &Path, b: &Path) -> usize {
     let mut tables = 0;
     for sub in ["", "dataset", "report"] {
+        let names = |r: &Path| {
+            let mut v: Vec<_> = std::fs::read_dir(r.join(sub))
+                .unwrap()
+                .flatten()
+                .map(|e| e.file_name())
+                .filter(|n| n.to_string_lossy().ends_with(".parquet"))
+                .collect();
+            v.sort();
+            v
+        };
+        assert_eq!(names(a), names(b), "the tables of {sub:?}");
         for e in std::fs::read_dir(a.join(sub)).unwrap().flatten() {
             let p = e.path();
             if p.extension().is_some_and(|x| x == "parquet") {
