@@ -11,7 +11,8 @@
 //!
 //! Layout: blocks of up to [`BLOCK_ROWS`] rows, each a 16-byte header (`RSPL`, version, rows,
 //! CRC-32 of the block's columns) and then the columns one after another: `t_ns` i64, the six
-//! increments f64, `qc_flags` u32 (padded to 8 bytes). A file that ends inside a block, has a
+//! increments f64 (`dtheta_{x,y,z}_rad`, then `dv_{x,y,z}_mps`), `qc_flags` u32 (padded to 8
+//! bytes). A file that ends inside a block, has a
 //! bad header or a block whose bytes changed after they were written (the CRC; the file is read
 //! back seconds to minutes after it was written, past the page cache) is an error naming the
 //! file and the byte offset.
@@ -35,8 +36,6 @@ const VERSION: u32 = 2;
 const HEADER: usize = 16;
 /// Rows per block (the replay's IMU batch length).
 pub const BLOCK_ROWS: usize = 1 << 16;
-/// The increment columns, in the order of the block.
-pub const INCREMENTS: [&str; 6] = ["dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps"];
 /// Blocks queued for the writer thread.
 const IN_FLIGHT: usize = 4;
 

@@ -387,7 +387,7 @@ impl<M: Kind> StreamState<M> {
             writer: None,
             spool: false,
             spool_writer: None,
-            spool_rows: SpoolBlock::with_capacity(0),
+            spool_rows: SpoolBlock::default(),
             schema: stream.table().arrow_schema(),
         }
     }

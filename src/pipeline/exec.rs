@@ -474,13 +474,13 @@ fn simulate_direct(
             let (mut messages, mut last_ns) = (0u64, 0u64);
             while let Some(batch) = rx.recv() {
                 for m in &batch {
-                    last_ns = match m {
-                        Msg::Imu(sys, lt, m) => mi.message(Stream::Imu(*sys), AnyMsg::Imu(*m), *lt).map(|_| *lt)?,
-                        Msg::Table(sys, lt, m) => {
-                            mi.message(Stream::Turntable(*sys), AnyMsg::Turntable(*m), *lt).map(|_| *lt)?
-                        }
-                        Msg::Nav(st, lt, m) => mi.message(*st, AnyMsg::Nav(**m), *lt).map(|_| *lt)?,
+                    let (stream, msg, lt) = match m {
+                        Msg::Imu(sys, lt, m) => (Stream::Imu(*sys), AnyMsg::Imu(*m), *lt),
+                        Msg::Table(sys, lt, m) => (Stream::Turntable(*sys), AnyMsg::Turntable(*m), *lt),
+                        Msg::Nav(st, lt, m) => (*st, AnyMsg::Nav(**m), *lt),
                     };
+                    mi.message(stream, msg, lt)?;
+                    last_ns = lt;
                 }
                 messages += batch.len() as u64;
                 let done_s = (last_ns as i64).saturating_sub(t0_ns).max(0) as u64 / 1_000_000_000;
