@@ -194,6 +194,8 @@ pub struct DirectReader {
     block_len: usize,
     pos: u64,
     size: u64,
+    /// Frees the blocks already read (see [`DirectReader::free_behind`]).
+    freer: Option<FreeBehind>,
 }
 
 impl DirectReader {
@@ -226,12 +228,28 @@ impl DirectReader {
             block_len: 0,
             pos: 0,
             size,
+            freer: None,
         }
+    }
+
+    /// From here on, the blocks before the one being read are given back to the file system
+    /// as the reader passes them (holes punched, the size kept), on a thread of their own: for
+    /// a transient file read once, front to back, and removed afterwards. Where the file
+    /// system frees blocks slowly — the project's VM mounts ext4 with `discard`, and removing
+    /// a 3 GB spool took 2.6–3 s, all of it waiting on the device — that wait then overlaps
+    /// the reading instead of following it. A read before the freed part is an error, never
+    /// zeros. Where no writable descriptor or thread can be had, or the file system cannot
+    /// punch holes (`EOPNOTSUPP`), nothing is freed early; the removal frees it all as before.
+    pub fn free_behind(&mut self, path: &std::path::Path) {
+        self.freer = FreeBehind::start(path);
     }
 
     /// Makes the buffer hold the aligned block with `self.pos`, then asks for the next one.
     fn fill(&mut self) -> io::Result<()> {
         let at = self.pos / ALIGN as u64 * ALIGN as u64;
+        if let Some(f) = self.freer.as_mut() {
+            f.passed(at, false)?;
+        }
         let mut have = None;
         if let Some(a) = self.ahead.as_mut() {
             if let Some(p) = a.pending.take() {
@@ -261,6 +279,77 @@ impl DirectReader {
         }
         Ok(())
     }
+}
+
+impl Drop for DirectReader {
+    /// A file read to its end is freed to its end too.
+    fn drop(&mut self) {
+        if let (Some(f), true) = (self.freer.as_mut(), self.pos >= self.size) {
+            let _ = f.passed(self.size, true);
+        }
+    }
+}
+
+/// Bytes freed at a time: large enough that a punch is one call per many blocks read, small
+/// enough that it keeps up (256 MiB took 0.24 s on the project's VM).
+const FREE_CHUNK: u64 = if cfg!(test) { READ_BLOCK as u64 } else { 256 << 20 };
+
+/// The freeing thread's end of [`DirectReader::free_behind`].
+struct FreeBehind {
+    tx: std::sync::mpsc::Sender<(u64, u64)>,
+    /// Bytes before this offset are freed or handed to the thread to free.
+    freed: u64,
+}
+
+impl FreeBehind {
+    fn start(path: &std::path::Path) -> Option<Self> {
+        // fallocate needs a descriptor open for writing.
+        let file = std::fs::OpenOptions::new().write(true).open(path).ok()?;
+        let (tx, rx) = std::sync::mpsc::channel::<(u64, u64)>();
+        let shown = path.display().to_string();
+        std::thread::Builder::new()
+            .name("free-behind".into())
+            .spawn(move || {
+                for (at, len) in rx {
+                    if let Err(e) = punch_hole(&file, at, len) {
+                        // Nothing lost: the file's removal frees the rest.
+                        tracing::debug!("{shown}: freeing bytes {at}..{} early: {e}; left to the removal", at + len);
+                        break;
+                    }
+                }
+            })
+            .ok()?;
+        Some(Self { tx, freed: 0 })
+    }
+
+    /// The reader is at `at` (a block boundary, or the end when `last`): everything before it
+    /// may go, in chunks (the rest at the end). A position before what is freed is refused.
+    fn passed(&mut self, at: u64, last: bool) -> io::Result<()> {
+        if at < self.freed {
+            return Err(io::Error::other(format!(
+                "a read at byte {at} of a file whose first {} bytes were already freed behind its reader",
+                self.freed
+            )));
+        }
+        if at - self.freed >= FREE_CHUNK || (last && at > self.freed) {
+            // A thread that has stopped freeing only leaves more to the removal.
+            let _ = self.tx.send((self.freed, at - self.freed));
+            self.freed = at;
+        }
+        Ok(())
+    }
+}
+
+/// Gives bytes `at..at + len` of `file` back to the file system, keeping its size.
+fn punch_hole(file: &File, at: u64, len: u64) -> io::Result<()> {
+    let (off, n) = (i64::try_from(at).map_err(io::Error::other)?, i64::try_from(len).map_err(io::Error::other)?);
+    // SAFETY: fallocate on a descriptor we own, with integer arguments only.
+    let r =
+        unsafe { libc::fallocate(file.as_raw_fd(), libc::FALLOC_FL_PUNCH_HOLE | libc::FALLOC_FL_KEEP_SIZE, off, n) };
+    if r < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
 }
 
 impl Read for DirectReader {
@@ -352,6 +441,58 @@ mod tests {
         r.read_to_end(&mut b).unwrap();
         assert_eq!(b, want[want.len() - 2..]);
         assert!(r.seek(SeekFrom::Current(-(want.len() as i64) - 1)).is_err());
+    }
+
+    /// Allocated bytes of a file (st_blocks counts 512-byte units).
+    fn allocated(path: &std::path::Path) -> u64 {
+        use std::os::unix::fs::MetadataExt;
+        std::fs::metadata(path).unwrap().blocks() * 512
+    }
+
+    #[test]
+    fn a_file_read_to_its_end_is_freed_behind_its_reader_and_read_right() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("spool.bin");
+        let want: Vec<u8> = (0..(5 * READ_BLOCK + 12_345)).map(|i| (i * 13 % 251) as u8).collect();
+        std::fs::write(&path, &want).unwrap();
+        let before = allocated(&path);
+        assert!(before >= want.len() as u64, "the file is allocated ({before} bytes)");
+        let mut r = DirectReader::new(File::open(&path).unwrap());
+        r.free_behind(&path);
+        let mut got = Vec::new();
+        r.read_to_end(&mut got).unwrap();
+        assert!(got == want, "the bytes read are the file's");
+        drop(r);
+        // The freeing thread finishes on its own; the size stays, the blocks go.
+        let start = std::time::Instant::now();
+        // (At most an extent-tree block may stay.)
+        while allocated(&path) > 64 << 10 && start.elapsed().as_secs() < 20 {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        assert!(allocated(&path) <= 64 << 10, "every block freed: {} bytes still allocated", allocated(&path));
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), want.len() as u64, "the size kept");
+    }
+
+    #[test]
+    fn a_read_before_the_freed_part_is_an_error_not_zeros() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("spool.bin");
+        std::fs::write(&path, vec![7u8; 4 * READ_BLOCK]).unwrap();
+        let mut r = DirectReader::new(File::open(&path).unwrap());
+        r.free_behind(&path);
+        let mut b = vec![0u8; 3 * READ_BLOCK];
+        r.read_exact(&mut b).unwrap();
+        r.seek(SeekFrom::Start(10)).unwrap();
+        let e = r.read(&mut b[..100]).unwrap_err().to_string();
+        assert!(e.contains("already freed"), "{e}");
+        // (The freed part reads as zeros to any other reader: the file's last reading only.)
+        // A reader not freeing reads any part again.
+        std::fs::write(&path, vec![7u8; 4 * READ_BLOCK]).unwrap();
+        let mut r = DirectReader::new(File::open(&path).unwrap());
+        r.read_exact(&mut b).unwrap();
+        r.seek(SeekFrom::Start(10)).unwrap();
+        r.read_exact(&mut b[..100]).unwrap();
+        assert!(b[..100].iter().all(|&x| x == 7));
     }
 
     #[test]

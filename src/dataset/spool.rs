@@ -219,6 +219,13 @@ impl SpoolReader {
         Ok(Self { path: path.display().to_string(), r, at: 0, rows: 0, buf: Vec::new() })
     }
 
+    /// The spool's last read: its blocks are given back to the file system behind the reader
+    /// ([`DirectReader::free_behind`]), so the removal that follows is quick.
+    pub fn freeing_behind(mut self, path: &Path) -> Self {
+        self.r.free_behind(path);
+        self
+    }
+
     /// Rows read so far.
     pub fn rows(&self) -> u64 {
         self.rows

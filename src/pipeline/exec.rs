@@ -336,23 +336,33 @@ pub fn execute_run(
         std::fs::remove_file(&plan.run_json).map_err(io(&plan.run_json))?;
     }
     let c = &r.config;
-    let ing = match (plan.simulate, &r.scenario) {
+    let (ing, log_removal) = match (plan.simulate, &r.scenario) {
         (Some(seed), Some(s)) if plan.log == super::LogPath::Direct => {
-            simulate_direct(s, seed, plan, c, &mut out, progress)?
+            (simulate_direct(s, seed, plan, c, &mut out, progress)?, None)
         }
-        _ => simulate_and_ingest(r, plan, &mut out, progress)?,
+        _ => {
+            let (ing, log) = simulate_and_ingest(r, plan, &mut out, progress)?;
+            // A log not kept goes while the replays run.
+            (ing, Some(log.remove_in_background()))
+        }
     };
-    // The IMU spools serve the replays only, the sensor tables not kept the replays and the
-    // report: they go when the run ends, failed or not.
+    // The IMU spools and the IMU tables not kept serve the replays only, the turntable tables
+    // not kept the replays and the report: they go when the run ends, failed or not.
     let mut spools = Transient::of(ing.spooled.iter().map(|s| PathBuf::from(&s.path)));
-    let unkept = SENSOR_TABLES.iter().map(|t| plan.dataset.join(t)).filter(|f| f.exists());
-    let mut unkept = Transient::of(if plan.keep_sensor_tables { Vec::new() } else { unkept.collect() });
+    let unkept = |tables: &[&str]| {
+        let exist = tables.iter().map(|t| plan.dataset.join(t)).filter(|f| f.exists());
+        Transient::of(if plan.keep_sensor_tables { Vec::new() } else { exist.collect() })
+    };
+    let (mut unkept_imu, mut unkept) = (unkept(&SENSOR_TABLES[..2]), unkept(&SENSOR_TABLES[2..]));
     if !ing.losses.is_empty() {
         out.exit_code = 3;
         out.exit_reason = format!("records were lost in ingest: {}", ing.losses.join("; "));
     }
-    // replays: all modes at once (each streams its own tables)
-    let results = crate::replay::run_modes(&plan.dataset, &c.replay, &c.joint, &plan.navs);
+    // replays: all modes at once (each streams its own tables), the spools' last reading
+    let results = crate::replay::run_modes_last(&plan.dataset, &c.replay, &c.joint, &plan.navs);
+    // What only the replays read goes while the report runs.
+    spools.0.append(&mut std::mem::take(&mut unkept_imu.0));
+    let read_removal = spools.remove_in_background();
     for ((mode, nav), (res, wall)) in plan.navs.iter().zip(results) {
         let rep = res.map_err(|source| PipelineError::Replay { mode: *mode, source })?;
         let detail = match &rep {
@@ -383,8 +393,11 @@ pub fn execute_run(
     });
     tracing::info!("{}: report in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), plan.report.display());
     out.report = Some(rep);
-    spools.remove()?;
     unkept.remove()?;
+    read_removal.wait()?;
+    if let Some(r) = log_removal {
+        r.wait()?;
+    }
     write_summary(&plan.run_json, "run", r, &out, started_unix)?;
     Ok(out)
 }
@@ -396,7 +409,7 @@ fn simulate_and_ingest(
     plan: &RunPlan,
     out: &mut Outcome,
     progress: crate::ingest::Progress<'_>,
-) -> Result<crate::dataset::manifest::IngestManifest, PipelineError> {
+) -> Result<(crate::dataset::manifest::IngestManifest, Transient), PipelineError> {
     let c = &r.config;
     let mut transient = Transient::of([]);
     // simulate
@@ -429,7 +442,6 @@ fn simulate_and_ingest(
     // ingest
     let t = Instant::now();
     let ing = crate::ingest::run(&plan.logs, &plan.dataset, &c.ingest, progress)?;
-    transient.remove()?;
     tracing::info!(
         "{}: ingested {} tables in {:.1} s{}",
         plan.name,
@@ -438,7 +450,7 @@ fn simulate_and_ingest(
         if ing.losses.is_empty() { String::new() } else { format!(" — {} losses", ing.losses.len()) }
     );
     out.stages.push(ingest_stage(&ing, t.elapsed().as_secs_f64(), plan));
-    Ok(ing)
+    Ok((ing, transient))
 }
 
 /// Simulates the scenario and hands its messages to ingest in memory (`log = "direct"`): one
@@ -557,6 +569,43 @@ impl Transient {
             }
         }
         first
+    }
+
+    /// Removes the files on a thread of their own, while the run goes on: a file system that
+    /// frees blocks slowly makes a removal wait on the device (ext4 mounted with `discard`,
+    /// as on the project's VM: 2.6–3 s for 3 GB; a 72 h log is 10 GB). [`Removal::wait`]
+    /// returns its first error.
+    fn remove_in_background(mut self) -> Removal {
+        let mut files = Transient(std::mem::take(&mut self.0));
+        if files.0.is_empty() {
+            return Removal(None);
+        }
+        // A thread that cannot start drops `files`, which removes them as a failed run does.
+        let started = std::thread::Builder::new().name("remove-transient".into()).spawn(move || files.remove());
+        Removal(Some(started.map_err(|e| format!("starting the removal thread: {e}"))))
+    }
+}
+
+/// Transient files being removed ([`Transient::remove_in_background`]); dropping it waits too.
+struct Removal(Option<Result<std::thread::JoinHandle<Result<(), PipelineError>>, String>>);
+
+impl Removal {
+    fn wait(mut self) -> Result<(), PipelineError> {
+        match self.0.take() {
+            None => Ok(()),
+            Some(Ok(h)) => {
+                h.join().unwrap_or_else(|_| Err(PipelineError::Internal("the removal thread panicked".into())))
+            }
+            Some(Err(e)) => Err(PipelineError::Internal(e)),
+        }
+    }
+}
+
+impl Drop for Removal {
+    fn drop(&mut self) {
+        if let Some(Ok(h)) = self.0.take() {
+            let _ = h.join();
+        }
     }
 }
 

@@ -975,6 +975,17 @@ pub fn run_modes(
     run_modes_in(Pass::new(dataset, cfg.verify_inputs), dataset, cfg, joint, modes)
 }
 
+/// [`run_modes`] as the last reading of a direct run's IMU spools, which its caller removes
+/// next: their blocks are freed behind the pass ([`Pass::freeing_spools`]).
+pub fn run_modes_last(
+    dataset: &Path,
+    cfg: &ReplayConfig,
+    joint: &crate::fusion::JointConfig,
+    modes: &[(Mode, PathBuf)],
+) -> Vec<(Result<ModeReport, ReplayError>, f64)> {
+    run_modes_in(Pass::new(dataset, cfg.verify_inputs).freeing_spools(), dataset, cfg, joint, modes)
+}
+
 /// [`run_modes`] on a given (not yet started) pass.
 fn run_modes_in(
     mut pass: Pass,

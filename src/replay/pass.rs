@@ -335,6 +335,8 @@ pub struct Pass {
     /// Hash the inputs in full even where the manifest has their sha256.
     verify: bool,
     imu_batch_rows: usize,
+    /// The last pass over the spools: free their blocks behind the readers.
+    free_spools: bool,
 }
 
 /// IMU, then turntable tables of systems a and b (the order of [`ModeInputs`]'s queues).
@@ -352,7 +354,17 @@ impl Pass {
             hash: [false; 4],
             verify,
             imu_batch_rows: IMU_BATCH_ROWS,
+            free_spools: false,
         }
+    }
+
+    /// The last pass over the dataset's IMU spools (the run that made them removes them
+    /// next): their blocks are freed behind the readers ([`SpoolReader::freeing_behind`]).
+    ///
+    /// [`SpoolReader::freeing_behind`]: crate::dataset::spool::SpoolReader::freeing_behind
+    pub fn freeing_spools(mut self) -> Self {
+        self.free_spools = true;
+        self
     }
 
     /// IMU batches of `rows` rows (encoder batches follow); small batches exercise the queues.
@@ -401,7 +413,8 @@ impl Pass {
             let spool = if fan.txs.is_empty() { None } else { spool_of(&meta, &self.dataset, k)? };
             if let Some((sp, rows)) = spool {
                 spooled.push((TABLES[k], sp.clone()));
-                fan.start(p, move || open_spool(&sp, rows), SpoolImu::next_batch)?;
+                let free = self.free_spools;
+                fan.start(p, move || open_spool(&sp, rows, free), SpoolImu::next_batch)?;
                 continue;
             }
             let q = p.clone();
@@ -467,10 +480,10 @@ fn spool_of(
 /// IMU batches read from a spool (its path, for errors, and the rows ingest wrote to it).
 struct SpoolImu(crate::dataset::spool::SpoolReader, String, u64);
 
-fn open_spool(p: &Path, rows: u64) -> Result<SpoolImu, ReplayError> {
+fn open_spool(p: &Path, rows: u64, free: bool) -> Result<SpoolImu, ReplayError> {
     let path = p.display().to_string();
     crate::dataset::spool::SpoolReader::open(p)
-        .map(|r| SpoolImu(r, path.clone(), rows))
+        .map(|r| SpoolImu(if free { r.freeing_behind(p) } else { r }, path.clone(), rows))
         .map_err(|e| ReplayError::Input { path, what: e.to_string() })
 }
 
