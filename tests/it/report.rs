@@ -845,6 +845,34 @@ fn the_direct_path_writes_the_sample_scenario_s_sensor_tables_as_ingest_of_its_l
     assert_sensor_tables_equal_but_for_the_input(&via_log, &direct);
 }
 
+/// A scenario that logs no truth stream (as a sea trial has none), replayed from the reference
+/// fixes: the direct path through its spool (sensor tables not kept) gives the same nav tables
+/// and report as the log path, and neither dataset has a truth table.
+#[test]
+fn the_direct_path_runs_a_scenario_without_truth_from_the_reference_as_the_log_path_does() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_study(d.path());
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    assert!(text.contains("truth_rate_hz = 1.0") && text.contains("source = \"truth\""));
+    let text = text
+        .replace("truth_rate_hz = 1.0", "truth_rate_hz = 0.0")
+        .replace("source = \"truth\"", "source = \"reference\"");
+    std::fs::write(&cfg, text).unwrap();
+    let (via_log, direct) = (d.path().join("log"), d.path().join("direct"));
+    let unkept = ("RINSPIPE_RUN__KEEP_SENSOR_TABLES", "false");
+    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&via_log)], &[unkept]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&direct)], &[unkept, ("RINSPIPE_RUN__LOG", "direct")]);
+    assert_eq!(code, 0, "{err}");
+    for r in [&via_log, &direct] {
+        assert!(!r.join("dataset/truth.parquet").exists(), "{}: no truth logged", r.display());
+        assert!(!r.join("dataset/imu_a.spool").exists(), "{}: the spool is gone", r.display());
+    }
+    assert!(assert_same_tables(&via_log, &direct) >= 9);
+    let md = std::fs::read_to_string(direct.join("report/report.md")).unwrap();
+    assert!(md.contains("navigation minus reference"), "{md}");
+}
+
 /// `ingest.topics` on the direct path as through the log: the streams left out get no table and
 /// are accounted as filtered, so a single-system run of system A gives the same dataset and nav
 /// table either way; `ingest.format` (a log file's format) is refused there.
