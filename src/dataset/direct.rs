@@ -290,9 +290,11 @@ impl Drop for DirectReader {
     }
 }
 
-/// Bytes freed at a time: large enough that a punch is one call per many blocks read, small
-/// enough that it keeps up (256 MiB took 0.24 s on the project's VM).
-const FREE_CHUNK: u64 = if cfg!(test) { READ_BLOCK as u64 } else { 256 << 20 };
+/// Bytes freed at a time: one call per many blocks read, and short calls, since a punch holds
+/// the file's lock and the reader's next block waits for it. 256 MiB took 0.24 s on the
+/// project's VM, and the spools' read-ahead threads were seen waiting through it; 64 MiB takes
+/// ~60 ms, about what the replays of a 72 h seed take to use one 4 MiB block (~80 MB/s).
+const FREE_CHUNK: u64 = if cfg!(test) { READ_BLOCK as u64 } else { 64 << 20 };
 
 /// The freeing thread's end of [`DirectReader::free_behind`].
 struct FreeBehind {
