@@ -29,6 +29,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::stationarity::{StationarityConfig, Turntable};
 use super::Rule;
+use crate::nav::attitude::SinCosNear;
 
 /// Step flags (the nav table's `flags` bits).
 pub const FLAG_FALLBACK: u32 = 1;
@@ -239,8 +240,7 @@ struct Frame {
     /// The mount is the identity (A's usually): its product is skipped.
     unmounted: bool,
     axis: Vector3<f64>,
-    base: f64,
-    cs: (f64, f64),
+    near: SinCosNear,
     cs_mid: (f64, f64),
     /// The last angle asked and its (cos, sin): a still table's angle repeats from interval
     /// to interval.
@@ -254,36 +254,22 @@ impl Frame {
             mount: m,
             unmounted: m == Matrix3::identity(),
             axis: m * Vector3::z(),
-            base: f64::NAN,
-            cs: (1.0, 0.0),
+            near: SinCosNear::default(),
             cs_mid: (1.0, 0.0),
             last: (f64::NAN, (1.0, 0.0)),
         }
     }
 
-    /// (cos θ, sin θ): the last answer again for the same θ (the series below depends only
-    /// on θ and the base, which only a different θ moves).
+    /// (cos θ, sin θ): the last answer again for the same θ (the series depends only on θ
+    /// and the anchor, which only a different θ moves).
     #[inline]
     fn cos_sin(&mut self, theta: f64) -> (f64, f64) {
         if theta == self.last.0 {
             return self.last.1;
         }
-        let cs = self.cos_sin_new(theta);
-        self.last = (theta, cs);
-        cs
-    }
-
-    fn cos_sin_new(&mut self, theta: f64) -> (f64, f64) {
-        let d = theta - self.base;
-        if d.abs() > 1e-3 || d.is_nan() {
-            self.base = theta;
-            self.cs = (theta.cos(), theta.sin());
-            return self.cs;
-        }
-        // |d| ≤ 1e-3: the series' error is below 1e-17.
-        let (cd, sd) = (1.0 - d * d / 2.0 + d.powi(4) / 24.0, d - d.powi(3) / 6.0);
-        let (c0, s0) = self.cs;
-        (c0 * cd - s0 * sd, s0 * cd + c0 * sd)
+        let (s, c) = self.near.get(theta);
+        self.last = (theta, (c, s));
+        (c, s)
     }
 
     /// Body-frame increments of an IMU whose table is at θ_a and θ_b at the interval's ends.

@@ -31,6 +31,43 @@ pub fn rv2q(phi: &Vector3<f64>) -> UnitQuaternion<f64> {
     UnitQuaternion::new_unchecked(Quaternion::new(c, s * phi.x, s * phi.y, s * phi.z))
 }
 
+/// sin and cos of an angle that moves little from one call to the next (a latitude at every
+/// step of a mechanization, a turntable angle at every grid epoch): libm's `sin_cos` at an
+/// anchor, then the angle-addition formulas with the difference d's series to d⁴ and d³. The
+/// anchor moves where |d| would exceed 1e-3 rad (6 km of latitude); below that the series'
+/// error, d⁵/120 ≤ 8.4e-18, is far under an ulp of the result, so what remains is the rounding
+/// of four products (an ulp or two against libm's correctly rounded-ish values). Saves the
+/// ~100-instruction `sin_cos` of every mechanization step (callgrind, BENCHMARKS.md).
+#[derive(Debug, Clone, Copy)]
+pub struct SinCosNear {
+    anchor: f64,
+    /// (sin, cos) of the anchor.
+    sc: (f64, f64),
+}
+
+impl Default for SinCosNear {
+    fn default() -> Self {
+        Self { anchor: f64::NAN, sc: (0.0, 1.0) }
+    }
+}
+
+impl SinCosNear {
+    /// (sin x, cos x).
+    #[inline]
+    pub fn get(&mut self, x: f64) -> (f64, f64) {
+        let d = x - self.anchor;
+        if !(d.abs() <= 1e-3) {
+            self.anchor = x;
+            self.sc = x.sin_cos();
+            return self.sc;
+        }
+        let d2 = d * d;
+        let (cd, sd) = (1.0 - d2 * (0.5 - d2 / 24.0), d * (1.0 - d2 / 6.0));
+        let (s0, c0) = self.sc;
+        (s0 * cd + c0 * sd, c0 * cd - s0 * sd)
+    }
+}
+
 /// Rotation vector of a quaternion (inverse of `rv2q`; the rotation of angle ≤ π). Below
 /// |φ| ≈ 2e-3 rad (per-sample rotations, which the simulator's inverse mechanization turns into
 /// increments) the series 2·atan(x)/x / w · v, x = |v|/w, to x⁶ is exact to ~1e-25 and avoids
@@ -168,6 +205,24 @@ mod tests {
             prop_assert!((r2 - r).abs() < 1e-9 && (p2 - p).abs() < 1e-9);
             let dh = (h2 - h).rem_euclid(std::f64::consts::TAU);
             prop_assert!(dh.min(std::f64::consts::TAU - dh) < 1e-9);
+        }
+
+        /// Along a walk of small steps and jumps (a latitude stepping by nanoradians, a table
+        /// turning by milliradians, a jump past the anchor's reach), every answer within 4.5e-16
+        /// of libm's (four ulps of a value near 1), the anchor's own exactly.
+        #[test]
+        fn sin_cos_near_an_anchor_is_libm_s_to_the_last_bits(
+            x0 in -3.2f64..3.2,
+            steps in proptest::collection::vec((-2e-4f64..2e-4, 0u8..20), 1..400),
+        ) {
+            let mut near = SinCosNear::default();
+            prop_assert_eq!(near.get(x0), x0.sin_cos());
+            let mut x = x0;
+            for (d, jump) in steps {
+                x += if jump == 0 { 50.0 * d } else { d };
+                let ((s, c), (s0, c0)) = (near.get(x), x.sin_cos());
+                prop_assert!((s - s0).abs() <= 4.5e-16 && (c - c0).abs() <= 4.5e-16, "x {x}: ({s}, {c}) vs ({s0}, {c0})");
+            }
         }
 
         #[test]

@@ -174,7 +174,13 @@ impl EarthModel {
     /// One sin/cos, one square root and four divisions: this runs once per sample.
     #[inline]
     pub fn at(&self, lat: f64, h: f64, v_enu: &[f64; 3]) -> EarthAt {
-        let (sin_lat, cos_lat) = lat.sin_cos();
+        self.at_sin_cos(lat.sin_cos(), h, v_enu)
+    }
+
+    /// [`EarthModel::at`] given (sin, cos) of the latitude (a mechanization's come from
+    /// [`SinCosNear`](super::attitude::SinCosNear)).
+    #[inline]
+    pub fn at_sin_cos(&self, (sin_lat, cos_lat): (f64, f64), h: f64, v_enu: &[f64; 3]) -> EarthAt {
         let s2 = sin_lat * sin_lat;
         let isq = 1.0 / (1.0 - self.e2 * s2).sqrt();
         let rn = self.a_m * isq;

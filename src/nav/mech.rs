@@ -18,7 +18,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::attitude::{q2rv, rv2q};
+use super::attitude::{q2rv, rv2q, SinCosNear};
 use super::earth::{EarthAt, EarthModel};
 
 /// Coning/sculling correction.
@@ -106,6 +106,8 @@ pub struct Mechanizer {
     acc_n: [f64; 3],
     /// 1/(meridian radius + h) at the last midpoint.
     inv_rm_h: f64,
+    /// sin/cos of the midpoint latitude, which moves by nanoradians a step.
+    sc_lat: SinCosNear,
     /// Steps taken.
     pub steps: u64,
 }
@@ -113,7 +115,7 @@ pub struct Mechanizer {
 impl Mechanizer {
     pub fn new(cfg: MechConfig, pva: Pva) -> Self {
         let inv_rm_h = cfg.earth.at(pva.lat, pva.h, &[0.0; 3]).inv_rm_h;
-        Self { cfg, pva, prev: None, acc_n: [0.0; 3], inv_rm_h, steps: 0 }
+        Self { cfg, pva, prev: None, acc_n: [0.0; 3], inv_rm_h, sc_lat: SinCosNear::default(), steps: 0 }
     }
 
     /// Uses a sample only as the "previous" of the next one (the sample at the initial time:
@@ -167,7 +169,7 @@ impl Mechanizer {
     /// Step quantities that do not depend on this sample's increments: the midpoint Earth
     /// quantities and the two-interval coefficient. Shared by `step` and `inverse_step`.
     #[inline]
-    fn midpoint(&self, t: f64) -> Mid {
+    fn midpoint(&mut self, t: f64) -> Mid {
         let p = &self.pva;
         let v = [p.v_n.x, p.v_n.y, p.v_n.z];
         // Earth quantities at the midpoint, extrapolated with the last acceleration. The
@@ -176,7 +178,7 @@ impl Mechanizer {
         let v_mid = [v[0] + 0.5 * t * self.acc_n[0], v[1] + 0.5 * t * self.acc_n[1], v[2] + 0.5 * t * self.acc_n[2]];
         let lat_mid = p.lat + 0.5 * t * v_mid[1] * self.inv_rm_h;
         let h_mid = p.h + 0.5 * t * v_mid[2];
-        let e: EarthAt = self.cfg.earth.at(lat_mid, h_mid, &v_mid);
+        let e: EarthAt = self.cfg.earth.at_sin_cos(self.sc_lat.get(lat_mid), h_mid, &v_mid);
         let w_in =
             [e.omega_ie_n[0] + e.omega_en_n[0], e.omega_ie_n[1] + e.omega_en_n[1], e.omega_ie_n[2] + e.omega_en_n[2]];
         let zeta = [w_in[0] * t, w_in[1] * t, w_in[2] * t];
