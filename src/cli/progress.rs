@@ -10,6 +10,8 @@ pub struct Progress {
     unit: Unit,
     last_log: Instant,
     every: Duration,
+    /// The last `done` logged (seed-runs: a line at each one finished).
+    logged: Option<u64>,
 }
 
 /// What the figures count.
@@ -19,6 +21,8 @@ pub enum Unit {
     Bytes,
     /// Seconds of the scenario simulated (the direct path, where there is no log).
     SimulatedSeconds,
+    /// Seed-runs of a study finished (`count`: running); off a terminal a line at each one.
+    SeedRuns,
 }
 
 impl Progress {
@@ -28,6 +32,7 @@ impl Progress {
             let template = match unit {
                 Unit::Bytes => "{prefix} [{bar:40}] {bytes}/{total_bytes} {bytes_per_sec} {msg} ETA {eta}",
                 Unit::SimulatedSeconds => "{prefix} [{bar:40}] {pos}/{len} s of the scenario {msg} ETA {eta}",
+                Unit::SeedRuns => "{prefix} [{bar:40}] {pos}/{len} seed-runs {msg} {elapsed_precise} ETA {eta}",
             };
             b.set_style(
                 ProgressStyle::with_template(template)
@@ -37,7 +42,7 @@ impl Progress {
             b.set_prefix(what.to_string());
             b
         });
-        Self { bar, unit, last_log: Instant::now(), every: Duration::from_secs(5) }
+        Self { bar, unit, last_log: Instant::now(), every: Duration::from_secs(5), logged: None }
     }
 
     /// `count`: rows written (a log's ingest) or messages handed to ingest (the direct path).
@@ -45,11 +50,17 @@ impl Progress {
         let (unit, counted) = match self.unit {
             Unit::Bytes => ("bytes", "rows"),
             Unit::SimulatedSeconds => ("s of the scenario", "messages"),
+            Unit::SeedRuns => ("seed-runs", "running"),
         };
         if let Some(b) = &self.bar {
             b.set_length(total);
             b.set_position(done);
             b.set_message(format!("{count} {counted}"));
+        } else if self.unit == Unit::SeedRuns {
+            if self.logged != Some(done) {
+                self.logged = Some(done);
+                tracing::info!("study: {done}/{total} seed-runs finished, {count} running");
+            }
         } else if self.last_log.elapsed() >= self.every {
             self.last_log = Instant::now();
             let pct = if total > 0 { 100.0 * done as f64 / total as f64 } else { 0.0 };

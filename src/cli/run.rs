@@ -137,7 +137,19 @@ pub fn study(a: StudyArgs, common: &Common) -> Result<i32, Failure> {
         (None, false, "slurm") => pipeline::StudyStep::Slurm,
         _ => pipeline::StudyStep::Local,
     };
-    let o = pipeline::execute_study_step(&r, a.out.as_deref(), opts, step)?;
+    // A local study's bar (or a line per seed-run finished), fed from its worker threads.
+    let local = step == pipeline::StudyStep::Local && !a.dry_run;
+    let prog = std::sync::Mutex::new(Progress::new(common.progress && local, "study", Unit::SeedRuns));
+    let update = |d, t, n| {
+        if let Ok(mut p) = prog.lock() {
+            p.update(d, t, n)
+        }
+    };
+    let o = pipeline::execute_study_step(&r, a.out.as_deref(), opts, step, if local { &update } else { &|_, _, _| {} });
+    if let Ok(p) = prog.lock() {
+        p.finish();
+    }
+    let o = o?;
     if let Some(sc) = &o.scripts {
         match &o.submitted {
             None => {

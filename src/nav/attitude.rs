@@ -56,7 +56,7 @@ impl SinCosNear {
     #[inline]
     pub fn get(&mut self, x: f64) -> (f64, f64) {
         let d = x - self.anchor;
-        if !(d.abs() <= 1e-3) {
+        if d.abs() > 1e-3 || d.is_nan() {
             self.anchor = x;
             self.sc = x.sin_cos();
             return self.sc;

@@ -699,8 +699,11 @@ struct StudyJob<'a> {
 /// `<out>/report/` holds the sensitivity table over the variants (a Hive-partitioned layout:
 /// DuckDB and Spark read `variant=*/seed=*/report/summary.parquet` with the partitions as columns).
 pub fn execute_study(r: &Resolved, out: Option<&Path>, opts: ExecOptions) -> Result<StudyOutcome, PipelineError> {
-    execute_study_step(r, out, opts, StudyStep::Local)
+    execute_study_step(r, out, opts, StudyStep::Local, &|_, _, _| {})
 }
+
+/// A local study's progress, from its worker threads: (seed-runs finished, all of them, running).
+pub type StudyProgress<'a> = &'a (dyn Fn(u64, u64, u64) + Sync);
 
 /// What a `study` invocation does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -721,6 +724,7 @@ pub fn execute_study_step(
     out: Option<&Path>,
     opts: ExecOptions,
     step: StudyStep,
+    progress: StudyProgress<'_>,
 ) -> Result<StudyOutcome, PipelineError> {
     let c = &r.config;
     if r.scenario.is_none() {
@@ -781,7 +785,7 @@ pub fn execute_study_step(
         let j = jobs_list.get(i).ok_or_else(|| {
             PipelineError::Config(format!("--task {i}: the study has {n} seed-runs (tasks 0–{})", n.saturating_sub(1)))
         })?;
-        let o = run_jobs(std::slice::from_ref(j), 1, opts).remove(0)?;
+        let o = run_jobs(std::slice::from_ref(j), 1, opts, &|_, _, _| {}).remove(0)?;
         let mut out = empty(root, vec![j.plan.clone()]);
         out.exit_code = o.exit_code;
         out.seeds = vec![o];
@@ -802,7 +806,7 @@ pub fn execute_study_step(
         gather(&jobs_list, &root, &variants)?
     } else {
         let mut v = Vec::new();
-        for res in run_jobs(&jobs_list, jobs, opts) {
+        for res in run_jobs(&jobs_list, jobs, opts, progress) {
             v.push(Some(res?));
         }
         (v, Vec::new())
@@ -955,18 +959,34 @@ fn study_overrides(c: &super::PipelineConfig, seed: u64) -> RunOverrides {
 /// pool: a rayon worker that waits for another pool (polars' in the report) runs queued jobs of
 /// its own pool meanwhile, so a seed's report waited for a whole other seed (measured: a 1.5 s
 /// report took 677 s).
-fn run_jobs(list: &[StudyJob], jobs: usize, opts: ExecOptions) -> Vec<Result<Outcome, PipelineError>> {
+fn run_jobs(
+    list: &[StudyJob],
+    jobs: usize,
+    opts: ExecOptions,
+    progress: StudyProgress<'_>,
+) -> Vec<Result<Outcome, PipelineError>> {
     let next = std::sync::atomic::AtomicUsize::new(0);
+    // (finished, running), told to `progress` under the lock so the figures arrive in order.
+    let (counts, total) = (std::sync::Mutex::new((0u64, 0u64)), list.len() as u64);
+    let note = |change: fn(&mut (u64, u64))| {
+        if let Ok(mut c) = counts.lock() {
+            change(&mut c);
+            progress(c.0, total, c.1);
+        }
+    };
+    note(|_| {});
     let slots: Vec<std::sync::Mutex<Option<Result<Outcome, PipelineError>>>> =
         list.iter().map(|_| std::sync::Mutex::new(None)).collect();
     std::thread::scope(|sc| {
         for w in 0..jobs.min(list.len()) {
-            let (next, slots) = (&next, &slots);
+            let (next, slots, note) = (&next, &slots, &note);
             let spawned = std::thread::Builder::new().name(format!("study-{w}")).spawn_scoped(sc, move || loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
                 let Some(j) = list.get(i) else { break };
                 let p = &j.plan;
+                note(|c| c.1 += 1);
                 let r = execute_run(j.r, p, opts, &mut |_, _, _| {});
+                note(|c| *c = (c.0 + 1, c.1.saturating_sub(1)));
                 if let Ok(mut s) = slots[i].lock() {
                     *s = Some(r);
                 }

@@ -307,9 +307,19 @@ fn study_runs_seeds_in_parallel_and_reports_the_ensemble() {
     assert_eq!(plans.as_array().unwrap().len(), 3);
     assert!(plans[2]["out"].as_str().unwrap().ends_with("seed=3"));
     assert!(!out.exists(), "a dry run writes nothing");
-    let (code, stdout, err) = run(&["study", s(&cfg), "--out", s(&out)]);
-    assert_eq!(code, 0, "{err}");
+    // With progress on (stderr not a terminal): a line at each seed-run finished.
+    let o = Command::new(env!("CARGO_BIN_EXE_rinspipe"))
+        .env("NO_COLOR", "1")
+        .args(["study", s(&cfg), "--out", s(&out)])
+        .output()
+        .unwrap();
+    let (stdout, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert_eq!(o.status.code(), Some(0), "{err}");
     assert!(stdout.contains("| joint | max_radial_nmi | 3 |"), "{stdout}");
+    for k in 1..=3 {
+        assert!(err.contains(&format!("study: {k}/3 seed-runs finished")), "{err}");
+    }
+    assert!(err.contains("study: 3/3 seed-runs finished, 0 running"), "{err}");
     let sj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
     assert_eq!(sj["seeds"].as_array().unwrap().len(), 3);
     for k in 1..=3 {
