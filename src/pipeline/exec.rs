@@ -219,6 +219,10 @@ pub struct Outcome {
     pub stages: Vec<StageRecord>,
     /// The comparison table (markdown) of the run's modes.
     pub comparison: String,
+    /// The transient files the run removed, relative to its directory (a log not kept, the IMU
+    /// spools, the sensor tables not kept); of a skipped run, what the run that wrote its
+    /// `run.json` recorded.
+    pub removed: Vec<String>,
     #[serde(skip)]
     pub report: Option<ReportOutputs>,
 }
@@ -315,10 +319,12 @@ pub fn execute_run(
         exit_reason: "ok".into(),
         stages: Vec::new(),
         comparison: String::new(),
+        removed: Vec::new(),
         report: None,
     };
     if check_existing(r, plan, opts.if_exists)? {
         out.skipped = true;
+        out.removed = recorded_removals(&plan.run_json);
         out.exit_reason = format!("skipped: {} exists with the same fingerprint", plan.run_json.display());
         return Ok(out);
     }
@@ -393,11 +399,12 @@ pub fn execute_run(
     });
     tracing::info!("{}: report in {:.1} s → {}", plan.name, t.elapsed().as_secs_f64(), plan.report.display());
     out.report = Some(rep);
-    unkept.remove()?;
-    read_removal.wait()?;
+    let mut removed = unkept.remove()?;
+    removed.extend(read_removal.wait()?);
     if let Some(r) = log_removal {
-        r.wait()?;
+        removed.extend(r.wait()?);
     }
+    out.removed = relative_to(&plan.out, removed);
     write_summary(&plan.run_json, "run", r, &out, started_unix)?;
     Ok(out)
 }
@@ -558,17 +565,18 @@ impl Transient {
         self.0.push(p);
     }
 
-    /// Removes every file (all are tried), returning the first error.
-    fn remove(&mut self) -> Result<(), PipelineError> {
-        let mut first = Ok(());
+    /// Removes every file (all are tried), returning those removed or the first error.
+    fn remove(&mut self) -> Result<Vec<PathBuf>, PipelineError> {
+        let (mut first, mut removed) = (None, Vec::new());
         for p in std::mem::take(&mut self.0) {
             crate::dataset::atomic::unregister_temporary(&p);
             match std::fs::remove_file(&p) {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound && first.is_ok() => first = Err(io(&p)(e)),
-                _ => {}
+                Ok(()) => removed.push(p),
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound && first.is_none() => first = Some(io(&p)(e)),
+                Err(_) => {}
             }
         }
-        first
+        first.map_or(Ok(removed), Err)
     }
 
     /// Removes the files on a thread of their own, while the run goes on: a file system that
@@ -587,12 +595,16 @@ impl Transient {
 }
 
 /// Transient files being removed ([`Transient::remove_in_background`]); dropping it waits too.
-struct Removal(Option<Result<std::thread::JoinHandle<Result<(), PipelineError>>, String>>);
+struct Removal(Option<Result<RemovalThread, String>>);
+
+/// The thread removing, with the files it removed or the first error.
+type RemovalThread = std::thread::JoinHandle<Result<Vec<PathBuf>, PipelineError>>;
 
 impl Removal {
-    fn wait(mut self) -> Result<(), PipelineError> {
+    /// The files removed, or the first error.
+    fn wait(mut self) -> Result<Vec<PathBuf>, PipelineError> {
         match self.0.take() {
-            None => Ok(()),
+            None => Ok(Vec::new()),
             Some(Ok(h)) => {
                 h.join().unwrap_or_else(|_| Err(PipelineError::Internal("the removal thread panicked".into())))
             }
@@ -616,6 +628,23 @@ impl Drop for Transient {
             let _ = std::fs::remove_file(p);
         }
     }
+}
+
+/// `paths` relative to `dir` where they are inside it, sorted.
+fn relative_to(dir: &Path, paths: Vec<PathBuf>) -> Vec<String> {
+    let mut v: Vec<String> = paths.iter().map(|p| p.strip_prefix(dir).unwrap_or(p).display().to_string()).collect();
+    v.sort();
+    v
+}
+
+/// What an earlier run recorded in its `run.json` as removed.
+fn recorded_removals(run_json: &Path) -> Vec<String> {
+    let old: serde_json::Value =
+        std::fs::read(run_json).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    old["removed"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_str().map(String::from)).collect())
+        .unwrap_or_default()
 }
 
 fn unix_now() -> f64 {
@@ -656,6 +685,7 @@ fn write_summary(
         "plan": o.plan,
         "stages": o.stages,
         "summary": summary_rows(&o.report),
+        "removed": o.removed,
         "exit_code": o.exit_code,
         "exit_reason": o.exit_reason,
         "started_unix_s": started_unix,
@@ -833,7 +863,7 @@ pub fn execute_study_step(
         .zip(&done)
         .filter_map(|(j, o)| {
             let o = o.as_ref()?;
-            Some(serde_json::json!({"variant": j.variant.map(|i| variants[i].name.clone()), "seed": j.seed, "out": o.plan.out, "skipped": o.skipped, "exit_code": o.exit_code, "wall_s": o.stages.iter().map(|x| x.wall_s).sum::<f64>()}))
+            Some(serde_json::json!({"variant": j.variant.map(|i| variants[i].name.clone()), "seed": j.seed, "out": o.plan.out, "skipped": o.skipped, "exit_code": o.exit_code, "wall_s": o.stages.iter().map(|x| x.wall_s).sum::<f64>(), "removed": o.removed}))
         })
         .collect();
     let (rep, ensemble_table, variants_json, sensitivity) = if variants.is_empty() {
@@ -863,7 +893,7 @@ pub fn execute_study_step(
         "ensemble": rep.ensemble,
         "report": {"tables": rep.tables, "files": rep.files},
         "jobs": jobs,
-        "removed_after_each_seed": removed_after_each_seed(c),
+        "removed_after_each_seed": removed_after_each_seed(&seeds_out),
         "exit_code": exit_code,
         "started_unix_s": started_unix,
         "finished_unix_s": unix_now(),
@@ -934,15 +964,13 @@ fn gather(jobs_list: &[StudyJob], root: &Path, variants: &[super::sweep::Variant
     Ok((done, failed))
 }
 
-/// What a study removes of each seed-run's dataset (study.json): the sensor tables, or on the
-/// direct path the IMU spools and the turntable tables (its IMU tables are never written).
-fn removed_after_each_seed(c: &super::PipelineConfig) -> Vec<String> {
-    if c.study.keep_sensor_tables {
-        return Vec::new();
-    }
-    let direct = c.study.log.unwrap_or(c.run.log) == super::LogPath::Direct;
-    let imu = if direct { crate::dataset::layout::SPOOL_FILES } else { [SENSOR_TABLES[0], SENSOR_TABLES[1]] };
-    imu.iter().chain(&SENSOR_TABLES[2..]).map(|t| format!("dataset/{t}")).collect()
+/// What the seed-runs removed of their directories (study.json; each seed's own list is in its
+/// entry and its run.json): every file any of them removed, relative to its seed directory.
+fn removed_after_each_seed(seeds: &[Outcome]) -> Vec<String> {
+    let mut v: Vec<String> = seeds.iter().flat_map(|o| o.removed.iter().cloned()).collect();
+    v.sort();
+    v.dedup();
+    v
 }
 
 /// What a study sets for each seed-run.

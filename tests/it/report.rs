@@ -322,6 +322,20 @@ fn study_runs_seeds_in_parallel_and_reports_the_ensemble() {
     assert!(err.contains("study: 3/3 seed-runs finished, 0 running"), "{err}");
     let sj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
     assert_eq!(sj["seeds"].as_array().unwrap().len(), 3);
+    // What each seed-run removed, as it recorded it (its run.json, its entry, the study's union).
+    let removed = serde_json::json!([
+        "dataset/imu_a.parquet",
+        "dataset/imu_b.parquet",
+        "dataset/turntable_a.parquet",
+        "dataset/turntable_b.parquet",
+        "log.mcap"
+    ]);
+    assert_eq!(sj["removed_after_each_seed"], removed, "{}", sj["removed_after_each_seed"]);
+    for (k, e) in sj["seeds"].as_array().unwrap().iter().enumerate() {
+        let rj: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join(format!("seed={}/run.json", k + 1))).unwrap()).unwrap();
+        assert_eq!((&e["removed"], &rj["removed"]), (&removed, &removed));
+    }
     for k in 1..=3 {
         let seed = out.join(format!("seed={k}"));
         assert!(seed.join("run.json").exists() && seed.join("nav_joint.parquet").exists());
@@ -362,6 +376,9 @@ fn study_runs_seeds_in_parallel_and_reports_the_ensemble() {
     let (code, stdout2, err) = run(&["study", s(&cfg), "--out", s(&out), "--if-exists", "skip"]);
     assert_eq!(code, 0, "{err}");
     assert_eq!(stdout, stdout2);
+    // Skipped seed-runs report what the runs that made them removed.
+    let sj2: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
+    assert_eq!(sj2["removed_after_each_seed"], removed);
     // The fingerprint is what determines the outputs: keys set to their defaults, the direct
     // path (same tables) and the jobs do not make the seed-runs another job…
     let same = d.path().join("same.toml");
