@@ -324,7 +324,7 @@ pub fn execute_run(
     };
     if check_existing(r, plan, opts.if_exists)? {
         out.skipped = true;
-        out.removed = recorded_removals(&plan.run_json);
+        out.removed = recorded_removals(&plan.run_json).unwrap_or_else(|| planned_removals(plan));
         out.exit_reason = format!("skipped: {} exists with the same fingerprint", plan.run_json.display());
         return Ok(out);
     }
@@ -588,14 +588,21 @@ impl Transient {
         if files.0.is_empty() {
             return Removal(None);
         }
-        // A thread that cannot start drops `files`, which removes them as a failed run does.
-        let started = std::thread::Builder::new().name("remove-transient".into()).spawn(move || files.remove());
-        Removal(Some(started.map_err(|e| format!("starting the removal thread: {e}"))))
+        let paths = files.0.clone();
+        match std::thread::Builder::new().name("remove-transient".into()).spawn(move || files.remove()) {
+            Ok(h) => Removal(Some(Ok(h))),
+            // A thread that cannot start drops `files`, which removes them then and there.
+            Err(e) => {
+                tracing::debug!("no thread for the removal ({e}): removed in place");
+                Removal(Some(Err(paths.into_iter().filter(|p| !p.exists()).collect())))
+            }
+        }
     }
 }
 
-/// Transient files being removed ([`Transient::remove_in_background`]); dropping it waits too.
-struct Removal(Option<Result<RemovalThread, String>>);
+/// Transient files being removed ([`Transient::remove_in_background`]), or already removed
+/// (no thread could start); dropping it waits too.
+struct Removal(Option<Result<RemovalThread, Vec<PathBuf>>>);
 
 /// The thread removing, with the files it removed or the first error.
 type RemovalThread = std::thread::JoinHandle<Result<Vec<PathBuf>, PipelineError>>;
@@ -608,7 +615,7 @@ impl Removal {
             Some(Ok(h)) => {
                 h.join().unwrap_or_else(|_| Err(PipelineError::Internal("the removal thread panicked".into())))
             }
-            Some(Err(e)) => Err(PipelineError::Internal(e)),
+            Some(Err(removed)) => Ok(removed),
         }
     }
 }
@@ -637,14 +644,28 @@ fn relative_to(dir: &Path, paths: Vec<PathBuf>) -> Vec<String> {
     v
 }
 
-/// What an earlier run recorded in its `run.json` as removed.
-fn recorded_removals(run_json: &Path) -> Vec<String> {
+/// What an earlier run recorded in its `run.json` as removed (None: a run.json from before
+/// the record).
+fn recorded_removals(run_json: &Path) -> Option<Vec<String>> {
     let old: serde_json::Value =
         std::fs::read(run_json).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
-    old["removed"]
-        .as_array()
-        .map(|a| a.iter().filter_map(|x| x.as_str().map(String::from)).collect())
-        .unwrap_or_default()
+    old["removed"].as_array().map(|a| a.iter().filter_map(|x| x.as_str().map(String::from)).collect())
+}
+
+/// What a run of `plan` removes by its settings (for a skipped run that recorded nothing): its
+/// simulated log unless kept, and unless the sensor tables are kept, the IMU spools (direct) or
+/// IMU tables, and the turntable tables.
+fn planned_removals(plan: &RunPlan) -> Vec<String> {
+    let direct = plan.simulate.is_some() && plan.log == super::LogPath::Direct;
+    let mut v: Vec<PathBuf> = Vec::new();
+    if plan.simulate.is_some() && !direct && !plan.keep_log {
+        v.extend(plan.logs.iter().cloned());
+    }
+    if !plan.keep_sensor_tables {
+        let imu = if direct { crate::dataset::layout::SPOOL_FILES } else { [SENSOR_TABLES[0], SENSOR_TABLES[1]] };
+        v.extend(imu.iter().chain(&SENSOR_TABLES[2..]).map(|t| plan.dataset.join(t)));
+    }
+    relative_to(&plan.out, v)
 }
 
 fn unix_now() -> f64 {

@@ -376,9 +376,18 @@ fn study_runs_seeds_in_parallel_and_reports_the_ensemble() {
     let (code, stdout2, err) = run(&["study", s(&cfg), "--out", s(&out), "--if-exists", "skip"]);
     assert_eq!(code, 0, "{err}");
     assert_eq!(stdout, stdout2);
-    // Skipped seed-runs report what the runs that made them removed.
+    // Skipped seed-runs report what the runs that made them removed; a run.json from before
+    // the record, what its settings remove.
     let sj2: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
     assert_eq!(sj2["removed_after_each_seed"], removed);
+    let rj_path = out.join("seed=2/run.json");
+    let mut rj: serde_json::Value = serde_json::from_slice(&std::fs::read(&rj_path).unwrap()).unwrap();
+    rj.as_object_mut().unwrap().remove("removed");
+    std::fs::write(&rj_path, serde_json::to_vec_pretty(&rj).unwrap()).unwrap();
+    let (code, _, err) = run(&["study", s(&cfg), "--out", s(&out), "--if-exists", "skip"]);
+    assert_eq!(code, 0, "{err}");
+    let sj2: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("study.json")).unwrap()).unwrap();
+    assert_eq!(sj2["seeds"][1]["removed"], removed, "{}", sj2["seeds"][1]);
     // The fingerprint is what determines the outputs: keys set to their defaults, the direct
     // path (same tables) and the jobs do not make the seed-runs another job…
     let same = d.path().join("same.toml");
