@@ -247,6 +247,13 @@ impl SpoolReader {
             }
         }
         let word = |i: usize| u32::from_le_bytes([h[i], h[i + 1], h[i + 2], h[i + 3]]);
+        if h.iter().all(|&b| b == 0) {
+            // What a hole reads as: a run frees its spools behind their last reading.
+            return Err(self.bad(
+                "a block header of zeros: this part of the spool was freed (its run's replays read it last) or never written"
+                    .into(),
+            ));
+        }
         if &h[..4] != MAGIC || word(4) != VERSION {
             return Err(self.bad(format!("not a block of a rinspipe IMU spool (version {VERSION})")));
         }
@@ -368,6 +375,14 @@ mod tests {
         std::fs::write(&p, &foreign).unwrap();
         let e = SpoolReader::open(&p).unwrap().next_block().unwrap_err().to_string();
         assert!(e.contains("byte 0") && e.contains("not a block"), "{e}");
+        // A part freed behind a last reading reads as zeros (a hole): said so, not "foreign".
+        let mut holed = bytes.clone();
+        holed[block..].fill(0);
+        std::fs::write(&p, &holed).unwrap();
+        let mut r = SpoolReader::open(&p).unwrap();
+        assert!(r.next_block().unwrap().is_some());
+        let e = r.next_block().unwrap_err().to_string();
+        assert!(e.contains(&format!("byte {block}")) && e.contains("freed"), "{e}");
         let mut huge = bytes;
         huge[8..12].copy_from_slice(&u32::MAX.to_le_bytes());
         std::fs::write(&p, &huge).unwrap();
