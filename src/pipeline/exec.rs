@@ -354,12 +354,17 @@ pub fn execute_run(
     };
     // The IMU spools and the IMU tables not kept serve the replays only, the turntable tables
     // not kept the replays and the report: they go when the run ends, failed or not.
-    let mut spools = Transient::of(ing.spooled.iter().map(|s| PathBuf::from(&s.path)));
     let unkept = |tables: &[&str]| {
         let exist = tables.iter().map(|t| plan.dataset.join(t)).filter(|f| f.exists());
-        Transient::of(if plan.keep_sensor_tables { Vec::new() } else { exist.collect() })
+        if plan.keep_sensor_tables {
+            Vec::new()
+        } else {
+            exist.collect()
+        }
     };
-    let (mut unkept_imu, mut unkept) = (unkept(&SENSOR_TABLES[..2]), unkept(&SENSOR_TABLES[2..]));
+    let spools = ing.spooled.iter().map(|s| PathBuf::from(&s.path));
+    let replay_only = Transient::of(spools.chain(unkept(&SENSOR_TABLES[..2])));
+    let mut unkept = Transient::of(unkept(&SENSOR_TABLES[2..]));
     if !ing.losses.is_empty() {
         out.exit_code = 3;
         out.exit_reason = format!("records were lost in ingest: {}", ing.losses.join("; "));
@@ -367,8 +372,7 @@ pub fn execute_run(
     // replays: all modes at once (each streams its own tables), the spools' last reading
     let results = crate::replay::run_modes_last(&plan.dataset, &c.replay, &c.joint, &plan.navs);
     // What only the replays read goes while the report runs.
-    spools.0.append(&mut std::mem::take(&mut unkept_imu.0));
-    let read_removal = spools.remove_in_background();
+    let read_removal = replay_only.remove_in_background();
     for ((mode, nav), (res, wall)) in plan.navs.iter().zip(results) {
         let rep = res.map_err(|source| PipelineError::Replay { mode: *mode, source })?;
         let detail = match &rep {
