@@ -7,6 +7,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use super::motion::MotionSpec;
 use super::schedule::Schedule;
+use crate::nav::attitude::SinCosNear;
 use crate::nav::earth::{EarthAt, EarthModel};
 use crate::nav::mech::{MechConfig, MechError, Mechanizer, Pva, Vertical};
 
@@ -129,6 +130,8 @@ pub struct PointTruth {
     t_s: f64,
     /// The last midpoint (lat, h, v) and its Earth quantities.
     earth_at: Option<([f64; 5], EarthAt)>,
+    /// sin/cos of the midpoint latitude, as the mechanizer takes them.
+    sc_lat: SinCosNear,
 }
 
 impl PointTruth {
@@ -146,6 +149,7 @@ impl PointTruth {
             inv_rm_h,
             t_s: 0.0,
             earth_at: None,
+            sc_lat: SinCosNear::default(),
         }
     }
 
@@ -173,7 +177,7 @@ impl PointTruth {
         let e = match self.earth_at {
             Some((k, e)) if k == key => e,
             _ => {
-                let e = self.earth.at(lat_mid, h_mid, &[v_mid.x, v_mid.y, v_mid.z]);
+                let e = self.earth.at_sin_cos(self.sc_lat.get(lat_mid), h_mid, &[v_mid.x, v_mid.y, v_mid.z]);
                 self.earth_at = Some((key, e));
                 e
             }
