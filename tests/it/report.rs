@@ -801,11 +801,11 @@ fn a_terminated_direct_run_leaves_no_spool() {
     assert!(!spool.exists() && !out.join("dataset/imu_b.spool").exists(), "the spools are removed");
 }
 
-/// The small study's config with `extra` appended, run through the log and on the direct path:
+/// The small study's config as `edit` makes it, run through the log and on the direct path:
 /// (through the log, direct).
-fn run_both_routes(dir: &Path, extra: &str) -> (PathBuf, PathBuf) {
+fn run_both_routes(dir: &Path, edit: impl FnOnce(String) -> String) -> (PathBuf, PathBuf) {
     let cfg = small_study(dir);
-    let text = std::fs::read_to_string(&cfg).unwrap() + extra;
+    let text = edit(std::fs::read_to_string(&cfg).unwrap());
     std::fs::write(&cfg, text).unwrap();
     let (via_log, direct) = (dir.join("log"), dir.join("direct"));
     let (code, _, err) = run(&["run", s(&cfg), "--out", s(&via_log)]);
@@ -876,7 +876,7 @@ fn assert_sensor_tables_equal_but_for_the_input(a: &Path, b: &Path) {
 #[test]
 fn the_direct_path_writes_the_sample_scenario_s_sensor_tables_as_ingest_of_its_log() {
     let d = tempfile::tempdir().unwrap();
-    let (via_log, direct) = run_both_routes(d.path(), "");
+    let (via_log, direct) = run_both_routes(d.path(), |t| t);
     assert!(assert_same_tables(&via_log, &direct) >= 15);
     assert_sensor_tables_equal_but_for_the_input(&via_log, &direct);
 }
@@ -887,19 +887,12 @@ fn the_direct_path_writes_the_sample_scenario_s_sensor_tables_as_ingest_of_its_l
 #[test]
 fn the_direct_path_runs_a_scenario_without_truth_from_the_reference_as_the_log_path_does() {
     let d = tempfile::tempdir().unwrap();
-    let cfg = small_study(d.path());
-    let text = std::fs::read_to_string(&cfg).unwrap();
-    assert!(text.contains("truth_rate_hz = 1.0") && text.contains("source = \"truth\""));
-    let text = text
-        .replace("truth_rate_hz = 1.0", "truth_rate_hz = 0.0")
-        .replace("source = \"truth\"", "source = \"reference\"");
-    std::fs::write(&cfg, text).unwrap();
-    let (via_log, direct) = (d.path().join("log"), d.path().join("direct"));
-    let unkept = ("RINSPIPE_RUN__KEEP_SENSOR_TABLES", "false");
-    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&via_log)], &[unkept]);
-    assert_eq!(code, 0, "{err}");
-    let (code, _, err) = run_env(&["run", s(&cfg), "--out", s(&direct)], &[unkept, ("RINSPIPE_RUN__LOG", "direct")]);
-    assert_eq!(code, 0, "{err}");
+    let (via_log, direct) = run_both_routes(d.path(), |text| {
+        assert!(text.contains("truth_rate_hz = 1.0") && text.contains("source = \"truth\""));
+        text.replace("truth_rate_hz = 1.0", "truth_rate_hz = 0.0")
+            .replace("source = \"truth\"", "source = \"reference\"")
+            + "\n[run]\nkeep_sensor_tables = false\n"
+    });
     for r in [&via_log, &direct] {
         assert!(!r.join("dataset/truth.parquet").exists(), "{}: no truth logged", r.display());
         assert!(!r.join("dataset/imu_a.spool").exists(), "{}: the spool is gone", r.display());
@@ -915,10 +908,9 @@ fn the_direct_path_runs_a_scenario_without_truth_from_the_reference_as_the_log_p
 #[test]
 fn the_direct_path_filters_topics_as_ingest_of_the_log_does() {
     let d = tempfile::tempdir().unwrap();
-    let (via_log, direct) = run_both_routes(
-        d.path(),
-        "\n[run]\nmodes = [\"single-a\"]\n[ingest]\ntopics = [\"/rins_a/imu\", \"/rins_a/turntable\", \"/truth/nav\"]\n",
-    );
+    let (via_log, direct) = run_both_routes(d.path(), |t| {
+        t + "\n[run]\nmodes = [\"single-a\"]\n[ingest]\ntopics = [\"/rins_a/imu\", \"/rins_a/turntable\", \"/truth/nav\"]\n"
+    });
     let cfg = d.path().join("study.toml");
     let names = |p: &Path| {
         let mut v: Vec<String> = std::fs::read_dir(p.join("dataset"))
@@ -955,7 +947,8 @@ fn the_direct_path_filters_a_time_range_as_ingest_of_the_log_does() {
     let d = tempfile::tempdir().unwrap();
     // The scenario starts at 1_767_225_618 s; keep its seconds 4 to 15 of 20.
     let (from, to) = (1_767_225_622_000_000_000i64, 1_767_225_633_000_000_000i64);
-    let (via_log, direct) = run_both_routes(d.path(), &format!("\n[ingest]\nstart_ns = {from}\nend_ns = {to}\n"));
+    let (via_log, direct) =
+        run_both_routes(d.path(), |t| t + &format!("\n[ingest]\nstart_ns = {from}\nend_ns = {to}\n"));
     let (ml, md) = (ingest_json(&via_log), ingest_json(&direct));
     for k in ["streams", "clock_offset_b_vs_a", "encoder_noise", "qc_event_totals", "losses"] {
         assert_eq!(ml[k], md[k], "ingest.json {k}");
