@@ -2,6 +2,7 @@
 //! fixtures; `schedule` (turntable schemes), `motion` (ship truth) and `truth` (exact
 //! increments by inverse mechanization) are the simulator's core.
 
+pub mod clock;
 pub mod demo;
 pub mod errors;
 pub mod motion;

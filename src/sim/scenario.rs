@@ -10,6 +10,7 @@ use std::io::{Seek, Write};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use super::clock::{ClockPath, ClockSpec};
 use super::errors::{ImuErrorModel, ImuErrors, Rng};
 use super::motion::MotionSpec;
 use super::schedule::{Schedule, ScheduleSpec};
@@ -55,8 +56,23 @@ pub struct SystemSpec {
     /// Sensor clock minus true time at the start, ns, and its drift, ppm.
     pub clock_offset_ns: i64,
     pub clock_drift_ppm: f64,
+    /// The clock's wander beyond offset and drift: random-walk FM, a temperature cycle, steps
+    /// (`sim::clock`).
+    #[serde(skip_serializing_if = "ClockSpec::is_off")]
+    pub clock: ClockSpec,
     /// Sample epochs are offset from the true-time grid by this, ns (0 ≤ phase < interval).
     pub phase_ns: i64,
+    /// IMU stamps from a host clock: each IMU message's `t_ns` is the sensor clock's reading
+    /// plus a transport delay |N(0, σ)| (serial/USB framing, OS scheduling; domain.md §5.6),
+    /// σ in ns; `seq` stays the sensor's exact counter. Its mean, σ·√(2/π), reaches a replay
+    /// as IMU–encoder latency.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub stamp_jitter_ns: f64,
+    /// The IMU's output lags its encoder's by this, ns (the gyros' digital filters and
+    /// sample-and-hold; 0.5–2 ms, domain.md §5.6): a sample stamped t integrates the motion up
+    /// to true t − latency.
+    #[serde(skip_serializing_if = "is_zero_i64")]
+    pub imu_latency_ns: i64,
     /// Encoder quantum (rad; default 21 bits per turn) and white noise (arcsec).
     pub encoder_quantum_rad: f64,
     pub encoder_noise_arcsec: f64,
@@ -92,6 +108,9 @@ pub struct SystemSpec {
 pub(crate) fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
+fn is_zero_i64(x: &i64) -> bool {
+    *x == 0
+}
 fn is_zero3(x: &[f64; 3]) -> bool {
     x.iter().all(|v| *v == 0.0)
 }
@@ -109,7 +128,10 @@ impl Default for SystemSpec {
             unrecorded_mounting_arcsec: [0.0; 3],
             clock_offset_ns: 0,
             clock_drift_ppm: 0.0,
+            clock: ClockSpec::default(),
             phase_ns: 0,
+            stamp_jitter_ns: 0.0,
+            imu_latency_ns: 0,
             encoder_quantum_rad: std::f64::consts::TAU / (1u64 << 21) as f64,
             encoder_noise_arcsec: 0.0,
             encoder_offset_arcsec: 0.0,
@@ -224,6 +246,16 @@ impl Scenario {
                 return bad(format!("systems.{k}.phase_ns must be in [0, {dt})"));
             }
             Schedule::new(&s.turntable).map_err(|e| SimError::Scenario(format!("systems.{k}.turntable: {e}")))?;
+            if !(s.stamp_jitter_ns.is_finite() && (0.0..=1e8).contains(&s.stamp_jitter_ns)) {
+                return bad(format!("systems.{k}.stamp_jitter_ns must be in [0, 1e8], not {}", s.stamp_jitter_ns));
+            }
+            if !(0..=100_000_000).contains(&s.imu_latency_ns) {
+                return bad(format!("systems.{k}.imu_latency_ns must be in [0, 1e8], not {}", s.imu_latency_ns));
+            }
+            s.clock.validate().map_err(|e| SimError::Scenario(format!("systems.{k}.{e}")))?;
+            if !s.clock_drift_ppm.is_finite() || s.clock_drift_ppm.abs() > 1000.0 {
+                return bad(format!("systems.{k}.clock_drift_ppm must be within ±1000, not {}", s.clock_drift_ppm));
+            }
         }
         self.motion.validate().map_err(SimError::Scenario)?;
         let l = self.compression_level;
@@ -375,6 +407,10 @@ struct SysGen {
     schedule: Schedule,
     errors: ImuErrorModel,
     rng: Rng,
+    /// The clock's wander (None: offset and drift only).
+    clock: Option<ClockPath>,
+    /// The host's stamping delays (drawn only where `stamp_jitter_ns` > 0).
+    stamp_rng: Rng,
     next_k: i64,
     next_tt: i64,
     dt_ns: i64,
@@ -386,11 +422,29 @@ struct SysGen {
 }
 
 impl SysGen {
-    fn stamp(&self, t_true_rel_ns: i64, t0: i64) -> i64 {
+    /// The system's clock reading at true time `t_true_rel_ns` from the start (calls in
+    /// non-decreasing time: the IMU's and the encoder's samples as the generator merges them).
+    fn stamp(&mut self, t_true_rel_ns: i64, t0: i64) -> i64 {
+        let wander = self.clock.as_mut().map_or(0, |c| c.wander_ns(t_true_rel_ns).round() as i64);
         t0 + t_true_rel_ns
             + self.spec.clock_offset_ns
             + (t_true_rel_ns as f64 * self.spec.clock_drift_ppm * 1e-6).round() as i64
+            + wander
     }
+}
+
+/// The seed of a scenario's `i`-th system (in the scenario's order of systems).
+fn system_seed(s: &Scenario, i: usize) -> u64 {
+    s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1)
+}
+
+/// The clock wander of a scenario's `system` for its seed: what the generator adds to its
+/// stamps beyond offset and drift, rebuilt for tests that compare an estimate with the truth
+/// (no log field carries it). None where the system has no wander.
+pub fn clock_path(s: &Scenario, system: System) -> Option<ClockPath> {
+    let (i, sp) =
+        s.systems.iter().enumerate().find_map(|(i, (k, sp))| (System::parse(k) == Some(system)).then_some((i, sp)))?;
+    (!sp.clock.is_off()).then(|| ClockPath::new(&sp.clock, system_seed(s, i)))
 }
 
 /// Counts of what a simulation wrote.
@@ -547,8 +601,8 @@ fn generate<'scope>(
     let mut gens = Vec::new();
     for (i, (k, sp)) in s.systems.iter().enumerate() {
         let sys = System::parse(k).ok_or_else(|| SimError::Scenario(format!("system {k}")))?;
-        let sched = Schedule::new(&sp.turntable).map_err(SimError::Scenario)?;
-        let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1);
+        let seed = system_seed(s, i);
+        let sched = Schedule::seeded(&sp.turntable, seed).map_err(SimError::Scenario)?;
         let (mount, lever) = true_geometry(sp, seed);
         let truth = ImuTruth::new(&start, motion.clone(), lever, mount, Some(sched.clone()));
         let truth = TruthFeed::start(sc, format!("truth-{k}"), truth, (sp.phase_ns, dt_ns, end, t0))?;
@@ -559,6 +613,8 @@ fn generate<'scope>(
             schedule: sched,
             errors: ImuErrorModel::new(&sp.errors, seed),
             rng: Rng::new(seed ^ 0x5bd1_e995),
+            clock: (!sp.clock.is_off()).then(|| ClockPath::new(&sp.clock, seed)),
+            stamp_rng: Rng::new(seed ^ 0x0057_a3b0_0000_0001),
             next_k: 1,
             next_tt: 0,
             dt_ns,
@@ -673,13 +729,11 @@ fn generate<'scope>(
                 }
                 let status =
                     if gs { imu_status::GYRO_SATURATED } else { 0 } | if as_ { imu_status::ACCEL_SATURATED } else { 0 };
-                let m = ImuIncrement {
-                    t_ns: g.stamp(t_next, t0),
-                    seq: (g.next_k - 1) as u64,
-                    dtheta_rad: mth,
-                    dv_mps: mdv,
-                    status,
-                };
+                let mut t_ns = g.stamp(t_next, t0) + g.spec.imu_latency_ns;
+                if g.spec.stamp_jitter_ns > 0.0 {
+                    t_ns += (g.spec.stamp_jitter_ns * g.stamp_rng.gauss()).abs().round() as i64;
+                }
+                let m = ImuIncrement { t_ns, seq: (g.next_k - 1) as u64, dtheta_rad: mth, dv_mps: mdv, status };
                 let log_time = (t0 + t_next) as u64 + 300_000;
                 em.push(Msg::Imu(g.sys, log_time, m))?;
                 g.written += 1;
@@ -762,5 +816,101 @@ mod tests {
             }
             assert!(matches!(feed.next(), Err(SimError::Scenario(_))), "no sample after the end");
         });
+    }
+
+    /// (seq, t_ns, dθ) of every IMU message of `sys` the generator emits.
+    fn imu_messages(s: &Scenario, sys: System) -> Vec<(u64, i64, [f64; 3])> {
+        let (v, _) = simulate_into(s, "collect", |rx| -> Result<_, SimError> {
+            let mut v = Vec::new();
+            while let Some(b) = rx.recv() {
+                for m in &b {
+                    if let Msg::Imu(k, _, m) = m {
+                        if *k == sys {
+                            v.push((m.seq, m.t_ns, m.dtheta_rad));
+                        }
+                    }
+                }
+                rx.recycle(b);
+            }
+            Ok(v)
+        })
+        .unwrap();
+        v
+    }
+
+    fn short(jitter_ns: f64, latency_ns: i64) -> Scenario {
+        let mut s = Scenario { duration_s: 60.0, ..Default::default() };
+        let sp = SystemSpec {
+            turntable: ScheduleSpec { preset: Preset::Joint, slot_s: 40.0, hunting_arcsec: 3.0, ..Default::default() },
+            clock_offset_ns: 300_000,
+            clock_drift_ppm: 2.0,
+            stamp_jitter_ns: jitter_ns,
+            imu_latency_ns: latency_ns,
+            ..Default::default()
+        };
+        s.systems.insert("b".into(), sp);
+        s
+    }
+
+    /// Host stamps: each IMU stamp is the sensor clock's plus a half-normal delay of the given σ
+    /// (mean σ√(2/π), SD σ√(1 − 2/π)), `seq` unchanged and the increments the same draws; the
+    /// latency shifts every stamp by exactly itself.
+    #[test]
+    fn host_stamps_and_latency_are_drawn_as_documented() {
+        let exact = imu_messages(&short(0.0, 0), System::B);
+        let jittered = imu_messages(&short(200_000.0, 0), System::B);
+        let late = imu_messages(&short(0.0, 1_000_000), System::B);
+        assert_eq!(exact.len(), 12_000);
+        let d: Vec<f64> = exact
+            .iter()
+            .zip(&jittered)
+            .map(|(e, j)| {
+                assert_eq!((e.0, e.2), (j.0, j.2), "seq and increments untouched");
+                (j.1 - e.1) as f64
+            })
+            .collect();
+        assert!(d.iter().all(|x| *x >= 0.0), "a transport delay is never negative");
+        let n = d.len() as f64;
+        let mean = d.iter().sum::<f64>() / n;
+        let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let (m0, s0) =
+            (200_000.0 * (2.0 / std::f64::consts::PI).sqrt(), 200_000.0 * (1.0 - 2.0 / std::f64::consts::PI).sqrt());
+        assert!(
+            (mean / m0 - 1.0).abs() < 0.03 && (sd / s0 - 1.0).abs() < 0.03,
+            "mean {mean} (want {m0}), SD {sd} (want {s0})"
+        );
+        for (e, l) in exact.iter().zip(&late) {
+            assert_eq!((e.0, e.2, l.1 - e.1), (l.0, l.2, 1_000_000));
+        }
+    }
+
+    /// The two harsh scenarios load as configs, name each issue-29 source at its documented
+    /// level, and generate.
+    #[test]
+    fn the_harsh_scenarios_carry_their_documented_sources() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data");
+        for f in ["paper-harsh-static.toml", "paper-harsh-sailing.toml"] {
+            let r = crate::pipeline::load(Some(&dir.join(f)), &[]).unwrap();
+            assert!(r.unused_scenario_keys.is_empty(), "{f}: {:?}", r.unused_scenario_keys);
+            let mut s = r.scenario.unwrap();
+            let b = &s.systems["b"];
+            assert_eq!((b.clock_drift_ppm, b.clock.rwfm_allan_1s, b.clock.steps.len()), (1.0, 1e-10, 1), "{f}");
+            assert_eq!(
+                (b.stamp_jitter_ns, b.imu_latency_ns, b.turntable.hunting_hz),
+                (200_000.0, 1_500_000, 10.0),
+                "{f}"
+            );
+            assert_eq!(b.encoder_quantum_rad, std::f64::consts::TAU / 65_536.0, "{f}: 16 bits");
+            assert!(b.errors.gyro.markov_sigma > 0.0 && s.turntable_rate_hz == 1000.0, "{f}");
+            if f.contains("static") {
+                assert!(
+                    s.motion.speed_kn == 0.0
+                        && s.motion.sway.roll.amplitude > 0.0
+                        && s.motion.sway.heave.amplitude > 0.0
+                );
+            }
+            s.duration_s = 2.0;
+            assert!(!imu_messages(&s, System::B).is_empty());
+        }
     }
 }

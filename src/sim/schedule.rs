@@ -73,9 +73,18 @@ pub struct ScheduleSpec {
     /// Servo hunting: the table's true angle oscillates by this amplitude, arcsec (0: none) …
     #[serde(skip_serializing_if = "crate::sim::scenario::is_zero")]
     pub hunting_arcsec: f64,
-    /// … at this frequency, Hz.
+    /// … at this frequency, Hz …
     #[serde(skip_serializing_if = "is_default_hunting_hz")]
     pub hunting_hz: f64,
+    /// … as a narrow-band limit cycle: the sum of [`HUNTING_COMPONENTS`] sinusoids with
+    /// frequencies spread by this fraction (1σ) about `hunting_hz` and phases drawn per seed and
+    /// system, scaled to the RMS of a sinusoid of `hunting_arcsec`. A servo's limit cycle
+    /// follows friction and load, so its phase wanders (coherence time ~1/(spread·f): 1 s at
+    /// 10 Hz and 0.1) and two tables' hunting is never in step; a single sinusoid of true time
+    /// would make both tables hunt in phase for days, and at a slot length of whole periods
+    /// hunt alike at every handover.
+    #[serde(skip_serializing_if = "is_default_hunting_spread")]
+    pub hunting_spread: f64,
     /// Servo creep while stopped: the table drifts off its stop at this rate, °/s; the next move
     /// starts from where it crept to and ends on its commanded stop.
     #[serde(skip_serializing_if = "crate::sim::scenario::is_zero")]
@@ -97,6 +106,7 @@ impl Default for ScheduleSpec {
             moves: Vec::new(),
             hunting_arcsec: 0.0,
             hunting_hz: 3.0,
+            hunting_spread: DEFAULT_HUNTING_SPREAD,
             creep_dps: 0.0,
         }
     }
@@ -104,6 +114,15 @@ impl Default for ScheduleSpec {
 
 fn is_eight_order(p: &Preset) -> bool {
     *p == Preset::EightOrder
+}
+
+/// Sinusoids of the hunting process.
+pub const HUNTING_COMPONENTS: usize = 6;
+/// Default fractional frequency spread of the hunting (1σ).
+pub const DEFAULT_HUNTING_SPREAD: f64 = 0.1;
+
+fn is_default_hunting_spread(x: &f64) -> bool {
+    *x == DEFAULT_HUNTING_SPREAD
 }
 
 fn is_default_hunting_hz(x: &f64) -> bool {
@@ -140,6 +159,8 @@ pub struct Schedule {
     spec: ScheduleSpec,
     moves: Vec<Move>,
     cycle_s: f64,
+    /// The hunting's sinusoids: (amplitude rad, angular frequency rad/s, phase rad).
+    hunting: Vec<(f64, f64, f64)>,
 }
 
 /// One move of a cycle with what evaluating it needs precomputed (the simulator evaluates the
@@ -154,7 +175,20 @@ struct Move {
 }
 
 impl Schedule {
+    /// The schedule with its hunting drawn from seed 0 (see [`Self::seeded`]).
     pub fn new(spec: &ScheduleSpec) -> Result<Self, String> {
+        Self::seeded(spec, 0)
+    }
+
+    /// The schedule of a system whose servo's hunting is drawn from `seed` (one per system and
+    /// scenario seed: two tables never hunt in step).
+    pub fn seeded(spec: &ScheduleSpec, seed: u64) -> Result<Self, String> {
+        if !(spec.hunting_spread.is_finite() && (0.0..=0.5).contains(&spec.hunting_spread)) {
+            return Err(format!("turntable hunting_spread must be in [0, 0.5], not {}", spec.hunting_spread));
+        }
+        if spec.hunting_arcsec != 0.0 && !(spec.hunting_hz.is_finite() && spec.hunting_hz > 0.0) {
+            return Err(format!("turntable hunting_hz must be positive, not {}", spec.hunting_hz));
+        }
         let (rate, acc) = (spec.rate_dps.to_radians(), spec.acc_dps2.to_radians());
         if spec.preset != Preset::None && (rate.is_nan() || acc.is_nan() || rate <= 0.0 || acc <= 0.0) {
             return Err(format!(
@@ -214,7 +248,19 @@ impl Schedule {
                 Move { start_s, angle: a, duration_s: trapezoid(a, rate, acc, 0.0).2, after: angle }
             })
             .collect();
-        Ok(Self { spec: spec.clone(), moves, cycle_s })
+        let hunting = if spec.hunting_arcsec != 0.0 {
+            let mut rng = super::errors::Rng::new(seed ^ 0x4b17_0000_0000_0001);
+            let amp = spec.hunting_arcsec.to_radians() / 3600.0 / (HUNTING_COMPONENTS as f64).sqrt();
+            (0..HUNTING_COMPONENTS)
+                .map(|_| {
+                    let f = spec.hunting_hz * (1.0 + spec.hunting_spread * rng.gauss().clamp(-3.0, 3.0));
+                    (amp, std::f64::consts::TAU * f, std::f64::consts::TAU * rng.uniform())
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Ok(Self { spec: spec.clone(), moves, cycle_s, hunting })
     }
 
     /// The table's true (angle rad, rate rad/s, moving) at `t` s: the commanded profile with the
@@ -223,12 +269,10 @@ impl Schedule {
         let (mut a, mut r, moving, creep) = self.commanded_at(t);
         a += creep.0;
         r += creep.1;
-        let sp = &self.spec;
-        if sp.hunting_arcsec != 0.0 {
-            let w = std::f64::consts::TAU * sp.hunting_hz;
-            let amp = sp.hunting_arcsec.to_radians() / 3600.0;
-            a += amp * (w * t).sin();
-            r += amp * w * (w * t).cos();
+        for &(amp, w, phase) in &self.hunting {
+            let (s, c) = (w * t + phase).sin_cos();
+            a += amp * s;
+            r += amp * w * c;
         }
         (a, r, moving)
     }
@@ -310,6 +354,37 @@ impl Schedule {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The hunting is drawn as documented: the RMS of a sinusoid of the given amplitude, its
+    /// rate the angle's derivative, and two systems' (two seeds') hunting out of step — their
+    /// correlation over an hour near 0, where one sinusoid of true time made it exactly 1.
+    #[test]
+    fn two_tables_hunt_with_the_documented_rms_and_out_of_step() {
+        let spec = ScheduleSpec { hunting_arcsec: 5.0, hunting_hz: 10.0, ..Default::default() };
+        let (a, b) = (Schedule::seeded(&spec, 11).unwrap(), Schedule::seeded(&spec, 12).unwrap());
+        let amp = 5.0f64.to_radians() / 3600.0;
+        let n = 3_600_000;
+        let (mut saa, mut sbb, mut sab) = (0.0, 0.0, 0.0);
+        for i in 0..n {
+            let t = i as f64 * 1e-3;
+            let (x, y) = (a.at(t).0, b.at(t).0);
+            saa += x * x;
+            sbb += y * y;
+            sab += x * y;
+        }
+        for (s, name) in [(saa, "A"), (sbb, "B")] {
+            let rms = (s / n as f64).sqrt();
+            assert!((rms / (amp / 2f64.sqrt()) - 1.0).abs() < 0.35, "{name}: RMS {:.2}″", rms * 206_264.8);
+        }
+        let c = sab / (saa * sbb).sqrt();
+        assert!(c.abs() < 0.1, "correlation of the two tables' hunting {c}");
+        // The rate is the angle's derivative.
+        let (t, h) = (1234.5678, 1e-6);
+        let d = (a.at(t + h).0 - a.at(t - h).0) / (2.0 * h);
+        assert!((d - a.at(t).1).abs() < 1e-6 * amp * 62.8 + 1e-9, "{d} vs {}", a.at(t).1);
+        assert!(Schedule::seeded(&ScheduleSpec { hunting_spread: f64::NAN, ..spec.clone() }, 1).is_err());
+        assert!(Schedule::seeded(&ScheduleSpec { hunting_hz: 0.0, ..spec }, 1).is_err());
+    }
 
     #[test]
     fn trapezoid_durations() {
