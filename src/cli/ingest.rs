@@ -168,16 +168,25 @@ fn print_summary(r: &IngestManifest) {
         );
     }
     if let Some(c) = &r.clock_offset_b_vs_a {
-        match c.median_offset_b_minus_a_ns {
-            Some(m) => eprintln!(
-                "clock offset B − A: {:.1} µs (median of {} windows, MAD {:.1} µs)",
-                m as f64 * 1e-3,
-                c.estimates,
-                c.mad_ns.unwrap_or(0) as f64 * 1e-3
-            ),
-            None => eprintln!(
-                "clock offset B − A: not observable ({} windows tried; too little common motion)",
-                c.windows_tried
+        match (&c.track, c.median_offset_b_minus_a_ns) {
+            (Some(t), Some(m)) => {
+                let (first, last) = (&t.knots[0], &t.knots[t.knots.len() - 1]);
+                eprintln!(
+                    "clock offset B − A: tracked over {} windows ({} rejected, {} steps): {:.1} µs at {:.0} s → {:.1} µs at {:.0} s (median {:.1} µs, MAD {:.1} µs)",
+                    t.knots.len(),
+                    c.estimates_rejected,
+                    t.steps.len(),
+                    first.offset_ns * 1e-3,
+                    first.t_ns as f64 * 1e-9,
+                    last.offset_ns * 1e-3,
+                    last.t_ns as f64 * 1e-9,
+                    m as f64 * 1e-3,
+                    c.mad_ns.unwrap_or(0) as f64 * 1e-3
+                )
+            }
+            _ => eprintln!(
+                "clock offset B − A: unobservable ({})",
+                c.unobservable_reason.as_deref().unwrap_or("no estimate")
             ),
         }
     }

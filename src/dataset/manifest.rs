@@ -22,7 +22,8 @@ use crate::time::TimeScale;
 /// File name of the manifest inside a dataset directory.
 pub const MANIFEST_FILE: &str = "ingest.json";
 /// Version of the manifest's layout (`ingest_report_version`); a reader refuses another one.
-pub const MANIFEST_VERSION: u32 = 1;
+/// 2: the clock of B as a track with an observability status (was a line).
+pub const MANIFEST_VERSION: u32 = 2;
 
 /// Everything `ingest.json` says.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -149,11 +150,8 @@ impl IngestManifest {
         self.inputs.iter().map(|i| i.sha256.clone()).collect()
     }
 
-    /// Ingest's estimate of B's clock: the offset-and-drift fit, and the median offset.
-    pub fn clock_fit(&self) -> (Option<crate::qc::clock::ClockFit>, Option<i64>) {
-        match &self.clock_offset_b_vs_a {
-            Some(c) => (c.fit, c.median_offset_b_minus_a_ns),
-            None => (None, None),
-        }
+    /// Ingest's track of B's clock (None: no B, or the offset was unobservable).
+    pub fn clock_track(&self) -> Option<&crate::qc::clock::ClockTrack> {
+        self.clock_offset_b_vs_a.as_ref().and_then(|c| c.track.as_ref())
     }
 }

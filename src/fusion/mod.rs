@@ -9,7 +9,7 @@
 pub mod splice;
 pub mod stationarity;
 
-pub use splice::{ClockModel, Handover, SpliceConfig, SpliceStep, Splicer};
+pub use splice::{ClockKnots, ClockModel, Handover, SpliceConfig, SpliceStep, Splicer};
 pub use stationarity::StationarityConfig;
 
 use nalgebra::Vector3;

@@ -39,19 +39,83 @@ pub const FLAG_A_MISSING: u32 = 8;
 /// A change of source whose angle difference was matched.
 pub const FLAG_MATCHED: u32 = 16;
 
-/// B's clock minus A's: `offset_ns + drift_ppm·1e-6·(t − ref_ns)` (t on B's clock).
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+/// B's clock minus A's: `offset_ns + drift_ppm·1e-6·(t − ref_ns)` (t on B's clock), plus a
+/// tracked wander where one was estimated (`track`: knots linear between, the end slopes
+/// beyond).
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize)]
 pub struct ClockModel {
     pub offset_ns: i64,
     pub drift_ppm: f64,
     pub ref_ns: i64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub track: Option<std::sync::Arc<ClockKnots>>,
+}
+
+/// A piecewise-linear offset, ns, over B's clock: knots in time order.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct ClockKnots {
+    pub t_ns: Vec<i64>,
+    pub offset_ns: Vec<f64>,
+    /// Slope before the first knot and after the last (fractional).
+    pub end_slopes: [f64; 2],
+}
+
+impl ClockKnots {
+    /// The offset at `t`, starting the knot search at `*hint` (stamps come in time order, so
+    /// the search is a step or two).
+    #[inline]
+    fn at(&self, t: i64, hint: &mut usize) -> f64 {
+        let k = &self.t_ns;
+        let n = k.len();
+        if n == 0 {
+            return 0.0;
+        }
+        let mut i = (*hint).min(n);
+        // i = the number of knots at or before t.
+        if i > 0 && k[i - 1] > t || i < n && k[i] <= t {
+            i = k.partition_point(|&x| x <= t);
+        }
+        *hint = i;
+        if i == 0 {
+            self.offset_ns[0] + self.end_slopes[0] * (t - k[0]) as f64
+        } else if i == n {
+            self.offset_ns[n - 1] + self.end_slopes[1] * (t - k[n - 1]) as f64
+        } else {
+            let (a, b) = (i - 1, i);
+            self.offset_ns[a] + (self.offset_ns[b] - self.offset_ns[a]) * (t - k[a]) as f64 / (k[b] - k[a]) as f64
+        }
+    }
 }
 
 impl ClockModel {
     /// B's stamp on A's clock.
     pub fn to_common(&self, t_b: i64) -> i64 {
-        let drift = (t_b.saturating_sub(self.ref_ns)) as f64 * self.drift_ppm * 1e-6;
+        self.to_common_from(t_b, &mut 0)
+    }
+
+    /// [`Self::to_common`] with a knot hint kept by a caller reading stamps in order.
+    #[inline]
+    pub fn to_common_from(&self, t_b: i64, hint: &mut usize) -> i64 {
+        let mut drift = (t_b.saturating_sub(self.ref_ns)) as f64 * self.drift_ppm * 1e-6;
+        if let Some(k) = &self.track {
+            drift += k.at(t_b, hint);
+        }
         t_b.saturating_sub(self.offset_ns).saturating_sub(round_i64(drift))
+    }
+
+    /// B's offset at `t_b`, ns (what [`Self::to_common`] takes off).
+    pub fn offset_at(&self, t_b: i64) -> i64 {
+        t_b - self.to_common(t_b)
+    }
+
+    /// A's time `t` on B's clock: [`Self::to_common`] inverted by fixed-point steps (the offset
+    /// changes by ppm of itself between them: two steps leave under a nanosecond).
+    pub fn from_common(&self, t: i64) -> i64 {
+        let mut tb = t.saturating_add(self.offset_at(t));
+        for _ in 0..2 {
+            tb = t.saturating_add(self.offset_at(tb));
+        }
+        tb
     }
 }
 
@@ -519,6 +583,8 @@ pub struct Splicer {
     was_still: [bool; 2],
     /// The last step's body-frame increments of both systems (`SpliceConfig::pairs`).
     pair: Option<[Inc; 2]>,
+    /// B's clock track's knot hints for the IMU's and the encoder's stamps.
+    clock_hint: [usize; 2],
 }
 
 impl Splicer {
@@ -538,13 +604,14 @@ impl Splicer {
             fitted: [false, false],
             was_still: [false, false],
             pair: None,
+            clock_hint: [0, 0],
             cfg,
         }
     }
 
     /// An IMU sample of system `sys` on its own clock.
     pub fn push_imu(&mut self, sys: usize, t_ns: i64, dth: [f64; 3], dv: [f64; 3]) -> Result<(), SpliceError> {
-        let t = if sys == 1 { self.cfg.clock_b.to_common(t_ns) } else { t_ns };
+        let t = if sys == 1 { self.cfg.clock_b.to_common_from(t_ns, &mut self.clock_hint[0]) } else { t_ns };
         let letter = if sys == 0 { 'a' } else { 'b' };
         if !dth.iter().chain(&dv).all(|x| x.is_finite()) {
             return Err(SpliceError::NonFinite { sys: letter, t_ns });
@@ -565,7 +632,7 @@ impl Splicer {
     /// An encoder sample of system `sys` on its own clock, with its logged status bits and
     /// commanded angle (0 and None where not logged).
     pub fn push_encoder(&mut self, sys: usize, t_ns: i64, angle_rad: f64, status: u32, commanded: Option<f64>) {
-        let t = if sys == 1 { self.cfg.clock_b.to_common(t_ns) } else { t_ns };
+        let t = if sys == 1 { self.cfg.clock_b.to_common_from(t_ns, &mut self.clock_hint[1]) } else { t_ns };
         self.tt[sys].push(t, angle_rad, status, commanded);
         self.tt[sys].trim(self.interval_start());
     }
@@ -1066,7 +1133,7 @@ mod tests {
             enc_noise_as: noise,
             drop: [vec![], vec![]],
             phase_b_ns: 1_700_000,
-            clock_b: ClockModel { offset_ns: 500_000, drift_ppm: 0.0, ref_ns: 0 },
+            clock_b: ClockModel { offset_ns: 500_000, drift_ppm: 0.0, ref_ns: 0, track: None },
             end_s: 300.0,
             imu_run: 1,
         }
@@ -1103,7 +1170,7 @@ mod tests {
     }
 
     fn cfg_b(w: &World) -> SpliceConfig {
-        SpliceConfig { clock_b: w.clock_b, ..cfg() }
+        SpliceConfig { clock_b: w.clock_b.clone(), ..cfg() }
     }
 
     #[test]
@@ -1128,7 +1195,7 @@ mod tests {
         // Noise, gaps in each system and in both at once, a new segment after the latter.
         let mut w = world(3.0);
         w.drop = [vec![(100.0, 2.0), (200.0, 60.0)], vec![(130.0, 0.1), (230.0, 10.0)]];
-        let cfg = || SpliceConfig { clock_b: w.clock_b, ..cfg() };
+        let cfg = || SpliceConfig { clock_b: w.clock_b.clone(), ..cfg() };
         let (mut r1, mut r64) = (Some(Vec::new()), Some(Vec::new()));
         let one = run_restarting(&w, cfg(), &mut r1).unwrap();
         let ahead = run_restarting(&World { imu_run: 64, ..w.clone() }, cfg(), &mut r64).unwrap();
@@ -1254,12 +1321,12 @@ mod tests {
     #[test]
     fn b_clock_offset_and_drift_are_removed() {
         let mut w = world(0.0);
-        w.clock_b = ClockModel { offset_ns: 2_000_000, drift_ppm: 5.0, ref_ns: 0 };
+        w.clock_b = ClockModel { offset_ns: 2_000_000, drift_ppm: 5.0, ref_ns: 0, track: None };
         let (steps, _) = run(&w, cfg_b(&w)).unwrap();
         let e = yaw_error(&steps);
         assert!(e < 0.05, "{e}″");
         assert_eq!(
-            ClockModel { offset_ns: 1000, drift_ppm: 1.0, ref_ns: 0 }.to_common(1_000_000_000 + 1000),
+            ClockModel { offset_ns: 1000, drift_ppm: 1.0, ref_ns: 0, track: None }.to_common(1_000_000_000 + 1000),
             1_000_000_000 - 1000
         );
     }

@@ -132,6 +132,9 @@ pub struct IngestOptions {
     pub clock_window_s: f64,
     pub clock_every_nth_window: u64,
     pub clock_max_lag_s: f64,
+    /// The clock track's random-walk FM, Allan deviation at 1 s (the oscillator class B's clock
+    /// is expected to be no worse than; `qc::clock`).
+    pub clock_rwfm_allan_1s: f64,
 }
 
 impl Default for IngestOptions {
@@ -153,6 +156,7 @@ impl Default for IngestOptions {
             clock_window_s: clock::DEFAULT_WINDOW_S,
             clock_every_nth_window: clock::DEFAULT_EVERY_NTH_WINDOW,
             clock_max_lag_s: clock::DEFAULT_MAX_LAG_S,
+            clock_rwfm_allan_1s: clock::DEFAULT_RWFM_ALLAN_1S,
         }
     }
 }
@@ -193,6 +197,7 @@ impl IngestOptions {
                 self.clock_max_lag_s
             ));
         }
+        positive("clock_rwfm_allan_1s", self.clock_rwfm_allan_1s, 1e-3)?;
         positive("imu.gyro_limit_radps", self.imu.gyro_limit_radps, f64::MAX)?;
         positive("imu.accel_limit_mps2", self.imu.accel_limit_mps2, f64::MAX)?;
         positive("imu.gravity_window_s", self.imu.gravity_window_s, MAX_S)?;
@@ -839,7 +844,8 @@ impl<'o> Ingest<'o> {
                 present: Default::default(),
             },
             events: EventLog::default(),
-            clock: ClockOffsetEstimator::new(opts.clock_window_s, opts.clock_every_nth_window, opts.clock_max_lag_s),
+            clock: ClockOffsetEstimator::new(opts.clock_window_s, opts.clock_every_nth_window, opts.clock_max_lag_s)
+                .with_rwfm(opts.clock_rwfm_allan_1s),
             encoder_noise: Default::default(),
             time_scale: forced_ts.unwrap_or(TimeScale::Unknown),
             time_scale_fixed: forced_ts.is_some(),

@@ -1,22 +1,53 @@
-//! Clock offset of system B against system A from the common ship motion.
+//! Clock offset of system B against system A from the common ship motion, and its track over
+//! the log.
 //!
 //! Both IMUs sit on one rigid hull, so they see the same angular rate. The turntables turn each
 //! IMU about body z, which leaves the magnitude of the horizontal rate |ω_xy| unchanged, so
 //! |ω_xy|(t) of A and of B are the same signal up to noise and B's clock error. For selected
 //! windows the offset τ maximising the correlation of s_A(t) with s_B(t + τ) is found on the
-//! sample grid, then refined by a golden-section search with linear interpolation of s_B.
-//! τ > 0 means B stamps an instant later than A does (B's clock is ahead).
+//! sample grid, then refined by a golden-section search with linear interpolation of s_B; its
+//! σ follows from the peak's curvature and height. τ > 0 means B stamps an instant later than
+//! A does (B's clock is ahead).
+//!
+//! A real oscillator's offset is no straight line (domain.md §5.6: frequency wander, a daily
+//! temperature cycle, steps when a receiver re-locks), so the window estimates feed a
+//! two-state (offset, frequency) Kalman filter with random-walk FM process noise, gated by χ²,
+//! that detects steps as a run of rejections agreeing with each other, and a Rauch–Tung–Striebel
+//! smoother (Rauch, Tung & Striebel 1965, AIAA J. 3(8)) gives the track a replay interpolates.
+//! The offset is *unobservable* — no number at all — unless at least
+//! [`MIN_CONSISTENT_WINDOWS`] window estimates agree on one track.
 
 use serde::{Deserialize, Serialize};
 
 /// Window length for one estimate, s.
 pub const DEFAULT_WINDOW_S: f64 = 60.0;
-/// Estimate on every n-th window (bounded cost on long logs).
+/// Estimate on every n-th window (bounded cost on long logs) …
 pub const DEFAULT_EVERY_NTH_WINDOW: u64 = 10;
+/// … after the first this many, each estimated: a log of a few minutes still gets the
+/// [`MIN_CONSISTENT_WINDOWS`] it needs to be observable.
+pub const DENSE_START_WINDOWS: i64 = 10;
 /// Largest offset searched, s.
 pub const DEFAULT_MAX_LAG_S: f64 = 0.25;
 /// Peak correlation below which the offset is not observable (e.g. a quiet static base).
 pub const MIN_CORRELATION: f64 = 0.6;
+/// Window estimates that must agree on one track (one segment between steps) before the
+/// offset counts as observable: one window's peak can be a coincidence of noise, three on one
+/// smooth clock are not (junk peaks scatter over the whole ±max-lag range).
+pub const MIN_CONSISTENT_WINDOWS: usize = 3;
+/// The tracking filter's random-walk FM: Allan deviation at 1 s. 1e-9 is a generous free-running
+/// TCXO's (σ_y(1 h) = 6e-8; domain.md §5.6 puts a TCXO's σ_y at 1e-9–1e-10 at 1–100 s), so a
+/// daily temperature cycle of ~1 ppm is followed, not gated out.
+pub const DEFAULT_RWFM_ALLAN_1S: f64 = 1e-9;
+/// σ added (in quadrature) to each window's noise-only σ, ns: the two IMUs' |ω_xy| differ beyond
+/// their noise — each triad's misalignment times its own table's turn (10″ × 0.1 rad/s ≈ 5e-6
+/// rad/s) and the hull's yaw, against a sway rate of ~0.05 rad/s — which moves a window's peak by
+/// up to ~20 µs (measured on the bundled sample's sailing: 17, −3, 10, 20 µs with noise-only σ of
+/// 2 µs). Without it one clean window's tiny σ would gate out the next.
+pub const WINDOW_MODEL_SIGMA_NS: f64 = 20_000.0;
+/// Prior σ of B's frequency against A's (fractional): a free-running TCXO is within ~10 ppm.
+const FREQUENCY_PRIOR: f64 = 20e-6;
+/// Innovation gate, σ (χ² with one degree of freedom: 3.5σ passes 99.95 % of good windows).
+const GATE_SIGMA: f64 = 3.5;
 /// Estimates kept in the report (the summary statistics use all of them).
 const MAX_LISTED: usize = 1000;
 
@@ -25,76 +56,278 @@ const MAX_LISTED: usize = 1000;
 pub struct ClockEstimate {
     pub window_start_ns: i64,
     pub offset_b_minus_a_ns: i64,
+    /// 1σ of the window's estimate, ns: the correlation peak's (noise) and
+    /// [`WINDOW_MODEL_SIGMA_NS`] in quadrature.
+    pub sigma_ns: f64,
     pub correlation: f64,
     pub samples: usize,
+    /// Taken into the track (false: gated out, or in a segment of too few windows).
+    pub used: bool,
+}
+
+/// Whether B's clock could be estimated from the log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClockStatus {
+    Observable,
+    /// Not enough consistent windows: the summary gives no offset, and a replay none.
+    #[default]
+    Unobservable,
 }
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClockSummary {
     pub method: String,
+    pub status: ClockStatus,
+    /// Why the offset is unobservable (None when observable).
+    pub unobservable_reason: Option<String>,
     pub windows_tried: u64,
+    /// Windows whose correlation peak was below [`MIN_CORRELATION`] or flat.
     pub windows_unobservable: u64,
+    /// Window estimates made, and those the track did not take (gated, or in a segment of
+    /// fewer than [`MIN_CONSISTENT_WINDOWS`]).
     pub estimates: u64,
+    pub estimates_rejected: u64,
+    /// Of the estimates the track took: median, median absolute deviation, extremes, ns.
     pub median_offset_b_minus_a_ns: Option<i64>,
-    /// Median absolute deviation of the estimates, ns.
     pub mad_ns: Option<i64>,
     pub min_offset_ns: Option<i64>,
     pub max_offset_ns: Option<i64>,
-    /// Offset and drift: a line through the window estimates (outliers beyond 3 MADs dropped),
-    /// once they span at least an hour.
-    pub fit: Option<ClockFit>,
+    /// The smoothed offset and frequency through the window estimates (None: unobservable).
+    pub track: Option<ClockTrack>,
     pub listed: Vec<ClockEstimate>,
 }
 
-/// B's clock minus A's as `offset_ns + drift_ppm·1e-6·(t − ref_ns)`.
+/// B's clock minus A's over the log: smoothed knots at the estimates' windows, linear between
+/// them; beyond the ends the end knot's frequency carries on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClockTrack {
+    pub knots: Vec<ClockKnot>,
+    /// Steps detected between knots: the phase jumped between these two windows.
+    pub steps: Vec<ClockStep>,
+    /// The filter's random-walk FM (Allan deviation at 1 s).
+    pub rwfm_allan_1s: f64,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ClockFit {
-    pub ref_ns: i64,
-    pub offset_ns: i64,
-    pub drift_ppm: f64,
-    /// RMS residual of the estimates about the line, ns.
-    pub rms_ns: f64,
-    pub estimates_used: u64,
+pub struct ClockKnot {
+    /// The window's middle, ns (B's clock and A's agree to the offset, far under a window).
+    pub t_ns: i64,
+    pub offset_ns: f64,
+    pub sigma_ns: f64,
+    /// B's frequency against A's, ppm.
+    pub frequency_ppm: f64,
 }
 
-/// The least-squares line through (t, offset) points: (mean t, offset at it, slope).
-fn line(p: &[(i64, i64)]) -> Option<(f64, f64, f64)> {
-    let n = p.len() as f64;
-    if p.len() < 3 {
-        return None;
-    }
-    let tm = p.iter().map(|x| x.0 as f64).sum::<f64>() / n;
-    let om = p.iter().map(|x| x.1 as f64).sum::<f64>() / n;
-    let sxx: f64 = p.iter().map(|x| (x.0 as f64 - tm).powi(2)).sum();
-    let sxy: f64 = p.iter().map(|x| (x.0 as f64 - tm) * (x.1 as f64 - om)).sum();
-    (sxx > 0.0).then(|| (tm, om, sxy / sxx))
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClockStep {
+    pub after_ns: i64,
+    pub before_ns: i64,
+    pub step_ns: f64,
 }
 
-/// Offset and drift from window estimates (t, offset), robust to a few bad windows.
-pub fn fit_drift(points: &[(i64, i64)]) -> Option<ClockFit> {
-    let (t0, t1) = (points.first()?.0, points.last()?.0);
-    if t1 - t0 < 3_600_000_000_000 {
-        return None;
+impl ClockTrack {
+    /// The offset at `t_ns`, ns.
+    pub fn offset_at(&self, t_ns: i64) -> f64 {
+        let k = &self.knots;
+        let i = k.partition_point(|x| x.t_ns <= t_ns);
+        let end = |x: &ClockKnot| x.offset_ns + x.frequency_ppm * 1e-6 * (t_ns - x.t_ns) as f64;
+        match i {
+            0 => end(&k[0]),
+            i if i == k.len() => end(&k[i - 1]),
+            i => {
+                let (a, b) = (&k[i - 1], &k[i]);
+                a.offset_ns + (b.offset_ns - a.offset_ns) * (t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64
+            }
+        }
     }
-    let (tm, om, b) = line(points)?;
-    let res: Vec<f64> = points.iter().map(|p| p.1 as f64 - om - b * (p.0 as f64 - tm)).collect();
-    let mut dev: Vec<f64> = res.iter().map(|r| r.abs()).collect();
-    dev.sort_by(f64::total_cmp);
-    let mad = dev[dev.len() / 2].max(1.0);
-    let kept: Vec<(i64, i64)> =
-        points.iter().zip(&res).filter(|(_, r)| r.abs() <= 3.0 * 1.4826 * mad).map(|(p, _)| *p).collect();
-    let (tm, om, b) = line(&kept)?;
-    let rms = (kept.iter().map(|p| (p.1 as f64 - om - b * (p.0 as f64 - tm)).powi(2)).sum::<f64>() / kept.len() as f64)
-        .sqrt();
-    Some(ClockFit {
-        ref_ns: tm.round() as i64,
-        offset_ns: om.round() as i64,
-        drift_ppm: b * 1e6,
-        rms_ns: rms,
-        estimates_used: kept.len() as u64,
-    })
+}
+
+/// One window's estimate as the tracker takes it: time, offset, σ (s).
+#[derive(Debug, Clone, Copy)]
+struct Obs {
+    t_s: f64,
+    x: f64,
+    sigma: f64,
+    /// Index into the estimator's list of estimates.
+    i: usize,
+}
+
+/// A filter step kept for the smoother: predicted and updated state and covariance.
+#[derive(Debug, Clone, Copy)]
+struct Kept {
+    obs: Obs,
+    dt: f64,
+    x_pred: [f64; 2],
+    p_pred: [[f64; 2]; 2],
+    x: [f64; 2],
+    p: [[f64; 2]; 2],
+}
+
+type M2 = [[f64; 2]; 2];
+
+fn mul(a: &M2, b: &M2) -> M2 {
+    [
+        [a[0][0] * b[0][0] + a[0][1] * b[1][0], a[0][0] * b[0][1] + a[0][1] * b[1][1]],
+        [a[1][0] * b[0][0] + a[1][1] * b[1][0], a[1][0] * b[0][1] + a[1][1] * b[1][1]],
+    ]
+}
+
+fn transpose(a: &M2) -> M2 {
+    [[a[0][0], a[1][0]], [a[0][1], a[1][1]]]
+}
+
+fn inverse(a: &M2) -> Option<M2> {
+    let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
+    (det.abs() > 0.0 && det.is_finite()).then(|| [[a[1][1] / det, -a[0][1] / det], [-a[1][0] / det, a[0][0] / det]])
+}
+
+/// The two-state clock filter over one segment (between steps).
+#[derive(Debug, Clone)]
+struct Segment {
+    kept: Vec<Kept>,
+}
+
+/// The tracker: filter forward with gating and step detection, then smooth each segment.
+#[derive(Debug, Clone)]
+struct Tracker {
+    q: f64,
+    segments: Vec<Segment>,
+    /// Gated-out observations not yet explained (a step shows as a run of them that agree).
+    pending: Vec<Obs>,
+    steps: Vec<ClockStep>,
+    rejected: Vec<usize>,
+}
+
+impl Tracker {
+    fn new(rwfm_allan_1s: f64) -> Self {
+        // σ_y²(τ) = qτ/3 for the frequency's Wiener part (Zucca & Tavella 2005, eq. 20).
+        Self {
+            q: 3.0 * rwfm_allan_1s * rwfm_allan_1s,
+            segments: Vec::new(),
+            pending: Vec::new(),
+            steps: Vec::new(),
+            rejected: Vec::new(),
+        }
+    }
+
+    fn start(&mut self, o: Obs) {
+        let p = [[o.sigma * o.sigma, 0.0], [0.0, FREQUENCY_PRIOR * FREQUENCY_PRIOR]];
+        let k = Kept { obs: o, dt: 0.0, x_pred: [o.x, 0.0], p_pred: p, x: [o.x, 0.0], p };
+        self.segments.push(Segment { kept: vec![k] });
+    }
+
+    /// Predicts the last kept state to `t_s`: (F, x, P).
+    fn predict(&self, last: &Kept, t_s: f64) -> (f64, [f64; 2], M2) {
+        let dt = t_s - last.obs.t_s;
+        let f: M2 = [[1.0, dt], [0.0, 1.0]];
+        let x = [last.x[0] + dt * last.x[1], last.x[1]];
+        let fp = mul(&f, &last.p);
+        let mut p = mul(&fp, &transpose(&f));
+        let q = self.q;
+        p[0][0] += q * dt * dt * dt / 3.0;
+        p[0][1] += q * dt * dt / 2.0;
+        p[1][0] += q * dt * dt / 2.0;
+        p[1][1] += q * dt;
+        (dt, x, p)
+    }
+
+    fn push(&mut self, o: Obs) {
+        let Some(last) = self.segments.last().and_then(|s| s.kept.last()).copied() else {
+            self.start(o);
+            return;
+        };
+        let (dt, xp, pp) = self.predict(&last, o.t_s);
+        let s = pp[0][0] + o.sigma * o.sigma;
+        let nu = o.x - xp[0];
+        if nu * nu > GATE_SIGMA * GATE_SIGMA * s {
+            self.gated(o, &last);
+            return;
+        }
+        // Observations gated out before this one, now that the track goes on: outliers.
+        self.rejected.extend(self.pending.drain(..).map(|p| p.i));
+        let k = [pp[0][0] / s, pp[1][0] / s];
+        let x = [xp[0] + k[0] * nu, xp[1] + k[1] * nu];
+        let p = [
+            [(1.0 - k[0]) * pp[0][0], (1.0 - k[0]) * pp[0][1]],
+            [pp[1][0] - k[1] * pp[0][0], pp[1][1] - k[1] * pp[0][1]],
+        ];
+        self.segments.last_mut().expect("a segment").kept.push(Kept { obs: o, dt, x_pred: xp, p_pred: pp, x, p });
+    }
+
+    /// An observation the track does not explain: an outlier, or with the one before it (both
+    /// gated, agreeing with each other within their σ and the frequency prior) a step.
+    fn gated(&mut self, o: Obs, last: &Kept) {
+        if let Some(prev) = self.pending.last().copied() {
+            let dt = o.t_s - prev.t_s;
+            let spread = (prev.sigma.powi(2) + o.sigma.powi(2) + (last.p[1][1] + self.q * dt) * dt * dt).sqrt();
+            if (o.x - prev.x - last.x[1] * dt).abs() <= GATE_SIGMA * spread {
+                let before = self.pending.drain(..).collect::<Vec<_>>();
+                let first = before.len() - 1;
+                self.rejected.extend(before[..first].iter().map(|p| p.i));
+                let jump = before[first].x - (last.x[0] + last.x[1] * (before[first].t_s - last.obs.t_s));
+                self.steps.push(ClockStep {
+                    after_ns: (last.obs.t_s * 1e9).round() as i64,
+                    before_ns: (before[first].t_s * 1e9).round() as i64,
+                    step_ns: jump * 1e9,
+                });
+                // The new segment keeps the frequency (a re-lock steps the phase).
+                self.start(before[first]);
+                if let Some(seg) = self.segments.last_mut() {
+                    seg.kept[0].x[1] = last.x[1];
+                    seg.kept[0].p[1][1] = last.p[1][1];
+                }
+                self.push(o);
+                return;
+            }
+        }
+        self.pending.push(o);
+    }
+
+    /// Smooths each segment of at least `min` observations; the rest are rejected.
+    fn finish(mut self, min: usize) -> (Vec<(Obs, [f64; 2], f64)>, Vec<ClockStep>, Vec<usize>) {
+        self.rejected.extend(self.pending.drain(..).map(|p| p.i));
+        let mut out = Vec::new();
+        for seg in &self.segments {
+            if seg.kept.len() < min {
+                self.rejected.extend(seg.kept.iter().map(|k| k.obs.i));
+                continue;
+            }
+            let n = seg.kept.len();
+            let mut xs = seg.kept[n - 1].x;
+            let mut ps = seg.kept[n - 1].p;
+            let mut sm = vec![(seg.kept[n - 1].obs, xs, ps[0][0].max(0.0).sqrt())];
+            for j in (0..n - 1).rev() {
+                let (cur, next) = (&seg.kept[j], &seg.kept[j + 1]);
+                let f: M2 = [[1.0, next.dt], [0.0, 1.0]];
+                let Some(inv) = inverse(&next.p_pred) else { break };
+                let c = mul(&mul(&cur.p, &transpose(&f)), &inv);
+                let dx = [xs[0] - next.x_pred[0], xs[1] - next.x_pred[1]];
+                xs = [cur.x[0] + c[0][0] * dx[0] + c[0][1] * dx[1], cur.x[1] + c[1][0] * dx[0] + c[1][1] * dx[1]];
+                let dp = [
+                    [ps[0][0] - next.p_pred[0][0], ps[0][1] - next.p_pred[0][1]],
+                    [ps[1][0] - next.p_pred[1][0], ps[1][1] - next.p_pred[1][1]],
+                ];
+                let corr = mul(&mul(&c, &dp), &transpose(&c));
+                ps = [
+                    [cur.p[0][0] + corr[0][0], cur.p[0][1] + corr[0][1]],
+                    [cur.p[1][0] + corr[1][0], cur.p[1][1] + corr[1][1]],
+                ];
+                sm.push((cur.obs, xs, ps[0][0].max(0.0).sqrt()));
+            }
+            sm.reverse();
+            out.extend(sm);
+        }
+        // Steps between segments that were themselves dropped say nothing.
+        let kept_t: Vec<i64> = out.iter().map(|o| (o.0.t_s * 1e9).round() as i64).collect();
+        self.steps.retain(|s| kept_t.contains(&s.after_ns) && kept_t.contains(&s.before_ns));
+        self.rejected.sort_unstable();
+        (out, self.steps, self.rejected)
+    }
 }
 
 #[derive(Default)]
@@ -107,12 +340,13 @@ pub struct ClockOffsetEstimator {
     window_ns: i64,
     every: u64,
     max_lag_ns: i64,
+    rwfm_allan_1s: f64,
     cur: [Option<Buf>; 2],
     done: [Vec<Buf>; 2],
-    all: Vec<i64>,
-    /// (window middle, offset) of every estimate, for the drift fit.
-    all_t: Vec<(i64, i64)>,
+    /// Every estimate: (window middle, offset, σ), ns.
+    all: Vec<(i64, f64, f64)>,
     first_idx: Option<i64>,
+    scratch: Vec<(f64, f64, f64)>,
     pub summary: ClockSummary,
 }
 
@@ -128,16 +362,23 @@ impl ClockOffsetEstimator {
             window_ns: (window_s * 1e9) as i64,
             every: every.max(1),
             max_lag_ns: (max_lag_s * 1e9) as i64,
+            rwfm_allan_1s: DEFAULT_RWFM_ALLAN_1S,
             cur: [None, None],
             done: [Vec::new(), Vec::new()],
             all: Vec::new(),
-            all_t: Vec::new(),
             first_idx: None,
+            scratch: Vec::new(),
             summary: ClockSummary {
-                method: "cross-correlation of |omega_xy| (A vs B), golden-section refined".into(),
+                method: "cross-correlation of |omega_xy| (A vs B), golden-section refined; two-state Kalman filter (random-walk FM) with step detection and RTS smoother".into(),
                 ..Default::default()
             },
         }
+    }
+
+    /// The tracking filter's random-walk FM (Allan deviation at 1 s).
+    pub fn with_rwfm(mut self, allan_1s: f64) -> Self {
+        self.rwfm_allan_1s = allan_1s;
+        self
     }
 
     /// Feeds one IMU sample of system `k` (0 = A, 1 = B) in time order; `dt_s` is its interval.
@@ -153,7 +394,7 @@ impl ClockOffsetEstimator {
             }
         }
         let first = *self.first_idx.get_or_insert(idx);
-        if (idx - first).rem_euclid(self.every as i64) != 0 {
+        if idx - first >= DENSE_START_WINDOWS && (idx - first).rem_euclid(self.every as i64) != 0 {
             return;
         }
         let b = self.cur[k].get_or_insert_with(|| Buf { idx, s: Vec::new() });
@@ -189,7 +430,13 @@ impl ClockOffsetEstimator {
         self.summary.windows_tried += 1;
         let step = ((a.s[a.s.len() - 1].0 - a.s[0].0) / (a.s.len() as i64 - 1)).max(1);
         let n = self.max_lag_ns / step;
-        let r = |tau: f64| correlation(&a.s, &b.s, tau);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        // The samples of A whose partner in B stays inside B's window at every lag searched
+        // (the grid ±n steps, the refinement and the curvature one step further).
+        let reach = (n + 3) * step;
+        let a_range = (b.s[0].0 + reach, b.s[b.s.len() - 1].0 - reach);
+        let noise_b = sample_noise_var(&b.s);
+        let mut r = |tau: f64| correlation(&a.s, a_range, &b.s, noise_b, tau, &mut scratch);
         // Coarse search every 4th lag, then every lag around the best coarse one.
         let mut best = (f64::NEG_INFINITY, 0i64);
         let mut k = -n;
@@ -230,24 +477,33 @@ impl ClockOffsetEstimator {
         }
         let (tau, c) = if f1 > f2 { (x1, f1) } else { (x2, f2) };
         let (tau, c) = if c >= best.0 { (tau, c) } else { (best.1 as f64, best.0) };
-        if c.is_nan() || c < MIN_CORRELATION {
+        // σ of the delay from the peak (time-delay estimation, e.g. Quazi 1981, IEEE TASSP
+        // 29(3)): var τ ≈ (1 − ρ²)/(N ρ κ), κ = −ρ''(τ) the peak's curvature, here from the
+        // correlation one sample either side.
+        let h = step as f64;
+        let kappa = (2.0 * c - r(tau - h) - r(tau + h)) / (h * h);
+        self.scratch = scratch;
+        if c.is_nan() || c < MIN_CORRELATION || !(kappa > 0.0) {
             self.summary.windows_unobservable += 1;
             return;
         }
+        let noise_only = (1.0 - c * c).max(0.0) / (a.s.len() as f64 * c * kappa);
+        let sigma_ns = (noise_only + WINDOW_MODEL_SIGMA_NS * WINDOW_MODEL_SIGMA_NS).sqrt();
         let off = tau.round() as i64;
-        self.all.push(off);
-        self.all_t.push((a.idx * self.window_ns + self.window_ns / 2, off));
+        self.all.push((a.idx * self.window_ns + self.window_ns / 2, tau, sigma_ns));
         if self.summary.listed.len() < MAX_LISTED {
             self.summary.listed.push(ClockEstimate {
                 window_start_ns: a.idx * self.window_ns,
                 offset_b_minus_a_ns: off,
+                sigma_ns,
                 correlation: c,
                 samples: a.s.len(),
+                used: false,
             });
         }
     }
 
-    /// Completes the last windows and the summary statistics.
+    /// Completes the last windows, the track and the summary statistics.
     pub fn finish(&mut self) {
         for k in 0..2 {
             if let Some(b) = self.cur[k].take() {
@@ -257,10 +513,29 @@ impl ClockOffsetEstimator {
         self.try_pair();
         let s = &mut self.summary;
         s.estimates = self.all.len() as u64;
-        if self.all.is_empty() {
+        let mut tr = Tracker::new(self.rwfm_allan_1s);
+        for (i, &(t, x, sig)) in self.all.iter().enumerate() {
+            tr.push(Obs { t_s: t as f64 * 1e-9, x: x * 1e-9, sigma: sig * 1e-9, i });
+        }
+        let (smoothed, steps, rejected) = tr.finish(MIN_CONSISTENT_WINDOWS);
+        s.estimates_rejected = rejected.len() as u64;
+        for o in &smoothed {
+            if let Some(l) = s.listed.get_mut(o.0.i) {
+                l.used = true;
+            }
+        }
+        if smoothed.is_empty() {
+            s.status = ClockStatus::Unobservable;
+            s.unobservable_reason = Some(format!(
+                "{} of {} windows had a correlation peak (≥ {MIN_CORRELATION}); fewer than {MIN_CONSISTENT_WINDOWS} of them agree on one clock",
+                self.all.len(),
+                s.windows_tried
+            ));
             return;
         }
-        let mut v = self.all.clone();
+        s.status = ClockStatus::Observable;
+        s.unobservable_reason = None;
+        let mut v: Vec<i64> = smoothed.iter().map(|o| self.all[o.0.i].1.round() as i64).collect();
         v.sort_unstable();
         let med = v[v.len() / 2];
         let mut dev: Vec<i64> = v.iter().map(|x| (x - med).abs()).collect();
@@ -269,18 +544,50 @@ impl ClockOffsetEstimator {
         s.mad_ns = Some(dev[dev.len() / 2]);
         s.min_offset_ns = v.first().copied();
         s.max_offset_ns = v.last().copied();
-        s.fit = fit_drift(&self.all_t);
+        s.track = Some(ClockTrack {
+            knots: smoothed
+                .iter()
+                .map(|(o, x, sd)| ClockKnot {
+                    t_ns: (o.t_s * 1e9).round() as i64,
+                    offset_ns: x[0] * 1e9,
+                    sigma_ns: sd * 1e9,
+                    frequency_ppm: x[1] * 1e6,
+                })
+                .collect(),
+            steps,
+            rwfm_allan_1s: self.rwfm_allan_1s,
+        });
     }
 }
 
-/// Pearson correlation of a(t) with b(t + tau), b linearly interpolated; only the overlap counts.
-fn correlation(a: &[(i64, f64)], b: &[(i64, f64)], tau: f64) -> f64 {
+/// Pearson correlation of a(t) with b(t + tau), b linearly interpolated, over the samples of a
+/// inside `a_range` (the caller keeps it inside b's span for every τ it asks, so one set of
+/// samples counts at every lag: a sample entering or leaving at the edges would step the
+/// correlation by ~1/N, far more than the peak's curvature over tens of µs).
+///
+/// Interpolating between two noisy samples averages their noise: a value at weight w has noise
+/// variance (w² + (1−w)²)·σ², so the interpolated variance dips between samples and a
+/// correlation normalised by it peaks there (by ±100 µs at 100 Hz with a tactical gyro's noise)
+/// whatever the true lag. Each interpolated value's variance is therefore counted with the
+/// noise it lost, 2w(1−w)·`noise_var_b` (B's sample noise, [`sample_noise_var`]).
+///
+/// Centred in two passes (the one-pass form's cancellation gave |c| > 1 on a near-constant
+/// signal) and clamped to [−1, 1]; a signal constant to rounding carries no timing and gives 0.
+/// `pairs` is scratch space.
+fn correlation(
+    a: &[(i64, f64)],
+    a_range: (i64, i64),
+    b: &[(i64, f64)],
+    noise_var_b: f64,
+    tau: f64,
+    pairs: &mut Vec<(f64, f64, f64)>,
+) -> f64 {
     let (b0, b1) = (b[0].0 as f64, b[b.len() - 1].0 as f64);
-    let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    pairs.clear();
     let mut j = 0usize;
     for &(t, x) in a {
         let tt = t as f64 + tau;
-        if tt < b0 || tt > b1 {
+        if t < a_range.0 || t > a_range.1 || tt < b0 || tt > b1 {
             continue;
         }
         while j + 1 < b.len() && (b[j + 1].0 as f64) < tt {
@@ -288,48 +595,204 @@ fn correlation(a: &[(i64, f64)], b: &[(i64, f64)], tau: f64) -> f64 {
         }
         let (t0, y0) = b[j];
         let (t1, y1) = b[(j + 1).min(b.len() - 1)];
-        let y = if t1 > t0 { y0 + (y1 - y0) * (tt - t0 as f64) / (t1 - t0) as f64 } else { y0 };
-        n += 1.0;
-        sx += x;
-        sy += y;
-        sxx += x * x;
-        syy += y * y;
-        sxy += x * y;
+        let w = if t1 > t0 { ((tt - t0 as f64) / (t1 - t0) as f64).clamp(0.0, 1.0) } else { 0.0 };
+        pairs.push((x, y0 + (y1 - y0) * w, w));
     }
-    if n < 8.0 {
+    if pairs.len() < 8 {
         return f64::NEG_INFINITY;
     }
-    let cov = sxy / n - sx / n * sy / n;
-    let vx = sxx / n - (sx / n).powi(2);
-    let vy = syy / n - (sy / n).powi(2);
-    // A (numerically) constant signal carries no timing information.
-    let (mx, my) = (sx / n, sy / n);
-    if vx <= 1e-20 * mx * mx || vy <= 1e-20 * my * my || vx <= 0.0 || vy <= 0.0 {
+    let n = pairs.len() as f64;
+    let (mx, my) = pairs.iter().fold((0.0, 0.0), |s, p| (s.0 + p.0, s.1 + p.1));
+    let (mx, my) = (mx / n, my / n);
+    let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+    for &(x, y, w) in pairs.iter() {
+        let (dx, dy) = (x - mx, y - my);
+        sxx += dx * dx;
+        syy += dy * dy + 2.0 * w * (1.0 - w) * noise_var_b;
+        sxy += dx * dy;
+    }
+    // Relative spread below 1e-12: rounding, not motion.
+    if sxx <= 1e-24 * n * mx * mx || syy <= 1e-24 * n * my * my || sxx <= 0.0 || syy <= 0.0 {
         return 0.0;
     }
-    cov / (vx * vy).sqrt()
+    (sxy / (sxx * syy).sqrt()).clamp(-1.0, 1.0)
+}
+
+/// White-noise variance of a window's samples from their second differences (6σ² for white
+/// noise; a ship's motion sampled at tens of Hz adds little to them).
+fn sample_noise_var(s: &[(i64, f64)]) -> f64 {
+    if s.len() < 3 {
+        return 0.0;
+    }
+    let d: Vec<f64> = s.windows(3).map(|w| w[2].1 - 2.0 * w[1].1 + w[0].1).collect();
+    let m = d.iter().sum::<f64>() / d.len() as f64;
+    d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / d.len() as f64 / 6.0
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn drift_fit_recovers_offset_and_drift_past_bad_windows() {
-        // 0.5 ms + 1 ppm over 10 h, every 10 min, ±3 µs scatter, two wild windows.
-        let pts: Vec<(i64, i64)> = (0..60)
+    /// Window estimates of a clock 0.5 ms ahead drifting 1 ppm, every 10 min over 10 h, 3 µs
+    /// scatter (σ given as 3 µs), two wild windows, and a −200 µs step at 5 h.
+    fn points() -> Vec<Obs> {
+        (0..60)
             .map(|k| {
-                let t = k * 600_000_000_000i64;
-                let wild = if k == 7 || k == 40 { 80_000 } else { 0 };
-                (t, 500_000 + t / 1_000_000 + [3000, -3000, 1000][k as usize % 3] + wild)
+                let t = k as f64 * 600.0;
+                let wild = if k == 7 || k == 40 { 80e-6 } else { 0.0 };
+                let step = if t >= 18_000.0 { -200e-6 } else { 0.0 };
+                let x = 500e-6 + 1e-6 * t + [3e-6, -3e-6, 1e-6][k % 3] + wild + step;
+                Obs { t_s: t, x, sigma: 3e-6, i: k }
             })
-            .collect();
-        let f = fit_drift(&pts).unwrap();
-        assert!((f.drift_ppm - 1.0).abs() < 0.01, "{f:?}");
-        let at0 = f.offset_ns as f64 + f.drift_ppm * 1e-6 * (0 - f.ref_ns) as f64;
-        assert!((at0 - 500_000.0).abs() < 2000.0, "{f:?}");
-        assert_eq!(f.estimates_used, 58);
-        assert!(fit_drift(&pts[..5]).is_none(), "under an hour: no drift");
+            .collect()
+    }
+
+    #[test]
+    fn the_track_follows_offset_drift_and_a_step_past_bad_windows() {
+        let mut tr = Tracker::new(1e-11);
+        for o in points() {
+            tr.push(o);
+        }
+        let (sm, steps, rejected) = tr.finish(MIN_CONSISTENT_WINDOWS);
+        assert_eq!(rejected, vec![7, 40], "the wild windows, and nothing else");
+        assert_eq!(steps.len(), 1, "{steps:?}");
+        assert!((steps[0].step_ns + 200_000.0).abs() < 5_000.0, "{steps:?}");
+        assert_eq!((steps[0].after_ns, steps[0].before_ns), (17_400_000_000_000, 18_000_000_000_000));
+        for (o, x, sd) in &sm {
+            let step = if o.t_s >= 18_000.0 { -200e-6 } else { 0.0 };
+            let truth = 500e-6 + 1e-6 * o.t_s + step;
+            assert!(
+                (x[0] - truth).abs() < 4.0 * sd.max(1e-6),
+                "t {} s: {:.2} µs off (σ {:.2} µs)",
+                o.t_s,
+                (x[0] - truth) * 1e6,
+                sd * 1e6
+            );
+            assert!((x[1] - 1e-6).abs() < 0.05e-6, "frequency {} ppm", x[1] * 1e6);
+        }
+    }
+
+    #[test]
+    fn one_window_or_two_that_disagree_are_no_estimate() {
+        let mut tr = Tracker::new(1e-9);
+        tr.push(Obs { t_s: 0.0, x: 1e-3, sigma: 1e-6, i: 0 });
+        let (sm, _, rejected) = tr.finish(MIN_CONSISTENT_WINDOWS);
+        assert!(sm.is_empty());
+        assert_eq!(rejected, vec![0]);
+        // Junk peaks: far apart on the ±250 ms range, each with a small σ.
+        let mut tr = Tracker::new(1e-9);
+        for (i, x) in [-0.2, 0.13, -0.05, 0.21, 0.0].into_iter().enumerate() {
+            tr.push(Obs { t_s: 600.0 * i as f64, x, sigma: 1e-5, i });
+        }
+        let (sm, _, rejected) = tr.finish(MIN_CONSISTENT_WINDOWS);
+        assert!(sm.is_empty(), "{sm:?}");
+        assert_eq!(rejected.len(), 5);
+    }
+
+    #[test]
+    fn a_near_constant_signal_correlates_within_one_and_gives_no_offset() {
+        // |ω_xy| of a still IMU on exact increments: the horizontal Earth rate, constant to
+        // rounding; the one-pass variance made |c| > 1 of this.
+        let w = 7.292115e-5 * 30f64.to_radians().cos();
+        let a: Vec<(i64, f64)> = (0..12_000).map(|i| (i * 5_000_000, w * (1.0 + 1e-16 * (i % 3) as f64))).collect();
+        let b: Vec<(i64, f64)> =
+            (0..12_000).map(|i| (i * 5_000_000 + 1_700_000, w * (1.0 - 1e-16 * (i % 5) as f64))).collect();
+        let mut scratch = Vec::new();
+        for tau in [-2e8, -1e6, 0.0, 3e6, 2.4e8] {
+            let c = correlation(&a, (i64::MIN, i64::MAX), &b, sample_noise_var(&b), tau, &mut scratch);
+            assert!(c.abs() <= 1.0, "c = {c} at τ = {tau}");
+            assert_eq!(c, 0.0, "rounding carries no timing");
+        }
+        let mut est = ClockOffsetEstimator::new(60.0, 1, 0.25);
+        for i in 0..(600 * 200) {
+            let t = i * 5_000_000i64;
+            let d = [w * 0.005, 0.0, 0.0];
+            est.push(0, t, &d, 0.005);
+            est.push(1, t + 1_700_000, &d, 0.005);
+        }
+        est.finish();
+        let s = &est.summary;
+        assert_eq!(s.status, ClockStatus::Unobservable, "{s:?}");
+        assert!(s.track.is_none() && s.median_offset_b_minus_a_ns.is_none());
+        assert!(s.unobservable_reason.is_some());
+    }
+
+    /// Twenty seeds of 3 h at sea: B's clock 0.5 ms ahead, 1 ppm fast, wandering (random-walk
+    /// FM, a temperature cycle) with a 300 µs step at 1.6 h — drawn by the simulator's clock
+    /// model, which the tracker does not share (it knows neither the temperature cycle nor the
+    /// step). Each smoothed knot must hold the truth within its 3σ (allowing the 0.27 % a
+    /// Gaussian leaves beyond 3σ), and its σ must not be inflated past use.
+    #[test]
+    fn the_track_recovers_a_wandering_clock_within_its_sigma_over_20_seeds() {
+        use crate::sim::clock::{ClockPath, ClockSpec};
+        use crate::sim::errors::Rng;
+        let spec = ClockSpec {
+            rwfm_allan_1s: 1e-10,
+            temperature_ppm: 0.3,
+            temperature_period_s: 21_600.0,
+            steps: vec![[5760.0, 300_000.0]],
+        };
+        let x_b = |c: &mut ClockPath, t: i64| 500_000.0 + 1e-6 * t as f64 + c.wander_ns(t);
+        let (dt, seconds) = (10_000_000i64, 3 * 3600i64);
+        let (mut z, mut beyond, mut steps_found) = (Vec::new(), 0usize, 0usize);
+        for seed in 0..20u64 {
+            let mut rng = Rng::new(seed);
+            // Three sway components per axis with random phases, periods 6–12 s.
+            let comp: Vec<(f64, f64, f64)> = (0..6)
+                .map(|_| {
+                    (
+                        0.02 + 0.02 * rng.uniform(),
+                        std::f64::consts::TAU / (6.0 + 6.0 * rng.uniform()),
+                        std::f64::consts::TAU * rng.uniform(),
+                    )
+                })
+                .collect();
+            let rate = |t: f64| {
+                let axis = |c: &[(f64, f64, f64)]| c.iter().map(|(a, w, p)| a * (w * t + p).sin()).sum::<f64>();
+                [axis(&comp[..3]), axis(&comp[3..])]
+            };
+            let mut clock = ClockPath::new(&spec, seed);
+            let mut est = ClockOffsetEstimator::new(60.0, 5, 0.25).with_rwfm(DEFAULT_RWFM_ALLAN_1S);
+            let noise = 2e-5;
+            for i in 1..(seconds * 100) {
+                let t = i * dt;
+                let w = rate(t as f64 * 1e-9);
+                let d = |rng: &mut Rng, w: f64| (w + noise * rng.gauss()) * 0.01;
+                est.push(0, t, &[d(&mut rng, w[0]), d(&mut rng, w[1]), 0.0], 0.01);
+                let tb = t + x_b(&mut clock, t).round() as i64;
+                est.push(1, tb, &[d(&mut rng, w[0]), d(&mut rng, w[1]), 0.0], 0.01);
+            }
+            est.finish();
+            let s = &est.summary;
+            assert_eq!(s.status, ClockStatus::Observable, "seed {seed}: {:?}", s.unobservable_reason);
+            let tr = s.track.as_ref().unwrap();
+            assert!(tr.knots.len() >= 30, "seed {seed}: {} knots of {} estimates", tr.knots.len(), s.estimates);
+            // The step's size from one window against the prediction: within 4σ (~80 µs) of
+            // 300 µs, and placed between the windows either side of 5760 s.
+            steps_found += tr
+                .steps
+                .iter()
+                .filter(|st| {
+                    (st.step_ns - 300_000.0).abs() < 80_000.0
+                        && st.after_ns < 5_760_000_000_000
+                        && st.before_ns > 5_760_000_000_000
+                })
+                .count();
+            let mut truth = ClockPath::new(&spec, seed);
+            for k in &tr.knots {
+                let e = (k.offset_ns - x_b(&mut truth, k.t_ns)) / k.sigma_ns;
+                beyond += (e.abs() > 3.0) as usize;
+                z.push(e);
+            }
+        }
+        let rms = (z.iter().map(|e| e * e).sum::<f64>() / z.len() as f64).sqrt();
+        eprintln!(
+            "{} knots: RMS of error/σ {rms:.2}, {beyond} beyond 3σ, step found in {steps_found}/20 seeds",
+            z.len()
+        );
+        assert!(beyond as f64 <= 0.01 * z.len() as f64, "{beyond} of {} knots beyond 3σ", z.len());
+        assert!((0.3..=1.5).contains(&rms), "RMS of error/σ {rms}");
+        assert_eq!(steps_found, 20, "the step is found in every seed");
     }
 
     /// Ship roll/pitch rates seen by two IMUs; B's clock runs `off` ns ahead.

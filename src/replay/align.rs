@@ -763,11 +763,8 @@ pub(super) fn align_joint(
     let a = align_system(dataset, cfg, &meta, System::A, None, None)?;
     let t = a.o.end_ns;
     let clock = clock_at(t);
-    // A's time on B's clock: to_common inverted (t_b − offset − drift·(t_b − ref) = t).
-    let on_b = |t: i64| {
-        let tb0 = t + clock.offset_ns;
-        tb0 + ((tb0 - clock.ref_ns) as f64 * clock.drift_ppm * 1e-6).round() as i64
-    };
+    // A's time on B's clock.
+    let on_b = |t: i64| clock.from_common(t);
     let t_b = on_b(t);
     let b = align_system(dataset, cfg, &meta, System::B, Some(t_b), Some(on_b(a.o.start_ns)))?;
     let d = Dataset::at(dataset);

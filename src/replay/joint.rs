@@ -165,28 +165,29 @@ impl Feed {
     }
 }
 
-/// B's clock model and where it came from: as configured, else ingest's fit of offset and
-/// drift, else ingest's median offset, else none. A configured or median offset holds at the
-/// replay's initial time `t0`.
+/// B's clock model and where it came from: as configured (an offset at the replay's initial
+/// time `t0`, and a drift), else ingest's track, else none (no B, or the offset unobservable:
+/// B's stamps are taken as they are, never a guess).
 fn clock_model(joint: &JointConfig, meta: &IngestManifest, t0: i64) -> (ClockModel, &'static str) {
-    let (fit, median) = meta.clock_fit();
-    match (joint.clock_offset_b_ns, fit, median) {
-        (Some(o), _, _) => {
-            (ClockModel { offset_ns: o, drift_ppm: joint.clock_drift_b_ppm.unwrap_or(0.0), ref_ns: t0 }, "config")
+    match (joint.clock_offset_b_ns, meta.clock_track()) {
+        (Some(o), _) => (
+            ClockModel { offset_ns: o, drift_ppm: joint.clock_drift_b_ppm.unwrap_or(0.0), ref_ns: t0, track: None },
+            "config",
+        ),
+        (None, Some(tr)) if !tr.knots.is_empty() => {
+            let k = &tr.knots;
+            let knots = crate::fusion::ClockKnots {
+                t_ns: k.iter().map(|x| x.t_ns).collect(),
+                offset_ns: k.iter().map(|x| x.offset_ns).collect(),
+                end_slopes: [k[0].frequency_ppm * 1e-6, k[k.len() - 1].frequency_ppm * 1e-6],
+            };
+            let mut m = ClockModel { ref_ns: t0, track: Some(std::sync::Arc::new(knots)), ..Default::default() };
+            if let Some(d) = joint.clock_drift_b_ppm {
+                m.drift_ppm = d;
+            }
+            (m, "ingest estimate (track)")
         }
-        (None, Some(f), _) => (
-            ClockModel {
-                offset_ns: f.offset_ns,
-                drift_ppm: joint.clock_drift_b_ppm.unwrap_or(f.drift_ppm),
-                ref_ns: f.ref_ns,
-            },
-            "ingest estimate (offset and drift)",
-        ),
-        (None, None, Some(e)) => (
-            ClockModel { offset_ns: e, drift_ppm: joint.clock_drift_b_ppm.unwrap_or(0.0), ref_ns: t0 },
-            "ingest estimate (median offset)",
-        ),
-        (None, None, None) => (ClockModel::default(), "none (no estimate in ingest.json)"),
+        _ => (ClockModel { ref_ns: t0, ..Default::default() }, "none (unobservable or no estimate in ingest.json)"),
     }
 }
 
@@ -577,7 +578,7 @@ pub fn estimate_alignment(
     let mut pass = Pass::new(dataset, cfg.verify_inputs);
     let mut inputs = subscribe(&mut pass);
     pass.start()?;
-    let splice = splice_config(joint, &meta, t0, mounts, clock, true)?;
+    let splice = splice_config(joint, &meta, t0, mounts, clock.clone(), true)?;
     let mut feed = Feed::new(dataset, &mut inputs, splice, joint.both_missing == BothMissing::NewSegment)?;
     feed.bias = bias;
     feed.max_dt_s = cfg.max_dt_s;
@@ -613,14 +614,16 @@ pub fn estimate_alignment(
     let lm = mounts[1].scaled_axis();
     // offset(t) = used(t) − τ(t); τ₁ is s per hour.
     let t_first = ls.t_first.unwrap_or(t0);
+    // The line part is refined; a track from ingest stays under it.
     let used_at_first = clock.offset_ns as f64 + clock.drift_ppm * 1e-6 * (t_first - clock.ref_ns) as f64;
     let refined = match clk {
         Some([tau0, tau1, _, _]) => ClockModel {
             offset_ns: (used_at_first - tau0 * 1e9).round() as i64,
             drift_ppm: clock.drift_ppm - tau1 / 3600.0 * 1e6,
             ref_ns: t_first,
+            track: clock.track.clone(),
         },
-        None => clock,
+        None => clock.clone(),
     };
     Ok(AlignmentEstimate {
         phi_arcsec: phi.map(|x| x / ARCSEC),
@@ -630,10 +633,11 @@ pub fn estimate_alignment(
         ship_angular_accel_rms_radps2: ls.motion_rms(),
         angular_accel_correlation: ls.motion_correlation(),
         mounting_prior_arcsec: joint.mounting_prior_arcsec,
-        clock: refined,
-        clock_offset_b_ns: refined.offset_ns,
+        // The whole offset at the reference time, the track under the line included.
+        clock_offset_b_ns: refined.offset_at(refined.ref_ns),
         clock_sigma_ns: clk.map(|c| c[2] * 1e9),
         clock_drift_ppm: refined.drift_ppm,
+        clock: refined,
         clock_drift_sigma_ppm: clk.map(|c| c[3] / 3600.0 * 1e6),
         intervals_used: used,
         seconds_both_stationary: secs,
@@ -879,7 +883,7 @@ pub(super) fn run_with(
         "joint": serde_json::to_value(joint).unwrap_or_default(),
         "lever_arms_m": {"a": arms[0], "b": arms[1], "window_intervals_each_side": half},
         "estimate": {"use": joint.estimate, "alignment": alignment, "mounting_b_applied_rad": mounts[1].scaled_axis().as_slice()},
-        "clock_offset_b_ns": {"value": clock.offset_ns, "drift_ppm": clock.drift_ppm, "ref_ns": clock.ref_ns, "source": clock_source},
+        "clock_offset_b_ns": {"value": clock.offset_ns, "drift_ppm": clock.drift_ppm, "ref_ns": clock.ref_ns, "source": clock_source, "track": clock.track.as_deref(), "offset_at_ref_ns": clock.offset_at(clock.ref_ns)},
         "encoder_noise_arcsec": {"a": noise_used[0], "b": noise_used[1], "source": if joint.encoder_noise_arcsec.is_some() { "config" } else { "ingest's measurement, else learned from still windows" }},
         "samples_from_a": counts.from[0],
         "samples_from_b": counts.from[1],
@@ -941,13 +945,13 @@ fn plan(
     if let (Some(est), Some(c)) = (alignment, applied_b_correction(alignment, joint)) {
         mounts[1] = c * mounts[1];
         if est.clock_observable {
-            clock = est.clock;
+            clock = est.clock.clone();
             clock_source = "estimated from the both-stationary intervals";
         }
     }
     let arms = lever_arms(joint, &meta);
     let half = lever_half(joint, &meta);
-    let splice = splice_config(joint, &meta, t0, mounts, clock, false)?;
+    let splice = splice_config(joint, &meta, t0, mounts, clock.clone(), false)?;
     check_segments(cfg, joint)?;
     Ok(JointPlan { meta, init, t0, mounts, clock, clock_source, arms, half, splice })
 }

@@ -234,7 +234,7 @@ fn mounting_and_clock_offset_of_b_are_estimated_from_the_log() {
     assert!((clock - 1_000_000).abs() < 50_000, "clock offset {clock} ns");
     // What it does in practice: microseconds, well inside the 50 µs asked for.
     assert!((clock - 1_000_000).abs() < 5_000, "clock offset {clock} ns");
-    assert_eq!(prov["clock_offset_b_ns"]["value"].as_i64().unwrap(), clock, "applied");
+    assert_eq!(prov["clock_offset_b_ns"]["offset_at_ref_ns"].as_i64().unwrap(), clock, "applied");
     eprintln!("max radial: no misalignment {r0:.2} m, misaligned + estimates applied {r1:.2} m, misaligned as logged {r2:.2} m");
     assert!((r1 - r0).abs() <= 0.1 * r0, "applying the estimate recovers the no-misalignment result: {r1} vs {r0}");
     assert!(r2 > 2.0 * r0, "the misalignment matters: {r2} vs {r0}");
@@ -432,11 +432,15 @@ fn b_clock_offset_and_drift_are_recovered_over_ten_hours_of_sailing() {
     let (off, drift, reference) =
         (c["value"].as_f64().unwrap(), c["drift_ppm"].as_f64().unwrap(), c["ref_ns"].as_i64().unwrap());
     eprintln!("clock model used: {c}; estimate {}", prov["estimate"]["alignment"]);
+    // Ingest's track under the line the estimate pass refined.
+    let track = serde_json::from_value::<Option<rinspipe::fusion::ClockKnots>>(c["track"].clone()).unwrap();
+    let track =
+        track.map(|k| rinspipe::fusion::ClockModel { track: Some(std::sync::Arc::new(k)), ..Default::default() });
     let t0 = 1_767_225_618_000_000_000i64;
     for h in 0..=10 {
         let t = t0 + h * 3_600_000_000_000;
         let truth = 500_000.0 + 1e-6 * (t - t0) as f64;
-        let model = off + drift * 1e-6 * (t - reference) as f64;
+        let model = off + drift * 1e-6 * (t - reference) as f64 + track.as_ref().map_or(0, |m| m.offset_at(t)) as f64;
         eprintln!("hour {h}: model {model:.0} ns, truth {truth:.0} ns");
         assert!((model - truth).abs() < 50_000.0, "hour {h}: {model} vs {truth} ns");
     }
@@ -546,4 +550,68 @@ fn a_run_aligns_at_the_mooring_then_sails() {
     assert!(j["systems"]["a"]["window"]["end_ns"].is_i64() && j["systems"]["b"]["window"]["end_ns"].is_i64());
     let md = std::fs::read_to_string(plan.report.join("report.md")).unwrap();
     assert!(md.contains("Self-alignment"), "{md}");
+}
+
+/// A noise-free static log (issue 29): exact increments and encoders, both tables on the joint schedule, B's
+/// clock 0.5 ms ahead drifting 0.2 ppm. A still ship gives the clock nothing to correlate, so
+/// ingest must call it unobservable — no number — where the one-pass correlation exceeded 1 and
+/// a single window's junk peak was applied (−252 ms: the joint drifted 43 m in 6 h). Returns
+/// the joint's max radial error (m) and ingest.json.
+fn noise_free_static(seconds: f64, joint: &str) -> (f64, serde_json::Value) {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-data/paper-typical-static.toml");
+    let text = std::fs::read_to_string(p).unwrap();
+    let mut v: toml::Table = toml::from_str(text.split("\n# The pipeline sections").next().unwrap()).unwrap();
+    v.insert("duration_s".into(), toml::Value::Float(seconds));
+    let systems = v.get_mut("systems").and_then(|s| s.as_table_mut()).unwrap();
+    for (k, sys) in systems.iter_mut() {
+        let sys = sys.as_table_mut().unwrap();
+        assert!(sys.remove("errors").is_some(), "systems.{k} had sensor errors to take out");
+        // Exact encoders too (no quantizer).
+        sys.insert("encoder_quantum_rad".into(), toml::Value::Float(0.0));
+        if k == "b" {
+            sys.insert("clock_offset_ns".into(), toml::Value::Integer(500_000));
+            sys.insert("clock_drift_ppm".into(), toml::Value::Float(0.2));
+        }
+    }
+    let text = format!(
+        "{}\n[run]\nmodes = [\"single-a\", \"joint\"]\nkeep_log = false\n[joint]\n{joint}\n[replay]\nvertical = {{ mode = \"hold\", height_m = 0.0 }}\n[replay.initial]\nsource = \"truth\"\n[report]\nplots = false\n",
+        toml::to_string(&v).unwrap()
+    );
+    let d = tempfile::tempdir().unwrap();
+    let r = rinspipe::pipeline::parse(&text, "test", Path::new("."), &[]).unwrap();
+    let plan = rinspipe::pipeline::plan(&r, Some(&d.path().join("run")), Default::default()).unwrap();
+    let opts = rinspipe::pipeline::ExecOptions { dry_run: false, if_exists: rinspipe::pipeline::IfExists::Error };
+    let o = rinspipe::pipeline::execute_run(&r, &plan, opts, &mut |_, _, _| {}).unwrap();
+    for m in &o.report.as_ref().unwrap().runs[0].modes {
+        eprintln!("  {}: max radial {:.4} m", m.mode, m.summary.max_radial_nmi * 1852.0);
+    }
+    let m = o.report.as_ref().unwrap().runs[0].modes.iter().find(|m| m.mode == "joint").unwrap();
+    let ingest = plan.navs[0].1.parent().unwrap().join("dataset/ingest.json");
+    let ingest: serde_json::Value = serde_json::from_slice(&std::fs::read(&ingest).unwrap()).unwrap();
+    (m.summary.max_radial_nmi * 1852.0, ingest)
+}
+
+fn assert_unobservable_and_within(seconds: f64, bound_m: f64) {
+    let (r, ingest) = noise_free_static(seconds, "");
+    let (known, _) = noise_free_static(seconds, "clock_offset_b_ns = 500000\nclock_drift_b_ppm = 0.2");
+    eprintln!("given the true clock: {known:.6} m");
+    let c = &ingest["clock_offset_b_vs_a"];
+    eprintln!("noise-free static {} h: joint max radial {r:.4} m; clock {}", seconds / 3600.0, c["status"]);
+    assert_eq!(c["status"], "unobservable", "{c}");
+    assert!(c["track"].is_null() && c["median_offset_b_minus_a_ns"].is_null(), "no number: {c}");
+    for e in c["listed"].as_array().unwrap() {
+        assert!(e["correlation"].as_f64().unwrap().abs() <= 1.0, "{e}");
+    }
+    assert!(r < bound_m, "joint {r} m over {seconds} s");
+}
+
+#[test]
+fn a_noise_free_static_log_has_an_unobservable_clock_and_a_joint_within_a_metre() {
+    assert_unobservable_and_within(3600.0, 1.0);
+}
+
+#[test]
+#[ignore = "6 h log; run in release with --ignored"]
+fn a_noise_free_static_log_stays_within_a_metre_over_six_hours() {
+    assert_unobservable_and_within(6.0 * 3600.0, 1.0);
 }

@@ -51,11 +51,12 @@ fn same_seed_same_bytes_other_seed_other_noise() {
 fn a_simulated_log_ingests_with_nothing_rejected_and_the_clock_offset_recovered() {
     let d = tempfile::tempdir().unwrap();
     let mut s = sample_scenario();
-    s.duration_s = 120.0;
+    // Four minutes: the three windows that must agree before the offset counts, and a fourth.
+    s.duration_s = 240.0;
     s.systems.get_mut("b").unwrap().clock_offset_ns = 1_000_000;
     let p = d.path().join("s.mcap");
     write(&s, &p);
-    let (r, out) = ingest_with(&[p], &IngestOptions { clock_every_nth_window: 1, ..Default::default() });
+    let (r, out) = ingest_with(&[p], &IngestOptions::default());
     let r = r.unwrap();
     assert_eq!(r.exit_code, 0, "{:?}", r.losses);
     assert_eq!(r.rejected_total, 0);
@@ -63,9 +64,13 @@ fn a_simulated_log_ingests_with_nothing_rejected_and_the_clock_offset_recovered(
         assert!(s.flag_counts.is_empty(), "{}: {:?}", s.table, s.flag_counts);
     }
     let c = r.clock_offset_b_vs_a.unwrap();
+    assert_eq!(c.status, rinspipe::qc::clock::ClockStatus::Observable, "{:?}", c.unobservable_reason);
     let med = c.median_offset_b_minus_a_ns.unwrap();
     eprintln!("clock offset of B: true 1000 µs, estimated {:.1} µs from {} windows", med as f64 * 1e-3, c.estimates);
     assert!((med - 1_000_000).abs() < 50_000, "{med} ns");
+    for k in &c.track.as_ref().unwrap().knots {
+        assert!((k.offset_ns - 1e6).abs() < (4.0 * k.sigma_ns).max(5_000.0), "{k:?}");
+    }
     // The truth channel is there, at 1 Hz, and the ship made 10 kn on 045°.
     let t = read_table(&out.path().join("truth.parquet"));
     let (lat, lon) = (col_f64(&t, "lat_deg"), col_f64(&t, "lon_deg"));
@@ -73,7 +78,7 @@ fn a_simulated_log_ingests_with_nothing_rejected_and_the_clock_offset_recovered(
     let dn = (lat[n] - lat[0]).to_radians() * 6_335_439.0 / (1.0 - 0.00669438 * 0.25f64).powf(1.5);
     let de =
         (lon[n] - lon[0]).to_radians() * 6_378_137.0 * 30f64.to_radians().cos() / (1.0 - 0.00669438 * 0.25f64).sqrt();
-    let knots = dn.hypot(de) / 120.0 * 3600.0 / 1852.0;
+    let knots = dn.hypot(de) / s.duration_s * 3600.0 / 1852.0;
     assert!((knots - 10.0).abs() < 0.05, "{knots} kn");
 }
 
