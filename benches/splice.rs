@@ -77,7 +77,18 @@ fn config(s: &Scenario) -> SpliceConfig {
         imu_dt_ns: [imu_dt; 2],
         gap_factor: joint.gap_factor,
         mounts: [UnitQuaternion::identity(); 2],
-        clock_b: rinspipe::fusion::splice::ClockModel { offset_ns: b.clock_offset_ns, drift_ppm: 0.0, ref_ns: 0 },
+        // B's clock through a track of knots every 10 min (ingest's form since issue 29), all of
+        // zero wander so the steps are those of the offset alone (the fingerprint unchanged).
+        clock_b: rinspipe::fusion::splice::ClockModel {
+            offset_ns: b.clock_offset_ns,
+            drift_ppm: 0.0,
+            ref_ns: 0,
+            track: Some(std::sync::Arc::new(rinspipe::fusion::ClockKnots {
+                t_ns: (0..=432).map(|k| k * 600_000_000_000).collect(),
+                offset_ns: vec![0.0; 433],
+                end_slopes: [0.0; 2],
+            })),
+        },
         // The encoder noise as ingest measures it during stops (the scenario's).
         turntable: ["a", "b"]
             .map(|k| joint.stationarity(Some(s.systems[k].encoder_noise_arcsec.to_radians() / 3600.0))),

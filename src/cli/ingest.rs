@@ -190,6 +190,15 @@ fn print_summary(r: &IngestManifest) {
             ),
         }
     }
+    for (sys, l) in &r.imu_encoder_latency {
+        eprintln!(
+            "IMU–encoder latency of {}: {:.3} ± {:.3} ms over {} moves (reported, not applied)",
+            sys.letter(),
+            l.latency_ns * 1e-6,
+            l.sigma_ns * 1e-6,
+            l.moves_used
+        );
+    }
     eprintln!("rejected records: {}", r.rejected_total);
     if r.losses.is_empty() {
         eprintln!("result: {}", r.exit_reason);

@@ -22,7 +22,8 @@ use crate::time::TimeScale;
 /// File name of the manifest inside a dataset directory.
 pub const MANIFEST_FILE: &str = "ingest.json";
 /// Version of the manifest's layout (`ingest_report_version`); a reader refuses another one.
-/// 2: the clock of B as a track with an observability status (was a line).
+/// 2: the clock of B as a track with an observability status (was a line); the IMU–encoder
+/// latency per system.
 pub const MANIFEST_VERSION: u32 = 2;
 
 /// Everything `ingest.json` says.
@@ -42,6 +43,9 @@ pub struct IngestManifest {
     pub clock_offset_b_vs_a: Option<ClockSummary>,
     /// Encoder noise per turntable, measured while the tables stood.
     pub encoder_noise: BTreeMap<System, EncoderNoise>,
+    /// Each gyro's lag behind its encoder, from the turntable's moves (`qc::latency`; a
+    /// system with fewer than three moves has none). Reported, not yet applied by the replay.
+    pub imu_encoder_latency: BTreeMap<System, crate::qc::latency::LatencyEstimate>,
     pub log_metadata: LogMetadata,
     /// Metadata declared differently by two inputs, or a known key whose value did not parse
     /// (left out of `log_metadata`).

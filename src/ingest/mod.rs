@@ -254,6 +254,7 @@ struct Ingest<'o> {
     events: EventLog,
     clock: ClockOffsetEstimator,
     encoder_noise: [crate::qc::encoder::EncoderNoiseEstimator; 2],
+    latency: [crate::qc::latency::LatencyEstimator; 2],
     time_scale: TimeScale,
     time_scale_fixed: bool,
     rejected: Vec<Rejected>,
@@ -348,10 +349,12 @@ impl<'o> Ingest<'o> {
         let od = &self.out_dir;
         let late = match (s, m) {
             (Stream::Imu(sy), AnyMsg::Imu(m)) => {
+                self.latency[sy.index()].push_imu(m.t_ns, m.dtheta_rad[2]);
                 self.st.imu[sy.index()].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
             }
             (Stream::Turntable(sy), AnyMsg::Turntable(m)) => {
                 self.encoder_noise[sy.index()].push(m.t_ns, m.angle_rad);
+                self.latency[sy.index()].push_encoder(m.t_ns, m.angle_rad);
                 self.st.tt[sy.index()].push(Row { m, log_time_ns, flags: fl }, od, &setup, &mut ctx)?
             }
             (Stream::Reference, AnyMsg::Nav(m)) => {
@@ -847,6 +850,7 @@ impl<'o> Ingest<'o> {
             clock: ClockOffsetEstimator::new(opts.clock_window_s, opts.clock_every_nth_window, opts.clock_max_lag_s)
                 .with_rwfm(opts.clock_rwfm_allan_1s),
             encoder_noise: Default::default(),
+            latency: Default::default(),
             time_scale: forced_ts.unwrap_or(TimeScale::Unknown),
             time_scale_fixed: forced_ts.is_some(),
             rejected: Vec::new(),
@@ -1136,6 +1140,11 @@ fn write_dataset(
         encoder_noise: System::ALL
             .iter()
             .zip(&ing.encoder_noise)
+            .filter_map(|(k, e)| e.finish().map(|n| (*k, n)))
+            .collect(),
+        imu_encoder_latency: System::ALL
+            .iter()
+            .zip(&ing.latency)
             .filter_map(|(k, e)| e.finish().map(|n| (*k, n)))
             .collect(),
         log_metadata,

@@ -471,13 +471,15 @@ impl<M: Kind> StreamState<M> {
             if r.flags & flags::DUPLICATE == 0 {
                 r.flags |= r.m.check(checks, ctx.events);
             }
-            // The rate over the sample's own interval (the first sample of a stream has none; a
-            // sample after a gap covers more than one nominal interval).
+            // The rate over the sample's nominal interval: the sensor integrates over its own
+            // clock's interval, and host-stamped samples' stamp differences jitter (0.2 ms of
+            // 5 ms scattered the window estimates by ±5 ms). The first sample of a stream has no
+            // interval; a sample after a gap covers more than one nominal interval.
             if r.flags & (flags::UNUSABLE | flags::GAP_BEFORE) == 0 {
                 if let (Some(m), Some(p)) = (r.m.imu(), self.prev.as_ref()) {
                     let dt = (m.t_ns - p.t_ns()) as f64 * 1e-9;
                     if dt > 0.5 * dt_s && dt < 1.5 * dt_s {
-                        ctx.clock.push(k, m.t_ns, &m.dtheta_rad, dt);
+                        ctx.clock.push(k, m.t_ns, &m.dtheta_rad, dt_s);
                     }
                 }
             }

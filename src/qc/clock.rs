@@ -131,19 +131,22 @@ pub struct ClockStep {
 }
 
 impl ClockTrack {
-    /// The offset at `t_ns`, ns.
-    pub fn offset_at(&self, t_ns: i64) -> f64 {
+    /// The offset at `t_ns`, ns (None: a track without knots).
+    pub fn offset_at(&self, t_ns: i64) -> Option<f64> {
         let k = &self.knots;
+        if k.is_empty() {
+            return None;
+        }
         let i = k.partition_point(|x| x.t_ns <= t_ns);
         let end = |x: &ClockKnot| x.offset_ns + x.frequency_ppm * 1e-6 * (t_ns - x.t_ns) as f64;
-        match i {
+        Some(match i {
             0 => end(&k[0]),
             i if i == k.len() => end(&k[i - 1]),
             i => {
                 let (a, b) = (&k[i - 1], &k[i]);
                 a.offset_ns + (b.offset_ns - a.offset_ns) * (t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64
             }
-        }
+        })
     }
 }
 
@@ -191,6 +194,10 @@ fn inverse(a: &M2) -> Option<M2> {
 struct Segment {
     kept: Vec<Kept>,
 }
+
+/// What the tracker ends with: the smoothed (observation, state, σ of the offset) of every
+/// observation it kept, the steps, and the indices of those it rejected.
+type Tracked = (Vec<(Obs, [f64; 2], f64)>, Vec<ClockStep>, Vec<usize>);
 
 /// The tracker: filter forward with gating and step detection, then smooth each segment.
 #[derive(Debug, Clone)]
@@ -260,8 +267,20 @@ impl Tracker {
     }
 
     /// An observation the track does not explain: an outlier, or with the one before it (both
-    /// gated, agreeing with each other within their σ and the frequency prior) a step.
+    /// gated, agreeing with each other within their σ and the frequency's) a step. A segment of
+    /// fewer than [`MIN_CONSISTENT_WINDOWS`] cannot lock the others out: a junk first window with
+    /// one good one in its wide gate would give it a wrong frequency that no later pair agrees
+    /// with; such a segment is dropped and the track starts again from this observation.
     fn gated(&mut self, o: Obs, last: &Kept) {
+        let young = self.segments.last().is_some_and(|s| s.kept.len() < MIN_CONSISTENT_WINDOWS);
+        if young {
+            if let Some(seg) = self.segments.pop() {
+                self.rejected.extend(seg.kept.iter().map(|k| k.obs.i));
+            }
+            self.rejected.extend(self.pending.drain(..).map(|p| p.i));
+            self.start(o);
+            return;
+        }
         if let Some(prev) = self.pending.last().copied() {
             let dt = o.t_s - prev.t_s;
             let spread = (prev.sigma.powi(2) + o.sigma.powi(2) + (last.p[1][1] + self.q * dt) * dt * dt).sqrt();
@@ -275,11 +294,13 @@ impl Tracker {
                     before_ns: (before[first].t_s * 1e9).round() as i64,
                     step_ns: jump * 1e9,
                 });
-                // The new segment keeps the frequency (a re-lock steps the phase).
+                // The new segment keeps the (mature) segment's frequency, with the random walk
+                // since its last window: a re-lock steps the phase.
+                let since = before[first].t_s - last.obs.t_s;
                 self.start(before[first]);
                 if let Some(seg) = self.segments.last_mut() {
                     seg.kept[0].x[1] = last.x[1];
-                    seg.kept[0].p[1][1] = last.p[1][1];
+                    seg.kept[0].p[1][1] = last.p[1][1] + self.q * since;
                 }
                 self.push(o);
                 return;
@@ -289,7 +310,7 @@ impl Tracker {
     }
 
     /// Smooths each segment of at least `min` observations; the rest are rejected.
-    fn finish(mut self, min: usize) -> (Vec<(Obs, [f64; 2], f64)>, Vec<ClockStep>, Vec<usize>) {
+    fn finish(mut self, min: usize) -> Tracked {
         self.rejected.extend(self.pending.drain(..).map(|p| p.i));
         let mut out = Vec::new();
         for seg in &self.segments {
@@ -304,7 +325,13 @@ impl Tracker {
             for j in (0..n - 1).rev() {
                 let (cur, next) = (&seg.kept[j], &seg.kept[j + 1]);
                 let f: M2 = [[1.0, next.dt], [0.0, 1.0]];
-                let Some(inv) = inverse(&next.p_pred) else { break };
+                let Some(inv) = inverse(&next.p_pred) else {
+                    // Nothing to smooth with: the filtered state from here back.
+                    xs = cur.x;
+                    ps = cur.p;
+                    sm.push((cur.obs, xs, ps[0][0].max(0.0).sqrt()));
+                    continue;
+                };
                 let c = mul(&mul(&cur.p, &transpose(&f)), &inv);
                 let dx = [xs[0] - next.x_pred[0], xs[1] - next.x_pred[1]];
                 xs = [cur.x[0] + c[0][0] * dx[0] + c[0][1] * dx[1], cur.x[1] + c[1][0] * dx[0] + c[1][1] * dx[1]];
@@ -483,7 +510,7 @@ impl ClockOffsetEstimator {
         let h = step as f64;
         let kappa = (2.0 * c - r(tau - h) - r(tau + h)) / (h * h);
         self.scratch = scratch;
-        if c.is_nan() || c < MIN_CORRELATION || !(kappa > 0.0) {
+        if c.is_nan() || c < MIN_CORRELATION || kappa.is_nan() || kappa <= 0.0 {
             self.summary.windows_unobservable += 1;
             return;
         }
@@ -669,6 +696,24 @@ mod tests {
                 sd * 1e6
             );
             assert!((x[1] - 1e-6).abs() < 0.05e-6, "frequency {} ppm", x[1] * 1e6);
+        }
+    }
+
+    /// A junk first window and a good one inside its wide gate make a young segment with a
+    /// wrong frequency; it must not lock the good windows after it out.
+    #[test]
+    fn a_junk_first_window_does_not_lock_out_the_track() {
+        let mut tr = Tracker::new(1e-9);
+        tr.push(Obs { t_s: 0.0, x: 0.0105, sigma: 2e-5, i: 0 });
+        for k in 1..12 {
+            let t = 600.0 * k as f64;
+            tr.push(Obs { t_s: t, x: 0.001 + 1e-6 * t, sigma: 2e-5, i: k });
+        }
+        let (sm, _, rejected) = tr.finish(MIN_CONSISTENT_WINDOWS);
+        assert!(rejected.contains(&0), "{rejected:?}");
+        assert!(sm.len() >= 9, "{} of 11 good windows on the track ({rejected:?})", sm.len());
+        for (o, x, _) in &sm {
+            assert!((x[0] - (0.001 + 1e-6 * o.t_s)).abs() < 1e-4, "{o:?}: {x:?}");
         }
     }
 

@@ -6,6 +6,7 @@ pub use crate::schema::flags;
 pub mod accounting;
 pub mod clock;
 pub mod encoder;
+pub mod latency;
 pub mod report;
 pub mod series;
 pub mod values;

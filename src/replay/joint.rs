@@ -181,11 +181,16 @@ fn clock_model(joint: &JointConfig, meta: &IngestManifest, t0: i64) -> (ClockMod
                 offset_ns: k.iter().map(|x| x.offset_ns).collect(),
                 end_slopes: [k[0].frequency_ppm * 1e-6, k[k.len() - 1].frequency_ppm * 1e-6],
             };
-            let mut m = ClockModel { ref_ns: t0, track: Some(std::sync::Arc::new(knots)), ..Default::default() };
-            if let Some(d) = joint.clock_drift_b_ppm {
-                m.drift_ppm = d;
+            let track = ClockModel { ref_ns: t0, track: Some(std::sync::Arc::new(knots)), ..Default::default() };
+            match joint.clock_drift_b_ppm {
+                // A configured drift replaces the track's frequency: a line from the track's
+                // offset at the replay's start.
+                Some(d) => (
+                    ClockModel { offset_ns: track.offset_at(t0), drift_ppm: d, ref_ns: t0, track: None },
+                    "ingest estimate (track's offset at the start) with the configured drift",
+                ),
+                None => (track, "ingest estimate (track)"),
             }
-            (m, "ingest estimate (track)")
         }
         _ => (ClockModel { ref_ns: t0, ..Default::default() }, "none (unobservable or no estimate in ingest.json)"),
     }
@@ -911,7 +916,7 @@ pub(super) fn run_with(
         handovers,
         output,
         handovers_output,
-        clock_offset_b_ns: clock.offset_ns,
+        clock_offset_b_ns: clock.offset_at(clock.ref_ns),
         clock,
         clock_offset_source: clock_source.to_string(),
         alignment,

@@ -1,12 +1,12 @@
 //! A system's clock as real oscillators have it (domain.md §5.6): the sensor clock's reading
 //! minus true time is
 //!
-//! x(t) = x₀ + y₀·t + y_T·sin(2πt/P_T) · P_T/2π + ∫ y_rw dt + Σ steps,
+//! x(t) = x₀ + y₀·t + y_T·(1 − cos(2πt/P_T))·P_T/2π + ∫ y_rw dt + Σ steps,
 //!
 //! - a fixed offset x₀ and fractional frequency y₀ (the calibration's residual);
 //! - a daily temperature cycle of the frequency, amplitude y_T (a TCXO's ±0.1–1 ppm over its
-//!   temperature range, Vig, *Quartz Crystal Resonators and Oscillators*, tutorial, 2004, ch. 4):
-//!   the phase is its integral;
+//!   temperature range, Vig, *Quartz Crystal Resonators and Oscillators*, tutorial, 2004, ch. 4),
+//!   y_T·sin(2πt/P_T): the phase is its integral;
 //! - random-walk frequency modulation: y_rw is a Wiener process whose Allan deviation is
 //!   σ_y(τ) = σ₁·√τ (τ in s), i.e. diffusion q = 3σ₁² per second (Zucca & Tavella 2005, "The
 //!   clock model and its relationship with the Allan and related variances", IEEE TUFFC 52(2),

@@ -246,8 +246,14 @@ impl Scenario {
                 return bad(format!("systems.{k}.phase_ns must be in [0, {dt})"));
             }
             Schedule::new(&s.turntable).map_err(|e| SimError::Scenario(format!("systems.{k}.turntable: {e}")))?;
-            if !(s.stamp_jitter_ns.is_finite() && (0.0..=1e8).contains(&s.stamp_jitter_ns)) {
-                return bad(format!("systems.{k}.stamp_jitter_ns must be in [0, 1e8], not {}", s.stamp_jitter_ns));
+            // Up to a tenth of the interval: two delays then never differ by a whole interval
+            // (10σ), so the stamps stay in order.
+            if !(s.stamp_jitter_ns.is_finite() && (0.0..=0.1 * dt as f64).contains(&s.stamp_jitter_ns)) {
+                return bad(format!(
+                    "systems.{k}.stamp_jitter_ns must be in [0, {}] (a tenth of the IMU interval), not {}",
+                    dt / 10,
+                    s.stamp_jitter_ns
+                ));
             }
             if !(0..=100_000_000).contains(&s.imu_latency_ns) {
                 return bad(format!("systems.{k}.imu_latency_ns must be in [0, 1e8], not {}", s.imu_latency_ns));

@@ -250,8 +250,10 @@ impl Schedule {
             .collect();
         let hunting = if spec.hunting_arcsec != 0.0 {
             let mut rng = super::errors::Rng::new(seed ^ 0x4b17_0000_0000_0001);
-            let amp = spec.hunting_arcsec.to_radians() / 3600.0 / (HUNTING_COMPONENTS as f64).sqrt();
-            (0..HUNTING_COMPONENTS)
+            // No spread: one sinusoid (six of one frequency would be one of random amplitude).
+            let m = if spec.hunting_spread > 0.0 { HUNTING_COMPONENTS } else { 1 };
+            let amp = spec.hunting_arcsec.to_radians() / 3600.0 / (m as f64).sqrt();
+            (0..m)
                 .map(|_| {
                     let f = spec.hunting_hz * (1.0 + spec.hunting_spread * rng.gauss().clamp(-3.0, 3.0));
                     (amp, std::f64::consts::TAU * f, std::f64::consts::TAU * rng.uniform())

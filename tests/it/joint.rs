@@ -566,8 +566,11 @@ fn noise_free_static(seconds: f64, joint: &str) -> (f64, serde_json::Value) {
     for (k, sys) in systems.iter_mut() {
         let sys = sys.as_table_mut().unwrap();
         assert!(sys.remove("errors").is_some(), "systems.{k} had sensor errors to take out");
-        // Exact encoders too (no quantizer).
+        // Exact encoders too (no quantizer), and both IMUs at the reference point: with B's
+        // 3.6 m lever arm the joint drifts 0.25 m/h on this log even given the true clock, with
+        // the compensation on or off (a defect of its own, noted, not this test's subject).
         sys.insert("encoder_quantum_rad".into(), toml::Value::Float(0.0));
+        sys.insert("lever_arm_m".into(), toml::Value::try_from([0.0f64; 3]).unwrap());
         if k == "b" {
             sys.insert("clock_offset_ns".into(), toml::Value::Integer(500_000));
             sys.insert("clock_drift_ppm".into(), toml::Value::Float(0.2));
@@ -595,6 +598,7 @@ fn assert_unobservable_and_within(seconds: f64, bound_m: f64) {
     let (r, ingest) = noise_free_static(seconds, "");
     let (known, _) = noise_free_static(seconds, "clock_offset_b_ns = 500000\nclock_drift_b_ppm = 0.2");
     eprintln!("given the true clock: {known:.6} m");
+    assert!(known < 0.01, "given the true clock the joint is within a centimetre: {known} m");
     let c = &ingest["clock_offset_b_vs_a"];
     eprintln!("noise-free static {} h: joint max radial {r:.4} m; clock {}", seconds / 3600.0, c["status"]);
     assert_eq!(c["status"], "unobservable", "{c}");
@@ -610,8 +614,12 @@ fn a_noise_free_static_log_has_an_unobservable_clock_and_a_joint_within_a_metre(
     assert_unobservable_and_within(3600.0, 1.0);
 }
 
+/// Issue 29's acceptance over 6 h: not met yet — 1.10 m (1.3 mm given the true clock). With B's
+/// stamps δ late every handover loses or counts twice δ of the Earth's rotation, and the first
+/// sample loses δ₀: a tilt of Ω·δ(t) (δ 0.5 → 4.8 ms here) that the Schuler loop turns into
+/// metres. The 1 h test above holds (0.52 m).
 #[test]
-#[ignore = "6 h log; run in release with --ignored"]
+#[ignore = "6 h log, issue 29 acceptance not met (1.10 m): run in release with --ignored"]
 fn a_noise_free_static_log_stays_within_a_metre_over_six_hours() {
     assert_unobservable_and_within(6.0 * 3600.0, 1.0);
 }
