@@ -89,6 +89,7 @@ fn config(s: &Scenario) -> SpliceConfig {
                 end_slopes: [0.0; 2],
             })),
         },
+        encoder_delay_ns: [0, 0],
         // The encoder noise as ingest measures it during stops (the scenario's).
         turntable: ["a", "b"]
             .map(|k| joint.stationarity(Some(s.systems[k].encoder_noise_arcsec.to_radians() / 3600.0))),

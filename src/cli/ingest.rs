@@ -192,7 +192,7 @@ fn print_summary(r: &IngestManifest) {
     }
     for (sys, l) in &r.imu_encoder_latency {
         eprintln!(
-            "IMU–encoder latency of {}: {:.3} ± {:.3} ms over {} moves (reported, not applied)",
+            "IMU–encoder latency of {}: {:.3} ± {:.3} ms over {} moves (the joint replay applies it beyond 3σ)",
             sys.letter(),
             l.latency_ns * 1e-6,
             l.sigma_ns * 1e-6,

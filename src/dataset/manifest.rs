@@ -44,7 +44,9 @@ pub struct IngestManifest {
     /// Encoder noise per turntable, measured while the tables stood.
     pub encoder_noise: BTreeMap<System, EncoderNoise>,
     /// Each gyro's lag behind its encoder, from the turntable's moves (`qc::latency`; a
-    /// system with fewer than three moves has none). Reported, not yet applied by the replay.
+    /// system with fewer than five moves has none). The joint replay applies it where it is
+    /// beyond 3σ (`joint.latency`); the single modes need it only for the output attitude during
+    /// moves and do not apply it.
     pub imu_encoder_latency: BTreeMap<System, crate::qc::latency::LatencyEstimate>,
     pub log_metadata: LogMetadata,
     /// Metadata declared differently by two inputs, or a known key whose value did not parse

@@ -90,6 +90,19 @@ pub struct JointConfig {
     pub mounting_prior_arcsec: f64,
     /// Where neither system has data: stop with the time, or start a new segment.
     pub both_missing: BothMissing,
+    /// Each gyro's lag behind its encoder as ingest estimated it from the moves
+    /// (`qc::latency`): `apply` moves each system's encoder samples later by it where the
+    /// estimate is significant (beyond 3σ), `off` takes the stamps as they are.
+    pub latency: LatencyUse,
+}
+
+/// Whether the joint replay applies ingest's IMU–encoder latency.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum LatencyUse {
+    #[default]
+    Apply,
+    Off,
 }
 
 /// What the joint replay does where neither system has data.
@@ -128,6 +141,7 @@ impl Default for JointConfig {
             estimate: EstimateUse::None,
             mounting_prior_arcsec: 30.0,
             both_missing: BothMissing::Stop,
+            latency: LatencyUse::Apply,
         }
     }
 }

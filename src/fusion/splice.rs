@@ -147,6 +147,9 @@ pub struct SpliceConfig {
     /// body ← turntable base of each system.
     pub mounts: [UnitQuaternion<f64>; 2],
     pub clock_b: ClockModel,
+    /// Added to each system's encoder stamps (its gyro's lag behind the encoder, ns): the
+    /// encoder's angle at true t is what the gyro's samples stamped t + lag integrate up to.
+    pub encoder_delay_ns: [i64; 2],
     pub turntable: [StationarityConfig; 2],
     /// Fit window of the handover matching, ns (0: no matching).
     pub match_window_ns: i64,
@@ -632,7 +635,8 @@ impl Splicer {
     /// An encoder sample of system `sys` on its own clock, with its logged status bits and
     /// commanded angle (0 and None where not logged).
     pub fn push_encoder(&mut self, sys: usize, t_ns: i64, angle_rad: f64, status: u32, commanded: Option<f64>) {
-        let t = if sys == 1 { self.cfg.clock_b.to_common_from(t_ns, &mut self.clock_hint[1]) } else { t_ns };
+        let t = t_ns.saturating_add(self.cfg.encoder_delay_ns[sys]);
+        let t = if sys == 1 { self.cfg.clock_b.to_common_from(t, &mut self.clock_hint[1]) } else { t };
         self.tt[sys].push(t, angle_rad, status, commanded);
         self.tt[sys].trim(self.interval_start());
     }
@@ -1002,6 +1006,7 @@ mod tests {
             gap_factor: 1.5,
             mounts: [UnitQuaternion::identity(); 2],
             clock_b: ClockModel::default(),
+            encoder_delay_ns: [0, 0],
             turntable: [st; 2],
             match_window_ns: 10_000_000_000,
             pairs: false,

@@ -196,6 +196,19 @@ fn clock_model(joint: &JointConfig, meta: &IngestManifest, t0: i64) -> (ClockMod
     }
 }
 
+/// Each system's encoder delay: ingest's IMU–encoder latency where `joint.latency = "apply"`
+/// and the estimate is beyond 3σ of zero, else 0.
+pub(crate) fn encoder_delay(joint: &JointConfig, meta: &IngestManifest) -> [i64; 2] {
+    System::ALL.map(|k| match (joint.latency, meta.imu_encoder_latency.get(&k)) {
+        (crate::fusion::LatencyUse::Apply, Some(l))
+            if l.latency_ns.is_finite() && l.latency_ns.abs() > 3.0 * l.sigma_ns && l.latency_ns.abs() < 1e8 =>
+        {
+            l.latency_ns.round() as i64
+        }
+        _ => 0,
+    })
+}
+
 /// Encoder noise of each turntable: as configured, else as ingest measured it during stops.
 fn encoder_noise(joint: &JointConfig, meta: &IngestManifest) -> [Option<f64>; 2] {
     let arcsec = std::f64::consts::PI / 648_000.0;
@@ -228,6 +241,7 @@ fn splice_config(
     };
     let imu_dt_ns = [dt(System::A)?, dt(System::B)?];
     let noise = encoder_noise(joint, meta);
+    let encoder_delay_ns = encoder_delay(joint, meta);
     Ok(SpliceConfig {
         rule: joint.rule,
         t0_ns: t0,
@@ -236,6 +250,7 @@ fn splice_config(
         gap_factor: joint.gap_factor,
         mounts,
         clock_b,
+        encoder_delay_ns,
         turntable: [joint.stationarity(noise[0]), joint.stationarity(noise[1])],
         match_window_ns: (joint.match_window_s * 1e9).round() as i64,
         pairs,
@@ -782,6 +797,7 @@ pub(super) fn run_with(
     let mut lever = LeverArm::new(&[arms[0], arms[1], mean_arm], half);
     let mech = cfg.mech();
     let new_segments = joint.both_missing == BothMissing::NewSegment;
+    let encoder_delay_ns = splice.encoder_delay_ns;
     let mut feed = Feed::new(dataset, &mut inputs, splice, new_segments)?;
     if let Some(j) = &aligned {
         feed.bias = j.biases(&cfg.align);
@@ -889,6 +905,7 @@ pub(super) fn run_with(
         "lever_arms_m": {"a": arms[0], "b": arms[1], "window_intervals_each_side": half},
         "estimate": {"use": joint.estimate, "alignment": alignment, "mounting_b_applied_rad": mounts[1].scaled_axis().as_slice()},
         "clock_offset_b_ns": {"value": clock.offset_ns, "drift_ppm": clock.drift_ppm, "ref_ns": clock.ref_ns, "source": clock_source, "track": clock.track.as_deref(), "offset_at_ref_ns": clock.offset_at(clock.ref_ns)},
+        "encoder_delay_ns": {"a": encoder_delay_ns[0], "b": encoder_delay_ns[1], "source": "ingest's IMU–encoder latency where beyond 3σ (joint.latency)"},
         "encoder_noise_arcsec": {"a": noise_used[0], "b": noise_used[1], "source": if joint.encoder_noise_arcsec.is_some() { "config" } else { "ingest's measurement, else learned from still windows" }},
         "samples_from_a": counts.from[0],
         "samples_from_b": counts.from[1],

@@ -623,3 +623,30 @@ fn a_noise_free_static_log_has_an_unobservable_clock_and_a_joint_within_a_metre(
 fn a_noise_free_static_log_stays_within_a_metre_over_six_hours() {
     assert_unobservable_and_within(6.0 * 3600.0, 1.0);
 }
+
+/// Issue 29: both gyros lag their encoders by 2 ms on hunting tables read at 1 kHz (20 min of
+/// the static paper scenario). Ingest estimates the lag from the moves and the joint moves each
+/// encoder later by it (`joint.latency = "apply"`, the default) — no worse than taking the
+/// stamps as they are, and the delays applied are the simulated lag.
+#[test]
+fn the_imu_encoder_latency_is_estimated_and_applied() {
+    let text = |joint: &str| {
+        paper_static(1200.0, "", "imu_latency_ns = 2000000\nencoder_noise_arcsec = 2.0", joint)
+            .replace("turntable_rate_hz = 50.0", "turntable_rate_hz = 1000.0")
+            .replace(
+                "rate_dps = 6.0, acc_dps2 = 3.0 }",
+                "rate_dps = 6.0, acc_dps2 = 3.0, hunting_arcsec = 5.0, hunting_hz = 10.0 }",
+            )
+    };
+    assert!(text("").contains("hunting_hz = 10.0"));
+    let (applied, prov) = pipeline_joint(&text(""));
+    let (off, prov_off) = pipeline_joint(&text("latency = \"off\""));
+    let d = &prov["encoder_delay_ns"];
+    eprintln!("2 ms lag: joint {applied:.1} m applied ({d}), {off:.1} m off");
+    for k in ["a", "b"] {
+        let l = d[k].as_i64().unwrap();
+        assert!((l - 2_000_000).abs() < 100_000, "{k}: {l} ns applied for a 2 ms lag");
+        assert_eq!(prov_off["encoder_delay_ns"][k], 0);
+    }
+    assert!(applied <= 1.05 * off, "applying the latency made the joint worse: {applied} vs {off} m");
+}
