@@ -100,7 +100,8 @@ pub struct ClockSummary {
 }
 
 /// B's clock minus A's over the log: smoothed knots at the estimates' windows, linear between
-/// them; beyond the ends the end knot's frequency carries on.
+/// them; beyond the ends the end knot's frequency carries on (the replay evaluates it as
+/// `fusion::ClockKnots`, the one interpolation of it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClockTrack {
@@ -128,26 +129,6 @@ pub struct ClockStep {
     pub after_ns: i64,
     pub before_ns: i64,
     pub step_ns: f64,
-}
-
-impl ClockTrack {
-    /// The offset at `t_ns`, ns (None: a track without knots).
-    pub fn offset_at(&self, t_ns: i64) -> Option<f64> {
-        let k = &self.knots;
-        if k.is_empty() {
-            return None;
-        }
-        let i = k.partition_point(|x| x.t_ns <= t_ns);
-        let end = |x: &ClockKnot| x.offset_ns + x.frequency_ppm * 1e-6 * (t_ns - x.t_ns) as f64;
-        Some(match i {
-            0 => end(&k[0]),
-            i if i == k.len() => end(&k[i - 1]),
-            i => {
-                let (a, b) = (&k[i - 1], &k[i]);
-                a.offset_ns + (b.offset_ns - a.offset_ns) * (t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64
-            }
-        })
-    }
 }
 
 /// One window's estimate as the tracker takes it: time, offset, σ (s).

@@ -444,15 +444,6 @@ fn system_seed(s: &Scenario, i: usize) -> u64 {
     s.seed.wrapping_mul(1_000_003).wrapping_add(i as u64 * 7919 + 1)
 }
 
-/// The clock wander of a scenario's `system` for its seed: what the generator adds to its
-/// stamps beyond offset and drift, rebuilt for tests that compare an estimate with the truth
-/// (no log field carries it). None where the system has no wander.
-pub fn clock_path(s: &Scenario, system: System) -> Option<ClockPath> {
-    let (i, sp) =
-        s.systems.iter().enumerate().find_map(|(i, (k, sp))| (System::parse(k) == Some(system)).then_some((i, sp)))?;
-    (!sp.clock.is_off()).then(|| ClockPath::new(&sp.clock, system_seed(s, i)))
-}
-
 /// Counts of what a simulation wrote.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct SimReport {
